@@ -1,0 +1,62 @@
+"""Write the reference results of the examples (tests/reference/*.json).
+
+Every task file in examples/tasks is planned with both step formulations and two
+backends; tests/test_reference.py re-plans each and checks that the status, the number
+of steps and the final sites (1e-9 m) are unchanged. Regenerate only when a change of
+the planner's answers is intended, and say so in the commit:
+
+    python tests/reference/generate.py
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from dexqp import load_task, plan
+
+ROOT = Path(__file__).resolve().parents[2]
+TASKS = sorted((ROOT / "examples" / "tasks").glob("*.toml"))
+FORMULATIONS = ("support", "forces")
+SOLVERS = ("clarabel", "daqp")
+OUT = Path(__file__).resolve().parent
+
+
+def case_name(task: Path, formulation: str, solver: str) -> str:
+    return f"{task.stem}__{formulation}__{solver}"
+
+
+def reference_record(task: Path, formulation: str, solver: str) -> dict:
+    """Plan one case and keep what the reference test compares."""
+    problem = load_task(task)
+    problem = replace(
+        problem, solver=solver, settings=replace(problem.settings, formulation=formulation)
+    )
+    result = plan(problem, analyse=False)
+    return {
+        "task": task.name,
+        "formulation": formulation,
+        "solver": solver,
+        "status": result.status,
+        "iterations": result.iterations,
+        "objective": result.objective,
+        "sites": np.asarray(result.positions()).tolist(),
+        "q": None if result.q is None else np.asarray(result.q).tolist(),
+    }
+
+
+def main() -> None:
+    for task in TASKS:
+        for formulation in FORMULATIONS:
+            for solver in SOLVERS:
+                rec = reference_record(task, formulation, solver)
+                name = case_name(task, formulation, solver)
+                (OUT / f"{name}.json").write_text(json.dumps(rec, indent=1) + "\n")
+                print(name, rec["status"], rec["iterations"])
+
+
+if __name__ == "__main__":
+    main()
