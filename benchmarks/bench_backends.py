@@ -33,16 +33,16 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_planner import cases  # noqa: E402
 
-from dexqp.backends import (  # noqa: E402
+from dexqp.errors import SolverFailure  # noqa: E402
+from dexqp.grasp.contact import wrenches_at  # noqa: E402
+from dexqp.planning.planner import Planner, plan, project_starts  # noqa: E402
+from dexqp.planning.step import build_step  # noqa: E402
+from dexqp.solvers.backends import (  # noqa: E402
     available_solvers,
     cvxpy_routes,
     recording,
     solve_qp,
 )
-from dexqp.contact import wrenches_at  # noqa: E402
-from dexqp.errors import SolverFailure  # noqa: E402
-from dexqp.planner import Planner, plan, project_starts  # noqa: E402
-from dexqp.step import build_step  # noqa: E402
 
 
 def bench_plan(problem, solver: str, repeat: int) -> dict:

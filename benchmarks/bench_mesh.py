@@ -1,4 +1,4 @@
-"""Timings of dexqp.mesh on the benchmark objects: model build (cold / cached), locate, move.
+"""Timings of dexqp.geometry.mesh on the benchmark objects: model build, locate, move.
 
 Run:  python benchmarks/bench_mesh.py [--repeat N] [files ...]
 
@@ -34,8 +34,8 @@ def _median_time(fn, repeat: int) -> float:
 
 
 def bench_file(path: Path, repeat: int, rng: np.random.Generator) -> dict:
-    from dexqp import mesh as meshmod
-    from dexqp.mesh import MeshSurface
+    from dexqp.geometry import mesh as meshmod
+    from dexqp.geometry.mesh import MeshSurface
 
     tm = trimesh.load(str(path), force="mesh")
 

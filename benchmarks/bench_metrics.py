@@ -18,8 +18,8 @@ import time
 
 import numpy as np
 
-from dexqp import forces as F
-from dexqp import metrics as M
+from dexqp.grasp import forces as F
+from dexqp.grasp import metrics as M
 
 
 def sphere_sites(directions, radius):

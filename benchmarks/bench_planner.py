@@ -21,13 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from dexqp.analytic import Sphere
-from dexqp.contact import wrenches_at
-from dexqp.grasp_hand import hand_blocks
-from dexqp.planner import Planner, plan, project_starts
-from dexqp.step import build_step, solve_step
-from dexqp.task import ContactModel, GraspProblem, SiteSpec, Task
-from dexqp.taskfile import load_task
+from dexqp.geometry.analytic import Sphere
+from dexqp.grasp.contact import wrenches_at
+from dexqp.hand.setup import hand_blocks
+from dexqp.io.taskfile import load_task
+from dexqp.planning.planner import Planner, plan, project_starts
+from dexqp.planning.problem import ContactModel, GraspProblem, SiteSpec, Task
+from dexqp.planning.step import build_step, solve_step
 
 ROOT = Path(__file__).resolve().parents[1]
 #: unit directions of the four start points: azimuths 0, 60, 120, 180 deg, elevations +-30 deg
@@ -57,7 +57,7 @@ def cases(objects: Path):
     yield "4 free sites, sphere", GraspProblem(s, Task(1.4), ContactModel(0.5, 4), sites)
     duck = objects / "duck.obj"
     if duck.is_file():
-        from dexqp.mesh import MeshSurface
+        from dexqp.geometry.mesh import MeshSurface
 
         m = MeshSurface.from_file(duck)
         c = m.default_center_of_mass()

@@ -20,11 +20,11 @@ import statistics
 import time
 from pathlib import Path
 
-from dexqp.contact import wrenches_at
-from dexqp.grasp_hand import hand_blocks
-from dexqp.planner import Planner, project_starts
-from dexqp.step import build_step, solve_step
-from dexqp.taskfile import load_task
+from dexqp.grasp.contact import wrenches_at
+from dexqp.hand.setup import hand_blocks
+from dexqp.io.taskfile import load_task
+from dexqp.planning.planner import Planner, project_starts
+from dexqp.planning.step import build_step, solve_step
 
 TASK = Path(__file__).resolve().parents[1] / "examples" / "tasks" / "utah_mit_sphere.toml"
 PARTS = (

@@ -8,10 +8,19 @@ nothing improves. Quick use::
     from dexqp import load_task, plan
     result = plan(load_task("examples/tasks/fig3_2_two_sites.toml"))
     print(result.status, result.deficiency)
+
+The package is layered (docs/architecture.md): :mod:`dexqp.solvers` (the QP
+gateway), :mod:`dexqp.geometry` (surfaces), :mod:`dexqp.grasp` (contacts, wrench
+set, metrics, forces), :mod:`dexqp.hand` (the manipulator), :mod:`dexqp.planning`
+(problem, state, step, planner) and :mod:`dexqp.io` (task files, CLI). The names
+below are loaded on first use, so ``import dexqp`` costs little more than numpy.
 """
 
-from dexqp.analytic import CappedCylinder, Ellipsoid, InfiniteCylinder, Sphere
-from dexqp.errors import (
+from __future__ import annotations
+
+import importlib
+
+from dexqp.errors import (  # noqa: F401 (re-exported)
     DexqpError,
     InputError,
     NumericalError,
@@ -20,38 +29,54 @@ from dexqp.errors import (
     SolverNotFound,
     UnreachableSite,
 )
-from dexqp.planner import Planner, plan
-from dexqp.result import PlanResult
-from dexqp.task import ContactModel, GraspProblem, PlannerSettings, SiteSpec, Task
-from dexqp.taskfile import load_task, problem_from_table
-from dexqp.wrench_set import deficiency, paper_residual, support
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "CappedCylinder",
-    "ContactModel",
-    "DexqpError",
-    "Ellipsoid",
-    "GraspProblem",
-    "InfiniteCylinder",
-    "InputError",
-    "NumericalError",
-    "PlanResult",
-    "Planner",
-    "PlannerSettings",
-    "SingularJacobian",
-    "SiteSpec",
-    "SolverFailure",
-    "SolverNotFound",
-    "Sphere",
-    "Task",
-    "UnreachableSite",
-    "deficiency",
-    "load_task",
-    "paper_residual",
-    "plan",
-    "problem_from_table",
-    "support",
-    "__version__",
-]
+#: public name -> the module that defines it (imported on first access)
+_LAZY = {
+    "CappedCylinder": "dexqp.geometry.analytic",
+    "Ellipsoid": "dexqp.geometry.analytic",
+    "InfiniteCylinder": "dexqp.geometry.analytic",
+    "Sphere": "dexqp.geometry.analytic",
+    "MeshSurface": "dexqp.geometry.mesh",
+    "ContactModel": "dexqp.planning.problem",
+    "GraspProblem": "dexqp.planning.problem",
+    "PlannerSettings": "dexqp.planning.problem",
+    "SiteSpec": "dexqp.planning.problem",
+    "Task": "dexqp.planning.problem",
+    "Planner": "dexqp.planning.planner",
+    "plan": "dexqp.planning.planner",
+    "PlanResult": "dexqp.planning.result",
+    "load_task": "dexqp.io.taskfile",
+    "problem_from_table": "dexqp.io.taskfile",
+    "deficiency": "dexqp.grasp.wrench_set",
+    "paper_residual": "dexqp.grasp.wrench_set",
+    "support": "dexqp.grasp.wrench_set",
+}
+
+__all__ = sorted(
+    [
+        *_LAZY,
+        "DexqpError",
+        "InputError",
+        "NumericalError",
+        "SingularJacobian",
+        "SolverFailure",
+        "SolverNotFound",
+        "UnreachableSite",
+        "__version__",
+    ]
+)
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'dexqp' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

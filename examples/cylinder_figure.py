@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from dexqp.planner import Planner  # noqa: E402
+from dexqp.planning.planner import Planner  # noqa: E402
 
 
 def draw(result, site: int, path, title: str, center_deg: float = 0.0):

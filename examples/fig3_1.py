@@ -13,7 +13,7 @@ from pathlib import Path
 from cylinder_figure import draw
 
 from dexqp import load_task, plan
-from dexqp.cli import summary
+from dexqp.io.cli import summary
 
 HERE = Path(__file__).resolve().parent
 out = Path(sys.argv[1]) if len(sys.argv) > 1 else HERE.parent / "docs" / "figures" / "fig3_1.png"

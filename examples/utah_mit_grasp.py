@@ -43,7 +43,7 @@ hand = result.to_json()["hand"]
 print("palm", hand["palm"])
 print("q", dict(zip(hand["joint_names"], (round(v, 3) for v in hand["q"]))))
 if args.plot:
-    from dexqp.plotting import plot_result
+    from dexqp.io.plotting import plot_result
 
     plot_result(result, args.plot)
     print(f"wrote {args.plot}")

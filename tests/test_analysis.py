@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dexqp.cli import main
-from dexqp.contact import wrenches_at
-from dexqp.planner import plan
-from dexqp.taskfile import load_task
+from dexqp.grasp.contact import wrenches_at
+from dexqp.io.cli import main
+from dexqp.io.taskfile import load_task
+from dexqp.planning.planner import plan
 
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = ROOT / "examples" / "tasks"
@@ -170,8 +170,8 @@ def test_metrics_command_bad_input(tmp_path, capsys):
 def test_closure_phase_reaches_closure(kind):
     """Four sites on one side (azimuths 0-180 deg) meet every threshold of 0.5 without
     force closure; the closure phase raises the targets until they are in closure."""
-    from dexqp.analytic import CappedCylinder, Ellipsoid
-    from dexqp.task import ContactModel, GraspProblem, PlannerSettings, SiteSpec, Task
+    from dexqp.geometry.analytic import CappedCylinder, Ellipsoid
+    from dexqp.planning.problem import ContactModel, GraspProblem, PlannerSettings, SiteSpec, Task
 
     surface = Ellipsoid([0.05, 0.035, 0.025]) if kind == "ellipsoid" else CappedCylinder(0.03, 0.1)
 
@@ -186,8 +186,8 @@ def test_closure_phase_reaches_closure(kind):
     problem = GraspProblem(
         surface, Task(0.5), ContactModel(0.5, 4), sites, PlannerSettings(max_start_distance=1.0)
     )
-    from dexqp.analysis import site_metrics
-    from dexqp.planner import project_starts
+    from dexqp.planning.analysis import site_metrics
+    from dexqp.planning.planner import project_starts
 
     start = site_metrics(problem, project_starts(problem))
     assert max(start.deficiency_positive + start.deficiency_negative) <= 1e-6

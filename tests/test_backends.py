@@ -16,8 +16,11 @@ import pytest
 import scipy.sparse as sp
 from conftest import BACKENDS
 
-from dexqp import backends
-from dexqp.backends import (
+from dexqp.solvers import backends
+from dexqp.errors import SolverFailure, SolverNotFound
+from dexqp.io.taskfile import load_task
+from dexqp.planning.planner import plan
+from dexqp.solvers.backends import (
     BACKEND_INFO,
     CvxpyStepSolver,
     QPResult,
@@ -30,9 +33,6 @@ from dexqp.backends import (
     solve_qp,
     solve_with_policy,
 )
-from dexqp.errors import SolverFailure, SolverNotFound
-from dexqp.planner import plan
-from dexqp.taskfile import load_task
 
 ROUTES = cvxpy_routes()
 ALL = list(BACKENDS) + ROUTES

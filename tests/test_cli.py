@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dexqp.cli import main
 from dexqp.errors import InputError
-from dexqp.taskfile import load_task, read_table
+from dexqp.io.cli import main
+from dexqp.io.taskfile import load_task, read_table
 
 ROOT = Path(__file__).resolve().parents[1]
 FIG31 = ROOT / "examples" / "tasks" / "fig3_1_single_site.toml"
@@ -41,7 +41,7 @@ start = [-0.05, 0.0, 0.0]
 def run_cli(*args):
     """Run the installed entry point in a subprocess: (status, stdout, stderr)."""
     proc = subprocess.run(
-        [sys.executable, "-m", "dexqp.cli", *map(str, args)],
+        [sys.executable, "-m", "dexqp.io.cli", *map(str, args)],
         capture_output=True,
         text=True,
         cwd=ROOT,

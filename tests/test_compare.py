@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 from conftest import BACKENDS
 
-import dexqp.backends
-import dexqp.planner
-import dexqp.step
-from dexqp.backends import all_solvers, solve_qp
-from dexqp.cli import main
-from dexqp.compare import SCHEMA, compare
+import dexqp.planning.planner
+import dexqp.planning.step
+import dexqp.solvers.backends
 from dexqp.errors import SolverFailure, SolverNotFound
-from dexqp.taskfile import load_task
+from dexqp.io.cli import main
+from dexqp.io.compare import SCHEMA, compare
+from dexqp.io.taskfile import load_task
+from dexqp.solvers.backends import all_solvers, solve_qp
 
 ROOT = Path(__file__).resolve().parents[1]
 FIG32 = ROOT / "examples" / "tasks" / "fig3_2_two_sites.toml"
@@ -87,7 +87,7 @@ def test_a_backend_failing_mid_plan_is_recorded_and_exits_1(monkeypatch, capsys)
                 raise SolverFailure(f"QP backend {solver} found no solution (injected)")
         return solve_qp(P, q, G, h, lb, ub, solver, **kw)
 
-    monkeypatch.setattr(dexqp.backends, "solve_qp", flaky)
+    monkeypatch.setattr(dexqp.solvers.backends, "solve_qp", flaky)
     rc = main(["compare", str(FIG32), "--solvers", f"clarabel,{other}", "--repeat", "1"])
     assert rc == 1
     out = capsys.readouterr().out
@@ -97,14 +97,14 @@ def test_a_backend_failing_mid_plan_is_recorded_and_exits_1(monkeypatch, capsys)
 @needs_clarabel
 def test_a_backend_that_raises_is_recorded_as_failed(monkeypatch):
     other = next(b for b in FAST if b != "clarabel")
-    real_plan = dexqp.planner.plan
+    real_plan = dexqp.planning.planner.plan
 
     def plan(problem, **kw):
         if problem.solver == other:
             raise RuntimeError("backend exploded\nwith a second line")
         return real_plan(problem, **kw)
 
-    monkeypatch.setattr(dexqp.planner, "plan", plan)
+    monkeypatch.setattr(dexqp.planning.planner, "plan", plan)
     res = compare(load_task(FIG32), solvers=["clarabel", other], repeat=1)
     rec = res.record(other)
     assert rec.status == "failed" and not rec.agrees
@@ -132,7 +132,7 @@ def test_python_api_tolerances_and_reference():
 
 def test_unknown_solver_exits_2_with_one_line():
     proc = subprocess.run(
-        [sys.executable, "-m", "dexqp.cli", "compare", str(FIG32), "--solvers", "nosuch"],
+        [sys.executable, "-m", "dexqp.io.cli", "compare", str(FIG32), "--solvers", "nosuch"],
         capture_output=True,
         text=True,
         cwd=ROOT,

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 from conftest import random_points
 
-from dexqp.contact import (
+from dexqp.errors import InputError
+from dexqp.grasp.contact import (
     primitive_wrench_derivatives,
     primitive_wrenches,
     pyramid_edges,
     wrenches_at,
 )
-from dexqp.errors import InputError
 
 
 @pytest.mark.parametrize("k", [3, 4, 8, 16])
@@ -77,7 +77,7 @@ def test_wrench_derivatives_on_a_mesh_match_finite_differences():
     ellipsoid), within face interiors."""
     import trimesh
 
-    from dexqp.mesh import MeshSurface
+    from dexqp.geometry.mesh import MeshSurface
 
     m = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
     mesh = MeshSurface(trimesh.Trimesh(m.vertices * [0.05, 0.035, 0.025], m.faces))

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 import qpsolvers
 
-from dexqp import forces as F
-from dexqp.contact import primitive_wrenches
+from dexqp.grasp import forces as F
 from dexqp.errors import InputError, SolverFailure
+from dexqp.grasp.contact import primitive_wrenches
 
 G0 = 9.81
 MASS = 0.2  # [kg]

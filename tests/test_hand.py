@@ -13,7 +13,7 @@ import pinocchio as pin
 import pytest
 
 from dexqp.errors import InputError
-from dexqp.hand import HandDescription, load_hand, utah_mit_hand
+from dexqp.hand.model import HandDescription, load_hand, utah_mit_hand
 
 ROOT = Path(__file__).resolve().parents[1]
 URDF = ROOT / "robots" / "utah_mit_urdf" / "utah_mit_hand.urdf"
@@ -275,7 +275,7 @@ def test_three_finger_hand_from_its_description_only(three):
 
 
 def test_description_built_in_python(tmp_path):
-    from dexqp.hand import FingerDescription
+    from dexqp.hand.model import FingerDescription
 
     desc = HandDescription(
         urdf=DATA / "three_finger.urdf",

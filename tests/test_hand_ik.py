@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from dexqp.errors import InputError, SolverNotFound, UnreachableSite
-from dexqp.hand import load_hand, utah_mit_hand
-from dexqp.hand_ik import project_hand, solve_ik
+from dexqp.hand.ik import project_hand, solve_ik
+from dexqp.hand.model import load_hand, utah_mit_hand
 
 THREE = Path(__file__).parent / "data" / "three_finger.toml"
 SOLVERS = ["daqp", "clarabel"]

@@ -12,10 +12,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from dexqp.cli import main
-from dexqp.grasp_hand import TRACK_WEIGHT, hand_blocks
-from dexqp.planner import Planner, plan, project_starts
-from dexqp.taskfile import load_task
+from dexqp.hand.setup import TRACK_WEIGHT, hand_blocks
+from dexqp.io.cli import main
+from dexqp.io.taskfile import load_task
+from dexqp.planning.planner import Planner, plan, project_starts
 
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = ROOT / "examples" / "tasks"
@@ -48,7 +48,7 @@ def solved(request, tmp_path_factory):
         [
             sys.executable,
             "-m",
-            "dexqp.cli",
+            "dexqp.io.cli",
             "solve",
             str(TASKS / request.param),
             "--json",
@@ -282,7 +282,7 @@ def test_unreachable_start_is_reported_not_crashed(tmp_path, capsys):
 def test_task_forces_rows_match_finite_differences():
     """A task force f adds phi = T^-1 J^T f to the residual; its rows of dr/dq against
     central differences through the hand's integrate."""
-    from dexqp.manipulability import FingerDemand, manipulability_residual
+    from dexqp.hand.manipulability import FingerDemand, manipulability_residual
 
     problem = load_task(TASKS / "utah_mit_sphere.toml")
     hand = problem.hand.hand

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from dexqp.errors import InputError, SingularJacobian
-from dexqp.hand import FingerDescription, HandDescription, load_hand, utah_mit_hand
-from dexqp.manipulability import (
+from dexqp.hand.manipulability import (
     FingerDemand,
     ellipsoids,
     force_ratio,
@@ -21,6 +20,7 @@ from dexqp.manipulability import (
     yoshikawa,
     yoshikawa_gradient,
 )
+from dexqp.hand.model import FingerDescription, HandDescription, load_hand, utah_mit_hand
 
 THREE = Path(__file__).parent / "data" / "three_finger.toml"
 

@@ -1,4 +1,4 @@
-"""Tests of dexqp.mesh: projection, smooth normals, curvature, derivatives, walks and the cache."""
+"""Tests of dexqp.geometry.mesh: projection, normals, curvature, derivatives, walks, cache."""
 
 from __future__ import annotations
 
@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from dexqp import mesh as meshmod
-from dexqp.analytic import Ellipsoid, Sphere
-from dexqp.contact import primitive_wrench_derivatives, primitive_wrenches
+from dexqp.geometry import mesh as meshmod
 from dexqp.errors import InputError
-from dexqp.mesh import CACHE_STATS, MeshSurface, MeshWarning, clear_memory_cache
-from dexqp.surface import UMBILIC_TOL
+from dexqp.geometry.analytic import Ellipsoid, Sphere
+from dexqp.geometry.mesh import CACHE_STATS, MeshSurface, MeshWarning, clear_memory_cache
+from dexqp.geometry.surface import UMBILIC_TOL
+from dexqp.grasp.contact import primitive_wrench_derivatives, primitive_wrenches
 
 R = 0.05  # [m] sphere radius
 CENTER = np.array([0.01, -0.02, 0.03])  # [m]
@@ -487,7 +487,7 @@ def test_walk_crossing_limit_truncates_with_a_warning(monkeypatch):
 
 
 def test_is_a_surface_of_kind_mesh():
-    from dexqp.surface import Surface
+    from dexqp.geometry.surface import Surface
 
     m = _sphere_mesh(sub=2)
     assert isinstance(m, Surface) and m.kind == "mesh"

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from dexqp.analytic import Sphere
-from dexqp.mesh import MeshSurface
-from dexqp.planner import plan
-from dexqp.task import ContactModel, GraspProblem, SiteSpec, Task
+from dexqp.geometry.analytic import Sphere
+from dexqp.geometry.mesh import MeshSurface
+from dexqp.planning.planner import plan
+from dexqp.planning.problem import ContactModel, GraspProblem, SiteSpec, Task
 
 R = 0.04
 

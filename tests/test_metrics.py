@@ -15,10 +15,10 @@ import pytest
 from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
-from dexqp import metrics as M
-from dexqp.contact import primitive_wrenches
-from dexqp.soft_contact import soft_generators, soft_primitive_wrenches
-from dexqp.wrench_set import deficiency, support
+from dexqp.grasp import metrics as M
+from dexqp.grasp.contact import primitive_wrenches
+from dexqp.grasp.soft_contact import soft_generators, soft_primitive_wrenches
+from dexqp.grasp.wrench_set import deficiency, support
 
 
 def frames(normals):

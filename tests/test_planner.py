@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dexqp import backends
-from dexqp.analytic import InfiniteCylinder, Sphere
-from dexqp.contact import primitive_wrenches
+from dexqp.solvers import backends
 from dexqp.errors import SolverFailure
-from dexqp.planner import Planner, plan
-from dexqp.task import ContactModel, GraspProblem, SiteSpec, Task
-from dexqp.taskfile import load_task
-from dexqp.wrench_set import deficiency
+from dexqp.geometry.analytic import InfiniteCylinder, Sphere
+from dexqp.grasp.contact import primitive_wrenches
+from dexqp.grasp.wrench_set import deficiency
+from dexqp.io.taskfile import load_task
+from dexqp.planning.planner import Planner, plan
+from dexqp.planning.problem import ContactModel, GraspProblem, SiteSpec, Task
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "tasks"
 
@@ -159,7 +159,7 @@ def test_solver_failure_is_reported_not_raised(monkeypatch):
     def broken(*args, **kwargs):
         raise SolverFailure("QP backend clarabel found no solution")
 
-    monkeypatch.setattr("dexqp.backends.solve_qp", broken)
+    monkeypatch.setattr("dexqp.solvers.backends.solve_qp", broken)
     problem = load_task(EXAMPLES / "fig3_2_two_sites.toml")
     r = plan(problem)
     assert r.status == "stalled"
@@ -176,7 +176,7 @@ def test_fallback_backend_policy(monkeypatch):
             raise SolverFailure("QP backend clarabel found no solution (injected)")
         return real(P, q, G, h, lb, ub, solver, **kw)
 
-    monkeypatch.setattr("dexqp.backends.solve_qp", clarabel_broken)
+    monkeypatch.setattr("dexqp.solvers.backends.solve_qp", clarabel_broken)
     problem = load_task(EXAMPLES / "fig3_2_two_sites.toml").with_settings(fallback_solver="daqp")
     r = plan(problem)
     assert r.converged

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from conftest import BACKENDS, random_points
 
-from dexqp.analytic import Sphere
-from dexqp.contact import wrenches_at
-from dexqp.step import build_step, solve_step
-from dexqp.wrench_set import DIRECTIONS, support
+from dexqp.geometry.analytic import Sphere
+from dexqp.grasp.contact import wrenches_at
+from dexqp.grasp.wrench_set import DIRECTIONS, support
+from dexqp.planning.step import build_step, solve_step
 
 MU, K, RHO = 0.5, 4, 0.05
 C = np.zeros(3)

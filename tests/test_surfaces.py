@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from conftest import random_points
 
-from dexqp.analytic import CappedCylinder, Ellipsoid, InfiniteCylinder, Sphere
 from dexqp.errors import InputError
+from dexqp.geometry.analytic import CappedCylinder, Ellipsoid, InfiniteCylinder, Sphere
 
 FIELDS = {"position": "dp", "normal": "dn", "t1": "dt1", "t2": "dt2"}
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from dexqp.contact import primitive_wrenches
-from dexqp.wrench_set import DIRECTIONS, deficiency, paper_residual, support, wrench_basis
+from dexqp.grasp.contact import primitive_wrenches
+from dexqp.grasp.wrench_set import DIRECTIONS, deficiency, paper_residual, support, wrench_basis
 
 R, MU = 0.05, 0.5
 

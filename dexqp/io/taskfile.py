@@ -33,7 +33,7 @@ Layout (every section but ``object`` and ``sites`` is optional)::
     start = [0.0, 0.05, 0.0]        # [m], projected onto the surface
     fixed = false
 
-    [planner]                       # see dexqp.task.PlannerSettings (lengths in rho)
+    [planner]                       # see dexqp.planning.problem.PlannerSettings (lengths in rho)
     max_iterations = 200
 
 Every problem gives a one-line :class:`InputError` naming the file and the key.
@@ -50,9 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dexqp.analytic import CappedCylinder, Ellipsoid, InfiniteCylinder, Sphere
 from dexqp.errors import InputError
-from dexqp.task import ContactModel, GraspProblem, Load, PlannerSettings, SiteSpec, Task
+from dexqp.geometry.analytic import CappedCylinder, Ellipsoid, InfiniteCylinder, Sphere
+from dexqp.planning.problem import ContactModel, GraspProblem, Load, PlannerSettings, SiteSpec, Task
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -210,7 +210,7 @@ def build_surface(obj: dict, base_dir: Path):
             vec("center", origin),
             vec("axis", [0.0, 0.0, 1.0]),
         )
-    from dexqp.mesh import MeshSurface  # only when a mesh is asked for
+    from dexqp.geometry.mesh import MeshSurface  # only when a mesh is asked for
 
     file = Path(_string(need("file"), "object.file"))
     if not file.is_absolute():
@@ -244,14 +244,14 @@ def plain_sites(raw_sites) -> list[SiteSpec]:
 
 
 def build_hand(table: dict, base: Path, solver: str):
-    """The :class:`dexqp.grasp_hand.HandSetup` of a ``[hand]`` table.
+    """The :class:`dexqp.hand.setup.HandSetup` of a ``[hand]`` table.
 
     ``description`` is ``"utah_mit"`` (the hand shipped with dexqp) or the path of a
     hand description file (relative to the task file).
     """
-    from dexqp.backends import available_solvers
-    from dexqp.grasp_hand import HandSetup
-    from dexqp.hand import UTAH_MIT_DESCRIPTION, load_hand
+    from dexqp.hand.model import UTAH_MIT_DESCRIPTION, load_hand
+    from dexqp.hand.setup import HandSetup
+    from dexqp.solvers.backends import available_solvers
 
     _check_keys(table, HAND_KEYS, "hand")
     desc = _string(table.get("description", "utah_mit"), "hand.description")
@@ -423,7 +423,7 @@ def _problem(data: dict, base: Path, source: str | None) -> GraspProblem:
             kw[key] = _number(value, f"planner.{key}", 0)
     settings = PlannerSettings(**kw)
 
-    from dexqp.backends import check_solver
+    from dexqp.solvers.backends import check_solver
 
     check_solver(solver)
     if settings.fallback_solver:
@@ -463,7 +463,7 @@ def _problem(data: dict, base: Path, source: str | None) -> GraspProblem:
         source=source,
         name=name,
     )
-    from dexqp.planner import project_starts
+    from dexqp.planning.planner import project_starts
 
     project_starts(problem)  # start points near the surface
     return problem

@@ -12,7 +12,7 @@ Inverse kinematics: Gauss-Newton iterations, each a QP solved through qpsolvers,
                   |dq_palm| <= (delta_p, delta)     (palm free)   or   dq_palm = 0 (fixed)
 
 then ``q <- integrate(q, dq)``. ``x_f`` [m] are the target sites, ``J_f`` (3, 6 + m) the
-fingertip Jacobians (dexqp.hand), ``lambda`` [m^2] the damping, ``W`` diagonal (1 for
+fingertip Jacobians (dexqp.hand.model), ``lambda`` [m^2] the damping, ``W`` diagonal (1 for
 joints, ``palm_weight`` for the palm's six tangent entries), ``delta`` [rad] and
 ``delta_p`` [m] the trust region. Every iterate stays within the joint limits
 (the bounds keep the step inside; a final clip removes the solver's roundoff).
@@ -31,7 +31,7 @@ import qpsolvers
 import scipy.sparse
 
 from dexqp.errors import InputError, SolverFailure, SolverNotFound, UnreachableSite
-from dexqp.hand import Hand
+from dexqp.hand.model import Hand
 
 __all__ = ["HandProjection", "IKResult", "project_hand", "solve_ik"]
 

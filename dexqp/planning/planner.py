@@ -1,6 +1,6 @@
 """The migration planner: iterate step QPs until the task is met or nothing improves.
 
-Each iteration builds the step QP of :mod:`dexqp.step` at the current sites,
+Each iteration builds the step QP of :mod:`dexqp.planning.step` at the current sites,
 solves it, moves the free sites along the surface (the surface's retraction)
 and accepts the move only if the true objective
 
@@ -16,7 +16,7 @@ Only when none does is the plan "stalled" (the paper's "the task must be
 relaxed"): no small tangent move of any one site lowers the objective.
 
 With a hand, the merit is ``Phi + kappa sum_j w_j delta_j + lambda_m |r|^2`` (task
-penalty and manipulability error, :mod:`dexqp.grasp_hand`), each accepted move is
+penalty and manipulability error, :mod:`dexqp.hand.setup`), each accepted move is
 followed by the hand's relaxation onto the new sites (a move the hand cannot reach is
 rejected), and the plan goes on after the task is met, lowering the manipulability
 error while keeping the task met, until five accepted steps gain less than 2 %.
@@ -42,14 +42,14 @@ from dataclasses import replace
 
 import numpy as np
 
-from dexqp.contact import wrenches_at
 from dexqp.errors import InputError, SingularJacobian, SolverFailure
-from dexqp.grasp_hand import finger_report, hand_blocks
-from dexqp.result import HistoryEntry, PlanResult, Timing
-from dexqp.step import build_step, solve_step
-from dexqp.surface import SurfacePoint
-from dexqp.task import GraspProblem
-from dexqp.wrench_set import DIRECTIONS, direction_names, paper_residual, support
+from dexqp.geometry.surface import SurfacePoint
+from dexqp.grasp.contact import wrenches_at
+from dexqp.grasp.wrench_set import DIRECTIONS, direction_names, paper_residual, support
+from dexqp.hand.setup import finger_report, hand_blocks
+from dexqp.planning.problem import GraspProblem
+from dexqp.planning.result import HistoryEntry, PlanResult, Timing
+from dexqp.planning.step import build_step, solve_step
 
 SEARCH_DIRECTIONS = 16
 SEARCH_TRIES = 3  # with a hand: pattern-search candidates tried through inverse kinematics
@@ -179,7 +179,7 @@ class Planner:
         off)."""
         if not self.settings.require_force_closure:
             return ""
-        from dexqp.metrics import force_closure
+        from dexqp.grasp.metrics import force_closure
 
         W, _ = wrenches_at(points, self.mu, self.k, self.center, self.rho, False, self.gamma)
         c = force_closure(W)
@@ -561,7 +561,7 @@ def plan(problem: GraspProblem, analyse: bool = True) -> PlanResult:
 def analysed(result: PlanResult) -> PlanResult:
     """The result with its grasp metrics and, with a ``[load]``, its forces (computed
     after planning, outside ``timing``)."""
-    from dexqp.analysis import site_forces, site_metrics
+    from dexqp.planning.analysis import site_forces, site_metrics
 
     problem = result.problem
     return replace(

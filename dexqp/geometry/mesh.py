@@ -61,9 +61,9 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from dexqp.contact import primitive_wrench_derivatives, primitive_wrenches
 from dexqp.errors import InputError
-from dexqp.surface import POLE_TOL, REFERENCE_AXES, Surface, SurfacePoint, build_point
+from dexqp.geometry.surface import POLE_TOL, REFERENCE_AXES, Surface, SurfacePoint, build_point
+from dexqp.grasp.contact import primitive_wrench_derivatives, primitive_wrenches
 
 __all__ = [
     "CACHE_FORMAT_VERSION",
@@ -1051,8 +1051,8 @@ class MeshSurface(Surface):
         """Per-vertex primitive wrenches and their derivatives (the augmented object model).
 
         Returns:
-            (W, dW): W (V, k, 6) from :func:`dexqp.contact.primitive_wrenches`, dW
-            (V, k, 6, 2) from :func:`dexqp.contact.primitive_wrench_derivatives`, at the
+            (W, dW): W (V, k, 6) from :func:`dexqp.grasp.contact.primitive_wrenches`, dW
+            (V, k, 6, 2) from :func:`dexqp.grasp.contact.primitive_wrench_derivatives`, at the
             vertex frames of :meth:`vertex_frames`; memoised per (mu, k, center, rho).
         """
         c = np.asarray(center, dtype=float).reshape(3)

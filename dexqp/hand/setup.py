@@ -1,6 +1,6 @@
 """The hand in a grasp problem: its start, its terms in the step QP, its relaxation.
 
-A :class:`HandSetup` places a hand (a :class:`dexqp.hand.Hand`) at an approach
+A :class:`HandSetup` places a hand (a :class:`dexqp.hand.model.Hand`) at an approach
 pose in a preshape; its fingertips, projected onto the object, are the initial
 sites (paper section 1, Figure 1-1), one per finger, named after the finger.
 Inverse kinematics then puts each fingertip on its site.
@@ -17,7 +17,7 @@ object's, section 2.4):
     |tau_f + dtau_f/dq dq + dtau_f/dy y| <= max(tau_max, |tau_f|)       torque limits
 
 with ``x_f`` the fingertip of finger f and ``p_i`` its site, ``r`` the stacked
-manipulability residual of :mod:`dexqp.manipulability` (``|r|^2`` is the error),
+manipulability residual of :mod:`dexqp.hand.manipulability` (``|r|^2`` is the error),
 ``R_q = dr/dq`` and ``R_y`` its derivative through each site's normal and
 tangents, and ``tau_f = -F J_f^T n_i`` the joint torques that press the nominal
 normal force F [N] into the site. The coupling is a heavily weighted penalty, not
@@ -27,7 +27,7 @@ torque bound is ``max(tau_max, |tau_f|)`` so that the QP is feasible at ``z = 0`
 
 After an accepted step the hand frame relaxes (paper 2.0: "the relaxation of the
 hand frame following a planned excursion"): inverse kinematics with the palm free
-(:func:`dexqp.hand_ik.solve_ik`) re-solves palm and joints onto the new sites; a
+(:func:`dexqp.hand.ik.solve_ik`) re-solves palm and joints onto the new sites; a
 step whose sites the hand cannot reach within ``reach_tolerance`` is rejected.
 """
 
@@ -39,14 +39,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dexqp.errors import InputError, SingularJacobian
-from dexqp.hand import Hand
-from dexqp.hand_ik import IKResult, solve_ik
-from dexqp.manipulability import (
+from dexqp.hand.ik import IKResult, solve_ik
+from dexqp.hand.manipulability import (
     FingerDemand,
     HandManipulability,
     hand_manipulability,
     manipulability_residual,
 )
+from dexqp.hand.model import Hand
 
 TRACK_WEIGHT = 1e2  # w_track
 DAMPING = 1e-4  # weight of |u|^2 (u = dq / scale): keeps the redundant hand's QP well posed
@@ -354,7 +354,7 @@ def hand_blocks(
 def finger_report(setup: HandSetup, q: np.ndarray, points, mu: float) -> dict:
     """Per finger: Yoshikawa measure [m^3], manipulability error ``|r_f|^2`` (unweighted),
     utilisations, sufficient; and the hand's total error ``sum_f |r_f|^2``."""
-    from dexqp.manipulability import yoshikawa
+    from dexqp.hand.manipulability import yoshikawa
 
     hm = setup.manipulability(q, points, mu)
     fingers = {}

@@ -11,7 +11,7 @@ with singular value decomposition ``J = U S V^T`` (s_1 >= s_2 >= s_3 >= 0):
   force ``beta(d) = (d^T J J^T d)^(-1/2) = 1 / |J^T d|``.
 
 Derivatives take ``dJ`` (3, m, n) with ``dJ[:, :, l] = dJ / dq_l`` along n
-tangent directions (from :meth:`dexqp.hand.Hand.finger_jacobian_derivative`),
+tangent directions (from :meth:`dexqp.hand.model.Hand.finger_jacobian_derivative`),
 and return gradients (n,). With ``M = J J^T``, ``G = M^-1`` and
 ``dM_l = dJ_l J^T + J dJ_l^T``:
 

@@ -70,8 +70,8 @@ def _fmt(x: float) -> str:
 
 
 def summary(result) -> str:
-    """The terminal summary of a :class:`dexqp.result.PlanResult`."""
-    from dexqp.wrench_set import DOF_NAMES
+    """The terminal summary of a :class:`dexqp.planning.result.PlanResult`."""
+    from dexqp.grasp.wrench_set import DOF_NAMES
 
     p = result.problem
     lines = [
@@ -133,7 +133,7 @@ def summary(result) -> str:
 
 def check_summary(problem) -> str:
     """What ``dexqp check`` prints for a valid task file."""
-    from dexqp.planner import project_starts
+    from dexqp.planning.planner import project_starts
 
     pts = project_starts(problem)
     lines = [
@@ -174,9 +174,9 @@ def check_summary(problem) -> str:
 
 
 def _solve(args) -> int:
-    from dexqp.backends import check_solver
-    from dexqp.planner import plan
-    from dexqp.taskfile import load_task
+    from dexqp.io.taskfile import load_task
+    from dexqp.planning.planner import plan
+    from dexqp.solvers.backends import check_solver
 
     problem = load_task(args.task)
     if args.solver:
@@ -186,14 +186,14 @@ def _solve(args) -> int:
             raise InputError("--multistart", "an integer >= 0", args.multistart)
         problem = problem.with_settings(multistart=args.multistart)
     if args.plot:
-        from dexqp.plotting import require_matplotlib
+        from dexqp.io.plotting import require_matplotlib
 
         require_matplotlib()
     result = plan(problem)
     if args.json:
         _write_json(args.json, result.to_json())
     if args.plot:
-        from dexqp.plotting import plot_result
+        from dexqp.io.plotting import plot_result
 
         plot_result(result, args.plot)
     print(summary(result) if not args.quiet else f"{problem.name}: {result.message}")
@@ -201,7 +201,7 @@ def _solve(args) -> int:
 
 
 def metrics_summary(m, what: str) -> str:
-    """What ``dexqp metrics`` prints for a :class:`dexqp.metrics.GraspMetrics`."""
+    """What ``dexqp metrics`` prints for a :class:`dexqp.grasp.metrics.GraspMetrics`."""
     linf = "not computed" if m.epsilon_linf is None else f"{m.epsilon_linf:.6g}"
     lines = [
         f"grasp metrics of the {what} ({'soft' if m.gamma else 'hard'} contacts):",
@@ -220,7 +220,7 @@ def metrics_summary(m, what: str) -> str:
 
 
 def _metrics(args) -> int:
-    from dexqp.analysis import metrics_of_file
+    from dexqp.planning.analysis import metrics_of_file
 
     m, what = metrics_of_file(args.source)
     if args.json:
@@ -248,17 +248,17 @@ def main(argv=None) -> int:
             if args.command == "solve":
                 return _solve(args)
             if args.command == "check":
-                from dexqp.taskfile import load_task
+                from dexqp.io.taskfile import load_task
 
                 print(check_summary(load_task(args.task)))
                 return EXIT_OK
             if args.command == "solvers":
-                from dexqp.backends import format_solvers
+                from dexqp.solvers.backends import format_solvers
 
                 print(format_solvers())
                 return EXIT_OK
             if args.command == "compare":
-                from dexqp.compare import run_cli
+                from dexqp.io.compare import run_cli
 
                 return run_cli(args)
             if args.command == "metrics":

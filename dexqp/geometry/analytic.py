@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from dexqp.errors import InputError
-from dexqp.surface import Surface, SurfacePoint, build_point
+from dexqp.geometry.surface import Surface, SurfacePoint, build_point
 
 
 def _positive(name: str, value) -> float:

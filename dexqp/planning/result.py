@@ -6,9 +6,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dexqp.surface import SurfacePoint
-from dexqp.task import GraspProblem
-from dexqp.wrench_set import direction_names
+from dexqp.geometry.surface import SurfacePoint
+from dexqp.grasp.wrench_set import direction_names
+from dexqp.planning.problem import GraspProblem
 
 SCHEMA = "dexqp.result/1"
 STATUSES = ("converged", "stalled", "max_iterations")
@@ -89,7 +89,7 @@ class PlanResult:
         q: final hand configuration (7 + m,) (palm pose, then joints), or None.
         manipulability_error: final lambda_m |r|^2 (the hand term of the step objective).
         manipulability: per-finger reports at the start and the end, or None.
-        metrics: grasp metrics of the final sites (:class:`dexqp.metrics.GraspMetrics`).
+        metrics: grasp metrics of the final sites (:class:`dexqp.grasp.metrics.GraspMetrics`).
         forces: the ``forces`` block for the problem's load, or None.
     """
 
@@ -110,7 +110,7 @@ class PlanResult:
     q: np.ndarray | None = None
     manipulability_error: float | None = None
     manipulability: dict | None = None
-    metrics: object | None = None  # dexqp.metrics.GraspMetrics
+    metrics: object | None = None  # dexqp.grasp.metrics.GraspMetrics
     forces: dict | None = None
 
     @property

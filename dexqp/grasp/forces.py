@@ -8,7 +8,7 @@ apply a moment ``m_i n_i`` [N m] about the normal. The external wrench ``w_ext``
     G x + w_ext = 0,   G = [G_1 .. G_n],  G_i = [I_3 ; [p_i - c]x]   (6, 3n)
 
 with ``x = (f_1, .., f_n)``; for soft fingers each ``G_i`` has a 4th column ``[0 ; n_i]`` and
-``x_i = (f_i, m_i)`` (:func:`dexqp.metrics.grasp_matrix` with rho = 1).
+``x_i = (f_i, m_i)`` (:func:`dexqp.grasp.metrics.grasp_matrix` with rho = 1).
 
 Contact-frame coordinates. ``f_i = f_n (-n_i) + a t1_i + b t2_i``: the normal force
 ``f_n = -n_i . f_i`` [N] (pressing is positive) and the tangential components (a, b) [N].
@@ -19,14 +19,14 @@ Friction models ("cone").
   ``mu_eff = (1 - margin) mu`` for a safety margin in [0, 1). Soft fingers
   (``gamma`` [m] given) add, by ``soft_model``:
   ``"decoupled"`` (default): ``|m| <= gamma f_n`` (two linear inequalities), the set that the
-  linearised soft-finger pyramid of :mod:`dexqp.soft_contact` converges to; or
+  linearised soft-finger pyramid of :mod:`dexqp.grasp.soft_contact` converges to; or
   ``"elliptic"``: ``(a^2 + b^2) / mu_eff^2 + m^2 / gamma^2 <= f_n^2``, one 4-D second-order
   cone (the elliptic approximation of the limit surface, Howe & Cutkosky 1996), a subset of
   the decoupled set.
 - ``"pyramid"``: ``f_i = sum_j lam_ij f_ij``, ``lam >= 0`` with the k edges
-  ``f_ij = -n_i + mu_eff (cos phi_j t1_i + sin phi_j t2_i)`` of dexqp.contact (inscribed in
+  ``f_ij = -n_i + mu_eff (cos phi_j t1_i + sin phi_j t2_i)`` of dexqp.grasp.contact (inscribed in
   the cone: every pyramid force satisfies the SOC), or for soft fingers the 2k generators
-  ``(f_ij, +-gamma)`` of dexqp.soft_contact.
+  ``(f_ij, +-gamma)`` of dexqp.grasp.soft_contact.
 
 Objectives.
 
@@ -73,10 +73,10 @@ import qpsolvers
 from scipy import sparse
 from scipy.optimize import linprog
 
-from dexqp.contact import pyramid_edges
 from dexqp.errors import InputError, SolverFailure
-from dexqp.metrics import grasp_matrix
-from dexqp.soft_contact import check_gamma, soft_generators
+from dexqp.grasp.contact import pyramid_edges
+from dexqp.grasp.metrics import grasp_matrix
+from dexqp.grasp.soft_contact import check_gamma, soft_generators
 
 STANDARD_GRAVITY = 9.81  # [m/s^2]
 TOL = 1e-8

@@ -121,12 +121,12 @@ def wrenches_at(
     """Primitive wrenches and, if asked, their derivatives at sites.
 
     With ``gamma > 0`` (soft-finger contact, torsional friction coefficient [m]) the
-    2k soft-finger wrenches of :func:`dexqp.soft_contact.soft_primitive_wrenches`
+    2k soft-finger wrenches of :func:`dexqp.grasp.soft_contact.soft_primitive_wrenches`
     ``[f_ij ; ((p_i - c) x f_ij + s gamma n_i) / rho]`` (s = +-1, index 2j + (0|1)),
     whose derivatives add ``s gamma dn / rho`` to the moment rows.
 
     Args:
-        points: sequence of :class:`dexqp.surface.SurfacePoint`.
+        points: sequence of :class:`dexqp.geometry.surface.SurfacePoint`.
 
     Returns:
         W (n, k or 2k, 6) and dW (n, k or 2k, 6, 2) or None.

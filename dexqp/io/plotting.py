@@ -102,8 +102,8 @@ def plot_result(result, path, title: str | None = None):
         ax.quiver(*q, *(-scale * n), color=c, lw=1.5, arrow_length_ratio=0.3)
     setup = problem.hand
     if setup is not None and result.q is not None:
-        from dexqp.grasp_hand import hand_segments
-        from dexqp.manipulability import ellipsoids
+        from dexqp.hand.manipulability import ellipsoids
+        from dexqp.hand.setup import hand_segments
 
         segs = hand_segments(setup.hand, result.q)
         for seg in segs:

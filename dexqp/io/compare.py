@@ -2,7 +2,7 @@
 
 For each backend the whole task is planned ``repeat`` times; a record keeps its status,
 steps, the median time of one step's backend solve (every QP of the runs, rejected steps
-included, from :func:`dexqp.backends.recording`), the median whole-plan time, the final
+included, from :func:`dexqp.solvers.backends.recording`), the median whole-plan time, the final
 objective Phi [N^2] and the largest distance between its final sites and the reference
 backend's,
 
@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dexqp.backends import all_solvers, check_solver, recording
 from dexqp.errors import InputError, SolverFailure, SolverNotFound
+from dexqp.solvers.backends import all_solvers, check_solver, recording
 
 SCHEMA = "dexqp.compare/1"
 SITE_TOL = 1e-3  # [m]
@@ -179,7 +179,7 @@ class _Run:
 
 def _run(problem, solver: str, repeat: int) -> _Run:
     """Plan ``problem`` with ``solver`` ``repeat`` times; never raises."""
-    from dexqp.planner import plan
+    from dexqp.planning.planner import plan
 
     p = problem.with_solver(solver)
     totals, result, timed_log = [], None, None
@@ -207,7 +207,7 @@ def compare(
     site_tol: float = SITE_TOL,
     objective_tol: float = OBJECTIVE_TOL,
 ) -> CompareResult:
-    """Plan ``problem`` (a :class:`dexqp.task.GraspProblem`) with each backend.
+    """Plan ``problem`` (a :class:`dexqp.planning.problem.GraspProblem`) with each backend.
 
     Args:
         solvers: backend names (default: every installed backend and cvxpy route).
@@ -291,7 +291,7 @@ def compare(
 
 def plot_compare(result: CompareResult, path) -> None:
     """Box plot of every step QP's backend solve time [ms] per backend (log scale)."""
-    from dexqp.plotting import require_matplotlib
+    from dexqp.io.plotting import require_matplotlib
 
     plt = require_matplotlib()
     recs = [r for r in result.records if r.step_solve_times_s]
@@ -318,7 +318,7 @@ def plot_compare(result: CompareResult, path) -> None:
 def run_cli(args) -> int:
     """``dexqp compare TASK [--solvers a,b] [--repeat N] [--json OUT] [--plot OUT.png]``:
     0 all agree, 1 a backend disagrees or fails (InputError, exit 2, for bad input)."""
-    from dexqp.taskfile import load_task
+    from dexqp.io.taskfile import load_task
 
     solvers = None
     if args.solvers is not None:
@@ -329,7 +329,7 @@ def run_cli(args) -> int:
             except SolverNotFound as exc:
                 raise SolverNotFound("--solvers", exc.expected, exc.got) from None
     if args.plot:
-        from dexqp.plotting import require_matplotlib
+        from dexqp.io.plotting import require_matplotlib
 
         require_matplotlib()
     problem = load_task(args.task)

@@ -1,6 +1,6 @@
 """The grasp wrench set, its support function, the deficiency and the paper's residual.
 
-With primitive wrenches ``w_ij`` (see :mod:`dexqp.contact`), each contact
+With primitive wrenches ``w_ij`` (see :mod:`dexqp.grasp.contact`), each contact
 pressing with a normal force of at most 1 (DESIGN.md 1):
 
     W    = sum_i conv{0, w_i0, ..., w_i(k-1)}                (Minkowski sum over sites)

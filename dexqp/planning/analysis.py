@@ -1,10 +1,10 @@
 """Grasp analysis of a set of sites: quality metrics and the forces that hold a load.
 
-:func:`site_metrics` evaluates :func:`dexqp.metrics.grasp_metrics` (force closure,
+:func:`site_metrics` evaluates :func:`dexqp.grasp.metrics.grasp_metrics` (force closure,
 Ferrari-Canny epsilons for the L1 and L-infinity wrench spaces, hull volume,
 grasp-matrix singular values, isotropy, task deficiency) for the sites of a
 problem, with its contact model (hard or soft). :func:`site_forces` solves the
-grasp force optimisation of :mod:`dexqp.forces` for the problem's ``[load]`` and,
+grasp force optimisation of :mod:`dexqp.grasp.forces` for the problem's ``[load]`` and,
 with a hand, the joint torques ``tau_f = J_f^T f_f`` checked against the URDF efforts.
 """
 
@@ -29,11 +29,11 @@ def _arrays(points):
 def frame_metrics(
     P, N, T1, T2, mu: float, k: int, center, rho: float, gamma, task, linf_mode: str = "auto"
 ):
-    """:func:`dexqp.metrics.grasp_metrics` of sites given as arrays (n, 3); the L-infinity
+    """:func:`dexqp.grasp.metrics.grasp_metrics` of sites given as arrays (n, 3); the L-infinity
     epsilon is computed for ``linf_mode`` "always", or "auto" when its hull has at most
     :data:`LINF_AUTO_POINTS` candidate points ``(m + 1)^n`` (m wrenches per site), and is
     skipped (None) if its hull is too large to enumerate."""
-    from dexqp.metrics import grasp_metrics
+    from dexqp.grasp.metrics import grasp_metrics
 
     m = 2 * k if gamma else k
     linf = linf_mode == "always" or (linf_mode == "auto" and (m + 1) ** len(P) <= LINF_AUTO_POINTS)
@@ -47,7 +47,7 @@ def frame_metrics(
 
 
 def site_metrics(problem, points):
-    """:class:`dexqp.metrics.GraspMetrics` of ``points`` (SurfacePoints) under ``problem``'s
+    """:class:`dexqp.grasp.metrics.GraspMetrics` of ``points`` (SurfacePoints) under ``problem``'s
     contact model; the L-infinity epsilon follows ``planner.metrics_linf``."""
     P, N, T1, T2 = _arrays(points)
     return frame_metrics(
@@ -74,7 +74,7 @@ def site_forces(problem, points, q=None) -> dict | None:
     load = problem.load
     if load is None:
         return None
-    from dexqp.forces import joint_torques, optimize_forces
+    from dexqp.grasp.forces import joint_torques, optimize_forces
 
     P, N, T1, T2 = _arrays(points)
     gamma = problem.contact.torsional_friction or None
@@ -114,7 +114,7 @@ def site_forces(problem, points, q=None) -> dict | None:
 
 
 def metrics_of_result_json(data: dict, file: str | None = None):
-    """:class:`dexqp.metrics.GraspMetrics` of the final sites of a ``dexqp.result/1`` object
+    """:class:`dexqp.grasp.metrics.GraspMetrics` of the final sites of a ``dexqp.result/1`` object
     (its ``model`` block gives mu, k, rho, c and, if present, the torsional friction)."""
     from dexqp.errors import InputError
 
@@ -161,8 +161,8 @@ def metrics_of_file(path):
             ) from None
         if isinstance(data, dict) and "schema" in data:
             return metrics_of_result_json(data, str(path)), "final sites of the result"
-    from dexqp.planner import project_starts
-    from dexqp.taskfile import load_task
+    from dexqp.io.taskfile import load_task
+    from dexqp.planning.planner import project_starts
 
     problem = load_task(path)
     return site_metrics(problem, project_starts(problem)), "start sites of the task"

@@ -35,7 +35,7 @@ both; ``support`` is the default for that reason.
 
 Fixed sites contribute their current supports and have no variables.
 
-With a hand (:mod:`dexqp.grasp_hand`) the hand's tangent displacement joins the
+With a hand (:mod:`dexqp.hand.setup`) the hand's tangent displacement joins the
 variables after y, with its least-squares terms ``|A [y ; u] - b|^2`` (fingertips
 follow sites, manipulability error, damping), bounds (joint limits) and rows
 (torque limits). Two options serve the hand's superposition: ``linear_weight``
@@ -51,8 +51,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dexqp.backends import QPResult, solve_with_policy
-from dexqp.wrench_set import DIRECTIONS
+from dexqp.grasp.wrench_set import DIRECTIONS
+from dexqp.solvers.backends import QPResult, solve_with_policy
 
 
 @dataclass(frozen=True)
@@ -145,7 +145,7 @@ def build_step(
         thresholds, weights: (12,) t_j [N] and w_j.
         rho: torque scale [m]; radius: trust-region radius Delta [m].
         margin: [N]; regularization: lambda_reg.
-        hand: :class:`dexqp.grasp_hand.HandBlocks` (joint displacements join the
+        hand: :class:`dexqp.hand.setup.HandBlocks` (joint displacements join the
             variables after y) or None.
         linear_weight: kappa, adds ``kappa sum_j w_j sigma_j`` (an exact penalty: it keeps
             the deficiencies at exactly zero against the hand's terms).

@@ -17,11 +17,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dexqp.errors import InputError
-from dexqp.surface import Surface
-from dexqp.wrench_set import DOF_NAMES
+from dexqp.geometry.surface import Surface
+from dexqp.grasp.wrench_set import DOF_NAMES
 
 if TYPE_CHECKING:
-    from dexqp.grasp_hand import HandSetup
+    from dexqp.hand.setup import HandSetup
 
 
 def _six(key: str, value, minimum: float | None = 0.0) -> tuple[float, ...]:
@@ -78,7 +78,7 @@ class Task:
 
     @property
     def thresholds(self) -> np.ndarray:
-        """(12,) [t+ ; t-], in the order of :data:`dexqp.wrench_set.DIRECTIONS`."""
+        """(12,) [t+ ; t-], in the order of :data:`dexqp.grasp.wrench_set.DIRECTIONS`."""
         return np.concatenate([self.t_plus, self.t_minus])
 
     @property
@@ -192,7 +192,7 @@ class Load:
 
     def wrench(self) -> np.ndarray:
         """(6,) external wrench [N, N m] about the centre of mass: gravity plus task wrench."""
-        from dexqp.forces import external_wrench
+        from dexqp.grasp.forces import external_wrench
 
         return external_wrench(self.mass, self.gravity_direction, self.task_wrench)
 
@@ -218,9 +218,9 @@ class PlannerSettings:
         multistart: number of extra starts (0: only the given start points).
         seed: seed of the extra starts.
         formulation: "support" (linearised support of the pyramid) or "forces" (explicit
-            edge-weight forces); see :mod:`dexqp.step`.
+            edge-weight forces); see :mod:`dexqp.planning.step`.
         require_force_closure: "converged" also requires force closure of the final sites
-            (exact LP test, :func:`dexqp.metrics.force_closure`); meeting the thresholds
+            (exact LP test, :func:`dexqp.grasp.metrics.force_closure`); meeting the thresholds
             without it is reported as "stalled".
         metrics_linf: "auto" computes the L-infinity epsilon when its hull has at most
             6561 candidate points ((m + 1)^n), "always", or "never".
@@ -290,7 +290,7 @@ class PlannerSettings:
 @dataclass(frozen=True)
 class GraspProblem:
     """Everything the planner needs: object surface, task, contact model, sites, settings,
-    and optionally a hand (:class:`dexqp.grasp_hand.HandSetup`; then one site per finger).
+    and optionally a hand (:class:`dexqp.hand.setup.HandSetup`; then one site per finger).
 
     ``center`` and ``rho`` give the resolved centre of mass and torque scale.
     """

@@ -53,7 +53,7 @@ __all__ = [
 ]
 
 #: The description shipped with the package (the URDF lies beside it).
-UTAH_MIT_DESCRIPTION = Path(__file__).parent / "data" / "hands" / "utah_mit.toml"
+UTAH_MIT_DESCRIPTION = Path(__file__).resolve().parents[1] / "data" / "hands" / "utah_mit.toml"
 
 _TOP_KEYS = ("name", "urdf", "palm_frame", "fingers")
 _FINGER_KEYS = ("tip_frame", "joints")

@@ -11,7 +11,7 @@ coefficient ``gamma`` [m] bounds the moment by
 on top of the Coulomb cone ``||f_t|| <= mu f_n``. ``gamma`` has units of length: it is the
 moment per newton of normal force (of the order of the contact patch radius).
 
-Linearisation. Every pyramid edge ``f_ij`` of dexqp.contact (unit normal component) is
+Linearisation. Every pyramid edge ``f_ij`` of dexqp.grasp.contact (unit normal component) is
 combined with both signs of the largest moment it allows, giving ``2k`` generators per site
 
     g_ij^s = ( f_ij , s * gamma ),   s = +1, -1                              (4-vector)
@@ -24,7 +24,7 @@ the pairs ``(f, m)`` with ``f`` in the pyramid and ``|m| <= gamma f_n``: with we
 ``a_j, b_j >= 0`` on ``s = +1, -1``, ``f_n = sum_j (a_j + b_j)`` and
 ``m = gamma sum_j (a_j - b_j)`` takes every value in ``[-gamma f_n, gamma f_n]``.
 So the linearised soft-finger cone is the product of the pyramid and the torsion interval,
-the same set that the second-order-cone "decoupled" model of dexqp.forces approximates as
+the same set that the second-order-cone "decoupled" model of dexqp.grasp.forces approximates as
 ``k`` grows.
 """
 
@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from dexqp.contact import pyramid_edges
 from dexqp.errors import InputError
+from dexqp.grasp.contact import pyramid_edges
 
 
 def check_gamma(gamma: float) -> float:
