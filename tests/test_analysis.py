@@ -16,7 +16,7 @@ from dexqp.planning.planner import plan
 
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = ROOT / "examples" / "tasks"
-#: the keys of the result contract's metrics block (DESIGN.md 3)
+#: the keys of the result contract's metrics block (docs/definitions.md)
 METRIC_KEYS = (
     "force_closure",
     "epsilon_l1",

@@ -16,10 +16,10 @@ import pytest
 import scipy.sparse as sp
 from conftest import BACKENDS
 
-from dexqp.solvers import backends
 from dexqp.errors import SolverFailure, SolverNotFound
 from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import plan
+from dexqp.solvers import backends
 from dexqp.solvers.backends import (
     BACKEND_INFO,
     CvxpyStepSolver,

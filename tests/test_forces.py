@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import qpsolvers
 
-from dexqp.grasp import forces as F
 from dexqp.errors import InputError, SolverFailure
+from dexqp.grasp import forces as F
 from dexqp.grasp.contact import primitive_wrenches
 
 G0 = 9.81

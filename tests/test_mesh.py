@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from dexqp.geometry import mesh as meshmod
 from dexqp.errors import InputError
+from dexqp.geometry import mesh as meshmod
 from dexqp.geometry.analytic import Ellipsoid, Sphere
 from dexqp.geometry.mesh import CACHE_STATS, MeshSurface, MeshWarning, clear_memory_cache
 from dexqp.geometry.surface import UMBILIC_TOL

@@ -294,7 +294,8 @@ def test_linf_set_contains_l1_set():
 
 
 def test_epsilon_linf_without_origin_is_not_larger():
-    """Ferrari & Canny's sum of {w_ij} (normal forces exactly 1) is a subset of DESIGN's W."""
+    """Ferrari & Canny's sum of {w_ij} (normal forces exactly 1) is a subset of W
+    (docs/definitions.md)."""
     P, N, T1, T2 = sphere_sites(TETRA, 1.0)
     W = M.wrench_points(P, N, T1, T2, 0.5, 4, np.zeros(3), 1.0)
     with_zero = M.hull_epsilon(M.minkowski_points(W, include_origin=True))[0]

@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dexqp.solvers import backends
 from dexqp.errors import SolverFailure
 from dexqp.geometry.analytic import InfiniteCylinder, Sphere
 from dexqp.grasp.contact import primitive_wrenches
@@ -16,6 +15,7 @@ from dexqp.grasp.wrench_set import deficiency
 from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import Planner, plan
 from dexqp.planning.problem import ContactModel, GraspProblem, SiteSpec, Task
+from dexqp.solvers import backends
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "tasks"
 

@@ -80,7 +80,7 @@ def test_sphere_curvature_and_reference_frame():
     # umbilic: t1 is the projection of e_z onto the tangent plane
     pz = np.array([0, 0, 1.0]) - sp.normal[2] * sp.normal
     np.testing.assert_allclose(sp.t1, pz / np.linalg.norm(pz), atol=1e-12)
-    # shape operator of DESIGN.md 1: dn = -S ds, S = -I / R for an outward normal
+    # shape operator of docs/definitions.md: dn = -S ds, S = -I / R for an outward normal
     np.testing.assert_allclose(sp.shape_operator, -np.eye(2) / 0.04, atol=1e-9)
 
 

@@ -264,7 +264,7 @@ class InfiniteCylinder(_Quadric):
         return self.center.copy()
 
     def default_torque_scale(self, center) -> float:
-        """DESIGN.md 1: the radius (the largest distance is unbounded)."""
+        """docs/definitions.md: the radius (the largest distance is unbounded)."""
         return self.radius
 
     def describe(self) -> dict:
@@ -408,7 +408,7 @@ class CappedCylinder(Surface):
         return self.center.copy()
 
     def default_torque_scale(self, center) -> float:
-        """Distance to the farthest rim point [m] (DESIGN.md 1: 'to a rim')."""
+        """Distance to the farthest rim point [m] (docs/definitions.md: 'to a rim')."""
         c = self._local(np.asarray(center, dtype=float))[0]
         h2 = 0.5 * self.height
         rxy = np.hypot(c[0], c[1])

@@ -651,7 +651,7 @@ class MeshSurface(Surface):
         return self._model["center_mass"].copy() if self._watertight else None
 
     def default_torque_scale(self, center) -> float:
-        """Largest distance [m] from ``center`` to a vertex (DESIGN.md 1)."""
+        """Largest distance [m] from ``center`` to a vertex (docs/definitions.md)."""
         c = np.asarray(center, dtype=float).reshape(3)
         return float(np.max(np.linalg.norm(self.vertices - c, axis=1)))
 

@@ -1,13 +1,13 @@
 """Surfaces: the local geometry a site needs, and the interface every surface implements.
 
-A site's local geometry (DESIGN.md 1) is its position ``p`` [m], outward unit
+A site's local geometry (docs/definitions.md) is its position ``p`` [m], outward unit
 normal ``n``, tangents ``(t1, t2)`` with ``t1 x t2 = n``, the principal
 curvatures and the derivatives of all of these with respect to the tangent
 coordinates ``s = (du, dv)`` [m] of a displacement ``dp = du t1 + dv t2``.
 
 Curvature convention. ``K`` is the 3 x 3 curvature tensor of the tangent plane
 with ``dn = K dp`` for tangent ``dp`` (``K = P K P``, ``P = I - n n^T``). The
-shape operator of DESIGN.md 1, ``dn = -S ds``, is therefore ``S = -[t1 t2]^T K
+shape operator of docs/definitions.md, ``dn = -S ds``, is therefore ``S = -[t1 t2]^T K
 [t1 t2]``. The principal curvatures ``kappa1 >= kappa2`` are the eigenvalues of
 ``K`` in the tangent plane: positive where the surface bends away from its
 outward normal (a sphere of radius R has ``kappa = 1/R``).
@@ -73,7 +73,8 @@ class SurfacePoint:
 
     @property
     def shape_operator(self) -> np.ndarray:
-        """(2, 2) S of DESIGN.md 1 in the (t1, t2) basis: ``dn = -S ds``, ``S_ab = -t_a . dn_b``."""
+        """(2, 2) shape operator S (docs/definitions.md) in the (t1, t2) basis: ``dn = -S ds``,
+        ``S_ab = -t_a . dn_b``."""
         return -self.tangents @ self.dn
 
 
@@ -219,7 +220,8 @@ class Surface(ABC):
 
     @abstractmethod
     def default_torque_scale(self, center) -> float:
-        """DESIGN.md 1's default rho [m]: the largest distance from ``center`` to the surface."""
+        """The default rho [m] (docs/definitions.md): the largest distance from ``center`` to
+        the surface."""
 
     def describe(self) -> dict:
         """Parameters as a JSON-ready dict (kind first)."""

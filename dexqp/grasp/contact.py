@@ -1,6 +1,6 @@
 """Point contact with friction: the pyramid's edges and the primitive wrenches.
 
-Definitions (DESIGN.md 1). Site i has position ``p_i`` [m], outward unit normal
+Definitions (docs/definitions.md). Site i has position ``p_i`` [m], outward unit normal
 ``n_i`` and tangents ``t1_i, t2_i`` with ``t1 x t2 = n``. With friction
 coefficient ``mu`` and a pyramid of ``k`` edges, edge j (j = 0..k-1) is
 

@@ -1,6 +1,6 @@
 """Grasp quality of a set of contact sites.
 
-All wrenches are the scaled primitive wrenches of DESIGN.md 1,
+All wrenches are the scaled primitive wrenches of docs/definitions.md,
 ``w_ij = [f_ij ; (p_i - c) x f_ij / rho]`` (6,) [N, N], from :mod:`dexqp.grasp.contact`, or with a
 soft-finger torsional coefficient ``gamma`` [m] the ``2k`` per site of
 :mod:`dexqp.grasp.soft_contact`. ``W`` below is the (n, m, 6) array of them (m = k or 2k).
@@ -25,11 +25,11 @@ set's support function ``h``; 0 when the origin is not an interior point.
 - L1 (sum of the normal forces <= 1): ``W_L1 = conv(union_ij {w_ij})``, support
   ``h1(u) = max_ij u . w_ij``. This is Ferrari & Canny's Q1 set. (Adding the origin would
   not change it when the grasp is in force closure, since 0 is then interior.)
-- L-infinity (each normal force <= 1): DESIGN.md's grasp wrench set
+- L-infinity (each normal force <= 1): the grasp wrench set W of docs/definitions.md
   ``W = sum_i conv{0, w_i0, ..., w_i(m-1)}`` (Minkowski sum), support
   ``h(u) = sum_i max(0, max_j u . w_ij)``. Ferrari & Canny write the Minkowski sum of the
   sets ``{w_i0..}`` without the origin (each normal force exactly 1); we keep the 0 of
-  DESIGN.md so that epsilon_linf is the inscribed radius of the same set whose support
+  docs/definitions.md so that epsilon_linf is the inscribed radius of the same set whose support
   function the planner uses (and so that a contact may carry no load). The set without 0
   is a subset, so its epsilon is never larger.
 
@@ -49,7 +49,7 @@ acting on ``m_i / rho`` [N]. Its singular values give the smallest gain from con
 object wrench (``sigma_min``, the 6th singular value, 0 if G has fewer than 6 columns or
 rank < 6) and the isotropy ``sigma_min / sigma_max``.
 
-Task coverage. The deficiency of DESIGN.md 1: ``delta+_j = max(0, t+_j - h(+e_j))``,
+Task coverage. The deficiency of docs/definitions.md: ``delta+_j = max(0, t+_j - h(+e_j))``,
 ``delta-_j = max(0, t-_j - h(-e_j))`` with the L-infinity support function ``h``
 (``support`` and ``deficiency`` are those of :mod:`dexqp.grasp.wrench_set`, re-exported here).
 """
@@ -382,7 +382,8 @@ def minkowski_points(W, include_origin: bool = True, tol: MetricTolerances = TOL
 
     Args:
         W: (n, m, 6) primitive wrenches.
-        include_origin: keep the 0 of DESIGN.md's set (True) or sum the sets ``{w_ij}_j``.
+        include_origin: keep the 0 of the set W (docs/definitions.md) (True) or sum the
+            sets ``{w_ij}_j``.
 
     Returns:
         (N, 6) points whose convex hull is the Minkowski sum (every vertex is among them).
@@ -426,7 +427,7 @@ def _epsilon(points: np.ndarray, closed: bool, tol: MetricTolerances) -> tuple[f
 
 @dataclass(frozen=True)
 class GraspMetrics:
-    """Grasp quality of a set of sites (DESIGN.md 3, ``metrics`` block).
+    """Grasp quality of a set of sites (docs/definitions.md, ``metrics`` block).
 
     Attributes:
         force_closure: exact test (module docstring).

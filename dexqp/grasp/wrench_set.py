@@ -1,7 +1,7 @@
 """The grasp wrench set, its support function, the deficiency and the paper's residual.
 
 With primitive wrenches ``w_ij`` (see :mod:`dexqp.grasp.contact`), each contact
-pressing with a normal force of at most 1 (DESIGN.md 1):
+pressing with a normal force of at most 1 (docs/definitions.md):
 
     W    = sum_i conv{0, w_i0, ..., w_i(k-1)}                (Minkowski sum over sites)
     h(d) = sum_i max(0, max_j d . w_ij)                       (support function) [N]
@@ -77,7 +77,8 @@ def wrench_basis(W: np.ndarray, rank_tol: float = 1e-9) -> np.ndarray:
 
 
 def paper_residual(W: np.ndarray, T, rank_tol: float = 1e-9) -> np.ndarray:
-    """The paper's residual ``E(T) = T - sum_b MAG_b b`` (6,) [N] (section 2.2; DESIGN.md 1).
+    """The paper's residual ``E(T) = T - sum_b MAG_b b`` (6,) [N] (section 2.2;
+    docs/definitions.md).
 
     Depends on the (SVD) basis when the wrenches span all six dimensions.
     """

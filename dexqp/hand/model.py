@@ -562,7 +562,7 @@ class Hand:
         return pin.buildGeomFromUrdf(self.model, urdf, pin.GeometryType.COLLISION)
 
     def state_dict(self, q: np.ndarray, sites: Mapping[str, str] | None = None) -> dict:
-        """The ``hand`` block of the result JSON (DESIGN.md 3).
+        """The ``hand`` block of the result JSON (docs/definitions.md).
 
         Args:
             q: configuration (7 + m,).

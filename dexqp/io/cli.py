@@ -1,7 +1,7 @@
 """Command line: ``dexqp solve``, ``dexqp check``, ``dexqp solvers``.
 
 The CLI only parses and prints; everything it does is callable from Python.
-Exit status (DESIGN.md 3): 0 success (solve: converged); 1 ran but did not
+Exit status (docs/definitions.md): 0 success (solve: converged); 1 ran but did not
 converge (the message names the deficient DOF); 2 bad input (one line naming
 the file and key, no traceback).
 """

@@ -11,7 +11,7 @@ backend's,
 A backend agrees when it ends with the reference's status, ``max_site_deviation_m <=
 site_tol`` (1e-3 m) and ``|Phi - Phi^ref| <= objective_tol`` (1e-5 N^2); otherwise the
 record says why. A backend that raises is recorded with status "failed", never crashed
-on. The JSON form is DESIGN.md 3's ``dexqp.compare/1``.
+on. The JSON form is docs/definitions.md's ``dexqp.compare/1``.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The task (paper 2.1), the contact model and the grasp problem as Python values.
 
-Task thresholds (DESIGN.md 1), for each DOF j of (Fx, Fy, Fz, Mx, My, Mz):
+Task thresholds (docs/definitions.md), for each DOF j of (Fx, Fy, Fz, Mx, My, Mz):
 
     t+_j = Omega_R + Omega_T+_j,        t-_j = Omega_R + Omega_T-_j          [N]
 
@@ -94,7 +94,8 @@ class ContactModel:
     Attributes:
         friction: mu (> 0).
         cone_edges: k, edges of the friction pyramid (>= 3).
-        torque_scale: rho [m] (> 0), or None for DESIGN.md 1's default of the surface.
+        torque_scale: rho [m] (> 0), or None for the surface's default (docs/definitions.md,
+            torque scale).
         center_of_mass: c (3,) [m], or None for the surface's default.
         torsional_friction: gamma [m] of the soft-finger model (moment about the normal
             ``|m| <= gamma f_n``); 0 for hard point contacts.

@@ -1,4 +1,4 @@
-"""Results of a plan, as dataclasses that serialise to DESIGN.md 3's JSON contract."""
+"""Results of a plan, as dataclasses that serialise to the JSON contract of docs/definitions.md."""
 
 from __future__ import annotations
 
@@ -132,7 +132,7 @@ class PlanResult:
         return np.stack([s.position for s in self.sites])
 
     def to_json(self) -> dict:
-        """The JSON object of DESIGN.md 3 (``dexqp.result/1``), plus extras."""
+        """The JSON object of docs/definitions.md (``dexqp.result/1``), plus extras."""
         p = self.problem
         sites = [
             {
