@@ -20,6 +20,7 @@ import numpy as np
 
 from dexqp.grasp import forces as F
 from dexqp.grasp import metrics as M
+from dexqp.grasp.contact import Contacts
 
 
 def sphere_sites(directions, radius):
@@ -52,7 +53,7 @@ def main() -> None:
     tetra = [[1.0, 0.9, 1.1], [1.0, -1.0, -0.9], [-1.1, 1.0, -1.0], [-1.0, -1.0, 1.0]]
     P, N, T1, T2 = sphere_sites(tetra, radius)
     for k in (4, 8):
-        W = M.wrench_points(P, N, T1, T2, mu, k, np.zeros(3), radius)
+        W = M.wrench_points(Contacts(P, N, T1, T2), mu, k, np.zeros(3), radius)
         eps1 = M.epsilon_l1(W)[0]
         rows.append(
             (
@@ -74,7 +75,8 @@ def main() -> None:
         (
             "grasp_metrics (all, linf), 4 sites, k=4",
             median_time(
-                lambda: M.grasp_metrics(P, N, T1, T2, mu, 4, np.zeros(3), radius), args.repeat
+                lambda: M.grasp_metrics(Contacts(P, N, T1, T2), mu, 4, np.zeros(3), radius),
+                args.repeat,
             ),
             "",
         )
@@ -87,23 +89,25 @@ def main() -> None:
     cases = [
         (
             "forces SOC, clarabel direct",
-            lambda: F.optimize_forces_soc(P3, N3, T13, T23, mu, c, w, method="clarabel"),
+            lambda: F.optimize_forces_soc(Contacts(P3, N3, T13, T23), mu, c, w, method="clarabel"),
         ),
         (
             "forces SOC, cvxpy (CLARABEL)",
-            lambda: F.optimize_forces_soc(P3, N3, T13, T23, mu, c, w, method="cvxpy"),
+            lambda: F.optimize_forces_soc(Contacts(P3, N3, T13, T23), mu, c, w, method="cvxpy"),
         ),
         (
             "forces pyramid k=8, qpsolvers clarabel",
-            lambda: F.optimize_forces_pyramid(P3, N3, T13, T23, mu, c, w, k=8),
+            lambda: F.optimize_forces_pyramid(Contacts(P3, N3, T13, T23), mu, c, w, k=8),
         ),
         (
             "forces pyramid k=8, qpsolvers osqp",
-            lambda: F.optimize_forces_pyramid(P3, N3, T13, T23, mu, c, w, k=8, solver="osqp"),
+            lambda: F.optimize_forces_pyramid(
+                Contacts(P3, N3, T13, T23), mu, c, w, k=8, solver="osqp"
+            ),
         ),
         (
             "forces SOC soft (gamma 3 mm), clarabel",
-            lambda: F.optimize_forces_soc(P3, N3, T13, T23, mu, c, w, gamma=0.003),
+            lambda: F.optimize_forces_soc(Contacts(P3, N3, T13, T23), mu, c, w, gamma=0.003),
         ),
     ]
     for name, fn in cases:

@@ -198,3 +198,53 @@ def test_closure_phase_reaches_closure(kind):
     assert "force closure reached after raising every threshold" in r.message
     off = plan(problem.with_settings(require_force_closure=False))
     assert off.converged and off.iterations == 0  # without the requirement: done at once
+
+
+def test_result_file_metrics_are_the_metrics_of_the_final_sites(tmp_path):
+    from dexqp.errors import InputError
+    from dexqp.io.result_files import metrics_of_result_json, result_contacts
+    from dexqp.planning.analysis import site_metrics
+
+    problem = load_task(TASKS / "fig3_2_soft.toml")
+    r = plan(problem, analyse=False)
+    data = json.loads(json.dumps(r.to_json()))  # through JSON text, as a file would
+    contacts = result_contacts(data["sites"])
+    np.testing.assert_array_equal(contacts.positions, r.positions())
+    np.testing.assert_array_equal(contacts.t2, np.stack([s.t2 for s in r.sites]))
+    assert metrics_of_result_json(data) == site_metrics(problem, r.sites)
+    data["sites"][1]["normal"] = [0.0, 1.0]  # a 2-vector: not a site frame
+    with pytest.raises(InputError, match="r.json: sites"):
+        metrics_of_result_json(data, "r.json")
+    data["sites"][1]["normal"] = [0.0, float("nan"), 1.0]
+    with pytest.raises(InputError, match="r.json: sites: expected finite"):
+        metrics_of_result_json(data, "r.json")
+
+
+def test_result_constructors_build_the_same_values():
+    from dexqp.planning.result import HistoryEntry, Timing, signed_pair
+
+    problem = load_task(TASKS / "fig3_2_two_sites.toml")
+    r = plan(problem, analyse=False)
+    first = r.history[0]
+    again = HistoryEntry.start(first.objective, r.sites, first.q, first.manipulability_error)
+    assert again.kind == "start" and again.iteration == 0 and again.step_norm == 0.0
+    np.testing.assert_array_equal(again.sites, r.positions())
+    entry = HistoryEntry.at(3, 1.5, 2e-3, 1e-4, r.sites, "search")
+    assert (entry.iteration, entry.objective, entry.step_norm, entry.kind) == (
+        3,
+        1.5,
+        2e-3,
+        "search",
+    )
+    t = Timing.combined(2.0, [Timing(1.0, 0.25, 0.5), Timing(0.5, 0.125, 0.0625)])
+    assert (t.total_s, t.qp_solve_s, t.qp_build_s) == (2.0, 0.375, 0.5625)
+    out = r.to_json()
+    assert out["model"] == r.model_json() and out["sites"] == r.sites_json()
+    assert out["task"] == signed_pair(problem.task.t_plus, problem.task.t_minus)
+    assert out["model"]["friction"] == problem.contact.friction
+    rec = r.start_record(2, True)
+    assert rec["start"] == 2 and rec["chosen"] and rec["final_sites"] == r.positions().tolist()
+    multi = r.with_starts([rec], t)
+    assert multi.starts == (rec,) and multi.timing is t and multi.sites is r.sites
+    done = r.with_analysis("m", {"cone": "soc"})
+    assert done.metrics == "m" and done.forces == {"cone": "soc"} and r.metrics is None

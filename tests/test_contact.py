@@ -8,6 +8,7 @@ from conftest import random_points
 
 from dexqp.errors import InputError
 from dexqp.grasp.contact import (
+    Contacts,
     primitive_wrench_derivatives,
     primitive_wrenches,
     pyramid_edges,
@@ -126,3 +127,141 @@ def test_bad_model(mu, k, rho):
         primitive_wrenches(
             [[0, 0, 1.0]], [[0, 0, 1.0]], [[1.0, 0, 0]], [[0, 1.0, 0]], mu, k, np.zeros(3), rho
         )
+
+
+# ----------------------------------------------------------------------------- Contacts
+
+
+def _frames_of(normals):
+    """Tangents t1 = a x n / |a x n| (a = e_z, or e_x near the poles), t2 = n x t1."""
+    n = np.asarray(normals, dtype=float)
+    a = np.where(np.abs(n[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    t1 = np.cross(a, n)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    return n, t1, np.cross(n, t1)
+
+
+def test_contacts_reject_bad_shapes_and_non_finite_entries():
+    P = np.array([[0.0, 0, 1], [0, 0, -1]])
+    N, T1, T2 = _frames_of(P)
+    cases = [
+        (P[:1], N, T1, T2),  # different numbers of sites
+        (P[:, :2], N[:, :2], T1[:, :2], T2[:, :2]),  # not 3-vectors
+        (np.zeros((0, 3)),) * 4,  # no site
+        (P.ravel(), N, T1, T2),  # flat array
+    ]
+    for args in cases:
+        with pytest.raises(InputError, match="sites"):
+            Contacts(*args)
+    bad = P.copy()
+    bad[1, 2] = np.nan
+    with pytest.raises(InputError, match="finite"):
+        Contacts(bad, N, T1, T2)
+    with pytest.raises(InputError, match="finite"):
+        Contacts(P, N, T1 + np.inf, T2)
+    d = np.zeros((2, 3, 2))
+    with pytest.raises(InputError, match="derivative"):
+        Contacts(P, N, T1, T2, dp=d)  # only some derivative frames
+    with pytest.raises(InputError, match="derivative"):
+        Contacts(P, N, T1, T2, d, d, d, np.zeros((2, 2, 3)))
+    inf = d.copy()
+    inf[0, 0, 0] = np.inf
+    with pytest.raises(InputError, match="finite derivative"):
+        Contacts(P, N, T1, T2, d, inf, d, d)
+    with pytest.raises(InputError, match="at least one"):
+        Contacts.from_points([])
+    with pytest.raises(InputError, match="derivative"):
+        Contacts(P, N, T1, T2).wrench_derivatives(0.5, 4, np.zeros(3), 1.0)
+
+
+def test_contacts_single_site_and_read_only_views():
+    p, n = np.array([0.0, 0.0, 0.1]), np.array([0.0, 0.0, 1.0])
+    c = Contacts(p, n, [1.0, 0, 0], [0, 1.0, 0])
+    assert c.positions.shape == (1, 3) and len(c) == c.n == 1 and not c.has_derivatives
+    with pytest.raises(ValueError):
+        c.positions[0, 0] = 1.0
+    assert p.flags.writeable  # the caller's array keeps its flags
+    np.testing.assert_array_equal(c.frames[0], [[0, 1, 0], [0, 0, 1], [-1, 0, 0]])
+    assert c.orthonormality_error() == 0.0
+    assert Contacts(p, n, [2.0, 0, 0], [0, 1.0, 0]).orthonormality_error() == pytest.approx(3.0)
+
+
+def test_contacts_from_points_round_trip(surface):
+    pts = random_points(surface, 6, seed=2)
+    c = Contacts.from_points(pts)
+    assert c.n == 6 and c.has_derivatives
+    fields = {
+        "positions": "position",
+        "normals": "normal",
+        "t1": "t1",
+        "t2": "t2",
+        "dp": "dp",
+        "dn": "dn",
+        "dt1": "dt1",
+        "dt2": "dt2",
+    }
+    for mine, theirs in fields.items():
+        for i, q in enumerate(pts):
+            np.testing.assert_array_equal(getattr(c, mine)[i], getattr(q, theirs))
+    arrays = {theirs: getattr(c, mine) for mine, theirs in fields.items()}
+    again = Contacts.from_arrays(arrays)
+    for mine in fields:
+        np.testing.assert_array_equal(getattr(again, mine), getattr(c, mine))
+    bare = Contacts.from_points(pts, derivatives=False)
+    assert not bare.has_derivatives
+    np.testing.assert_array_equal(bare.t2, c.t2)
+
+
+@pytest.mark.parametrize("gamma", [None, 0.004])
+def test_contacts_wrenches_equal_the_array_functions(surface, gamma):
+    mu, k, rho = 0.4, 6, 0.06
+    center = np.array([0.002, -0.001, 0.003])
+    pts = random_points(surface, 5, seed=9)
+    c = Contacts.from_points(pts)
+    arrays = (c.positions, c.normals, c.t1, c.t2)
+    W = primitive_wrenches(*arrays, mu, k, center, rho)
+    dW = primitive_wrench_derivatives(*arrays, c.dp, c.dn, c.dt1, c.dt2, mu, k, center, rho)
+    if gamma is None:
+        np.testing.assert_array_equal(c.wrenches(mu, k, center, rho), W)
+        np.testing.assert_array_equal(c.wrench_derivatives(mu, k, center, rho), dW)
+        np.testing.assert_array_equal(c.edges(mu, k), pyramid_edges(*arrays[1:], mu, k))
+        return
+    # soft fingers: every hard wrench twice, with +-gamma n / rho added to the moment
+    Ws = c.wrenches(mu, k, center, rho, gamma)
+    dWs = c.wrench_derivatives(mu, k, center, rho, gamma)
+    assert Ws.shape == (5, 2 * k, 6) and dWs.shape == (5, 2 * k, 6, 2)
+    for s, sl in ((1.0, slice(0, None, 2)), (-1.0, slice(1, None, 2))):
+        np.testing.assert_array_equal(Ws[:, sl, :3], W[..., :3])
+        np.testing.assert_allclose(
+            Ws[:, sl, 3:], W[..., 3:] + s * gamma * c.normals[:, None, :] / rho, atol=1e-15
+        )
+        np.testing.assert_allclose(
+            dWs[:, sl, 3:], dW[:, :, 3:] + s * gamma * c.dn[:, None] / rho, atol=1e-12
+        )
+    # and wrenches_at on the SurfacePoints is the same computation
+    Wa, dWa = wrenches_at(pts, mu, k, center, rho, True, gamma)
+    np.testing.assert_array_equal(Wa, Ws)
+    np.testing.assert_array_equal(dWa, dWs)
+
+
+def test_grasp_matrix_of_an_antipodal_pair_on_a_sphere():
+    """Sites p_1,2 = c +- R e_x with torque scale rho: G_i = [I ; [p_i - c]x / rho], so
+    G = [[I, I], [R/rho [e_x]x, -R/rho [e_x]x]]; G G^T = diag(2, 2, 2, 0, 2 s^2, 2 s^2)
+    with s = R / rho, and the soft columns add (0, n_i) = (0, +-e_x)."""
+    R, rho, c = 0.05, 0.1, np.array([0.01, -0.02, 0.03])
+    n = np.array([[1.0, 0, 0], [-1.0, 0, 0]])
+    N, T1, T2 = _frames_of(n)
+    contacts = Contacts(c + R * n, N, T1, T2)
+    ex = np.array([[0, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=float)  # [e_x]x
+    s = R / rho
+    expected = np.block([[np.eye(3), np.eye(3)], [s * ex, -s * ex]])
+    G = contacts.grasp_matrix(c, rho)
+    np.testing.assert_allclose(G, expected, atol=1e-15)
+    np.testing.assert_allclose(G @ G.T, np.diag([2, 2, 2, 0, 2 * s**2, 2 * s**2]), atol=1e-14)
+    Gs = contacts.grasp_matrix(c, rho, soft=True)  # (6, 8): columns f_1, m_1, f_2, m_2
+    assert Gs.shape == (6, 8)
+    np.testing.assert_allclose(Gs[:, [0, 1, 2, 4, 5, 6]], expected, atol=1e-15)
+    np.testing.assert_allclose(Gs[:, 3], [0, 0, 0, 1, 0, 0])
+    np.testing.assert_allclose(Gs[:, 7], [0, 0, 0, -1, 0, 0])
+    # the squeeze f_1 = -f_2 = -e_x (both pressing inward) is internal: G x = 0
+    np.testing.assert_allclose(G @ np.r_[-1.0, 0, 0, 1.0, 0, 0], 0.0, atol=1e-15)

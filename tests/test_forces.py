@@ -16,7 +16,7 @@ import qpsolvers
 
 from dexqp.errors import InputError, SolverFailure
 from dexqp.grasp import forces as F
-from dexqp.grasp.contact import primitive_wrenches
+from dexqp.grasp.contact import Contacts, primitive_wrenches
 
 G0 = 9.81
 MASS = 0.2  # [kg]
@@ -97,7 +97,7 @@ def test_pinch_max_normal_force_is_mg_over_2mu(route):
     P, N, T1, T2 = pinch()
     w = F.gravity_wrench(MASS)
     kw = {"k": 4} if route == "pyramid" else {}
-    sol = solve(route, P, N, T1, T2, MU, np.zeros(3), w, objective="max_normal", **kw)
+    sol = solve(route, Contacts(P, N, T1, T2), MU, np.zeros(3), w, objective="max_normal", **kw)
     assert sol.feasible and sol.objective_kind == "max_normal"
     assert sol.objective == pytest.approx(MASS * G0 / (2 * MU), rel=1e-8)
     assert sol.max_normal_force == pytest.approx(sol.objective, rel=1e-12)
@@ -109,7 +109,7 @@ def test_pinch_min_norm_forces_and_internal_squeeze(route):
     P, N, T1, T2 = pinch()
     w = F.gravity_wrench(MASS)
     kw = {"k": 4} if route == "pyramid" else {}
-    sol = solve(route, P, N, T1, T2, MU, np.zeros(3), w, objective="norm", **kw)
+    sol = solve(route, Contacts(P, N, T1, T2), MU, np.zeros(3), w, objective="norm", **kw)
     fn = MASS * G0 / (2 * MU)
     expected = np.array([[-fn, 0, MASS * G0 / 2], [fn, 0, MASS * G0 / 2]])
     np.testing.assert_allclose(sol.forces, expected, atol=1e-7)
@@ -123,7 +123,9 @@ def test_pinch_min_norm_forces_and_internal_squeeze(route):
 def test_safety_margin_scales_friction(route):
     P, N, T1, T2 = pinch()
     w = F.gravity_wrench(MASS)
-    sol = solve(route, P, N, T1, T2, MU, np.zeros(3), w, objective="max_normal", margin=0.2)
+    sol = solve(
+        route, Contacts(P, N, T1, T2), MU, np.zeros(3), w, objective="max_normal", margin=0.2
+    )
     assert sol.mu == pytest.approx(0.8 * MU)
     assert sol.objective == pytest.approx(MASS * G0 / (2 * 0.8 * MU), rel=1e-8)
     check_independently(sol, P, N, np.zeros(3), w, 0.8 * MU)
@@ -139,10 +141,10 @@ def test_clarabel_direct_and_cvxpy_agree(gamma, model):
     P, N, T1, T2 = tripod()
     c = np.array([0.002, -0.001, 0.0])
     a = F.optimize_forces_soc(
-        P, N, T1, T2, MU, c, TRIPOD_LOAD, method="clarabel", gamma=gamma, soft_model=model
+        Contacts(P, N, T1, T2), MU, c, TRIPOD_LOAD, method="clarabel", gamma=gamma, soft_model=model
     )
     b = F.optimize_forces_soc(
-        P, N, T1, T2, MU, c, TRIPOD_LOAD, method="cvxpy", gamma=gamma, soft_model=model
+        Contacts(P, N, T1, T2), MU, c, TRIPOD_LOAD, method="cvxpy", gamma=gamma, soft_model=model
     )
     assert a.feasible and b.feasible
     np.testing.assert_allclose(a.forces, b.forces, atol=1e-6)
@@ -152,10 +154,7 @@ def test_clarabel_direct_and_cvxpy_agree(gamma, model):
     for s in (a, b):
         check_independently(s, P, N, c, TRIPOD_LOAD, MU, gamma=gamma, model=model)
     am = F.optimize_forces_soc(
-        P,
-        N,
-        T1,
-        T2,
+        Contacts(P, N, T1, T2),
         MU,
         c,
         TRIPOD_LOAD,
@@ -165,10 +164,7 @@ def test_clarabel_direct_and_cvxpy_agree(gamma, model):
         soft_model=model,
     )
     bm = F.optimize_forces_soc(
-        P,
-        N,
-        T1,
-        T2,
+        Contacts(P, N, T1, T2),
         MU,
         c,
         TRIPOD_LOAD,
@@ -184,11 +180,13 @@ def test_clarabel_direct_and_cvxpy_agree(gamma, model):
 def test_elliptic_soft_cone_is_inside_the_decoupled_one():
     P, N, T1, T2 = tripod()
     kw = dict(method="clarabel", gamma=0.003)
-    dec = F.optimize_forces_soc(P, N, T1, T2, MU, np.zeros(3), TRIPOD_LOAD, **kw)
+    dec = F.optimize_forces_soc(Contacts(P, N, T1, T2), MU, np.zeros(3), TRIPOD_LOAD, **kw)
     ell = F.optimize_forces_soc(
-        P, N, T1, T2, MU, np.zeros(3), TRIPOD_LOAD, soft_model="elliptic", **kw
+        Contacts(P, N, T1, T2), MU, np.zeros(3), TRIPOD_LOAD, soft_model="elliptic", **kw
     )
-    hard = F.optimize_forces_soc(P, N, T1, T2, MU, np.zeros(3), TRIPOD_LOAD, method="clarabel")
+    hard = F.optimize_forces_soc(
+        Contacts(P, N, T1, T2), MU, np.zeros(3), TRIPOD_LOAD, method="clarabel"
+    )
     assert dec.objective <= ell.objective * (1 + 1e-9)
     # torsion only adds freedom: the hard optimum is soft-feasible with m = 0
     assert dec.objective <= hard.objective * (1 + 1e-9)
@@ -201,12 +199,12 @@ def test_pyramid_converges_to_the_cone():
     of f_soc gives |f_k - f_soc|^2 <= J_k - J_soc: the forces converge with the objective.
     """
     P, N, T1, T2 = tripod()
-    soc = F.optimize_forces_soc(P, N, T1, T2, MU, np.zeros(3), TRIPOD_LOAD)
+    soc = F.optimize_forces_soc(Contacts(P, N, T1, T2), MU, np.zeros(3), TRIPOD_LOAD)
     prev, gaps = np.inf, []
     for k in (4, 8, 16, 64):
-        pyr = F.optimize_forces_pyramid(P, N, T1, T2, MU, np.zeros(3), TRIPOD_LOAD, k=k)
+        pyr = F.optimize_forces_pyramid(Contacts(P, N, T1, T2), MU, np.zeros(3), TRIPOD_LOAD, k=k)
         inner = F.optimize_forces_soc(
-            P, N, T1, T2, MU, np.zeros(3), TRIPOD_LOAD, margin=1 - math.cos(math.pi / k)
+            Contacts(P, N, T1, T2), MU, np.zeros(3), TRIPOD_LOAD, margin=1 - math.cos(math.pi / k)
         )
         assert soc.objective * (1 - 1e-8) <= pyr.objective <= inner.objective * (1 + 1e-8)
         assert pyr.objective <= prev * (1 + 1e-9)
@@ -221,10 +219,10 @@ def test_pyramid_converges_to_the_cone():
 
 def test_soft_pyramid_converges_to_decoupled_soc():
     P, N, T1, T2 = tripod()
-    soc = F.optimize_forces_soc(P, N, T1, T2, MU, np.zeros(3), TRIPOD_LOAD, gamma=0.003)
+    soc = F.optimize_forces_soc(Contacts(P, N, T1, T2), MU, np.zeros(3), TRIPOD_LOAD, gamma=0.003)
     j = [
         F.optimize_forces_pyramid(
-            P, N, T1, T2, MU, np.zeros(3), TRIPOD_LOAD, k=k, gamma=0.003
+            Contacts(P, N, T1, T2), MU, np.zeros(3), TRIPOD_LOAD, k=k, gamma=0.003
         ).objective
         for k in (4, 16, 64)
     ]
@@ -240,8 +238,10 @@ PYRAMID_BACKENDS = [
 @pytest.mark.parametrize("solver", PYRAMID_BACKENDS)
 def test_pyramid_qp_backends_agree(solver):
     P, N, T1, T2 = tripod()
-    ref = F.optimize_forces_pyramid(P, N, T1, T2, MU, np.zeros(3), TRIPOD_LOAD, k=8)
-    sol = F.optimize_forces_pyramid(P, N, T1, T2, MU, np.zeros(3), TRIPOD_LOAD, k=8, solver=solver)
+    ref = F.optimize_forces_pyramid(Contacts(P, N, T1, T2), MU, np.zeros(3), TRIPOD_LOAD, k=8)
+    sol = F.optimize_forces_pyramid(
+        Contacts(P, N, T1, T2), MU, np.zeros(3), TRIPOD_LOAD, k=8, solver=solver
+    )
     assert sol.method == f"qpsolvers:{solver}"
     assert sol.objective == pytest.approx(ref.objective, rel=1e-7)
     check_independently(sol, P, N, np.zeros(3), TRIPOD_LOAD, MU)
@@ -260,10 +260,7 @@ def test_every_returned_force_satisfies_cone_and_equilibrium(route, objective, g
     kw = {"k": 8} if route == "pyramid" else {}
     sol = solve(
         route,
-        P,
-        N,
-        T1,
-        T2,
+        Contacts(P, N, T1, T2),
         MU,
         c,
         w,
@@ -293,7 +290,7 @@ def test_a_wrong_solver_answer_fails_loudly(monkeypatch):
 
     monkeypatch.setattr(F, "_polish_soc", broken)
     with pytest.raises(SolverFailure):
-        F.optimize_forces_soc(P, N, T1, T2, MU, np.zeros(3), TRIPOD_LOAD)
+        F.optimize_forces_soc(Contacts(P, N, T1, T2), MU, np.zeros(3), TRIPOD_LOAD)
 
 
 # --------------------------------------------------------------------------- infeasible loads
@@ -312,11 +309,13 @@ def test_sideways_load_beyond_friction_is_infeasible_with_certificate(route):
     P, N, T1, T2 = one_contact()
     mg = MASS * G0
     kw = {"k": 4} if route == "pyramid" else {}
-    ok = solve(route, P, N, T1, T2, MU, np.zeros(3), np.array([0.4 * mg, 0, -mg, 0, 0, 0]), **kw)
+    ok = solve(
+        route, Contacts(P, N, T1, T2), MU, np.zeros(3), np.array([0.4 * mg, 0, -mg, 0, 0, 0]), **kw
+    )
     assert ok.feasible
     np.testing.assert_allclose(ok.forces, [[-0.4 * mg, 0, mg]], atol=1e-8)
     w = np.array([0.6 * mg, 0, -mg, 0, 0, 0])  # needs friction 0.6 > mu
-    sol = solve(route, P, N, T1, T2, MU, np.zeros(3), w, **kw)
+    sol = solve(route, Contacts(P, N, T1, T2), MU, np.zeros(3), w, **kw)
     assert not sol.feasible and sol.status == "infeasible"
     assert sol.forces is None and sol.objective is None
     assert "nfeasible" in sol.solver_status
@@ -351,7 +350,9 @@ def test_sideways_load_beyond_friction_is_infeasible_with_certificate(route):
 def test_dual_cone_of_one_contact(gamma, model, y, expected):
     """min over admissible (f, m), f_n = 1, of y . [f; r x f + m n] (here r = 0, n = -z)."""
     P, N, T1, T2 = one_contact()
-    S = F._setup(P, N, T1, T2, MU, np.zeros(3), np.zeros(6), "norm", None, 0.0, gamma, model, None)
+    S = F._setup(
+        Contacts(P, N, T1, T2), MU, np.zeros(3), np.zeros(6), "norm", None, 0.0, gamma, model, None
+    )
     assert F._dual_cone_violation(S, np.array(y, float)) == pytest.approx(max(0.0, expected))
 
 
@@ -359,9 +360,9 @@ def test_dual_cone_of_one_contact(gamma, model, y, expected):
 def test_torque_about_the_pinch_axis_needs_soft_fingers(route):
     P, N, T1, T2 = pinch()
     w = F.gravity_wrench(MASS) + np.array([0, 0, 0, 0.01, 0, 0])  # 0.01 N m about x
-    hard = solve(route, P, N, T1, T2, MU, np.zeros(3), w)
+    hard = solve(route, Contacts(P, N, T1, T2), MU, np.zeros(3), w)
     assert not hard.feasible
-    soft = solve(route, P, N, T1, T2, MU, np.zeros(3), w, gamma=0.01)
+    soft = solve(route, Contacts(P, N, T1, T2), MU, np.zeros(3), w, gamma=0.01)
     assert soft.feasible
     np.testing.assert_allclose(soft.moments, [-0.005, 0.005], atol=1e-8)  # m1 n1 + m2 n2
     check_independently(soft, P, N, np.zeros(3), w, MU, gamma=0.01)
@@ -388,10 +389,10 @@ def test_bad_input():
     P, N, T1, T2 = pinch()
     w = F.gravity_wrench(MASS)
     with pytest.raises(InputError):
-        F.optimize_forces_soc(P, N, T1, T2, MU, np.zeros(3), w, margin=1.0)
+        F.optimize_forces_soc(Contacts(P, N, T1, T2), MU, np.zeros(3), w, margin=1.0)
     with pytest.raises(InputError):
-        F.optimize_forces_soc(P, N, T1 * 2, T2, MU, np.zeros(3), w)  # not orthonormal
+        F.optimize_forces_soc(Contacts(P, N, T1 * 2, T2), MU, np.zeros(3), w)  # not orthonormal
     with pytest.raises(InputError):
-        F.optimize_forces_soc(P, N, T1, T2, MU, np.zeros(3), w, objective="l1")
+        F.optimize_forces_soc(Contacts(P, N, T1, T2), MU, np.zeros(3), w, objective="l1")
     with pytest.raises(InputError):
-        F.optimize_forces(P, N, T1, T2, MU, np.zeros(3), w, cone="sphere")
+        F.optimize_forces(Contacts(P, N, T1, T2), MU, np.zeros(3), w, cone="sphere")

@@ -16,7 +16,7 @@ from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
 from dexqp.grasp import metrics as M
-from dexqp.grasp.contact import primitive_wrenches
+from dexqp.grasp.contact import Contacts, primitive_wrenches
 from dexqp.grasp.soft_contact import soft_generators, soft_primitive_wrenches
 from dexqp.grasp.wrench_set import deficiency, support
 
@@ -109,7 +109,7 @@ def test_grasp_matrix_matches_documented_formula():
 
 def test_soft_antipodal_pair_is_in_force_closure():
     P, N, T1, T2 = pair_on_circle(0.0)
-    m = M.grasp_metrics(P, N, T1, T2, 0.5, 4, np.zeros(3), 1.0, gamma=0.05)
+    m = M.grasp_metrics(Contacts(P, N, T1, T2), 0.5, 4, np.zeros(3), 1.0, gamma=0.05)
     assert m.force_closure and m.rank == 6
     # the torsion about the pinch axis is the binding direction: h1(e_Mx) = gamma / rho
     assert m.epsilon_l1 == pytest.approx(0.05, rel=1e-9)
@@ -118,7 +118,7 @@ def test_soft_antipodal_pair_is_in_force_closure():
 
 def test_hard_antipodal_pair_is_not_in_force_closure():
     P, N, T1, T2 = pair_on_circle(0.0)
-    m = M.grasp_metrics(P, N, T1, T2, 0.5, 4, np.zeros(3), 1.0)
+    m = M.grasp_metrics(Contacts(P, N, T1, T2), 0.5, 4, np.zeros(3), 1.0)
     assert not m.force_closure
     assert m.rank == 5  # no moment about the line through the contacts
     # but the origin is a uniform combination: the uniform weights balance exactly
@@ -133,7 +133,7 @@ def test_hard_antipodal_pair_is_not_in_force_closure():
 def test_soft_pair_closure_iff_chord_inside_both_cones(alpha, closed):
     """mu = 0.5: cone half-angle 26.6 deg, the 8-edge pyramid contains 24.8 deg."""
     P, N, T1, T2 = pair_on_circle(alpha)
-    m = M.grasp_metrics(P, N, T1, T2, 0.5, 8, np.zeros(3), 1.0, gamma=0.02, linf=False)
+    m = M.grasp_metrics(Contacts(P, N, T1, T2), 0.5, 8, np.zeros(3), 1.0, gamma=0.02, linf=False)
     assert m.force_closure is closed
     assert (m.epsilon_l1 > 0) is closed
     if not closed:
@@ -154,7 +154,7 @@ def test_closure_margin_on_known_sets():
 
 def test_single_contact_is_degenerate_not_an_error():
     P, N, T1, T2 = sphere_sites([[0, 0, 1.0]])
-    m = M.grasp_metrics(P, N, T1, T2, 0.5, 4, np.zeros(3), 1.0)
+    m = M.grasp_metrics(Contacts(P, N, T1, T2), 0.5, 4, np.zeros(3), 1.0)
     assert not m.force_closure and m.rank == 3
     assert (m.epsilon_l1, m.epsilon_linf, m.volume, m.min_singular_value) == (0, 0, 0, 0)
 
@@ -267,7 +267,7 @@ def _sphere_min(W, kind, n_samples=20000, n_starts=12, seed=0):
 
 def test_epsilon_l1_of_six_contacts_on_a_sphere_matches_sphere_minimum():
     P, N, T1, T2 = sphere_sites(OCTA, 0.05)
-    W = M.wrench_points(P, N, T1, T2, 0.5, 4, np.zeros(3), 0.05)
+    W = M.wrench_points(Contacts(P, N, T1, T2), 0.5, 4, np.zeros(3), 0.05)
     eps, _ = M.epsilon_l1(W)
     refined, sampled, h = _sphere_min(W, "l1")
     assert eps > 0
@@ -277,7 +277,7 @@ def test_epsilon_l1_of_six_contacts_on_a_sphere_matches_sphere_minimum():
 
 def test_epsilon_linf_of_four_contacts_on_a_sphere_matches_sphere_minimum():
     P, N, T1, T2 = sphere_sites(TETRA, 0.05)
-    W = M.wrench_points(P, N, T1, T2, 0.5, 4, np.zeros(3), 0.05)
+    W = M.wrench_points(Contacts(P, N, T1, T2), 0.5, 4, np.zeros(3), 0.05)
     eps, _ = M.epsilon_linf(W)
     refined, sampled, h = _sphere_min(W, "linf")
     assert eps > 0
@@ -287,7 +287,7 @@ def test_epsilon_linf_of_four_contacts_on_a_sphere_matches_sphere_minimum():
 
 def test_linf_set_contains_l1_set():
     P, N, T1, T2 = sphere_sites(TETRA, 1.0)
-    m = M.grasp_metrics(P, N, T1, T2, 0.4, 4, np.zeros(3), 1.0)
+    m = M.grasp_metrics(Contacts(P, N, T1, T2), 0.4, 4, np.zeros(3), 1.0)
     assert m.force_closure
     assert m.epsilon_linf >= m.epsilon_l1 > 0
     assert m.volume_linf >= m.volume > 0
@@ -297,7 +297,7 @@ def test_epsilon_linf_without_origin_is_not_larger():
     """Ferrari & Canny's sum of {w_ij} (normal forces exactly 1) is a subset of W
     (docs/definitions.md)."""
     P, N, T1, T2 = sphere_sites(TETRA, 1.0)
-    W = M.wrench_points(P, N, T1, T2, 0.5, 4, np.zeros(3), 1.0)
+    W = M.wrench_points(Contacts(P, N, T1, T2), 0.5, 4, np.zeros(3), 1.0)
     with_zero = M.hull_epsilon(M.minkowski_points(W, include_origin=True))[0]
     without = M.hull_epsilon(M.minkowski_points(W, include_origin=False))[0]
     assert with_zero >= without >= 0
@@ -313,11 +313,17 @@ def test_metrics_invariant_under_rigid_motion(gamma):
     P, N, T1, T2 = _generic_grasp()
     c, rho, mu = np.array([0.012, -0.003, 0.018]), 0.05, 0.6
     linf = gamma is None  # the soft L-infinity hull ((2k+1)^n points) is slow: L1 only
-    m0 = M.grasp_metrics(P, N, T1, T2, mu, 4, c, rho, gamma=gamma, linf=linf)
+    m0 = M.grasp_metrics(Contacts(P, N, T1, T2), mu, 4, c, rho, gamma=gamma, linf=linf)
     R = Rotation.from_euler("xyz", [0.7, -1.1, 2.3]).as_matrix()
     tr = np.array([0.3, -1.2, 0.5])
     m1 = M.grasp_metrics(
-        P @ R.T + tr, N @ R.T, T1 @ R.T, T2 @ R.T, mu, 4, R @ c + tr, rho, gamma=gamma, linf=linf
+        Contacts(P @ R.T + tr, N @ R.T, T1 @ R.T, T2 @ R.T),
+        mu,
+        4,
+        R @ c + tr,
+        rho,
+        gamma=gamma,
+        linf=linf,
     )
     assert m0.force_closure and m1.force_closure
     keys = ["epsilon_l1", "volume", "min_singular_value", "isotropy", "closure_margin"]
@@ -335,7 +341,7 @@ def test_closure_agrees_with_epsilon_on_random_grasps():
     seen = set()
     for _ in range(12):
         P, N, T1, T2 = sphere_sites(rng.normal(size=(3, 3)), 0.05)
-        m = M.grasp_metrics(P, N, T1, T2, 0.5, 6, np.zeros(3), 0.05, linf=False)
+        m = M.grasp_metrics(Contacts(P, N, T1, T2), 0.5, 6, np.zeros(3), 0.05, linf=False)
         assert m.force_closure == (m.epsilon_l1 > 0)
         assert m.force_closure == (m.closure_distance == 0 and m.rank == 6 and m.closure_margin > 0)
         seen.add(m.force_closure)
@@ -345,7 +351,7 @@ def test_closure_agrees_with_epsilon_on_random_grasps():
 def test_grasp_matrix_singular_values_of_the_octahedral_grasp():
     """Six sites on a sphere of radius rho along +-axes: G G^T = diag(6, 6, 6, 4, 4, 4)."""
     P, N, T1, T2 = sphere_sites(OCTA, 0.05)
-    m = M.grasp_metrics(P, N, T1, T2, 0.5, 4, np.zeros(3), 0.05, linf=False)
+    m = M.grasp_metrics(Contacts(P, N, T1, T2), 0.5, 4, np.zeros(3), 0.05, linf=False)
     np.testing.assert_allclose(m.singular_values, np.sqrt([6, 6, 6, 4, 4, 4]), rtol=1e-12)
     assert m.min_singular_value == pytest.approx(2.0)
     assert m.isotropy == pytest.approx(2 / math.sqrt(6))
@@ -353,10 +359,10 @@ def test_grasp_matrix_singular_values_of_the_octahedral_grasp():
 
 def test_task_deficiency_and_json():
     P, N, T1, T2 = sphere_sites(TETRA, 1.0)
-    W = M.wrench_points(P, N, T1, T2, 0.5, 4, np.zeros(3), 1.0)
+    W = M.wrench_points(Contacts(P, N, T1, T2), 0.5, 4, np.zeros(3), 1.0)
     tp = np.array([0.5, 1.0, 0.5, 0.5, 0.5, 0.5]) * 3
     tn = np.full(6, 0.1)
-    m = M.grasp_metrics(P, N, T1, T2, 0.5, 4, np.zeros(3), 1.0, task=(tp, tn))
+    m = M.grasp_metrics(Contacts(P, N, T1, T2), 0.5, 4, np.zeros(3), 1.0, task=(tp, tn))
     dp, dn = deficiency(W, tp, tn)
     np.testing.assert_allclose(m.deficiency_positive, dp)
     np.testing.assert_allclose(m.deficiency_negative, dn)
@@ -380,8 +386,10 @@ def test_bad_input_raises_input_error():
 
     P, N, T1, T2 = sphere_sites(TETRA, 1.0)
     with pytest.raises(InputError):
-        M.grasp_metrics(P[:3], N, T1, T2, 0.5, 4, np.zeros(3), 1.0)
+        M.grasp_metrics(Contacts(P[:3], N, T1, T2), 0.5, 4, np.zeros(3), 1.0)
     with pytest.raises(InputError):
-        M.grasp_metrics(P, N, T1, T2, 0.5, 4, np.zeros(3), 1.0, gamma=-1.0)
+        M.grasp_metrics(Contacts(P, N, T1, T2), 0.5, 4, np.zeros(3), 1.0, gamma=-1.0)
     with pytest.raises(InputError):
-        M.grasp_metrics(P, N, T1, T2, 0.5, 4, np.zeros(3), 1.0, task=(np.ones(5), np.ones(6)))
+        M.grasp_metrics(
+            Contacts(P, N, T1, T2), 0.5, 4, np.zeros(3), 1.0, task=(np.ones(5), np.ones(6))
+        )

@@ -17,14 +17,30 @@ derivatives ``dp, dn, dt1, dt2`` (each (3, 2), one column per coordinate), and
     d f_ij = -dn + mu (cos(phi_j) dt1 + sin(phi_j) dt2)
     d w_ij = [ d f_ij ; (dp x f_ij + (p_i - c) x d f_ij) / rho ]            (6, 2)
 
-Everything here is vectorised over sites: arrays carry a leading site axis.
+Soft-finger contact (torsional friction coefficient ``gamma`` [m], see
+:mod:`dexqp.grasp.soft_contact`): each edge is taken with both signs ``s = +-1`` of the
+largest moment about the normal, index ``2 j + (0|1)``,
+
+    w_ij^s   = [ f_ij ; ((p_i - c) x f_ij + s gamma n_i) / rho ]              (6,)
+    d w_ij^s = d w_ij + [ 0 ; s gamma dn / rho ]                              (6, 2)
+
+Grasp matrix (Li & Sastry 1988): ``G = [G_1 .. G_n]``, ``G_i = [I_3 ; [p_i - c]x / rho]``
+(6, 3n), with soft fingers a 4th column ``[0 ; n_i]`` per site acting on ``m_i / rho``.
+
+Everything here is vectorised over sites: arrays carry a leading site axis, and
+:class:`Contacts` holds the site arrays once, checked.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from dexqp.errors import InputError
+
+FRAME_NAMES = ("positions", "normals", "t1", "t2")
+DERIVATIVE_NAMES = ("dp", "dn", "dt1", "dt2")
 
 
 def edge_angles(k: int) -> np.ndarray:
@@ -108,11 +124,237 @@ def primitive_wrench_derivatives(
     return np.concatenate([df, dm], axis=2)
 
 
-def site_arrays(points) -> dict[str, np.ndarray]:
-    """Stack the local geometry of SurfacePoints into arrays: p, n, t1, t2 (n, 3) and
-    dp, dn, dt1, dt2 (n, 3, 2)."""
-    names = ("position", "normal", "t1", "t2", "dp", "dn", "dt1", "dt2")
-    return {name: np.stack([getattr(s, name) for s in points]) for name in names}
+def check_gamma(gamma: float) -> float:
+    """Validate a torsional friction coefficient ``gamma`` [m] (finite, > 0)."""
+    try:
+        value = float(gamma)
+    except (TypeError, ValueError):
+        raise InputError("torsional_friction", "a finite number > 0 [m]", gamma) from None
+    if not np.isfinite(value) or value <= 0:
+        raise InputError("torsional_friction", "a finite number > 0 [m]", gamma)
+    return value
+
+
+def torsion_signs(k: int) -> np.ndarray:
+    """Signs ``s`` of the soft-finger generators, ``(+1, -1)`` per edge, shape (2k,)."""
+    return np.tile(np.array([1.0, -1.0]), int(k))
+
+
+def grasp_matrix(positions, center, rho: float = 1.0, soft_normals=None) -> np.ndarray:
+    """Grasp matrix ``G = [G_1 .. G_n]``, ``G_i = [I_3 ; [p_i - c]x / rho]``.
+
+    Args:
+        positions: (n, 3) contact points p_i [m].
+        center: (3,) reference point c [m] (the centre of mass).
+        rho: torque scale [m]; ``rho = 1`` gives the unscaled matrix (torques in N m).
+        soft_normals: (n, 3) outward normals for soft fingers: each site then has a 4th
+            column ``[0 ; n_i]`` acting on ``m_i / rho`` (``m_i`` [N m] about ``n_i``).
+
+    Returns:
+        (6, 3n), or (6, 4n) with soft normals. With ``x_i = (f_i [N], m_i / rho [N])``
+        stacked per site, ``G @ x = [sum f_i ; sum ((p_i - c) x f_i + m_i n_i) / rho]``, the
+        scaled object wrench (with rho = 1: ``x_i = (f_i, m_i)``, the wrench in N, N m).
+    """
+    if not np.isfinite(rho) or rho <= 0:
+        raise InputError("torque_scale", "a finite number > 0", rho)
+    r = np.asarray(positions, dtype=float).reshape(-1, 3) - np.asarray(center, dtype=float)
+    n_sites = r.shape[0]
+    cross = np.zeros((n_sites, 3, 3))  # [r]x per site
+    cross[:, 0, 1], cross[:, 0, 2] = -r[:, 2], r[:, 1]
+    cross[:, 1, 0], cross[:, 1, 2] = r[:, 2], -r[:, 0]
+    cross[:, 2, 0], cross[:, 2, 1] = -r[:, 1], r[:, 0]
+    blocks = np.concatenate(
+        [np.broadcast_to(np.eye(3), (n_sites, 3, 3)), cross / rho], axis=1
+    )  # (n, 6, 3)
+    if soft_normals is not None:
+        nrm = np.asarray(soft_normals, dtype=float).reshape(-1, 3)
+        if nrm.shape[0] != n_sites:
+            raise InputError("normals", f"{n_sites} normals", nrm.shape)
+        col = np.concatenate([np.zeros((n_sites, 3)), nrm], axis=1)[:, :, None]  # (n, 6, 1)
+        blocks = np.concatenate([blocks, col], axis=2)  # (n, 6, 4)
+    return np.concatenate(list(blocks), axis=1)  # (6, 3n) or (6, 4n)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """A read-only view of ``a`` (the caller's array keeps its own flags)."""
+    view = a.view()
+    view.setflags(write=False)
+    return view
+
+
+@dataclass(frozen=True, eq=False)
+class Contacts:
+    """The contact sites of a grasp as arrays, checked once.
+
+    Site i has position ``positions[i]`` [m], outward unit normal ``normals[i]`` and
+    unit tangents ``t1[i], t2[i]`` with ``t1 x t2 = n`` (docs/definitions.md). The
+    derivative frames ``dp, dn, dt1, dt2`` (n, 3, 2) [-, 1/m] are the derivatives of
+    p, n, t1, t2 with respect to the tangent coordinates ``s = (du, dv)`` [m]; they are
+    optional and needed only by :meth:`wrench_derivatives`.
+
+    The arrays are stored as read-only float views; a single site may be given as (3,)
+    vectors (and (3, 2) derivatives).
+
+    Raises:
+        InputError: (key ``sites``) arrays of different shapes, no site, or a non-finite
+            entry; derivative frames given only in part.
+    """
+
+    positions: np.ndarray
+    normals: np.ndarray
+    t1: np.ndarray
+    t2: np.ndarray
+    dp: np.ndarray | None = None
+    dn: np.ndarray | None = None
+    dt1: np.ndarray | None = None
+    dt2: np.ndarray | None = None
+
+    def __post_init__(self):
+        frames = [np.asarray(getattr(self, name), dtype=float) for name in FRAME_NAMES]
+        if frames[0].shape == (3,):
+            frames = [a[None] if a.shape == (3,) else a for a in frames]
+        shape = frames[0].shape
+        if (
+            len(shape) != 2
+            or shape[0] == 0
+            or shape[1] != 3
+            or any(a.shape != shape for a in frames)
+        ):
+            raise InputError(
+                "sites",
+                "positions, normals, t1, t2 of the same shape (n, 3), n >= 1",
+                tuple(a.shape for a in frames),
+            )
+        if not all(np.isfinite(a).all() for a in frames):
+            raise InputError("sites", "finite positions, normals and tangents")
+        for name, a in zip(FRAME_NAMES, frames):
+            object.__setattr__(self, name, _read_only(a))
+        ders = [getattr(self, name) for name in DERIVATIVE_NAMES]
+        if all(a is None for a in ders):
+            return
+        if any(a is None for a in ders):
+            missing = [nm for nm, a in zip(DERIVATIVE_NAMES, ders) if a is None]
+            raise InputError("sites", "all of the derivative frames dp, dn, dt1, dt2", missing)
+        ders = [np.asarray(a, dtype=float) for a in ders]
+        if ders[0].shape == (3, 2):
+            ders = [a[None] if a.shape == (3, 2) else a for a in ders]
+        if any(a.shape != (shape[0], 3, 2) for a in ders):
+            raise InputError(
+                "sites",
+                f"derivative frames dp, dn, dt1, dt2 of shape ({shape[0]}, 3, 2)",
+                tuple(a.shape for a in ders),
+            )
+        if not all(np.isfinite(a).all() for a in ders):
+            raise InputError("sites", "finite derivative frames dp, dn, dt1, dt2")
+        for name, a in zip(DERIVATIVE_NAMES, ders):
+            object.__setattr__(self, name, _read_only(a))
+
+    # -- construction ---------------------------------------------------------------------
+
+    @classmethod
+    def from_arrays(cls, arrays) -> Contacts:
+        """Contacts from arrays keyed by the field names of
+        :class:`dexqp.geometry.surface.SurfacePoint`: ``position``, ``normal``, ``t1``,
+        ``t2`` (n, 3) and, if present, ``dp``, ``dn``, ``dt1``, ``dt2`` (n, 3, 2) (the
+        layout of :meth:`dexqp.geometry.mesh.MeshSurface.vertex_frames`)."""
+        try:
+            frames = [arrays[name] for name in ("position", "normal", "t1", "t2")]
+        except KeyError as exc:
+            raise InputError("sites", "arrays position, normal, t1, t2", exc.args[0]) from None
+        ders = [arrays.get(name) for name in DERIVATIVE_NAMES]
+        return cls(*frames, *ders)
+
+    @classmethod
+    def from_points(cls, points, derivatives: bool = True) -> Contacts:
+        """Contacts of a sequence of :class:`dexqp.geometry.surface.SurfacePoint`, with their
+        derivative frames unless ``derivatives`` is False."""
+        points = list(points)
+        if not points:
+            raise InputError("sites", "at least one site", 0)
+        names = ("position", "normal", "t1", "t2") + (DERIVATIVE_NAMES if derivatives else ())
+        return cls(*(np.stack([getattr(q, name) for q in points]) for name in names))
+
+    # -- properties -----------------------------------------------------------------------
+
+    def __len__(self) -> int:
+        return self.positions.shape[0]
+
+    @property
+    def n(self) -> int:
+        """Number of sites."""
+        return self.positions.shape[0]
+
+    @property
+    def has_derivatives(self) -> bool:
+        """True iff the derivative frames dp, dn, dt1, dt2 are present."""
+        return self.dp is not None
+
+    @property
+    def frames(self) -> np.ndarray:
+        """(n, 3, 3) contact frames, columns ``(-n_i, t1_i, t2_i)``: a force in contact
+        coordinates ``(f_n, a, b)`` (pressing normal force first) is ``frames[i] @ y``."""
+        return np.stack([-self.normals, self.t1, self.t2], axis=2)
+
+    def orthonormality_error(self) -> float:
+        """``max_i |F_i^T F_i - I|`` of the frames (0 for orthonormal (n, t1, t2))."""
+        F = self.frames
+        return float(np.abs(np.einsum("nki,nkj->nij", F, F) - np.eye(3)).max())
+
+    # -- what is computed from the sites --------------------------------------------------
+
+    def edges(self, mu: float, k: int) -> np.ndarray:
+        """(n, k, 3) pyramid edges ``f_ij`` (:func:`pyramid_edges`)."""
+        return pyramid_edges(self.normals, self.t1, self.t2, mu, k)
+
+    def wrenches(self, mu: float, k: int, center, rho: float, gamma: float | None = None):
+        """Primitive wrenches: (n, k, 6) ``w_ij`` (:func:`primitive_wrenches`) for hard
+        contacts (``gamma`` None), or (n, 2k, 6) soft-finger ``w_ij^s`` (module docstring)
+        with the torsional friction coefficient ``gamma`` [m] (> 0)."""
+        W = primitive_wrenches(self.positions, self.normals, self.t1, self.t2, mu, k, center, rho)
+        if gamma is None:
+            return W
+        gamma = check_gamma(gamma)
+        W = np.repeat(W, 2, axis=1)
+        s = torsion_signs(k)
+        W[:, :, 3:] += (gamma / rho) * s[None, :, None] * self.normals[:, None, :]
+        return W
+
+    def wrench_derivatives(
+        self, mu: float, k: int, center, rho: float, gamma: float | None = None
+    ) -> np.ndarray:
+        """Derivatives of :meth:`wrenches` with respect to each site's (du, dv):
+        (n, k or 2k, 6, 2) (:func:`primitive_wrench_derivatives`, plus ``s gamma dn / rho``
+        in the moment rows of soft fingers). Needs the derivative frames."""
+        if not self.has_derivatives:
+            raise InputError(
+                "sites", "the derivative frames dp, dn, dt1, dt2 (Contacts.from_points)"
+            )
+        dW = primitive_wrench_derivatives(
+            self.positions,
+            self.normals,
+            self.t1,
+            self.t2,
+            self.dp,
+            self.dn,
+            self.dt1,
+            self.dt2,
+            mu,
+            k,
+            center,
+            rho,
+        )
+        if gamma is None:
+            return dW
+        gamma = check_gamma(gamma)
+        dW = np.repeat(dW, 2, axis=1)
+        s = torsion_signs(k)
+        dW[:, :, 3:, :] += (gamma / rho) * s[None, :, None, None] * self.dn[:, None]
+        return dW
+
+    def grasp_matrix(self, center, rho: float = 1.0, soft: bool = False) -> np.ndarray:
+        """:func:`grasp_matrix` of the sites: (6, 3n), or (6, 4n) with ``soft`` (a column
+        ``[0 ; n_i]`` per site for the moment about the normal)."""
+        return grasp_matrix(self.positions, center, rho, self.normals if soft else None)
 
 
 def wrenches_at(
@@ -121,9 +363,9 @@ def wrenches_at(
     """Primitive wrenches and, if asked, their derivatives at sites.
 
     With ``gamma > 0`` (soft-finger contact, torsional friction coefficient [m]) the
-    2k soft-finger wrenches of :func:`dexqp.grasp.soft_contact.soft_primitive_wrenches`
-    ``[f_ij ; ((p_i - c) x f_ij + s gamma n_i) / rho]`` (s = +-1, index 2j + (0|1)),
-    whose derivatives add ``s gamma dn / rho`` to the moment rows.
+    2k soft-finger wrenches ``[f_ij ; ((p_i - c) x f_ij + s gamma n_i) / rho]``
+    (s = +-1, index 2j + (0|1)), whose derivatives add ``s gamma dn / rho`` to the moment
+    rows (:meth:`Contacts.wrenches`, :meth:`Contacts.wrench_derivatives`).
 
     Args:
         points: sequence of :class:`dexqp.geometry.surface.SurfacePoint`.
@@ -131,29 +373,8 @@ def wrenches_at(
     Returns:
         W (n, k or 2k, 6) and dW (n, k or 2k, 6, 2) or None.
     """
-    a = site_arrays(points)
-    W = primitive_wrenches(a["position"], a["normal"], a["t1"], a["t2"], mu, k, center, rho)
-    dW = None
-    if derivatives:
-        dW = primitive_wrench_derivatives(
-            a["position"],
-            a["normal"],
-            a["t1"],
-            a["t2"],
-            a["dp"],
-            a["dn"],
-            a["dt1"],
-            a["dt2"],
-            mu,
-            k,
-            center,
-            rho,
-        )
-    if gamma:
-        s = np.tile(np.array([1.0, -1.0]), int(k))  # (2k,)
-        W = np.repeat(W, 2, axis=1)
-        W[:, :, 3:] += (gamma / rho) * s[None, :, None] * a["normal"][:, None, :]
-        if derivatives:
-            dW = np.repeat(dW, 2, axis=1)
-            dW[:, :, 3:, :] += (gamma / rho) * s[None, :, None, None] * a["dn"][:, None]
+    contacts = Contacts.from_points(points, derivatives)
+    g = gamma or None
+    W = contacts.wrenches(mu, k, center, rho, g)
+    dW = contacts.wrench_derivatives(mu, k, center, rho, g) if derivatives else None
     return W, dW

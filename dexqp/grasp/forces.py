@@ -8,7 +8,7 @@ apply a moment ``m_i n_i`` [N m] about the normal. The external wrench ``w_ext``
     G x + w_ext = 0,   G = [G_1 .. G_n],  G_i = [I_3 ; [p_i - c]x]   (6, 3n)
 
 with ``x = (f_1, .., f_n)``; for soft fingers each ``G_i`` has a 4th column ``[0 ; n_i]`` and
-``x_i = (f_i, m_i)`` (:func:`dexqp.grasp.metrics.grasp_matrix` with rho = 1).
+``x_i = (f_i, m_i)`` (:meth:`dexqp.grasp.contact.Contacts.grasp_matrix` with rho = 1).
 
 Contact-frame coordinates. ``f_i = f_n (-n_i) + a t1_i + b t2_i``: the normal force
 ``f_n = -n_i . f_i`` [N] (pressing is positive) and the tangential components (a, b) [N].
@@ -74,8 +74,7 @@ from scipy import sparse
 from scipy.optimize import linprog
 
 from dexqp.errors import InputError, SolverFailure
-from dexqp.grasp.contact import pyramid_edges
-from dexqp.grasp.metrics import grasp_matrix
+from dexqp.grasp.contact import Contacts
 from dexqp.grasp.soft_contact import check_gamma, soft_generators
 
 STANDARD_GRAVITY = 9.81  # [m/s^2]
@@ -220,6 +219,110 @@ class ForceSolution:
             if isinstance(arr, np.ndarray):
                 arr.setflags(write=False)
 
+    @classmethod
+    def _of(
+        cls,
+        S: _Setup,
+        status: str,
+        cone: str,
+        method: str,
+        solver_status: str,
+        t_solve: float,
+        edges: int | None,
+        **result,
+    ) -> ForceSolution:
+        """A solution of the problem ``S``: its fields from S and the solver call, plus
+        the ``result`` fields."""
+        return cls(
+            status=status,
+            cone=cone,
+            method=method,
+            objective_kind=S.objective,
+            external_wrench=S.w_ext.copy(),
+            site_names=S.names,
+            mu=S.mu,
+            gamma=S.gamma,
+            soft_model=S.soft_model,
+            edges=edges,
+            solver_status=solver_status,
+            solve_time_s=t_solve,
+            **result,
+        )
+
+    @classmethod
+    def optimal(
+        cls,
+        S: _Setup,
+        cone: str,
+        method: str,
+        solver_status: str,
+        t_solve: float,
+        edges: int | None,
+        *,
+        forces: np.ndarray,
+        moments: np.ndarray | None,
+        normal_forces: np.ndarray,
+        internal: np.ndarray,
+        objective: float,
+        equilibrium_residual: float,
+        cone_violation: float,
+    ) -> ForceSolution:
+        """A verified optimum (status "optimal", no certificate)."""
+        return cls._of(
+            S,
+            "optimal",
+            cone,
+            method,
+            solver_status,
+            t_solve,
+            edges,
+            forces=forces,
+            moments=moments,
+            normal_forces=normal_forces,
+            internal=internal,
+            objective=objective,
+            equilibrium_residual=equilibrium_residual,
+            cone_violation=cone_violation,
+            certificate=None,
+            certificate_gap=None,
+        )
+
+    @classmethod
+    def infeasible(
+        cls,
+        S: _Setup,
+        cone: str,
+        method: str,
+        solver_status: str,
+        t_solve: float,
+        edges: int | None,
+        certificate: np.ndarray | None,
+    ) -> ForceSolution:
+        """An infeasible load (status "infeasible", no forces), with the Farkas direction
+        ``certificate`` (normalised here; its gap ``y . w_ext``) or None."""
+        gap = None
+        if certificate is not None:
+            certificate = certificate / np.linalg.norm(certificate)
+            gap = float(certificate @ S.w_ext)
+        return cls._of(
+            S,
+            "infeasible",
+            cone,
+            method,
+            solver_status,
+            t_solve,
+            edges,
+            forces=None,
+            moments=None,
+            normal_forces=None,
+            internal=None,
+            objective=None,
+            equilibrium_residual=None,
+            cone_violation=None,
+            certificate=certificate,
+            certificate_gap=gap,
+        )
+
     @property
     def feasible(self) -> bool:
         """True iff forces were found (status "optimal")."""
@@ -286,10 +389,7 @@ class ForceSolution:
 class _Setup:
     """Checked input in contact-frame coordinates (internal)."""
 
-    positions: np.ndarray  # (n, 3) [m]
-    normals: np.ndarray  # (n, 3)
-    t1: np.ndarray  # (n, 3)
-    t2: np.ndarray  # (n, 3)
+    contacts: Contacts  # the sites
     center: np.ndarray  # (3,) [m]
     w_ext: np.ndarray  # (6,) [N, N m]
     mu: float  # effective friction coefficient
@@ -304,7 +404,23 @@ class _Setup:
 
     @property
     def n(self) -> int:
-        return self.positions.shape[0]
+        return self.contacts.n
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.contacts.positions  # (n, 3) [m]
+
+    @property
+    def normals(self) -> np.ndarray:
+        return self.contacts.normals  # (n, 3)
+
+    @property
+    def t1(self) -> np.ndarray:
+        return self.contacts.t1  # (n, 3)
+
+    @property
+    def t2(self) -> np.ndarray:
+        return self.contacts.t2  # (n, 3)
 
     @property
     def scale(self) -> float:
@@ -312,34 +428,11 @@ class _Setup:
 
 
 def _setup(
-    positions,
-    normals,
-    t1,
-    t2,
-    mu,
-    center,
-    w_ext,
-    objective,
-    weights,
-    margin,
-    gamma,
-    soft_model,
-    names,
+    contacts, mu, center, w_ext, objective, weights, margin, gamma, soft_model, names
 ) -> _Setup:
-    p = np.asarray(positions, dtype=float).reshape(-1, 3)
-    nrm = np.asarray(normals, dtype=float).reshape(-1, 3)
-    a = np.asarray(t1, dtype=float).reshape(-1, 3)
-    b = np.asarray(t2, dtype=float).reshape(-1, 3)
-    if not (p.shape == nrm.shape == a.shape == b.shape) or p.shape[0] == 0:
-        raise InputError(
-            "sites",
-            "positions, normals, t1, t2 of one shape (n, 3), n >= 1",
-            (p.shape, nrm.shape, a.shape, b.shape),
-        )
-    frames = np.stack([-nrm, a, b], axis=2)  # (n, 3, 3) columns -n, t1, t2
-    if not np.all(np.isfinite(frames)) or not np.all(np.isfinite(p)):
-        raise InputError("sites", "finite positions, normals and tangents")
-    ortho = np.abs(np.einsum("nki,nkj->nij", frames, frames) - np.eye(3)).max()
+    if not isinstance(contacts, Contacts):
+        raise InputError("sites", "a dexqp.grasp.contact.Contacts", type(contacts).__name__)
+    ortho = contacts.orthonormality_error()
     if ortho > 1e-6:
         raise InputError("sites", "orthonormal (normal, t1, t2) frames", f"error {ortho:.2e}")
     if not np.isfinite(mu) or mu <= 0:
@@ -352,7 +445,7 @@ def _setup(
     if w.shape != (6,) or not np.all(np.isfinite(w)):
         raise InputError("external_wrench", "six finite numbers [N, N m]", w_ext)
     c = np.asarray(center, dtype=float).reshape(3)
-    n = p.shape[0]
+    n = contacts.n
     wts = np.ones(n) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
     if wts.shape != (n,) or not np.all(np.isfinite(wts)) or np.any(wts <= 0):
         raise InputError("weights", f"{n} finite weights > 0", weights)
@@ -368,17 +461,15 @@ def _setup(
     if len(names) != n:
         raise InputError("sites", f"{n} site names", names)
     d = 3 if gamma is None else 4
-    G = grasp_matrix(p, c, 1.0, soft_normals=None if gamma is None else nrm)  # (6, d n)
+    G = contacts.grasp_matrix(c, 1.0, soft=gamma is not None)  # (6, d n)
+    frames = contacts.frames  # (n, 3, 3) columns -n, t1, t2
     T = np.zeros((d * n, d * n))
     for i in range(n):
         T[d * i : d * i + 3, d * i : d * i + 3] = frames[i]
         if d == 4:
             T[d * i + 3, d * i + 3] = 1.0
     return _Setup(
-        p,
-        nrm,
-        a,
-        b,
+        contacts,
         c,
         w,
         float((1.0 - margin) * mu),
@@ -423,13 +514,13 @@ def _finish(
             obj += float(np.sum(S.weights * (moments / S.gamma) ** 2))
     else:
         obj = float(fn.max())
-    return ForceSolution(
-        status="optimal",
-        cone=cone,
-        method=method,
-        objective_kind=S.objective,
-        external_wrench=S.w_ext.copy(),
-        site_names=S.names,
+    return ForceSolution.optimal(
+        S,
+        cone,
+        method,
+        status,
+        t_solve,
+        edges,
         forces=forces,
         moments=moments,
         normal_forces=fn,
@@ -437,14 +528,6 @@ def _finish(
         objective=obj,
         equilibrium_residual=residual,
         cone_violation=float(violation),
-        mu=S.mu,
-        gamma=S.gamma,
-        soft_model=S.soft_model,
-        edges=edges,
-        certificate=None,
-        certificate_gap=None,
-        solver_status=status,
-        solve_time_s=t_solve,
     )
 
 
@@ -457,33 +540,8 @@ def _infeasible(
     edges: int | None,
     y: np.ndarray | None,
 ) -> ForceSolution:
-    gap = None
-    if y is not None:
-        y = y / np.linalg.norm(y)
-        gap = float(y @ S.w_ext)
-    return ForceSolution(
-        status="infeasible",
-        cone=cone,
-        method=method,
-        objective_kind=S.objective,
-        external_wrench=S.w_ext.copy(),
-        site_names=S.names,
-        forces=None,
-        moments=None,
-        normal_forces=None,
-        internal=None,
-        objective=None,
-        equilibrium_residual=None,
-        cone_violation=None,
-        mu=S.mu,
-        gamma=S.gamma,
-        soft_model=S.soft_model,
-        edges=edges,
-        certificate=y,
-        certificate_gap=gap,
-        solver_status=status,
-        solve_time_s=t_solve,
-    )
+    """The infeasible result with the (verified) Farkas direction ``y`` or None."""
+    return ForceSolution.infeasible(S, cone, method, status, t_solve, edges, y)
 
 
 # --------------------------------------------------------------------------- SOC model
@@ -654,10 +712,7 @@ def _solve_soc_cvxpy(S: _Setup, solver: str = "CLARABEL"):
 
 
 def optimize_forces_soc(
-    positions,
-    normals,
-    t1,
-    t2,
+    contacts: Contacts,
     mu: float,
     center,
     w_ext,
@@ -677,7 +732,8 @@ def optimize_forces_soc(
     torsion), see the module docstring for J, G and the soft models.
 
     Args:
-        positions, normals, t1, t2: (n, 3) sites [m] with orthonormal (n, t1, t2) frames.
+        contacts: the sites (:class:`dexqp.grasp.contact.Contacts`), with orthonormal
+            (n, t1, t2) frames.
         mu: friction coefficient (> 0).
         center: (3,) c [m], the point the torques of ``w_ext`` are taken about.
         w_ext: (6,) external wrench [N, N m] (not scaled by rho).
@@ -696,21 +752,7 @@ def optimize_forces_soc(
     Raises:
         SolverFailure: the solver failed, or its answer does not pass the check.
     """
-    S = _setup(
-        positions,
-        normals,
-        t1,
-        t2,
-        mu,
-        center,
-        w_ext,
-        objective,
-        weights,
-        margin,
-        gamma,
-        soft_model,
-        names,
-    )
+    S = _setup(contacts, mu, center, w_ext, objective, weights, margin, gamma, soft_model, names)
     dn = S.d * S.n
     if method == "clarabel":
         sol, dt = _solve_soc_clarabel(S)
@@ -755,7 +797,7 @@ def optimize_forces_soc(
 def _generators(S: _Setup, k: int) -> np.ndarray:
     """(n, m, d) generators in x coordinates: edges f_ij (hard) or (f_ij, +-gamma) (soft)."""
     if S.gamma is None:
-        return pyramid_edges(S.normals, S.t1, S.t2, S.mu, k)  # (n, k, 3)
+        return S.contacts.edges(S.mu, k)  # (n, k, 3)
     return soft_generators(S.normals, S.t1, S.t2, S.mu, k, S.gamma)  # (n, 2k, 4)
 
 
@@ -775,10 +817,7 @@ def _farkas_lp(A: np.ndarray, w: np.ndarray) -> np.ndarray | None:
 
 
 def optimize_forces_pyramid(
-    positions,
-    normals,
-    t1,
-    t2,
+    contacts: Contacts,
     mu: float,
     center,
     w_ext,
@@ -799,8 +838,8 @@ def optimize_forces_pyramid(
     ``J = lam^T E^T D E lam`` with E the generator matrix, D the weights.
 
     Args:
-        positions, normals, t1, t2, mu, center, w_ext, objective, weights, margin, gamma,
-        names: as :func:`optimize_forces_soc` (soft fingers use the decoupled model).
+        contacts, mu, center, w_ext, objective, weights, margin, gamma, names: as
+            :func:`optimize_forces_soc` (soft fingers use the decoupled model).
         k: pyramid edges (>= 3).
         solver: qpsolvers backend (the objective is only positive semi-definite in lam:
             clarabel, osqp, proxqp, piqp, scs accept that; quadprog does not).
@@ -809,21 +848,7 @@ def optimize_forces_pyramid(
     Returns:
         :class:`ForceSolution` (cone "pyramid").
     """
-    S = _setup(
-        positions,
-        normals,
-        t1,
-        t2,
-        mu,
-        center,
-        w_ext,
-        objective,
-        weights,
-        margin,
-        gamma,
-        "decoupled",
-        names,
-    )
+    S = _setup(contacts, mu, center, w_ext, objective, weights, margin, gamma, "decoupled", names)
     gens = _generators(S, k)  # (n, m, d)
     n, m, d = gens.shape
     E = np.zeros((n * d, n * m))  # x = E lam
@@ -888,13 +913,13 @@ def optimize_forces_pyramid(
 
 
 def optimize_forces(
-    positions, normals, t1, t2, mu: float, center, w_ext, *, cone: str = "soc", **options
+    contacts: Contacts, mu: float, center, w_ext, *, cone: str = "soc", **options
 ) -> ForceSolution:
     """Dispatch to :func:`optimize_forces_soc` (cone "soc") or the pyramid QP ("pyramid")."""
     if cone == "soc":
-        return optimize_forces_soc(positions, normals, t1, t2, mu, center, w_ext, **options)
+        return optimize_forces_soc(contacts, mu, center, w_ext, **options)
     if cone == "pyramid":
-        return optimize_forces_pyramid(positions, normals, t1, t2, mu, center, w_ext, **options)
+        return optimize_forces_pyramid(contacts, mu, center, w_ext, **options)
     raise InputError("cone", "'soc' or 'pyramid'", cone)
 
 

@@ -48,6 +48,10 @@ hands", IEEE J. Robotics and Automation): ``G = [G_1 .. G_n]`` (6, 3n),
 acting on ``m_i / rho`` [N]. Its singular values give the smallest gain from contact forces to
 object wrench (``sigma_min``, the 6th singular value, 0 if G has fewer than 6 columns or
 rank < 6) and the isotropy ``sigma_min / sigma_max``.
+(``grasp_matrix`` is that of :mod:`dexqp.grasp.contact`, re-exported here.)
+
+Sites. Every function that starts from sites takes a :class:`dexqp.grasp.contact.Contacts`
+(positions, normals and tangents, checked once).
 
 Task coverage. The deficiency of docs/definitions.md: ``delta+_j = max(0, t+_j - h(+e_j))``,
 ``delta-_j = max(0, t-_j - h(-e_j))`` with the L-infinity support function ``h``
@@ -65,13 +69,13 @@ from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, QhullError
 
 from dexqp.errors import InputError, NumericalError, SolverFailure
-from dexqp.grasp.contact import primitive_wrenches
-from dexqp.grasp.soft_contact import soft_primitive_wrenches
+from dexqp.grasp.contact import Contacts, grasp_matrix
 from dexqp.grasp.wrench_set import deficiency, support
 
 __all__ = [
     "TOL",
     "Closure",
+    "Contacts",
     "GraspMetrics",
     "MetricTolerances",
     "closure_margin",
@@ -113,71 +117,17 @@ TOL = MetricTolerances()
 # --------------------------------------------------------------------------- wrench sets
 
 
-def _frames(positions, normals, t1, t2):
-    p = np.asarray(positions, dtype=float).reshape(-1, 3)  # (n, 3) [m]
-    nrm = np.asarray(normals, dtype=float).reshape(-1, 3)
-    a = np.asarray(t1, dtype=float).reshape(-1, 3)
-    b = np.asarray(t2, dtype=float).reshape(-1, 3)
-    if not (p.shape == nrm.shape == a.shape == b.shape) or p.shape[0] == 0:
-        raise InputError(
-            "sites",
-            "positions, normals, t1, t2 of the same shape (n, 3), n >= 1",
-            (p.shape, nrm.shape, a.shape, b.shape),
-        )
-    if not all(np.all(np.isfinite(x)) for x in (p, nrm, a, b)):
-        raise InputError("sites", "finite positions, normals and tangents")
-    return p, nrm, a, b
-
-
 def wrench_points(
-    positions, normals, t1, t2, mu: float, k: int, center, rho: float, gamma: float | None = None
+    contacts: Contacts, mu: float, k: int, center, rho: float, gamma: float | None = None
 ) -> np.ndarray:
     """Primitive wrenches of the sites: (n, k, 6) hard contacts, (n, 2k, 6) if ``gamma`` is set.
 
     Args:
-        positions, normals, t1, t2: (n, 3) site positions [m] and frames.
+        contacts: the sites (:class:`dexqp.grasp.contact.Contacts`).
         mu: friction coefficient; k: pyramid edges; center: (3,) c [m]; rho: torque scale [m].
         gamma: torsional friction coefficient [m] for soft fingers, or None for hard contacts.
     """
-    p, nrm, a, b = _frames(positions, normals, t1, t2)
-    if gamma is None:
-        return primitive_wrenches(p, nrm, a, b, mu, k, center, rho)
-    return soft_primitive_wrenches(p, nrm, a, b, mu, k, center, rho, gamma)
-
-
-def grasp_matrix(positions, center, rho: float = 1.0, soft_normals=None) -> np.ndarray:
-    """Grasp matrix ``G = [G_1 .. G_n]``, ``G_i = [I_3 ; [p_i - c]x / rho]``.
-
-    Args:
-        positions: (n, 3) contact points p_i [m].
-        center: (3,) reference point c [m] (the centre of mass).
-        rho: torque scale [m]; ``rho = 1`` gives the unscaled matrix (torques in N m).
-        soft_normals: (n, 3) outward normals for soft fingers: each site then has a 4th
-            column ``[0 ; n_i]`` acting on ``m_i / rho`` (``m_i`` [N m] about ``n_i``).
-
-    Returns:
-        (6, 3n), or (6, 4n) with soft normals. With ``x_i = (f_i [N], m_i / rho [N])``
-        stacked per site, ``G @ x = [sum f_i ; sum ((p_i - c) x f_i + m_i n_i) / rho]``, the
-        scaled object wrench (with rho = 1: ``x_i = (f_i, m_i)``, the wrench in N, N m).
-    """
-    if not np.isfinite(rho) or rho <= 0:
-        raise InputError("torque_scale", "a finite number > 0", rho)
-    r = np.asarray(positions, dtype=float).reshape(-1, 3) - np.asarray(center, dtype=float)
-    n_sites = r.shape[0]
-    cross = np.zeros((n_sites, 3, 3))  # [r]x per site
-    cross[:, 0, 1], cross[:, 0, 2] = -r[:, 2], r[:, 1]
-    cross[:, 1, 0], cross[:, 1, 2] = r[:, 2], -r[:, 0]
-    cross[:, 2, 0], cross[:, 2, 1] = -r[:, 1], r[:, 0]
-    blocks = np.concatenate(
-        [np.broadcast_to(np.eye(3), (n_sites, 3, 3)), cross / rho], axis=1
-    )  # (n, 6, 3)
-    if soft_normals is not None:
-        nrm = np.asarray(soft_normals, dtype=float).reshape(-1, 3)
-        if nrm.shape[0] != n_sites:
-            raise InputError("normals", f"{n_sites} normals", nrm.shape)
-        col = np.concatenate([np.zeros((n_sites, 3)), nrm], axis=1)[:, :, None]  # (n, 6, 1)
-        blocks = np.concatenate([blocks, col], axis=2)  # (n, 6, 4)
-    return np.concatenate(list(blocks), axis=1)  # (6, 3n) or (6, 4n)
+    return contacts.wrenches(mu, k, center, rho, gamma)
 
 
 def _as_sets(W) -> np.ndarray:
@@ -460,6 +410,54 @@ class GraspMetrics:
     deficiency_positive: tuple[float, ...] | None = field(default=None)
     deficiency_negative: tuple[float, ...] | None = field(default=None)
 
+    @classmethod
+    def from_parts(
+        cls,
+        closure: Closure,
+        l1: tuple[float, float],
+        linf: tuple[float, float] | None,
+        grasp_singular_values,
+        gamma: float | None = None,
+        task_deficiency=None,
+        tol: MetricTolerances = TOL,
+    ) -> GraspMetrics:
+        """The metrics from their parts.
+
+        Args:
+            closure: the force-closure test.
+            l1: (epsilon_l1 [N], volume [N^6]); linf: the same for the L-infinity set, or
+                None if it was not computed.
+            grasp_singular_values: singular values of the scaled grasp matrix G,
+                descending; padded with zeros to six. ``sigma_min`` is the 6th, counted
+                as 0 below ``rank_rtol * sigma_max``; isotropy ``sigma_min / sigma_max``.
+            gamma: torsional friction coefficient [m], None for hard contacts.
+            task_deficiency: ``(delta+ (6,), delta- (6,))`` [N] or None.
+        """
+        s = np.asarray(grasp_singular_values, dtype=float).reshape(-1)
+        s6 = np.zeros(6)
+        s6[: min(6, s.size)] = s[:6]
+        smin = float(s6[5]) if s6[5] > tol.rank_rtol * s6[0] else 0.0
+        iso = smin / float(s6[0]) if s6[0] > 0 else 0.0
+        dpos = dneg = None
+        if task_deficiency is not None:
+            dpos, dneg = (tuple(float(x) for x in d) for d in task_deficiency)
+        return cls(
+            force_closure=closure.force_closure,
+            epsilon_l1=l1[0],
+            epsilon_linf=None if linf is None else linf[0],
+            volume=l1[1],
+            min_singular_value=smin,
+            isotropy=iso,
+            closure_margin=closure.margin,
+            closure_distance=closure.distance,
+            rank=closure.rank,
+            volume_linf=None if linf is None else linf[1],
+            singular_values=tuple(float(x) for x in s6),
+            gamma=None if gamma is None else float(gamma),
+            deficiency_positive=dpos,
+            deficiency_negative=dneg,
+        )
+
     def to_json(self) -> dict:
         """The contract's metrics block plus extras (plain Python types)."""
         out = {
@@ -486,10 +484,7 @@ class GraspMetrics:
 
 
 def grasp_metrics(
-    positions,
-    normals,
-    t1,
-    t2,
+    contacts: Contacts,
     mu: float,
     k: int,
     center,
@@ -502,7 +497,8 @@ def grasp_metrics(
     """All grasp metrics of a set of sites.
 
     Args:
-        positions, normals, t1, t2: (n, 3) sites [m] and their frames (outward normal).
+        contacts: the sites and their frames (outward normal),
+            :class:`dexqp.grasp.contact.Contacts`.
         mu: friction coefficient; k: pyramid edges; center: (3,) c [m]; rho: torque scale [m].
         gamma: soft-finger torsional coefficient [m] (None: hard point contacts).
         task: optional ``(t_pos (6,), t_neg (6,))`` thresholds for the deficiency.
@@ -512,41 +508,18 @@ def grasp_metrics(
     Returns:
         :class:`GraspMetrics`.
     """
-    p, nrm, _, _ = _frames(positions, normals, t1, t2)
     if task is not None:
         tp, tn = (np.asarray(t, dtype=float).reshape(-1) for t in task)
         if tp.shape != (6,) or tn.shape != (6,) or not np.all(np.isfinite(np.r_[tp, tn])):
             raise InputError("task", "six positive and six negative thresholds", task)
-    W = wrench_points(positions, normals, t1, t2, mu, k, center, rho, gamma)  # (n, m, 6)
+    W = wrench_points(contacts, mu, k, center, rho, gamma)  # (n, m, 6)
     V = W.reshape(-1, 6)
     closure = force_closure(V, tol)
-    eps1, vol1 = _epsilon(V, closure.force_closure, tol)
-    eps_inf = vol_inf = None
+    l1 = _epsilon(V, closure.force_closure, tol)
+    linf_part = None
     if linf:
-        eps_inf, vol_inf = _epsilon(minkowski_points(W, True, tol), closure.force_closure, tol)
-    G = grasp_matrix(p, center, rho, soft_normals=None if gamma is None else nrm)  # (6, 3n|4n)
+        linf_part = _epsilon(minkowski_points(W, True, tol), closure.force_closure, tol)
+    G = contacts.grasp_matrix(center, rho, soft=gamma is not None)  # (6, 3n|4n)
     s = np.linalg.svd(G, compute_uv=False)
-    s6 = np.zeros(6)
-    s6[: min(6, s.size)] = s[:6]
-    smin = float(s6[5]) if s6[5] > tol.rank_rtol * s6[0] else 0.0
-    iso = smin / float(s6[0]) if s6[0] > 0 else 0.0
-    dpos = dneg = None
-    if task is not None:
-        dp, dn = deficiency(W, tp, tn)
-        dpos, dneg = tuple(float(x) for x in dp), tuple(float(x) for x in dn)
-    return GraspMetrics(
-        force_closure=closure.force_closure,
-        epsilon_l1=eps1,
-        epsilon_linf=eps_inf,
-        volume=vol1,
-        min_singular_value=smin,
-        isotropy=iso,
-        closure_margin=closure.margin,
-        closure_distance=closure.distance,
-        rank=closure.rank,
-        volume_linf=vol_inf,
-        singular_values=tuple(float(x) for x in s6),
-        gamma=None if gamma is None else float(gamma),
-        deficiency_positive=dpos,
-        deficiency_negative=dneg,
-    )
+    dfc = None if task is None else deficiency(W, tp, tn)
+    return GraspMetrics.from_parts(closure, l1, linf_part, s, gamma, dfc, tol)

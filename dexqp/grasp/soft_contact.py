@@ -32,19 +32,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from dexqp.errors import InputError
-from dexqp.grasp.contact import pyramid_edges
+from dexqp.grasp.contact import Contacts, check_gamma, pyramid_edges, torsion_signs
 
-
-def check_gamma(gamma: float) -> float:
-    """Validate a torsional friction coefficient ``gamma`` [m] (finite, > 0)."""
-    try:
-        value = float(gamma)
-    except (TypeError, ValueError):
-        raise InputError("torsional_friction", "a finite number > 0 [m]", gamma) from None
-    if not np.isfinite(value) or value <= 0:
-        raise InputError("torsional_friction", "a finite number > 0 [m]", gamma)
-    return value
+__all__ = ["check_gamma", "soft_generators", "soft_primitive_wrenches"]
 
 
 def soft_generators(normals, t1, t2, mu: float, k: int, gamma: float) -> np.ndarray:
@@ -65,7 +55,7 @@ def soft_generators(normals, t1, t2, mu: float, k: int, gamma: float) -> np.ndar
     f = pyramid_edges(normals, t1, t2, mu, k)  # (n, k, 3)
     n_sites = f.shape[0]
     f2 = np.repeat(f, 2, axis=1)  # (n, 2k, 3)
-    s = np.tile(np.array([1.0, -1.0]), int(k))  # (2k,)
+    s = torsion_signs(k)  # (2k,)
     m = np.broadcast_to(gamma * s, (n_sites, 2 * int(k)))[..., None]  # (n, 2k, 1) [m]
     return np.concatenate([f2, m], axis=-1)
 
@@ -84,13 +74,7 @@ def soft_primitive_wrenches(
         gamma: torsional friction coefficient [m] (> 0).
 
     Returns:
-        (n, 2k, 6) wrenches [N, N] (torques divided by rho), ordered as :func:`soft_generators`.
+        (n, 2k, 6) wrenches [N, N] (torques divided by rho), ordered as :func:`soft_generators`
+        (:meth:`dexqp.grasp.contact.Contacts.wrenches` with ``gamma``).
     """
-    if not np.isfinite(rho) or rho <= 0:
-        raise InputError("torque_scale", "a finite number > 0", rho)
-    g = soft_generators(normals, t1, t2, mu, k, gamma)  # (n, 2k, 4)
-    f = g[..., :3]  # (n, 2k, 3) [N]
-    r = np.asarray(positions, dtype=float).reshape(-1, 3) - np.asarray(center, dtype=float)
-    nrm = np.asarray(normals, dtype=float).reshape(-1, 3)
-    torque = np.cross(r[:, None, :], f) + g[..., 3:4] * nrm[:, None, :]  # (n, 2k, 3) [N m]
-    return np.concatenate([f, torque / rho], axis=-1)
+    return Contacts(positions, normals, t1, t2).wrenches(mu, k, center, rho, gamma)

@@ -220,7 +220,7 @@ def metrics_summary(m, what: str) -> str:
 
 
 def _metrics(args) -> int:
-    from dexqp.planning.analysis import metrics_of_file
+    from dexqp.io.result_files import metrics_of_file
 
     m, what = metrics_of_file(args.source)
     if args.json:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -12,6 +12,16 @@ from dexqp.planning.problem import GraspProblem
 
 SCHEMA = "dexqp.result/1"
 STATUSES = ("converged", "stalled", "max_iterations")
+
+
+def _positions(points) -> np.ndarray:
+    """(n, 3) positions [m] of SurfacePoints."""
+    return np.stack([p.position for p in points])
+
+
+def signed_pair(plus, minus) -> dict:
+    """The contract's ``{"positive": [..], "negative": [..]}`` block of two (6,) vectors."""
+    return {"positive": np.asarray(plus).tolist(), "negative": np.asarray(minus).tolist()}
 
 
 @dataclass(frozen=True)
@@ -38,6 +48,42 @@ class HistoryEntry:
     q: np.ndarray | None = None
     manipulability_error: float | None = None
 
+    @classmethod
+    def at(
+        cls,
+        iteration: int,
+        objective: float,
+        step_norm: float,
+        solve_time_s: float,
+        points,
+        kind: str = "qp",
+        q: np.ndarray | None = None,
+        manipulability_error: float | None = None,
+    ) -> HistoryEntry:
+        """The entry of the state with sites ``points`` (SurfacePoints; their positions are
+        recorded)."""
+        return cls(
+            iteration,
+            float(objective),
+            float(step_norm),
+            float(solve_time_s),
+            _positions(points),
+            kind,
+            q,
+            manipulability_error,
+        )
+
+    @classmethod
+    def start(
+        cls,
+        objective: float,
+        points,
+        q: np.ndarray | None = None,
+        manipulability_error: float | None = None,
+    ) -> HistoryEntry:
+        """Entry 0: the start state (no step, no solve)."""
+        return cls.at(0, objective, 0.0, 0.0, points, "start", q, manipulability_error)
+
     def to_json(self) -> dict:
         out = {
             "iteration": self.iteration,
@@ -60,6 +106,16 @@ class Timing:
     total_s: float
     qp_solve_s: float
     qp_build_s: float
+
+    @classmethod
+    def combined(cls, total_s: float, timings) -> Timing:
+        """The timing of several plans run in ``total_s`` [s]: their QP times summed."""
+        timings = list(timings)
+        return cls(
+            total_s,
+            sum(t.qp_solve_s for t in timings),
+            sum(t.qp_build_s for t in timings),
+        )
 
     def to_json(self) -> dict:
         return {
@@ -129,12 +185,33 @@ class PlanResult:
 
     def positions(self) -> np.ndarray:
         """(n, 3) final site positions [m]."""
-        return np.stack([s.position for s in self.sites])
+        return _positions(self.sites)
 
-    def to_json(self) -> dict:
-        """The JSON object of docs/definitions.md (``dexqp.result/1``), plus extras."""
-        p = self.problem
-        sites = [
+    def with_analysis(self, metrics, forces: dict | None) -> PlanResult:
+        """The same result with its grasp metrics and ``forces`` block."""
+        return replace(self, metrics=metrics, forces=forces)
+
+    def with_starts(self, starts, timing: Timing) -> PlanResult:
+        """The result chosen among several starts: their records (:meth:`start_record`)
+        and the timing of all of them."""
+        return replace(self, starts=tuple(starts), timing=timing)
+
+    def start_record(self, index: int, chosen: bool) -> dict:
+        """The record of this plan as start ``index`` of a multi-start run."""
+        return {
+            "start": index,
+            "status": self.status,
+            "objective": self.objective,
+            "iterations": self.iterations,
+            "chosen": chosen,
+            "start_sites": np.asarray(self.history[0].sites).tolist(),
+            "final_sites": self.positions().tolist(),
+        }
+
+    def sites_json(self) -> list[dict]:
+        """The contract's ``sites`` block: name, position, normal, tangents, fixed,
+        curvatures of every final site."""
+        return [
             {
                 "name": spec.name,
                 "position": s.position.tolist(),
@@ -143,29 +220,35 @@ class PlanResult:
                 "fixed": bool(spec.fixed),
                 "curvatures": s.curvatures.tolist(),
             }
-            for spec, s in zip(p.sites, self.sites)
+            for spec, s in zip(self.problem.sites, self.sites)
         ]
+
+    def model_json(self) -> dict:
+        """The contract's ``model`` block: the contact model and the wrench scaling."""
+        p = self.problem
+        return {
+            "torsional_friction": p.contact.torsional_friction,
+            "friction": p.contact.friction,
+            "cone_edges": p.contact.cone_edges,
+            "torque_scale": p.rho,
+            "center_of_mass": p.center.tolist(),
+        }
+
+    def to_json(self) -> dict:
+        """The JSON object of docs/definitions.md (``dexqp.result/1``), plus extras."""
+        p = self.problem
         return {
             "schema": SCHEMA,
             "status": self.status,
             "converged": self.converged,
             "iterations": int(self.iterations),
             "solver": p.solver,
-            "model": {
-                "torsional_friction": p.contact.torsional_friction,
-                "friction": p.contact.friction,
-                "cone_edges": p.contact.cone_edges,
-                "torque_scale": p.rho,
-                "center_of_mass": p.center.tolist(),
-            },
-            "task": {"positive": p.task.t_plus.tolist(), "negative": p.task.t_minus.tolist()},
-            "deficiency": {
-                "positive": self.deficiency_plus.tolist(),
-                "negative": self.deficiency_minus.tolist(),
-            },
+            "model": self.model_json(),
+            "task": signed_pair(p.task.t_plus, p.task.t_minus),
+            "deficiency": signed_pair(self.deficiency_plus, self.deficiency_minus),
             "objective": float(self.objective),
             "manipulability_error": self.manipulability_error,
-            "sites": sites,
+            "sites": self.sites_json(),
             "hand": self.hand_json(),
             "forces": self.forces,
             "metrics": None if self.metrics is None else self.metrics.to_json(),
@@ -173,10 +256,7 @@ class PlanResult:
             "timing": self.timing.to_json(),
             "message": self.message,
             "deficient": self.deficient(),
-            "paper_residual": {
-                "positive": self.paper_residual_plus.tolist(),
-                "negative": self.paper_residual_minus.tolist(),
-            },
+            "paper_residual": signed_pair(self.paper_residual_plus, self.paper_residual_minus),
             "object": p.surface.describe(),
             "task_file": p.source,
             "rejected_steps": int(self.rejected_steps),
