@@ -36,6 +36,7 @@ def _median_time(fn, repeat: int) -> float:
 def bench_file(path: Path, repeat: int, rng: np.random.Generator) -> dict:
     from dexqp.geometry import mesh as meshmod
     from dexqp.geometry.mesh import MeshSurface
+    from dexqp.grasp.object_model import vertex_wrenches
 
     tm = trimesh.load(str(path), force="mesh")
 
@@ -91,8 +92,8 @@ def bench_file(path: Path, repeat: int, rng: np.random.Generator) -> dict:
         lambda: (
             m._model.pop("_vertex_points", None),
             m._model.pop("_vertex_frames", None),
-            m._wrench_memo.clear(),
-            m.vertex_wrenches(0.5, 4, np.zeros(3), 0.05),
+            m.memo.clear(),
+            vertex_wrenches(m, 0.5, 4, np.zeros(3), 0.05),
         ),
         max(1, repeat // 2),
     )

@@ -12,6 +12,7 @@ from dexqp.geometry.analytic import Ellipsoid, Sphere
 from dexqp.geometry.mesh import CACHE_STATS, MeshSurface, MeshWarning, clear_memory_cache
 from dexqp.geometry.surface import UMBILIC_TOL
 from dexqp.grasp.contact import primitive_wrench_derivatives, primitive_wrenches
+from dexqp.grasp.object_model import vertex_wrenches
 
 R = 0.05  # [m] sphere radius
 CENTER = np.array([0.01, -0.02, 0.03])  # [m]
@@ -440,10 +441,11 @@ def test_vertex_wrenches_match_the_analytic_sphere():
     m = _sphere_mesh(sub=3)
     sphere = Sphere(R, CENTER)
     mu, k, rho = 0.5, 4, R
-    W, dW = m.vertex_wrenches(mu, k, CENTER, rho)
+    W, dW = vertex_wrenches(m, mu, k, CENTER, rho)
     nV = len(m.vertices)
     assert W.shape == (nV, k, 6) and dW.shape == (nV, k, 6, 2)
-    assert m.vertex_wrenches(mu, k, CENTER, rho)[0] is W  # memoised
+    assert vertex_wrenches(m, mu, k, CENTER, rho)[0] is W  # memoised
+    assert not W.flags.writeable and not dW.flags.writeable
     pts = [sphere.locate(v) for v in m.vertices]
     args = [np.array([getattr(q, a) for q in pts]) for a in ("position", "normal", "t1", "t2")]
     ders = [np.array([getattr(q, a) for q in pts]) for a in ("dp", "dn", "dt1", "dt2")]
@@ -451,7 +453,7 @@ def test_vertex_wrenches_match_the_analytic_sphere():
     dW_ref = primitive_wrench_derivatives(*args, *ders, mu, k, CENTER, rho)
     assert np.max(np.abs(W - W_ref)) < 1e-9
     assert np.max(np.abs(dW - dW_ref)) * R < 0.05
-    W2, _ = m.vertex_wrenches(0.8, 6, CENTER, rho)
+    W2, _ = vertex_wrenches(m, 0.8, 6, CENTER, rho)
     assert W2.shape == (nV, 6, 6)
 
 

@@ -22,7 +22,7 @@ along them (face basis u, v); each face's tensor is rotated into each corner's
 vertex tangent plane and averaged with mixed Voronoi corner areas (Meyer et al.,
 2003). The same fit applied to the differences of the vertex tensors along the
 edges gives the curvature derivative tensor ``C_k`` (the paper's section 4),
-used by the per-vertex table (:meth:`MeshSurface.vertex_wrenches`). Inside a face
+used by the per-vertex wrench table (:mod:`dexqp.grasp.object_model`). Inside a face
 
     K(b) = P (sum_k b_k K_k) P,   P = I - n n^T.
 
@@ -63,7 +63,6 @@ from scipy.spatial import cKDTree
 
 from dexqp.errors import InputError
 from dexqp.geometry.surface import POLE_TOL, REFERENCE_AXES, Surface, SurfacePoint, build_point
-from dexqp.grasp.contact import primitive_wrench_derivatives, primitive_wrenches
 
 __all__ = [
     "CACHE_FORMAT_VERSION",
@@ -554,7 +553,9 @@ class MeshSurface(Surface):
         self._h = float(model["min_altitude"])  # [m]
         self._tm = None  # trimesh.Trimesh of the cleaned mesh, built on first use
         self._tree = None  # KD-trees for closest points, built on first use
-        self._wrench_memo: dict = {}
+        #: per-instance memo of quantities derived from this mesh by higher layers
+        #: (e.g. :func:`dexqp.grasp.object_model.vertex_wrenches`); keys are chosen by them
+        self.memo: dict = {}
         if not self._watertight:
             name = self.file or "the mesh"
             warnings.warn(
@@ -1046,40 +1047,6 @@ class MeshSurface(Surface):
                 arr.setflags(write=False)
             self._model["_vertex_frames"] = frames
         return frames
-
-    def vertex_wrenches(self, mu: float, k: int, center, rho: float):
-        """Per-vertex primitive wrenches and their derivatives (the augmented object model).
-
-        Returns:
-            (W, dW): W (V, k, 6) from :func:`dexqp.grasp.contact.primitive_wrenches`, dW
-            (V, k, 6, 2) from :func:`dexqp.grasp.contact.primitive_wrench_derivatives`, at the
-            vertex frames of :meth:`vertex_frames`; memoised per (mu, k, center, rho).
-        """
-        c = np.asarray(center, dtype=float).reshape(3)
-        key = (float(mu), int(k), tuple(c.tolist()), float(rho))
-        hit = self._wrench_memo.get(key)
-        if hit is not None:
-            return hit
-        fr = self.vertex_frames()
-        W = primitive_wrenches(fr["position"], fr["normal"], fr["t1"], fr["t2"], mu, k, c, rho)
-        dW = primitive_wrench_derivatives(
-            fr["position"],
-            fr["normal"],
-            fr["t1"],
-            fr["t2"],
-            fr["dp"],
-            fr["dn"],
-            fr["dt1"],
-            fr["dt2"],
-            mu,
-            k,
-            c,
-            rho,
-        )
-        W.setflags(write=False)
-        dW.setflags(write=False)
-        self._wrench_memo[key] = (W, dW)
-        return W, dW
 
 
 def _caller_stacklevel() -> int:
