@@ -20,6 +20,9 @@ LOCAL_WORLD_ALIGNED, ``J_f = d p_f / d dq`` (3, 6 + m): object-frame rows, one c
 per tangent coordinate, so that ``p_f(integrate(q, dq)) = p_f(q) + J_f dq + O(|dq|^2)``.
 The finger-only block ``J_f[:, cols_f]`` (3, m_f) keeps the columns of the finger's
 own joints (the palm held still): it is the J of the paper's section 2.3.
+
+Pinocchio is imported by the methods that call it (first when a :class:`Hand` is
+built), so importing this module, or the planner above it, does not load it.
 """
 
 from __future__ import annotations
@@ -29,11 +32,14 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pinocchio as pin
 
 from dexqp.errors import InputError
+
+if TYPE_CHECKING:
+    import pinocchio as pin
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -263,6 +269,8 @@ class Hand:
     """
 
     def __init__(self, description: HandDescription):
+        import pinocchio as pin
+
         self.description = description
         where = None if description.file is None else str(description.file)
         urdf = description.urdf
@@ -375,6 +383,8 @@ class Hand:
 
     def neutral(self) -> np.ndarray:
         """Palm at the origin, identity rotation, each joint at 0 clipped into its limits. (7+m,)"""
+        import pinocchio as pin
+
         q = pin.neutral(self.model)
         q[7:] = np.clip(q[7:], self.lower, self.upper)
         return q
@@ -395,6 +405,8 @@ class Hand:
                 others keep their neutral value), or None (neutral).
             palm_rotation: (3, 3) rotation matrix, used instead of the quaternion.
         """
+        import pinocchio as pin
+
         q = self.neutral()
         q[:3] = np.asarray(palm_position, dtype=float).reshape(3)
         if palm_rotation is not None:
@@ -424,10 +436,14 @@ class Hand:
 
     def integrate(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """``q (+) dq``: palm ``oMp exp6(dq[:6])`` (palm-frame twist), joints ``+ dq[6:]``."""
+        import pinocchio as pin
+
         return pin.integrate(self.model, np.asarray(q, float), np.asarray(dq, float))
 
     def difference(self, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
         """The dq (6 + m,) with ``integrate(q0, dq) = q1``."""
+        import pinocchio as pin
+
         return pin.difference(self.model, np.asarray(q0, float), np.asarray(q1, float))
 
     def within_limits(self, q: np.ndarray, tol: float = 0.0) -> bool:
@@ -450,6 +466,8 @@ class Hand:
     def _forward(self, q: np.ndarray, jacobians: bool) -> None:
         """Kinematics (and joint Jacobians) of q into ``self.data``; skipped when ``data``
         already holds them for the same q (the planner asks several times per step)."""
+        import pinocchio as pin
+
         q = np.asarray(q, dtype=float)
         if q.shape != (self.nq,):
             raise InputError("q", f"a configuration of size {self.nq}", q.shape)
@@ -465,6 +483,8 @@ class Hand:
 
     def palm_pose(self, q: np.ndarray) -> PalmPose:
         """Placement of the palm frame (root link, or ``palm_frame``) in the object frame."""
+        import pinocchio as pin
+
         self._forward(q, jacobians=False)
         if self.palm_frame_id is None:
             M = self.data.oMi[1]
@@ -483,6 +503,8 @@ class Hand:
         return self.fingertip_positions(q)[self.finger_names.index(self.finger(finger).name)]
 
     def _tip_jacobian(self, f: Finger) -> np.ndarray:
+        import pinocchio as pin
+
         J = pin.getFrameJacobian(self.model, self.data, f.frame_id, pin.LOCAL_WORLD_ALIGNED)
         return np.array(J[:3])  # (3, nv)
 
@@ -515,6 +537,8 @@ class Hand:
 
             d J_f / d dq_l = dA_l - [p]x dB_l - [J_f[:, l]]x B.
         """
+        import pinocchio as pin
+
         f = self.finger(finger)
         model = self.model
         self._forward(q, jacobians=True)
@@ -558,6 +582,8 @@ class Hand:
     @cached_property
     def collision_model(self) -> pin.GeometryModel:
         """Collision geometry of the URDF (``pinocchio.buildGeomFromUrdf``)."""
+        import pinocchio as pin
+
         urdf = str(self.description.urdf)
         return pin.buildGeomFromUrdf(self.model, urdf, pin.GeometryType.COLLISION)
 
