@@ -10,44 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import FIG31, FIG32, ROOT, SPHERE_TASK, run_cli, write_task
 
 from dexqp.errors import InputError
 from dexqp.io.cli import main
 from dexqp.io.taskfile import load_task, read_table
 
-ROOT = Path(__file__).resolve().parents[1]
-FIG31 = ROOT / "examples" / "tasks" / "fig3_1_single_site.toml"
-FIG32 = ROOT / "examples" / "tasks" / "fig3_2_two_sites.toml"
-
-GOOD = """
-name = "t"
-[object]
-type = "sphere"
-radius = 0.05
-[contact]
-friction = 0.5
-cone_edges = 4
-[task]
-robustness = 0.5
-[[sites]]
-name = "a"
-start = [0.05, 0.0, 0.0]
-[[sites]]
-name = "b"
-start = [-0.05, 0.0, 0.0]
-"""
-
-
-def run_cli(*args):
-    """Run the installed entry point in a subprocess: (status, stdout, stderr)."""
-    proc = subprocess.run(
-        [sys.executable, "-m", "dexqp.io.cli", *map(str, args)],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=120,
-    )
-    return proc.returncode, proc.stdout, proc.stderr
+GOOD = SPHERE_TASK  # the valid task that each bad case edits
 
 
 def test_solve_fig3_2_json_contract(tmp_path):
@@ -106,12 +75,6 @@ def test_check_summarises_without_solving():
     assert "valid" in stdout and "torque scale 0.05" in stdout
 
 
-def write(tmp_path, text, name="task.toml"):
-    p = tmp_path / name
-    p.write_text(text)
-    return p
-
-
 BAD = [
     ("unknown top key", GOOD + "\ncolour = 1\n", "colour"),
     (
@@ -159,12 +122,28 @@ BAD = [
     ("duplicate names", GOOD.replace('name = "b"', 'name = "a"'), "sites.name"),
     ("unknown type", GOOD.replace('type = "sphere"', 'type = "torus"'), "object.type"),
     ("missing radius", GOOD.replace("radius = 0.05", ""), "object.radius"),
-    ("unknown solver", GOOD + '\nsolver = "nosuch"\n'.replace("\nsolver", "solver"), "solver"),
+    (
+        "unknown solver",
+        GOOD + '\nsolver = "nosuch"\n'.replace("\nsolver", "solver"),
+        "solver",
+    ),
     ("bad planner key", GOOD + "\n[planner]\nmax_iter = 3\n", "planner.max_iter"),
-    ("bad planner value", GOOD + "\n[planner]\nmax_iterations = 0\n", "planner.max_iterations"),
-    ("bad formulation", GOOD + '\n[planner]\nformulation = "magic"\n', "planner.formulation"),
+    (
+        "bad planner value",
+        GOOD + "\n[planner]\nmax_iterations = 0\n",
+        "planner.max_iterations",
+    ),
+    (
+        "bad formulation",
+        GOOD + '\n[planner]\nformulation = "magic"\n',
+        "planner.formulation",
+    ),
     ("bad toml", GOOD + "\n[[sites]\n", ""),
-    ("fixed not bool", GOOD.replace('name = "b"', 'name = "b"\nfixed = 1'), "sites[1].fixed"),
+    (
+        "fixed not bool",
+        GOOD.replace('name = "b"', 'name = "b"\nfixed = 1'),
+        "sites[1].fixed",
+    ),
 ]
 
 
@@ -172,7 +151,7 @@ BAD = [
 def test_bad_input_exits_2_with_one_line(tmp_path, capsys, label, text, key):
     if label == "unknown solver":
         text = 'solver = "nosuch"\n' + GOOD
-    path = write(tmp_path, text)
+    path = write_task(tmp_path, text)
     status = main(["solve", str(path)])
     err = capsys.readouterr().err
     assert status == 2, err
@@ -185,8 +164,79 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, label, text, key):
     assert "Traceback" not in err
 
 
+# ---------------------------------------------------------------- pure loading
+# Reading a task file builds the model; the backends and the start points are checked
+# when planning starts (dexqp.planning.starts.prepare), by `dexqp check` and `dexqp solve`.
+
+FAR_START = GOOD.replace("start = [0.05, 0.0, 0.0]", "start = [1.0, 0.0, 0.0]")
+NO_SOLVER = 'solver = "nosuch"\n' + GOOD
+NO_FALLBACK = GOOD + '\n[planner]\nfallback_solver = "nosuch"\n'
+DEFERRED = [
+    ("far start", FAR_START, "sites[0].start"),
+    ("unknown solver", NO_SOLVER, "solver"),
+    ("unknown fallback", NO_FALLBACK, "planner.fallback_solver"),
+]
+
+
+@pytest.mark.parametrize("label,text,key", DEFERRED, ids=[d[0] for d in DEFERRED])
+def test_loading_builds_the_model_and_planning_checks_it(tmp_path, label, text, key):
+    from dexqp.planning.starts import prepare
+
+    path = write_task(tmp_path, text)
+    problem = load_task(path)  # pure: no projection, no backend look-up
+    assert problem.source == str(path)
+    if label == "far start":
+        assert problem.sites[0].start == (1.0, 0.0, 0.0)
+    with pytest.raises(InputError) as exc:
+        prepare(problem)
+    assert exc.value.key == key and exc.value.file == str(path)
+    assert str(exc.value).startswith(f"{path}: {key}: expected")
+
+
+@pytest.mark.parametrize("command", ["check", "solve"])
+@pytest.mark.parametrize("label,text,key", DEFERRED, ids=[d[0] for d in DEFERRED])
+def test_deferred_checks_exit_2_with_one_line(tmp_path, capsys, command, label, text, key):
+    path = write_task(tmp_path, text)
+    assert main([command, str(path)]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and captured.out == ""
+    assert lines[0].startswith(f"dexqp: error: {path}: {key}: expected")
+    if "solver" in key:
+        assert "'nosuch'" in lines[0] and "clarabel" in lines[0]
+
+
+def test_prepare_projects_the_starts_onto_the_sphere(tmp_path):
+    """Sphere of radius r at the origin: the closest point of x is r x / |x|."""
+    from dexqp.planning.starts import prepare
+
+    text = GOOD.replace("start = [0.05, 0.0, 0.0]", "start = [0.03, 0.04, 0.0]")
+    text = text.replace("start = [-0.05, 0.0, 0.0]", "start = [0.0, 0.0, -0.07]")
+    problem = load_task(write_task(tmp_path, text))
+    points = prepare(problem)
+    for spec, sp in zip(problem.sites, points):
+        x = np.asarray(spec.start)
+        np.testing.assert_allclose(sp.position, 0.05 * x / np.linalg.norm(x), atol=1e-12)
+        np.testing.assert_allclose(sp.normal, x / np.linalg.norm(x), atol=1e-12)
+
+
+def test_extra_starts_lie_on_the_surface_and_follow_the_seed(tmp_path):
+    from dexqp.planning.starts import extra_starts
+
+    path = write_task(tmp_path, GOOD.replace('name = "b"', 'name = "b"\nfixed = true'))
+    problem = load_task(path)
+    sets = extra_starts(problem, 3, seed=7)
+    assert len(sets) == 3
+    for starts in sets:
+        assert np.linalg.norm(starts[0]) == pytest.approx(0.05, abs=1e-12)  # free: projected
+        np.testing.assert_array_equal(starts[1], problem.sites[1].start)  # fixed: kept
+    again, other = extra_starts(problem, 3, seed=7), extra_starts(problem, 3, seed=8)
+    np.testing.assert_array_equal(np.array(sets), np.array(again))
+    assert not np.allclose(np.array(sets)[:, 0], np.array(other)[:, 0])
+
+
 def test_bad_input_subprocess_has_no_traceback(tmp_path):
-    path = write(tmp_path, GOOD.replace("friction = 0.5", "friction = 0"))
+    path = write_task(tmp_path, GOOD.replace("friction = 0.5", "friction = 0"))
     status, out, err = run_cli("solve", path)
     assert status == 2
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
@@ -204,14 +254,14 @@ def test_json_task_file_and_relative_mesh(tmp_path):
         "task": {"robustness": 0.3},
         "sites": [{"name": "a", "start": [0.05, 0, 0]}, {"name": "b", "start": [-0.05, 0, 0]}],
     }
-    path = write(tmp_path, json.dumps(data), "task.json")
+    path = write_task(tmp_path, json.dumps(data), "task.json")
     problem = load_task(path)
     assert problem.surface.kind == "mesh"
     assert problem.rho == pytest.approx(0.05, rel=1e-6)
 
 
 def test_bad_json(tmp_path):
-    path = write(tmp_path, "{not json", "task.json")
+    path = write_task(tmp_path, "{not json", "task.json")
     with pytest.raises(InputError) as exc:
         read_table(path)
     assert "valid JSON" in str(exc.value)

@@ -4,13 +4,10 @@ failures recorded rather than crashed on, and bad input."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import BACKENDS
+from conftest import BACKENDS, FIG32, run_cli
 
 import dexqp.planning.planner
 import dexqp.planning.step
@@ -21,8 +18,6 @@ from dexqp.io.compare import SCHEMA, compare
 from dexqp.io.taskfile import load_task
 from dexqp.solvers.backends import all_solvers, solve_qp
 
-ROOT = Path(__file__).resolve().parents[1]
-FIG32 = ROOT / "examples" / "tasks" / "fig3_2_two_sites.toml"
 RECORD_KEYS = {
     "solver",
     "status",
@@ -131,15 +126,10 @@ def test_python_api_tolerances_and_reference():
 
 
 def test_unknown_solver_exits_2_with_one_line():
-    proc = subprocess.run(
-        [sys.executable, "-m", "dexqp.io.cli", "compare", str(FIG32), "--solvers", "nosuch"],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
-    assert proc.returncode == 2
-    assert proc.stdout == ""
-    lines = proc.stderr.strip().splitlines()
+    status, stdout, stderr = run_cli("compare", FIG32, "--solvers", "nosuch")
+    assert status == 2
+    assert stdout == ""
+    lines = stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("dexqp: error: --solvers:")
     assert "'nosuch'" in lines[0] and all(repr(b) in lines[0] for b in BACKENDS)
 

@@ -2,19 +2,15 @@
 
 from __future__ import annotations
 
-import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+from conftest import EXAMPLES, run_python
 
 
 def run(*args, cwd=EXAMPLES):
-    return subprocess.run(
-        [sys.executable, *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=300
-    )
+    """An example script run as a user would: from the examples folder."""
+    return run_python(*args, cwd=cwd)
 
 
 @pytest.mark.parametrize("script", ["fig3_1.py", "fig3_2.py"])

@@ -6,41 +6,19 @@ import math
 import runpy
 import warnings
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import ROOT, THREE_FINGER_URDF, random_configuration
 
 from dexqp.errors import InputError
-from dexqp.hand.model import HandDescription, load_hand, utah_mit_hand
+from dexqp.hand.model import HandDescription, load_hand
 
-ROOT = Path(__file__).resolve().parents[1]
 URDF = ROOT / "robots" / "utah_mit_urdf" / "utah_mit_hand.urdf"
 SHIPPED = ROOT / "dexqp" / "data" / "hands" / "utah_mit_hand.urdf"
-DATA = Path(__file__).parent / "data"
-THREE = DATA / "three_finger.toml"
 
 DIGITS = ("index", "middle", "ring", "thumb")
-
-
-@pytest.fixture(scope="module")
-def hand():
-    return utah_mit_hand()
-
-
-@pytest.fixture(scope="module")
-def three():
-    return load_hand(THREE)
-
-
-def random_q(hand, rng, margin=0.0):
-    q = hand.configuration(
-        palm_position=rng.normal(scale=0.2, size=3),
-        palm_quaternion_xyzw=rng.normal(size=4),
-        joints=rng.uniform(hand.lower + margin, hand.upper - margin),
-    )
-    return q
 
 
 # ------------------------------------------------------------------ the URDF file
@@ -55,7 +33,7 @@ def test_generator_reproduces_the_urdf():
     assert gen["urdf_text"]() == URDF.read_text()
 
 
-@pytest.mark.parametrize("path", [URDF, DATA / "three_finger.urdf"])
+@pytest.mark.parametrize("path", [URDF, THREE_FINGER_URDF])
 def test_urdf_loads_in_pinocchio_without_warnings(path, capfd):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -155,7 +133,7 @@ def test_frame_conventions(hand):
 
 def test_palm_pose_places_the_root_link(hand):
     rng = np.random.default_rng(0)
-    q = random_q(hand, rng)
+    q = random_configuration(hand, rng)
     pose = hand.palm_pose(q)
     np.testing.assert_allclose(pose.position, q[:3])
     np.testing.assert_allclose(np.abs(pose.quaternion_xyzw @ q[3:7]), 1.0, atol=1e-12)
@@ -168,7 +146,7 @@ def test_palm_pose_places_the_root_link(hand):
 
 def test_integrate_and_difference_round_trip(hand):
     rng = np.random.default_rng(1)
-    q = random_q(hand, rng)
+    q = random_configuration(hand, rng)
     dq = rng.normal(scale=0.1, size=hand.nv)
     q1 = hand.integrate(q, dq)
     np.testing.assert_allclose(hand.difference(q, q1), dq, atol=1e-10)
@@ -191,7 +169,7 @@ def _fd_jacobian(hand, q, finger, eps=1e-6):
 def test_fingertip_jacobians_match_finite_differences(which, hand, three):
     h = hand if which == "utah_mit" else three
     rng = np.random.default_rng(2)
-    q = random_q(h, rng)
+    q = random_configuration(h, rng)
     kin = h.kinematics(q)
     for i, name in enumerate(h.finger_names):
         J = h.fingertip_jacobian(q, name)
@@ -212,7 +190,7 @@ def test_fingertip_jacobians_match_finite_differences(which, hand, three):
 def test_jacobian_derivatives_match_finite_differences(which, hand, three):
     h = hand if which == "utah_mit" else three
     rng = np.random.default_rng(3)
-    q = random_q(h, rng)
+    q = random_configuration(h, rng)
     eps = 1e-6
     for name in h.finger_names:
         dJ = h.fingertip_jacobian_derivative(q, name)
@@ -243,7 +221,7 @@ def test_neutral_is_within_limits_and_configuration_checks(hand):
 
 def test_state_dict_follows_the_json_contract(hand):
     rng = np.random.default_rng(4)
-    q = random_q(hand, rng)
+    q = random_configuration(hand, rng)
     state = hand.state_dict(q, sites={"index": "s0", "thumb": "s3"})
     assert set(state) == {"urdf", "joint_names", "q", "palm", "fingertips"}
     assert state["joint_names"] == list(hand.joint_names)
@@ -278,7 +256,7 @@ def test_description_built_in_python(tmp_path):
     from dexqp.hand.model import FingerDescription
 
     desc = HandDescription(
-        urdf=DATA / "three_finger.urdf",
+        urdf=THREE_FINGER_URDF,
         fingers=[FingerDescription("a", "a_pad", ["a_flex_inner", "a_flex_outer"])],
     )
     h = load_hand(desc)
@@ -291,7 +269,7 @@ def test_description_built_in_python(tmp_path):
 
 def _write(tmp_path, text, urdf=True):
     if urdf:
-        (tmp_path / "three_finger.urdf").write_bytes((DATA / "three_finger.urdf").read_bytes())
+        (tmp_path / "three_finger.urdf").write_bytes((THREE_FINGER_URDF).read_bytes())
     path = tmp_path / "hand.toml"
     path.write_text(text)
     return path
@@ -368,7 +346,7 @@ def test_jacobian_derivative_agrees_with_pinocchio_kinematic_hessian(hand):
     C-ordered array; either reading is accepted, so a fixed binding also passes.
     """
     rng = np.random.default_rng(13)
-    q = random_q(hand, rng)
+    q = random_configuration(hand, rng)
     model, data = hand.model, hand.data
     for name in ("index", "thumb"):
         f = hand.finger(name)

@@ -2,27 +2,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from dexqp.errors import InputError, SolverNotFound, UnreachableSite
 from dexqp.hand.ik import project_hand, solve_ik
-from dexqp.hand.model import load_hand, utah_mit_hand
 
-THREE = Path(__file__).parent / "data" / "three_finger.toml"
 SOLVERS = ["daqp", "clarabel"]
-
-
-@pytest.fixture(scope="module")
-def hand():
-    return utah_mit_hand()
-
-
-@pytest.fixture(scope="module")
-def three():
-    return load_hand(THREE)
 
 
 def sphere_projector(centre, radius):

@@ -4,22 +4,19 @@ joint limits along the history, the manipulability weight, a second hand, bad in
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import DATA, TASKS, THREE_FINGER, THREE_FINGER_URDF, example_task, run_python
 
 from dexqp.hand.setup import TRACK_WEIGHT, hand_blocks
 from dexqp.io.cli import main
 from dexqp.io.taskfile import load_task
-from dexqp.planning.planner import Planner, plan, project_starts
+from dexqp.planning.planner import Planner, plan
+from dexqp.planning.starts import project_starts
 
-ROOT = Path(__file__).resolve().parents[1]
-TASKS = ROOT / "examples" / "tasks"
-DATA = Path(__file__).resolve().parent / "data"
 EXAMPLES = ["utah_mit_sphere.toml", "utah_mit_mesh.toml"]
 
 
@@ -44,20 +41,7 @@ def independent_tips(urdf: str, joint_names, q_joints, palm_pos, palm_quat_xyzw,
 @pytest.fixture(scope="module", params=EXAMPLES)
 def solved(request, tmp_path_factory):
     out = tmp_path_factory.mktemp("hand") / "r.json"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "dexqp.io.cli",
-            "solve",
-            str(TASKS / request.param),
-            "--json",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    proc = run_python("-m", "dexqp.io.cli", "solve", TASKS / request.param, "--json", out)
     return request.param, proc, json.loads(out.read_text())
 
 
@@ -88,7 +72,7 @@ def test_example_converges_and_fingertips_reach_sites(solved):
         lo, hi = model.lowerPositionLimit[j.idx_q], model.upperPositionLimit[j.idx_q]
         assert lo - 1e-9 <= v <= hi + 1e-9, jn
     # sites on the surface
-    problem = load_task(TASKS / name)
+    problem = example_task(name)
     for p in sites.values():
         assert problem.surface.distance(p[None])[0] < 1e-6
     assert r["manipulability"]["end"]["error"] < r["manipulability"]["start"]["error"]
@@ -97,7 +81,7 @@ def test_example_converges_and_fingertips_reach_sites(solved):
 
 def test_joint_limits_along_the_whole_history(solved):
     name, _, r = solved
-    problem = load_task(TASKS / name)
+    problem = example_task(name)
     hand = problem.hand.hand
     assert all("q" in h for h in r["history"])
     for h in r["history"]:
@@ -108,7 +92,7 @@ def test_joint_limits_along_the_whole_history(solved):
 
 
 def test_manipulability_weight_lowers_the_error():
-    problem = load_task(TASKS / "utah_mit_sphere.toml")
+    problem = example_task("utah_mit_sphere.toml")
     on = plan(problem)
     from dataclasses import replace
 
@@ -121,7 +105,7 @@ def test_manipulability_weight_lowers_the_error():
 def test_hand_terms_match_finite_differences():
     """The hand's QP rows predict the change of the fingertip tracking error and of the
     manipulability residual for a small joint step and a small site step."""
-    problem = load_task(TASKS / "utah_mit_sphere.toml")
+    problem = example_task("utah_mit_sphere.toml")
     planner = Planner(problem)
     pts = project_starts(problem)
     q = planner.initial_configuration(pts)
@@ -157,7 +141,7 @@ def test_hand_terms_match_finite_differences():
 
 def test_second_hand_plans_from_its_own_description(tmp_path):
     task = tmp_path / "three.toml"
-    desc = (DATA / "three_finger.toml").as_posix()
+    desc = THREE_FINGER.as_posix()
     task.write_text(f"""
 name = "three_finger_sphere"
 [object]
@@ -219,13 +203,13 @@ palm_position = [0.0, 0.0, -0.08]
 def test_bad_hand_description_exits_2(tmp_path, capsys, label):
     text, key = BAD_DESCRIPTIONS[label]
     desc = tmp_path / "hand.toml"
-    desc.write_text(text.format(urdf=(DATA / "three_finger.urdf").as_posix()))
+    desc.write_text(text.format(urdf=THREE_FINGER_URDF.as_posix()))
     err = solve_with_description(tmp_path, capsys, desc)
     assert len(err) == 1 and key in err[0] and "Traceback" not in err[0]
 
 
 def test_joint_in_two_fingers_exits_2(tmp_path, capsys):
-    src = (DATA / "three_finger.toml").read_text()
+    src = THREE_FINGER.read_text()
     import tomllib
 
     d = tomllib.loads(src)
@@ -284,7 +268,7 @@ def test_task_forces_rows_match_finite_differences():
     central differences through the hand's integrate."""
     from dexqp.hand.manipulability import FingerDemand, manipulability_residual
 
-    problem = load_task(TASKS / "utah_mit_sphere.toml")
+    problem = example_task("utah_mit_sphere.toml")
     hand = problem.hand.hand
     pts = project_starts(problem)
     q = Planner(problem).initial_configuration(pts)
@@ -329,3 +313,15 @@ def test_task_forces_in_a_task_file(tmp_path):
     assert len(end["task_force_utilisation"]) == 1
     task.write_text(text + '\n[hand.task_forces]\nthumb = "pull"\n')
     assert main(["solve", str(task)]) == 2
+
+
+def test_unknown_ik_solver_is_found_when_planning_starts(tmp_path, capsys):
+    """Loading keeps the name; `dexqp check` reports it as one line under hand.ik_solver."""
+    text = (TASKS / "utah_mit_sphere.toml").read_text()
+    text = text.replace("[hand]\n", '[hand]\nik_solver = "nosuch"\n', 1)
+    task = tmp_path / "ik.toml"
+    task.write_text(text)
+    assert load_task(task).hand.ik_solver == "nosuch"
+    assert main(["check", str(task)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"dexqp: error: {task}: hand.ik_solver: expected")

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from conftest import THREE_FINGER_URDF, random_configuration
 
 from dexqp.errors import InputError, SingularJacobian
 from dexqp.hand.manipulability import (
@@ -20,27 +19,9 @@ from dexqp.hand.manipulability import (
     yoshikawa,
     yoshikawa_gradient,
 )
-from dexqp.hand.model import FingerDescription, HandDescription, load_hand, utah_mit_hand
+from dexqp.hand.model import FingerDescription, HandDescription, load_hand
 
-THREE = Path(__file__).parent / "data" / "three_finger.toml"
-
-
-@pytest.fixture(scope="module")
-def hand():
-    return utah_mit_hand()
-
-
-@pytest.fixture(scope="module")
-def three():
-    return load_hand(THREE)
-
-
-def random_q(hand, rng, margin=0.15):
-    return hand.configuration(
-        palm_position=rng.normal(scale=0.2, size=3),
-        palm_quaternion_xyzw=rng.normal(size=4),
-        joints=rng.uniform(hand.lower + margin, hand.upper - margin),
-    )
+MARGIN = 0.15  # [rad] random configurations keep this far from the joint limits
 
 
 def frame(n):
@@ -138,7 +119,7 @@ def _fd(hand, q, finger, fn, eps=1e-6):
 @pytest.mark.parametrize("finger", ["index", "thumb"])
 def test_measure_gradients_match_finite_differences(hand, finger):
     rng = np.random.default_rng(5)
-    q = random_q(hand, rng)
+    q = random_configuration(hand, rng, MARGIN)
     J = hand.finger_jacobian(q, finger)
     dJ = hand.finger_jacobian_derivative(q, finger)
     d = unit(rng)
@@ -220,7 +201,7 @@ def test_known_answer_on_the_straight_index_finger(hand):
 def test_residual_derivatives_match_finite_differences(hand, three):
     rng = np.random.default_rng(7)
     for h, fingers in ((hand, ("index", "thumb")), (three, ("a", "c"))):
-        q = random_q(h, rng)
+        q = random_configuration(h, rng, MARGIN)
         demands = {f: _demand(rng) for f in fingers}
         hm = hand_manipulability(h, q, demands)
         assert hm.dr_dq.shape == (hm.r.size, h.nv)
@@ -286,7 +267,7 @@ def test_sufficiency_and_units(hand):
 
 def test_hand_level_stacking_and_errors(hand):
     rng = np.random.default_rng(9)
-    q = random_q(hand, rng)
+    q = random_configuration(hand, rng, MARGIN)
     demands = {"thumb": _demand(rng), "index": _demand(rng, K=0)}
     hm = hand_manipulability(hand, q, demands)
     assert hm.fingers == ("index", "thumb")  # the hand's order
@@ -297,7 +278,7 @@ def test_hand_level_stacking_and_errors(hand):
     # a velocity demand on a two-joint finger (J J^T singular) names the finger
     two = load_hand(
         HandDescription(
-            urdf=THREE.with_name("three_finger.urdf"),
+            urdf=THREE_FINGER_URDF,
             fingers=[FingerDescription("a", "a_pad", ["a_flex_inner", "a_flex_outer"])],
         )
     )

@@ -132,10 +132,11 @@ def summary(result) -> str:
 
 
 def check_summary(problem) -> str:
-    """What ``dexqp check`` prints for a valid task file."""
-    from dexqp.planning.planner import project_starts
+    """What ``dexqp check`` prints for a valid task file: it runs the checks planning
+    starts with (:func:`dexqp.planning.starts.prepare`: backends, start points)."""
+    from dexqp.planning.starts import prepare
 
-    pts = project_starts(problem)
+    pts = prepare(problem)
     lines = [
         f"{problem.source or problem.name}: valid",
         f"  object: {problem.surface.describe()}",
@@ -176,6 +177,7 @@ def check_summary(problem) -> str:
 def _solve(args) -> int:
     from dexqp.io.taskfile import load_task
     from dexqp.planning.planner import plan
+    from dexqp.planning.starts import prepare
     from dexqp.solvers.backends import check_solver
 
     problem = load_task(args.task)
@@ -185,6 +187,7 @@ def _solve(args) -> int:
         if args.multistart < 0:
             raise InputError("--multistart", "an integer >= 0", args.multistart)
         problem = problem.with_settings(multistart=args.multistart)
+    prepare(problem)  # backends and start points: one line naming the file, before planning
     if args.plot:
         from dexqp.io.plotting import require_matplotlib
 

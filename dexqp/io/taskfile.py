@@ -30,13 +30,16 @@ Layout (every section but ``object`` and ``sites`` is optional)::
 
     [[sites]]
     name = "thumb"
-    start = [0.0, 0.05, 0.0]        # [m], projected onto the surface
+    start = [0.0, 0.05, 0.0]        # [m], projected onto the surface when planning starts
     fixed = false
 
     [planner]                       # see dexqp.planning.problem.PlannerSettings (lengths in rho)
     max_iterations = 200
 
 Every problem gives a one-line :class:`InputError` naming the file and the key.
+Reading builds the model only: whether the backends are installed and the start
+points lie near the surface is checked when planning starts
+(:func:`dexqp.planning.starts.prepare`, also run by ``dexqp check``).
 """
 
 from __future__ import annotations
@@ -251,7 +254,7 @@ def build_hand(table: dict, base: Path, solver: str):
     """
     from dexqp.hand.model import UTAH_MIT_DESCRIPTION, load_hand
     from dexqp.hand.setup import HandSetup
-    from dexqp.solvers.backends import available_solvers
+    from dexqp.solvers import available_solvers
 
     _check_keys(table, HAND_KEYS, "hand")
     desc = _string(table.get("description", "utah_mit"), "hand.description")
@@ -423,14 +426,6 @@ def _problem(data: dict, base: Path, source: str | None) -> GraspProblem:
             kw[key] = _number(value, f"planner.{key}", 0)
     settings = PlannerSettings(**kw)
 
-    from dexqp.solvers.backends import check_solver
-
-    check_solver(solver)
-    if settings.fallback_solver:
-        try:
-            check_solver(settings.fallback_solver)
-        except InputError as exc:
-            raise InputError("planner.fallback_solver", exc.expected, exc.got) from None
     load = None
     if "load" in data:
         lt = data["load"]
@@ -463,9 +458,6 @@ def _problem(data: dict, base: Path, source: str | None) -> GraspProblem:
         source=source,
         name=name,
     )
-    from dexqp.planning.planner import project_starts
-
-    project_starts(problem)  # start points near the surface
     return problem
 
 
