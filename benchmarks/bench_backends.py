@@ -21,28 +21,18 @@ wrapper and the backend's own time), and ``surface.move`` (retraction). Prints m
 
 from __future__ import annotations
 
-import argparse
-import platform
 import statistics
-import sys
 import time
-from pathlib import Path
 
-import numpy as np
+from bench_planner import cases
+from common import machine, parser
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_planner import cases  # noqa: E402
-
-from dexqp.errors import SolverFailure  # noqa: E402
-from dexqp.grasp.contact import wrenches_at  # noqa: E402
-from dexqp.planning.planner import Planner, plan, project_starts  # noqa: E402
-from dexqp.planning.step import build_step  # noqa: E402
-from dexqp.solvers.backends import (  # noqa: E402
-    available_solvers,
-    cvxpy_routes,
-    recording,
-    solve_qp,
-)
+from dexqp.errors import SolverFailure
+from dexqp.grasp.contact import wrenches_at
+from dexqp.planning.planner import Planner, plan
+from dexqp.planning.starts import project_starts
+from dexqp.planning.step import build_step
+from dexqp.solvers.backends import available_solvers, cvxpy_routes, recording, solve_qp
 
 
 def bench_plan(problem, solver: str, repeat: int) -> dict:
@@ -112,8 +102,7 @@ def profile_step(problem, solver: str, repeat: int) -> dict:
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--repeat", type=int, default=5)
+    ap = parser(__doc__, repeat=5)
     ap.add_argument("--solvers", help="comma-separated (default: all + cvxpy routes)")
     ap.add_argument("--no-profile", action="store_true")
     args = ap.parse_args()
@@ -121,11 +110,8 @@ def main():
         names = args.solvers.split(",")
     else:
         names = available_solvers() + cvxpy_routes() + cvxpy_routes(rebuild=True)
-    print(
-        f"machine: {platform.processor() or platform.machine()}, {platform.system()}, "
-        f"Python {platform.python_version()}, numpy {np.__version__}; repeat {args.repeat}"
-    )
-    the_cases = [(n, p) for n, p in cases(Path("/nonexistent")) if "mesh" not in n]
+    print(f"{machine()}; repeat {args.repeat}")
+    the_cases = [(n, p) for n, p in cases(None) if "mesh" not in n]
     results = {}
     for case, problem in the_cases:
         print(f"\n### {case}\n")

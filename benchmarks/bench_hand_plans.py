@@ -9,22 +9,20 @@ final metrics and forces). Prints a markdown table.
 
 from __future__ import annotations
 
-import argparse
 import statistics
-from pathlib import Path
+
+from common import TASKS, machine, parser
 
 from dexqp import load_task, plan
 from dexqp.solvers.backends import available_solvers
 
-TASKS = Path(__file__).resolve().parents[1] / "examples" / "tasks"
-
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--repeat", type=int, default=9)
+    ap = parser(__doc__, repeat=9)
     ap.add_argument("--solvers", default="daqp,quadprog,piqp,clarabel")
     args = ap.parse_args()
     solvers = [s for s in args.solvers.split(",") if s in available_solvers()]
+    print(machine() + "\n")
     print("| example | " + " | ".join(solvers) + " |")
     print("|---|" + "---|" * len(solvers))
     for name in ("utah_mit_sphere", "utah_mit_mesh"):

@@ -1,36 +1,24 @@
 """Timings of dexqp.geometry.mesh on the benchmark objects: model build, locate, move.
 
-Run:  python benchmarks/bench_mesh.py [--repeat N] [files ...]
+Run:  python benchmarks/bench_mesh.py [--repeat N] [--objects DIR] [files ...]
 
-Defaults to /work/shared/objects/duck.obj and blob_010.obj. The disk cache is
+Without files: duck.obj and blob_010.obj of the benchmark objects folder (``--objects``
+or $DEXQP_BENCH_OBJECTS; skipped when neither is given). The disk cache is
 redirected to a temporary directory, so the user's cache is neither read nor
 written. Prints one markdown table; every time is the median over the repeats.
 """
 
 from __future__ import annotations
 
-import argparse
 import os
-import statistics
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 import trimesh
+from common import machine, median_time, object_file, parser
 
-OBJECTS = Path("/work/shared/objects")
-DEFAULT_FILES = [OBJECTS / "duck.obj", OBJECTS / "blob_010.obj"]
-
-
-def _median_time(fn, repeat: int) -> float:
-    """Median wall time [s] of fn() over repeat calls."""
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+DEFAULT_FILES = ("duck.obj", "blob_010.obj")  # in the benchmark objects folder
 
 
 def bench_file(path: Path, repeat: int, rng: np.random.Generator) -> dict:
@@ -55,10 +43,10 @@ def bench_file(path: Path, repeat: int, rng: np.random.Generator) -> dict:
         m = MeshSurface(tm)
         assert m.cache_source == "memory"
 
-    t_cold = _median_time(cold, repeat)
-    t_disk = _median_time(disk, repeat)
-    t_mem = _median_time(memory, repeat)
-    t_load = _median_time(lambda: MeshSurface.from_file(path), repeat)
+    t_cold = median_time(cold, repeat)
+    t_disk = median_time(disk, repeat)
+    t_mem = median_time(memory, repeat)
+    t_load = median_time(lambda: MeshSurface.from_file(path), repeat)
 
     m = MeshSurface(tm)
     m.locate(np.zeros(3))  # builds the R-tree once
@@ -67,18 +55,18 @@ def bench_file(path: Path, repeat: int, rng: np.random.Generator) -> dict:
     bary = rng.dirichlet([1.0, 1.0, 1.0], size=200)
     on = np.einsum("mk,mkx->mx", bary, m.vertices[m.faces[faces]])
     queries = on + rng.normal(scale=0.01 * m.length_scale, size=on.shape)  # (200, 3) [m]
-    t_locate = _median_time(lambda: [m.locate(q) for q in queries], repeat) / len(queries)
-    t_project = _median_time(lambda: m.project(queries), repeat) / len(queries)
+    t_locate = median_time(lambda: [m.locate(q) for q in queries], repeat) / len(queries)
+    t_project = median_time(lambda: m.project(queries), repeat) / len(queries)
 
     sites = [m.locate(q) for q in queries[:50]]
     angles = rng.uniform(0.0, 2.0 * np.pi, size=len(sites))
     dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (50, 2)
     short = 1e-3 * m.length_scale  # [m]
     long = 2.0 * m.length_scale  # [m]
-    t_short = _median_time(
+    t_short = median_time(
         lambda: [m.move(s, short * d) for s, d in zip(sites, dirs, strict=True)], repeat
     ) / len(sites)
-    t_long = _median_time(
+    t_long = median_time(
         lambda: [m.move(s, long * d) for s, d in zip(sites, dirs, strict=True)], repeat
     ) / len(sites)
     crossings = np.mean(
@@ -87,7 +75,7 @@ def bench_file(path: Path, repeat: int, rng: np.random.Generator) -> dict:
             for s, d in zip(sites, dirs, strict=True)
         ]
     )
-    t_table = _median_time(
+    t_table = median_time(
         lambda: (
             m._model.pop("_vertex_points", None),
             m._model.pop("_vertex_frames", None),
@@ -115,14 +103,18 @@ def bench_file(path: Path, repeat: int, rng: np.random.Generator) -> dict:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("files", nargs="*", type=Path, default=DEFAULT_FILES)
-    ap.add_argument("--repeat", type=int, default=7)
+    ap = parser(__doc__, repeat=7, objects=True)
+    ap.add_argument("files", nargs="*", type=Path)
     args = ap.parse_args(argv)
+    files = args.files or [f for f in (object_file(args.objects, n) for n in DEFAULT_FILES) if f]
+    if not files:
+        print("bench_mesh: no mesh files (give them, or --objects DIR / $DEXQP_BENCH_OBJECTS)")
+        return
+    print(machine() + "\n")
     rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory(prefix="dexqp-bench-cache-") as cache:
         os.environ["DEXQP_CACHE_DIR"] = cache
-        rows = [bench_file(f, args.repeat, rng) for f in args.files]
+        rows = [bench_file(f, args.repeat, rng) for f in files]
     print(
         "| mesh | V | F | model build cold [ms] | cached: disk [ms] | cached: memory [ms] "
         "| from_file (memory hit) [ms] | locate [us] | project, batch of 200 [us/point] "

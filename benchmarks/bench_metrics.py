@@ -11,11 +11,7 @@ Usage: python benchmarks/bench_metrics.py [--repeat N]
 
 from __future__ import annotations
 
-import argparse
-import platform
-import statistics
-import time
-
+import common
 import numpy as np
 
 from dexqp.grasp import forces as F
@@ -33,19 +29,12 @@ def sphere_sites(directions, radius):
 
 
 def median_time(fn, repeat: int) -> float:
-    fn()  # warm up (imports, caches)
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    """Median time [s] of fn() after one warm-up call (imports, caches)."""
+    return common.median_time(fn, repeat, warmup=True)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=5, help="timed repeats per row")
-    args = parser.parse_args()
+    args = common.parser(__doc__, repeat=5).parse_args()
 
     rows = []
     radius, mu = 0.05, 0.5
@@ -110,10 +99,7 @@ def main() -> None:
         sol = fn()
         rows.append((f"{name} (3 sites)", median_time(fn, args.repeat), f"J={sol.objective:.6g}"))
 
-    print(
-        f"Python {platform.python_version()}, numpy {np.__version__}, "
-        f"{platform.machine()}; median of {args.repeat} repeats (Linf k=8: at most 3)\n"
-    )
+    print(f"{common.machine()}; median of {args.repeat} repeats (Linf k=8: at most 3)\n")
     print("| case | median time [ms] | value |")
     print("|---|---:|---|")
     for name, t, value in rows:

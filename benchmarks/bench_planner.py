@@ -1,35 +1,35 @@
 """Time one migration step and whole plans.
 
-    python benchmarks/bench_planner.py [--repeat N] [--objects DIR]
+    python benchmarks/bench_planner.py [--repeat N] [--objects DIR] [--solver NAME]
 
 Cases: the Utah/MIT hand examples, the paper's Figures 3-1 and 3-2, four free sites
-on a sphere, and four free sites on a mesh from the benchmark objects (default
-../shared/objects/duck.obj, skipped when absent). For each case and formulation
-("support", the default, and "forces") it reports the median over N repeats of:
-one step at the start sites (wrenches and their derivatives, the hand's terms, QP
-assembly, backend solve, retraction of the sites, the hand's relaxation), the whole
-plan, the steps taken and the final status and objective. Prints a markdown table.
+on a sphere, and four free sites on duck.obj of the benchmark objects folder
+(``--objects`` or $DEXQP_BENCH_OBJECTS; skipped without it or when the file is absent).
+For each case and formulation ("support", the default, and "forces") it reports the
+median over N repeats of: one step at the start sites (wrenches and their derivatives,
+the hand's terms, QP assembly, backend solve, retraction of the sites, the hand's
+relaxation), the whole plan, the steps taken and the final status and objective.
+Prints a markdown table.
 """
 
 from __future__ import annotations
 
-import argparse
-import platform
 import statistics
 import time
 from pathlib import Path
 
 import numpy as np
+from common import TASKS, machine, object_file, parser
 
 from dexqp.geometry.analytic import Sphere
 from dexqp.grasp.contact import wrenches_at
 from dexqp.hand.setup import hand_blocks
 from dexqp.io.taskfile import load_task
-from dexqp.planning.planner import Planner, plan, project_starts
+from dexqp.planning.planner import Planner, plan
 from dexqp.planning.problem import ContactModel, GraspProblem, SiteSpec, Task
+from dexqp.planning.starts import project_starts
 from dexqp.planning.step import build_step, solve_step
 
-ROOT = Path(__file__).resolve().parents[1]
 #: unit directions of the four start points: azimuths 0, 60, 120, 180 deg, elevations +-30 deg
 FOUR = [
     (
@@ -41,22 +41,22 @@ FOUR = [
 ]
 
 
-def cases(objects: Path):
+def cases(objects: Path | None):
     yield (
         "Utah/MIT hand, sphere (4 fingers)",
-        load_task(ROOT / "examples/tasks/utah_mit_sphere.toml"),
+        load_task(TASKS / "utah_mit_sphere.toml"),
     )
     yield (
         "Utah/MIT hand, egg mesh (4 fingers)",
-        load_task(ROOT / "examples/tasks/utah_mit_mesh.toml"),
+        load_task(TASKS / "utah_mit_mesh.toml"),
     )
-    yield "fig3_1 (1 site, cylinder)", load_task(ROOT / "examples/tasks/fig3_1_single_site.toml")
-    yield "fig3_2 (2 sites, cylinder)", load_task(ROOT / "examples/tasks/fig3_2_two_sites.toml")
+    yield "fig3_1 (1 site, cylinder)", load_task(TASKS / "fig3_1_single_site.toml")
+    yield "fig3_2 (2 sites, cylinder)", load_task(TASKS / "fig3_2_two_sites.toml")
     s = Sphere(0.04)
     sites = tuple(SiteSpec(f"s{i}", tuple(0.04 * np.array(p))) for i, p in enumerate(FOUR))
     yield "4 free sites, sphere", GraspProblem(s, Task(1.4), ContactModel(0.5, 4), sites)
-    duck = objects / "duck.obj"
-    if duck.is_file():
+    duck = object_file(objects, "duck.obj")
+    if duck is not None:
         from dexqp.geometry.mesh import MeshSurface
 
         m = MeshSurface.from_file(duck)
@@ -113,15 +113,10 @@ def time_step(problem, repeat: int) -> tuple[float, float, float]:
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--repeat", type=int, default=20)
-    ap.add_argument("--objects", type=Path, default=ROOT.parent / "shared" / "objects")
+    ap = parser(__doc__, repeat=20, objects=True)
     ap.add_argument("--solver", default="clarabel")
     args = ap.parse_args()
-    print(
-        f"machine: {platform.processor() or platform.machine()}, {platform.system()}, "
-        f"Python {platform.python_version()}, numpy {np.__version__}, solver {args.solver}"
-    )
+    print(f"{machine()}, solver {args.solver}")
     print()
     print(
         "| case | formulation | step [ms] | of which solve [ms] | rest of step [ms] "

@@ -15,18 +15,19 @@ solve.
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
-from pathlib import Path
+
+from common import TASKS, machine, parser
 
 from dexqp.grasp.contact import wrenches_at
 from dexqp.hand.setup import hand_blocks
 from dexqp.io.taskfile import load_task
-from dexqp.planning.planner import Planner, project_starts
+from dexqp.planning.planner import Planner
+from dexqp.planning.starts import project_starts
 from dexqp.planning.step import build_step, solve_step
 
-TASK = Path(__file__).resolve().parents[1] / "examples" / "tasks" / "utah_mit_sphere.toml"
+TASK = TASKS / "utah_mit_sphere.toml"
 PARTS = (
     "wrenches",
     "hand terms",
@@ -40,9 +41,8 @@ PARTS = (
 
 
 def main():
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__, repeat=100)
     ap.add_argument("--solver", default="daqp")
-    ap.add_argument("--repeat", type=int, default=100)
     args = ap.parse_args()
     p = load_task(TASK).with_solver(args.solver)
     pl = Planner(p)
@@ -93,6 +93,7 @@ def main():
             times[k].append(v)
     med = {k: statistics.median(v) * 1e3 for k, v in times.items()}
     step = sum(v for k, v in med.items() if k != "backend solve")
+    print(machine())
     print(f"four-finger step, solver {args.solver}, median of {args.repeat} [ms]")
     print()
     print("| " + " | ".join(PARTS) + " | whole step | step minus backend solve |")
