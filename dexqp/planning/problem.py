@@ -215,7 +215,8 @@ class PlannerSettings:
             the linearisation error.
         regularization: weight of ``|ds / rho|^2`` in the step objective.
         stall_step: step of the final pattern search that certifies a stall [rho].
-        max_start_distance: largest allowed distance from a start point to the surface [rho].
+        max_start_distance: largest allowed distance from a start point to the surface
+            [rho], checked when planning starts (:mod:`dexqp.planning.starts`).
         multistart: number of extra starts (0: only the given start points).
         seed: seed of the extra starts.
         formulation: "support" (linearised support of the pyramid) or "forces" (explicit
