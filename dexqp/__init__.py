@@ -29,8 +29,7 @@ from dexqp.errors import (  # noqa: F401 (re-exported)
     SolverNotFound,
     UnreachableSite,
 )
-
-__version__ = "0.1.0"
+from dexqp.version import __version__  # noqa: F401 (re-exported)
 
 #: public name -> the module that defines it (imported on first access)
 _LAZY = {

@@ -187,7 +187,7 @@ def test_closure_phase_reaches_closure(kind):
         surface, Task(0.5), ContactModel(0.5, 4), sites, PlannerSettings(max_start_distance=1.0)
     )
     from dexqp.planning.analysis import site_metrics
-    from dexqp.planning.planner import project_starts
+    from dexqp.planning.starts import project_starts
 
     start = site_metrics(problem, project_starts(problem))
     assert max(start.deficiency_positive + start.deficiency_negative) <= 1e-6

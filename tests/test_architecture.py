@@ -23,25 +23,8 @@ PACKAGE = ROOT / "dexqp"
 LAYERS = ("errors", "solvers", "geometry", "grasp", "hand", "planning", "io")
 FACADE = {"dexqp", "dexqp.__main__"}
 
-# Known violations on the tree this test was written on, each owned by another branch of
-# the issue-8 refactor. The lead empties these allow-lists when the branches are merged;
-# an entry that no longer occurs fails the test, so the lists cannot go stale.
-#: (importer, imported) pairs that go up a layer
-KNOWN_UPWARD = {
-    ("dexqp.geometry.mesh", "dexqp.grasp.contact"),  # the mesh's wrench tables
-    ("dexqp.planning.analysis", "dexqp.io.taskfile"),  # metrics_of_file reads task files
-    ("dexqp.io.cli", "dexqp"),  # `from dexqp import __version__`: io reaches the facade
-}
-#: strongly connected components (import cycles)
-KNOWN_CYCLES = {
-    frozenset({"dexqp.planning.planner", "dexqp.planning.analysis"}),
-}
-#: tracked files that still cite a file outside the repository
-KNOWN_OUTSIDE_CITATIONS = {
-    "docs/mesh.md",
-    "docs/planner.md",
-    "robots/utah_mit_urdf/README.md",
-}
+#: modules at the bottom of every layer (importable from anywhere)
+FOUNDATION = {"errors", "version"}
 
 
 def module_name(path: Path) -> str:
@@ -62,6 +45,8 @@ def layer(module: str) -> int | None:
     if module in FACADE:
         return None
     top = module.split(".")[1]
+    if top in FOUNDATION:
+        return 0
     if top not in LAYERS:
         raise AssertionError(f"{module}: in no layer; add its folder to LAYERS")
     return LAYERS.index(top)
@@ -198,18 +183,12 @@ def test_imports_point_to_the_same_or_a_lower_layer():
             there = layer(target)
             if there is None or there > here:
                 upward.add((module, target))
-    new = sorted(upward - KNOWN_UPWARD)
-    assert not new, f"imports that go up a layer (LAYERS = {LAYERS}): {new}"
-    gone = sorted(KNOWN_UPWARD - upward)
-    assert not gone, f"fixed: remove {gone} from KNOWN_UPWARD"
+    assert not upward, f"imports that go up a layer (LAYERS = {LAYERS}): {sorted(upward)}"
 
 
 def test_no_import_cycles():
     cycles = {frozenset(c) for c in strongly_connected(import_graph()) if len(c) > 1}
-    new = [sorted(c) for c in cycles - KNOWN_CYCLES]
-    assert not new, f"import cycles: {new}"
-    gone = [sorted(c) for c in KNOWN_CYCLES - cycles]
-    assert not gone, f"fixed: remove {gone} from KNOWN_CYCLES"
+    assert not cycles, f"import cycles: {[sorted(c) for c in cycles]}"
 
 
 # ------------------------------------------------------------------ the repository
@@ -240,7 +219,4 @@ def test_no_tracked_file_cites_a_file_outside_the_repository():
         hits = [s for s in OUTSIDE if s in text]
         if hits:
             citing[name] = hits
-    new = {f: h for f, h in citing.items() if f not in KNOWN_OUTSIDE_CITATIONS}
-    assert not new, f"files citing {OUTSIDE}: {new} (the definitions are docs/definitions.md)"
-    gone = sorted(KNOWN_OUTSIDE_CITATIONS - set(citing))
-    assert not gone, f"fixed: remove {gone} from KNOWN_OUTSIDE_CITATIONS"
+    assert not citing, f"files citing {OUTSIDE}: {citing} (the definitions: docs/definitions.md)"

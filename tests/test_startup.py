@@ -38,9 +38,9 @@ def sphere_task(tmp_path):
     return write_task(tmp_path, SPHERE_TASK)
 
 
-def test_import_dexqp_loads_only_the_errors():
+def test_import_dexqp_loads_only_the_errors_and_the_version():
     loaded = modules_after("import dexqp")
-    assert loaded == {"dexqp", "dexqp.errors"}
+    assert loaded == {"dexqp", "dexqp.errors", "dexqp.version"}
 
 
 def test_the_quick_use_names_load_no_pinocchio_cvxpy_or_matplotlib(sphere_task):

@@ -29,7 +29,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
-    from dexqp import __version__
+    from dexqp.version import __version__
 
     p = _Parser(
         prog="dexqp", description="Grasp synthesis by migrating interaction sites (sequential QPs)."

@@ -70,7 +70,7 @@ def metrics_of_file(path):
     """Metrics of a result JSON (its final sites) or of a task file (its start sites,
     projected onto the surface), and which of the two it was."""
     from dexqp.io.taskfile import load_task
-    from dexqp.planning.planner import project_starts  # the hand model: loaded when used
+    from dexqp.planning.starts import project_starts
 
     path = Path(path)
     if path.suffix.lower() == ".json" and path.is_file():
