@@ -12,10 +12,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from dexqp.hand.setup import TRACK_WEIGHT, hand_blocks
+from dexqp.hand.setup import TRACK_WEIGHT
 from dexqp.io.cli import main
 from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import Planner, plan, project_starts
+from dexqp.planning.state import evaluate
+from dexqp.planning.step import build_step
 
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = ROOT / "examples" / "tasks"
@@ -126,14 +128,15 @@ def test_hand_terms_match_finite_differences():
     pts = project_starts(problem)
     q = planner.initial_configuration(pts)
     setup = problem.hand
-    free = np.ones(len(pts), bool)
-    blocks = hand_blocks(setup, q, pts, free, planner.mu, planner.rho, 0.01)
+    assert planner.context.free.all()
+    state = evaluate(planner.context, pts, q, planner.context.thresholds, 0.01, "start")
+    qp = build_step(state)  # qp.hand_A: the hand's least-squares rows over z = [y ; u]
     rng = np.random.default_rng(0)
-    nz = blocks.A.shape[1]
+    nz = qp.hand_A.shape[1]
     eps = 1e-6
     z = rng.normal(size=nz)
     y, u = z[: 2 * len(pts)], z[2 * len(pts) :]
-    dq = blocks.scale * u
+    dq = qp.hand_scale * u
     q1 = setup.hand.integrate(q, eps * dq)
     pts1 = [
         problem.surface.move(p, eps * planner.rho * y[2 * i : 2 * i + 2]) for i, p in enumerate(pts)
@@ -150,8 +153,8 @@ def test_hand_terms_match_finite_differences():
 
     r0 = residual_vector(q, pts)
     r1 = residual_vector(q1, pts1)
-    n_rows = blocks.A.shape[0] - blocks.nv  # the last nv rows are the damping
-    lin = blocks.A[:n_rows] @ (eps * z)
+    n_rows = qp.hand_A.shape[0] - qp.nv  # the last nv rows are the damping
+    lin = qp.hand_A[:n_rows] @ (eps * z)
     np.testing.assert_allclose(r1 - r0, lin, atol=1e-5 * eps * np.abs(lin).max() + 1e-12, rtol=1e-3)
 
 

@@ -38,43 +38,26 @@ objective cannot climb towards), "max_iterations". Deterministic for a given inp
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from dexqp.errors import InputError, SingularJacobian, SolverFailure
 from dexqp.geometry.surface import SurfacePoint
-from dexqp.grasp.contact import wrenches_at
-from dexqp.grasp.wrench_set import DIRECTIONS, direction_names, paper_residual, support
-from dexqp.hand.setup import finger_report, hand_blocks
+from dexqp.grasp.wrench_set import direction_names, paper_residual
+from dexqp.hand.setup import finger_report
 from dexqp.planning.problem import GraspProblem
 from dexqp.planning.result import HistoryEntry, PlanResult, Timing
-from dexqp.planning.step import build_step, solve_step
-
-SEARCH_DIRECTIONS = 16
-SEARCH_TRIES = 3  # with a hand: pattern-search candidates tried through inverse kinematics
-#: the closure phase raises every target by these multiples of the largest threshold, in turn
-CLOSURE_BOOSTS = (0.25, 0.5, 1.0)
-MAX_SOLVER_FAILURES = 5
-# task met, hand present: stop polishing the manipulability when the last POLISH_WINDOW
-# accepted steps together lowered the merit by less than POLISH_TOL (relative)
-POLISH_WINDOW = 5
-POLISH_TOL = 0.02
-
-
-def _polished(history) -> bool:
-    """Whether the last POLISH_WINDOW accepted steps, all with the task met (objective 0
-    or below tolerance), lowered the merit by less than POLISH_TOL relative."""
-    if len(history) <= POLISH_WINDOW:
-        return False
-    old, new = history[-1 - POLISH_WINDOW], history[-1]
-    m_old = old.objective + (old.manipulability_error or 0.0)
-    m_new = new.objective + (new.manipulability_error or 0.0)
-    return m_old - m_new <= POLISH_TOL * max(m_old, 1e-300)
-
-
-def _positions(points) -> np.ndarray:
-    return np.stack([p.position for p in points])
+from dexqp.planning.state import PlanContext, PlanState, evaluate
+from dexqp.planning.step import StepProblem, build_step
+from dexqp.planning.strategies import (
+    BackendPolicy,
+    ClosurePhase,
+    PatternSearch,
+    Polishing,
+    Verdict,
+    closure_note,
+)
 
 
 def project_starts(problem: GraspProblem, starts=None) -> list[SurfacePoint]:
@@ -102,108 +85,83 @@ def project_starts(problem: GraspProblem, starts=None) -> list[SurfacePoint]:
     return points
 
 
+@dataclass
+class Progress:
+    """The bookkeeping of one run: counters, the history, timings and, once decided, the
+    status with its note."""
+
+    history: list[HistoryEntry]
+    iterations: int = 0
+    rejected: int = 0
+    build_s: float = 0.0
+    status: str | None = None
+    note: str = ""
+
+    def record(self, state: PlanState, step_norm: float, solve_time_s: float) -> None:
+        """Append an accepted state to the history."""
+        self.history.append(state.history_entry(self.iterations, step_norm, solve_time_s))
+
+    def stop(self, verdict: Verdict) -> None:
+        """Decide the status; the verdict's note replaces the current one (if it has one)."""
+        self.status = verdict.status
+        if verdict.note is not None:
+            self.note = verdict.note
+
+
+@dataclass
+class Strategies:
+    """The named strategies of one run (:mod:`dexqp.planning.strategies`)."""
+
+    closure: ClosurePhase
+    polishing: Polishing
+    search: PatternSearch
+    backend: BackendPolicy
+
+    @classmethod
+    def for_run(cls, context: PlanContext) -> Strategies:
+        return cls(
+            ClosurePhase(context),
+            Polishing(context),
+            PatternSearch(context),
+            BackendPolicy(context),
+        )
+
+
+@dataclass(frozen=True)
+class StepOutcome:
+    """A solved QP step: displacements ds (n_free, 2) [m], the hand's dq (or None), the
+    largest site displacement [m] and the backend's solve time [s]."""
+
+    ds: np.ndarray
+    dq: np.ndarray | None
+    step_norm: float
+    solve_time_s: float
+    problem: StepProblem = field(repr=False)
+
+
 class Planner:
-    """Plans one problem from given start sites (see the module docstring)."""
+    """Plans one problem from given start sites (see the module docstring).
+
+    One run reads: evaluate the start; then, until a status is decided, build the step
+    QP at the state, solve it, move, accept or reject, record (:meth:`iterate`)."""
 
     def __init__(self, problem: GraspProblem):
         self.problem = problem
-        self.surface = problem.surface
-        self.mu = problem.contact.friction
-        self.k = problem.contact.cone_edges
-        self.center = problem.center
-        self.rho = problem.rho
-        self.thresholds = problem.task.thresholds
-        self.weights = problem.task.weights
-        self.free = np.array([not s.fixed for s in problem.sites])
+        self.context = PlanContext.from_problem(problem)
         self.settings = problem.settings
         self.hand = problem.hand
-        self.gamma = problem.contact.torsional_friction
+        self.rho = problem.rho
+        self.mu = problem.contact.friction
 
     # -- the true objective ----------------------------------------------------------
-    def _supports(self, points) -> np.ndarray:
-        """(12,) supports h(d_j) [N] of the grasp wrench set along the twelve directions."""
-        W, _ = wrenches_at(points, self.mu, self.k, self.center, self.rho, False, self.gamma)
-        return support(W, DIRECTIONS)
-
     def deficiencies(self, points) -> np.ndarray:
         """(12,) [delta+ ; delta-] [N] at the sites."""
-        return np.maximum(0.0, self.thresholds - self._supports(points))
+        return np.maximum(0.0, self.context.thresholds - self.context.supports(points))
 
     def objective(self, points) -> float:
         """Phi = sum_j w_j delta_j^2 [N^2]."""
         d = self.deficiencies(points)
-        return float(self.weights @ d**2)
-
-    def _merit(self, delta: np.ndarray, manip: float) -> float:
-        """What a step must lower: ``sum_j w_j delta_j^2 + kappa sum_j w_j delta_j +
-        lambda_m |r|^2`` (the last two only with a hand)."""
-        return float(self.weights @ delta**2) + self._penalty(delta) + manip
-
-    def _moved(self, points, ds_free) -> list[SurfacePoint]:
-        out = list(points)
-        for row, i in enumerate(np.flatnonzero(self.free)):
-            if np.any(ds_free[row] != 0.0):
-                out[i] = self.surface.move(points[i], ds_free[row])
-        return out
-
-    def _search(self, points, phi: float, targets: np.ndarray):
-        """Pattern-search moves that lower ``sum_j w_j max(0, targets_j - h_j)^2`` below
-        phi, best first: list of (value, points, length, supports)."""
-        found = []
-        step = self.settings.stall_step * self.rho
-        ang = 2 * np.pi * np.arange(SEARCH_DIRECTIONS) / SEARCH_DIRECTIONS
-        dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        nf = int(self.free.sum())
-        for row in range(nf):
-            for length in (10 * step, step, 0.1 * step, 0.01 * step):
-                for d in dirs:
-                    ds = np.zeros((nf, 2))
-                    ds[row] = length * d
-                    cand = self._moved(points, ds)
-                    h_c = self._supports(cand)
-                    val = float(self.weights @ np.maximum(0.0, targets - h_c) ** 2)
-                    if val < phi * (1 - 1e-12) - 1e-300:
-                        found.append((val, cand, length, h_c))
-        found.sort(key=lambda c: c[0])
-        return found
-
-    # -- the hand ----------------------------------------------------------------------
-    def _hand_error(self, q, points) -> float:
-        """lambda_m |r|^2, the manipulability term of the merit (0 without a hand)."""
-        if self.hand is None:
-            return 0.0
-        return self.hand.error(q, points, self.mu)
-
-    def _closure_note(self, points) -> str:
-        """Why the sites fail the force-closure requirement, or "" if they pass (or it is
-        off)."""
-        if not self.settings.require_force_closure:
-            return ""
-        from dexqp.grasp.metrics import force_closure
-
-        W, _ = wrenches_at(points, self.mu, self.k, self.center, self.rho, False, self.gamma)
-        c = force_closure(W)
-        if c.force_closure:
-            return ""
-        return (
-            f"the twelve thresholds are met but the sites are not in force closure "
-            f"(rank {c.rank} of 6, closure margin {c.margin:.3g}); two hard point "
-            f"contacts transmit no moment about the line through them: add a site, use "
-            f"soft contacts (contact.torsional_friction) or set "
-            f"planner.require_force_closure = false"
-        )
-
-    def _penalty(self, delta: np.ndarray) -> float:
-        """kappa sum_j w_j delta_j: the exact penalty that gives the task priority over
-        the manipulability error when a hand is planned (0 without one)."""
-        if self.hand is None or self.hand.task_priority == 0:
-            return 0.0
-        return self.hand.task_priority * float(self.weights @ delta)
-
-    def _relax(self, q, points):
-        """Hand frame relaxation onto the sites: the new q, or None if unreachable."""
-        ik = self.hand.relax(q, np.stack([p.position for p in points]))
-        return None if ik.unreachable else ik.q
+        return float(self.context.weights @ d**2)
 
     def initial_configuration(self, points) -> np.ndarray | None:
         """The hand's configuration with every fingertip on its start site (IK from the
@@ -218,246 +176,198 @@ class Planner:
         ik.raise_if_unreachable()
         return ik.q
 
+    def start(self, points) -> PlanState:
+        """The start state: the sites, the hand on them, the initial trust radius."""
+        q = self.initial_configuration(points)
+        st = self.settings
+        radius = st.trust_region * self.rho
+        ctx = self.context
+        return evaluate(ctx, points, q, ctx.thresholds, radius, "start", strict=True)
+
     # -- the loop --------------------------------------------------------------------
     def run(self, points) -> PlanResult:
         t_start = time.perf_counter()
-        st = self.settings
-        rho = self.rho
-        radius = st.trust_region * rho
-        r_min, r_max = st.trust_region_min * rho, st.trust_region_max * rho
-        tol = st.tolerance
-        solve_s = build_s = 0.0
-        iterations = rejected = failures = fallbacks = 0
-        x_prev = None
-        points = list(points)
-        q = self.initial_configuration(points)
-        # the loop climbs towards `targets`: the thresholds, raised while the thresholds
-        # are met without force closure (the closure phase, see the module docstring)
-        targets, boost_stage, boost = self.thresholds, 0, 0.0
-        h = self._supports(points)
-        delta = np.maximum(0.0, targets - h)
-        phi = float(self.weights @ np.maximum(0.0, self.thresholds - h) ** 2)
-        manip = self._hand_error(q, points)
-        merit = self._merit(delta, manip)
-        start = (points, q)
-        history = [HistoryEntry(0, phi, 0.0, 0.0, _positions(points), "start", q, manip)]
-        status, note = None, ""
-        polish = self.hand is not None and self.hand.manipulability_weight > 0
+        state = self.start(list(points))
+        first = state
+        progress = Progress([state.history_entry(0, 0.0, 0.0)])
+        run = Strategies.for_run(self.context)
+        while progress.status is None:
+            state = self.iterate(state, run, progress)
+        self.conclude(state, run, progress)
+        timing = Timing(time.perf_counter() - t_start, run.backend.solve_s, progress.build_s)
+        return self._result(state, first, progress, timing)
 
-        def finish(pts):
-            """Converged if in force closure; else raise the targets (closure phase) and
-            go on, or stall. Returns the status, or None to go on."""
-            nonlocal targets, boost_stage, boost, delta, merit, radius, note
-            closure = self._closure_note(pts)
-            if not closure:
-                if boost:
-                    note = f"force closure reached after raising every threshold by {boost:.3g} N"
-                return "converged"
-            if boost_stage >= len(CLOSURE_BOOSTS):
-                note = closure
-                return "stalled"
-            boost_stage += 1
-            t_max = float(self.thresholds.max())
-            boost = CLOSURE_BOOSTS[boost_stage - 1] * (t_max if t_max > 0 else 1.0)
-            targets = self.thresholds + boost
-            delta = np.maximum(0.0, targets - h)
-            merit = self._merit(delta, manip)
-            radius = st.trust_region * rho
+    def iterate(self, state: PlanState, run: Strategies, progress: Progress) -> PlanState:
+        """One pass: stop or finish if due, else build, solve, move, accept or reject;
+        the pattern search when the trust region has collapsed."""
+        if self.finishes(state, run):
+            return self.apply(run.closure.finish(state), state, progress)
+        if progress.iterations >= self.settings.max_iterations:
+            progress.stop(self.iteration_limit(state, run))
+            return state
+        state, qp = self.build(state, progress)
+        if qp is None:
+            return state
+        progress.iterations += 1
+        outcome = self.solve(qp, state, run, progress)
+        if progress.status is not None:
+            return state
+        if outcome is None:  # a failed solve: a smaller trust region
+            state = state.with_radius(0.25 * state.radius)
+        else:
+            state, accepted = self.step(state, outcome, run, progress)
+            if accepted:
+                return state
+        if state.radius < self.settings.trust_region_min * self.rho:
+            return self.collapsed(state, run, progress)
+        return state
+
+    def finishes(self, state: PlanState, run: Strategies) -> bool:
+        """The targets are met (and the hand is not polishing), or the closure phase has
+        reached closure on its way."""
+        if run.polishing.active:
+            return False
+        return state.targets_met or run.closure.reached_on_the_way(state)
+
+    def iteration_limit(self, state: PlanState, run: Strategies) -> Verdict:
+        if not state.thresholds_met:
+            return Verdict("max_iterations")
+        if run.polishing.active:
+            return Verdict(
+                "converged", "iteration limit reached while the manipulability still improved"
+            )
+        return Verdict("converged")
+
+    @staticmethod
+    def apply(result: PlanState | Verdict, state: PlanState, progress: Progress) -> PlanState:
+        """A strategy's answer: a state to go on from, or a verdict that ends the run."""
+        if isinstance(result, Verdict):
+            progress.stop(result)
+            return state
+        return result
+
+    def build(self, state: PlanState, progress: Progress) -> tuple[PlanState, StepProblem | None]:
+        """The state with its wrench derivatives and the step QP there (timed); None for
+        the QP, with the run stopped, when the hand's terms cannot be built."""
+        t0 = time.perf_counter()
+        state = state.with_derivatives()
+        try:
+            qp = build_step(state)
+        except SingularJacobian as exc:
+            status = "converged" if state.thresholds_met else "stalled"
+            progress.stop(
+                Verdict(status, f"the hand's manipulability terms cannot be built: {exc}")
+            )
+            return state, None
+        progress.build_s += time.perf_counter() - t0
+        return state, qp
+
+    def solve(
+        self, qp: StepProblem, state: PlanState, run: Strategies, progress: Progress
+    ) -> StepOutcome | None:
+        """Solve the QP through the backend policy; None after a failure (the run stops
+        after too many in a row)."""
+        failed_before = run.backend.failures > 0
+        try:
+            ds, res = run.backend.solve(qp)
+        except SolverFailure as exc:
+            progress.note = str(exc)
+            if run.backend.exhausted:
+                status = "converged" if state.thresholds_met else "stalled"
+                progress.stop(Verdict(status, f"{exc} ({run.backend.failures} times in a row)"))
             return None
+        if failed_before:
+            progress.note = ""  # an earlier failure is not the reason for what follows
+        dq = None if self.hand is None else qp.joint_step(res.x)
+        step = float(np.max(np.abs(ds), initial=0.0))
+        return StepOutcome(ds, dq, step, res.solve_time_s, qp)
 
-        while status is None:
-            met_true = bool(np.all(h >= self.thresholds - tol))
-            met = bool(np.all(delta <= tol))  # the (possibly raised) targets
-            if met and not polish:
-                status = finish(points)
-                continue
-            if boost and met_true and not polish and not self._closure_note(points):
-                status = finish(points)  # the closure phase reached closure on its way
-                continue
-            if iterations >= st.max_iterations:
-                status = "converged" if met_true else "max_iterations"
-                if met_true and polish:
-                    note = "iteration limit reached while the manipulability still improved"
-                break
-            t0 = time.perf_counter()
-            W, dW = wrenches_at(points, self.mu, self.k, self.center, rho, True, self.gamma)
-            blocks = None
-            if self.hand is not None:
-                try:
-                    blocks = hand_blocks(self.hand, q, points, self.free, self.mu, rho, radius)
-                except SingularJacobian as exc:
-                    status = "converged" if met_true else "stalled"
-                    note = f"the hand's manipulability terms cannot be built: {exc}"
-                    break
-            qp = build_step(
-                W,
-                dW,
-                self.free,
-                targets,
-                self.weights,
-                rho,
-                radius,
-                st.margin,
-                st.regularization,
-                st.formulation,
-                hand=blocks,
-                linear_weight=0.0 if self.hand is None else self.hand.task_priority,
-                keep_met=met_true,
-            )
-            build_s += time.perf_counter() - t0
-            iterations += 1
-            try:
-                ds, res = solve_step(
-                    qp,
-                    self.problem.solver,
-                    st.fallback_solver or None,
-                    x_prev if st.warm_start else None,
-                )
-                solve_s += res.solve_time_s
-                x_prev = res.x
-                if failures:
-                    note = ""  # an earlier failure is not the reason for what follows
-                failures = 0
-                if res.fallback_reason:
-                    fallbacks += 1
-            except SolverFailure as exc:
-                failures += 1
-                note = str(exc)
-                if failures >= MAX_SOLVER_FAILURES:
-                    status = "converged" if met_true else "stalled"
-                    note = f"{note} ({failures} times in a row)"
-                    break
-                radius *= 0.25
-                ds = res = None
-            step = 0.0 if ds is None else float(np.max(np.abs(ds), initial=0.0))
-            dq = None if res is None or self.hand is None else qp.joint_step(res.x)
-            moves = ds is not None and (
-                step > 1e-14 * rho
-                or (dq is not None and float(np.max(np.abs(dq), initial=0.0)) > 1e-12)
-            )
-            if moves:
-                cand = self._moved(points, ds)
-                q_new = None
-                if self.hand is not None:
-                    q_new = self._relax(self.hand.hand.integrate(q, dq), cand)
-                if self.hand is None or q_new is not None:
-                    h_new = self._supports(cand)
-                    delta_new = np.maximum(0.0, targets - h_new)
-                    if self._merit(delta_new, 0.0) >= merit:
-                        manip_new = np.inf  # rejected whatever the hand's term (>= 0)
-                    else:
-                        try:
-                            manip_new = self._hand_error(q_new, cand)
-                        except SingularJacobian:  # a singular posture: never move there
-                            manip_new = np.inf
-                    merit_new = self._merit(delta_new, manip_new)
-                    keeps = not met_true or bool(np.all(h_new >= self.thresholds - tol))
-                    if merit_new < merit and keeps:
-                        predicted = qp.predicted_objective(ds, dq)
-                        ratio = (merit - merit_new) / max(merit - predicted, 1e-300)
-                        points, q, h, delta = cand, q_new, h_new, delta_new
-                        manip, merit = manip_new, merit_new
-                        phi = float(self.weights @ np.maximum(0.0, self.thresholds - h) ** 2)
-                        history.append(
-                            HistoryEntry(
-                                iterations,
-                                phi,
-                                step,
-                                res.solve_time_s,
-                                _positions(points),
-                                "qp",
-                                q,
-                                manip,
-                            )
-                        )
-                        if met and _polished(history):
-                            # the manipulability no longer improves
-                            status = finish(points)
-                            continue
-                        if ratio > 0.75 and step > 0.9 * radius:
-                            radius = min(2.0 * radius, r_max)
-                        elif ratio < 0.25:
-                            radius *= 0.5
-                        continue
-                rejected += 1
-                radius = 0.25 * max(step, radius if step == 0 else 0.0)
-            elif ds is not None:
-                radius = 0.0  # the model sees no descent: certify with the search
-            if radius < r_min:
-                if met:
-                    status = finish(points)
-                    continue
-                taken = None
-                phi_t = float(self.weights @ delta**2)
-                for _, cand, length, h_c in self._search(points, phi_t, targets)[:SEARCH_TRIES]:
-                    if met_true and not np.all(h_c >= self.thresholds - tol):
-                        continue
-                    q_c = None if self.hand is None else self._relax(q, cand)
-                    if self.hand is not None and q_c is None:
-                        continue
-                    try:
-                        manip_c = self._hand_error(q_c, cand)
-                    except SingularJacobian:
-                        continue
-                    delta_c = np.maximum(0.0, targets - h_c)
-                    if self._merit(delta_c, manip_c) < merit:
-                        taken = (cand, length, q_c, manip_c, h_c, delta_c)
-                        break
-                if taken is None:
-                    if boost and met_true:
-                        # the raised targets cannot be met: converged if closure was reached
-                        # on the way, else closure is out of reach from here
-                        closure = self._closure_note(points)
-                        status = "converged" if not closure else "stalled"
-                        note = closure or (
-                            f"force closure reached after raising every threshold by {boost:.3g} N"
-                        )
-                        break
-                    status = "stalled"
-                    break
-                points, length, q, manip, h, delta = taken
-                merit = self._merit(delta, manip)
-                phi = float(self.weights @ np.maximum(0.0, self.thresholds - h) ** 2)
-                history.append(
-                    HistoryEntry(
-                        iterations, phi, length, 0.0, _positions(points), "search", q, manip
-                    )
-                )
-                radius = max(10 * length, r_min)
-        if status == "converged" and (closure := self._closure_note(points)):
-            status, note = "stalled", closure
-        if fallbacks:
-            note = (note + "; " if note else "") + (
-                f"{fallbacks} steps solved by the fallback backend {st.fallback_solver}"
-            )
-        total = time.perf_counter() - t_start
-        return self._result(
-            points,
-            q,
-            start,
-            status,
-            iterations,
-            rejected,
-            history,
-            Timing(total, solve_s, build_s),
-            note,
-        )
+    def moves(self, outcome: StepOutcome) -> bool:
+        """Whether the step moves a site or the hand by more than round-off."""
+        if outcome.step_norm > 1e-14 * self.rho:
+            return True
+        dq = outcome.dq
+        return dq is not None and float(np.max(np.abs(dq), initial=0.0)) > 1e-12
 
-    def _result(self, points, q, start, status, iterations, rejected, history, timing, note):
-        W, _ = wrenches_at(points, self.mu, self.k, self.center, self.rho, False, self.gamma)
-        delta = np.maximum(0.0, self.thresholds - support(W, DIRECTIONS))
-        phi = float(self.weights @ delta**2)
+    def candidate(self, state: PlanState, outcome: StepOutcome) -> PlanState | None:
+        """The state after the step (sites moved along the surface, the hand integrated
+        and relaxed onto them); None when the hand cannot reach the new sites."""
+        ctx = self.context
+        sites = ctx.move(state.sites, outcome.ds)
+        q = None
+        if self.hand is not None:
+            q = ctx.relax(self.hand.hand.integrate(state.q, outcome.dq), sites)
+            if q is None:
+                return None
+        return evaluate(ctx, sites, q, state.targets, state.radius, "qp", bound=state.merit)
+
+    def accepts(self, state: PlanState, new: PlanState | None) -> bool:
+        """The merit decreased, and met thresholds stay met."""
+        if new is None or not new.merit < state.merit:
+            return False
+        return not state.thresholds_met or new.thresholds_met
+
+    def step(
+        self, state: PlanState, outcome: StepOutcome, run: Strategies, progress: Progress
+    ) -> tuple[PlanState, bool]:
+        """Move, accept or reject, record: (the next state, whether the step was taken)."""
+        if not self.moves(outcome):
+            return state.with_radius(0.0), False  # the model sees no descent: search
+        new = self.candidate(state, outcome)
+        if not self.accepts(state, new):
+            progress.rejected += 1
+            step = outcome.step_norm
+            return state.with_radius(0.25 * max(step, state.radius if step == 0 else 0.0)), False
+        progress.record(new, outcome.step_norm, outcome.solve_time_s)
+        if state.targets_met and run.polishing.done(progress.history):
+            return self.apply(run.closure.finish(new), new, progress), True
+        return new.with_radius(self.updated_radius(state, new, outcome)), True
+
+    def updated_radius(self, state: PlanState, new: PlanState, outcome: StepOutcome) -> float:
+        """The trust region after an accepted step: doubled (up to its maximum) when the
+        model predicted the decrease well and the step reached the boundary, halved when
+        it predicted badly."""
+        predicted = outcome.problem.predicted_objective(outcome.ds, outcome.dq)
+        ratio = (state.merit - new.merit) / max(state.merit - predicted, 1e-300)
+        radius = state.radius
+        if ratio > 0.75 and outcome.step_norm > 0.9 * radius:
+            return min(2.0 * radius, self.settings.trust_region_max * self.rho)
+        if ratio < 0.25:
+            return radius * 0.5
+        return radius
+
+    def collapsed(self, state: PlanState, run: Strategies, progress: Progress) -> PlanState:
+        """The trust region is below its minimum: finish if the targets are met, else the
+        pattern search; stalled when it finds nothing."""
+        if state.targets_met:
+            return self.apply(run.closure.finish(state), state, progress)
+        found = run.search.step(state)
+        if found is None:
+            verdict = run.closure.search_exhausted(state)
+            progress.stop(verdict or Verdict("stalled"))
+            return state
+        new, length = found
+        progress.record(new, length, 0.0)
+        return new
+
+    def conclude(self, state: PlanState, run: Strategies, progress: Progress) -> None:
+        """Final checks on the decided status: force closure, the fallback note."""
+        if progress.status == "converged" and (closure := closure_note(self.context, state.sites)):
+            progress.status, progress.note = "stalled", closure
+        if fallback := run.backend.summary():
+            progress.note = (progress.note + "; " if progress.note else "") + fallback
+
+    # -- the result --------------------------------------------------------------------
+    def _result(self, state: PlanState, first: PlanState, progress: Progress, timing: Timing):
+        """The :class:`PlanResult` of a finished run (its final state and bookkeeping)."""
+        ctx, st = self.context, self.settings
+        W = state.W if state.W is not None else ctx.wrenches(state.sites)[0]
+        delta = np.maximum(0.0, ctx.thresholds - state.supports)
         tp, tm = self.problem.task.t_plus, self.problem.task.t_minus
-        names = [
-            f"{n} ({d:.3g})"
-            for n, d in zip(direction_names(), delta)
-            if d > self.settings.tolerance
-        ]
+        status, note, iterations = progress.status, progress.note, progress.iterations
+        names = [f"{n} ({d:.3g})" for n, d in zip(direction_names(), delta) if d > st.tolerance]
         if status == "converged":
-            msg = (
-                f"task met: all twelve deficiencies <= {self.settings.tolerance:g} "
-                f"after {iterations} steps"
-            )
+            msg = f"task met: all twelve deficiencies <= {st.tolerance:g} after {iterations} steps"
             if note:
                 msg += f" ({note})"
         elif status == "stalled":
@@ -471,31 +381,29 @@ class Planner:
             elif note:
                 msg = f"stalled: {note}"
         else:
-            msg = (
-                f"iteration limit {self.settings.max_iterations} reached; deficient: "
-                + ", ".join(names)
-            )
+            msg = f"iteration limit {st.max_iterations} reached; deficient: " + ", ".join(names)
+        q = state.q
         return PlanResult(
             problem=self.problem,
             status=status,
             iterations=iterations,
-            sites=tuple(points),
+            sites=tuple(state.sites),
             deficiency_plus=delta[:6],
             deficiency_minus=delta[6:],
-            objective=phi,
+            objective=state.objective,
             paper_residual_plus=paper_residual(W, tp),
             paper_residual_minus=paper_residual(W, -tm),
-            history=tuple(history),
+            history=tuple(progress.history),
             timing=timing,
             message=msg,
-            rejected_steps=rejected,
+            rejected_steps=progress.rejected,
             q=q,
-            manipulability_error=None if q is None else self._hand_error(q, points),
+            manipulability_error=None if q is None else state.manipulability_error,
             manipulability=None
             if q is None
             else {
-                "start": finger_report(self.hand, start[1], start[0], self.mu),
-                "end": finger_report(self.hand, q, points, self.mu),
+                "start": finger_report(self.hand, first.q, first.sites, self.mu),
+                "end": finger_report(self.hand, q, state.sites, self.mu),
             },
         )
 

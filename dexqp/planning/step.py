@@ -35,29 +35,37 @@ both; ``support`` is the default for that reason.
 
 Fixed sites contribute their current supports and have no variables.
 
-With a hand (:mod:`dexqp.hand.setup`) the hand's tangent displacement joins the
-variables after y, with its least-squares terms ``|A [y ; u] - b|^2`` (fingertips
-follow sites, manipulability error, damping), bounds (joint limits) and rows
-(torque limits). Two options serve the hand's superposition: ``linear_weight``
-(kappa) adds ``kappa sum_j w_j sigma_j``, an exact penalty that keeps the task's
-deficiencies at zero against the hand's terms, and ``keep_met`` bounds
+With a hand the hand's tangent displacement u joins the variables after y, with its
+least-squares terms (fingertips follow sites, manipulability error, damping), bounds
+(joint limits) and rows (torque limits). Two options serve the hand's superposition:
+the linear weight kappa adds ``kappa sum_j w_j sigma_j``, an exact penalty that keeps
+the task's deficiencies at zero against the hand's terms, and ``keep_met`` bounds
 ``sigma_j <= t_j + margin - min(h_j, t_j + 10 margin)`` once the task is met, so that
 no support falls below its value or ``t_j + 10 margin`` while the hand's terms improve.
+
+The QP is a sum of terms (:mod:`dexqp.planning.terms`, one class per task or limit,
+with its formula): :func:`build_step` only stacks their contributions at a
+:class:`dexqp.planning.state.PlanState`, :func:`solve_step` solves the result through
+:func:`dexqp.solvers.solve_with_policy`. A :class:`StepProblem` saved with
+:meth:`StepProblem.save` is re-solved as it was (:meth:`StepProblem.load`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from pathlib import Path
 
 import numpy as np
 
-from dexqp.grasp.wrench_set import DIRECTIONS
-from dexqp.solvers.backends import QPResult, solve_with_policy
+from dexqp.planning.state import PlanState
+from dexqp.planning.terms import StepPoint, default_terms
+from dexqp.solvers import QPResult, solve_with_policy
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class StepProblem:
-    """``min 1/2 x^T P x + q^T x  s.t.  G x <= h, lb <= x <= ub`` with x = [y ; lambda ; sigma].
+    """``min 1/2 x^T P x + q^T x  s.t.  G x <= h, lb <= x <= ub`` with
+    x = [y ; u ; lambda ; sigma] (:class:`dexqp.planning.terms.StepLayout`).
 
     Attributes:
         P, q, G, h, lb, ub: the QP data (dense).
@@ -68,13 +76,14 @@ class StepProblem:
         rho: torque scale [m] (``ds = rho y``).
         base: (12,) current supports h_j [N].
         slope: (12, 2 n_free) d h_j / d y (active pieces).
-        thresholds, weights: (12,) t_j [N] and w_j.
+        thresholds, weights: (12,) the targets t_j [N] and w_j.
         margin: the QP aims at t_j + margin [N].
         formulation: "support" or "forces".
-        nv: number of hand tangent variables dq (after y in x; 0 without a hand).
-        hand_A, hand_b: the hand's least-squares terms ``|A [y ; u] - b|^2``, or None.
+        nv: number of hand tangent variables u (after y in x; 0 without a hand).
+        hand_A, hand_b: the least-squares terms ``|A [y ; u] - b|^2`` of all terms, or None.
         hand_scale: (nv,) ``dq = hand_scale * u``, or None.
         linear_weight: kappa of the linear slack cost ``kappa sum_j w_j sigma_j``.
+        terms: the names of the terms, in the order they were stacked.
     """
 
     P: np.ndarray
@@ -98,6 +107,7 @@ class StepProblem:
     hand_b: np.ndarray | None = None
     hand_scale: np.ndarray | None = None
     linear_weight: float = 0.0
+    terms: tuple[str, ...] = ()
 
     def displacements(self, x: np.ndarray) -> np.ndarray:
         """(n_free, 2) tangent displacements ds [m] from a QP solution x."""
@@ -109,8 +119,8 @@ class StepProblem:
 
     def predicted_objective(self, ds: np.ndarray, dq: np.ndarray | None = None) -> float:
         """The model of the merit at ds (n_free, 2) [m] (and dq):
-        ``sum_j w_j max(0, t_j - h_j(ds / rho))^2 + |A [y ; dq] - b|^2`` (no margin,
-        no regularisation)."""
+        ``sum_j w_j max(0, t_j - h_j(ds / rho))^2 + kappa sum_j w_j max(0, .)
+        + |A [y ; u] - b|^2`` (no margin, no regularisation)."""
         y = np.asarray(ds, dtype=float).reshape(-1) / self.rho
         delta = np.maximum(0.0, self.thresholds - self.base - self.slope @ y)
         value = float(self.weights @ delta**2) + self.linear_weight * float(self.weights @ delta)
@@ -121,126 +131,110 @@ class StepProblem:
             value += float(e @ e)
         return value
 
+    def save(self, path) -> Path:
+        """Write the problem to ``path`` (.npz): :meth:`load` gives it back bit for bit."""
+        path = Path(path)
+        data = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is None:
+                continue
+            data[f.name] = np.asarray(v)
+        np.savez(path, **data)
+        return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
 
-def build_step(
-    W: np.ndarray,
-    dW: np.ndarray,
-    free: np.ndarray,
-    thresholds: np.ndarray,
-    weights: np.ndarray,
-    rho: float,
-    radius: float,
-    margin: float,
-    regularization: float,
-    formulation: str = "support",
-    hand=None,
-    linear_weight: float = 0.0,
-    keep_met: bool = False,
-) -> StepProblem:
-    """Assemble the step QP (see the module docstring).
+    @classmethod
+    def load(cls, path) -> StepProblem:
+        """The problem written by :meth:`save`."""
+        with np.load(path, allow_pickle=False) as data:
+            kw = {}
+            for f in fields(cls):
+                if f.name not in data:
+                    continue
+                v = data[f.name]
+                if f.name in ("n_free", "n_lambda", "nv"):
+                    v = int(v)
+                elif f.name in ("rho", "margin", "linear_weight"):
+                    v = float(v)
+                elif f.name == "formulation":
+                    v = str(v)
+                elif f.name == "terms":
+                    v = tuple(str(t) for t in v)
+                kw[f.name] = v
+        return cls(**kw)
+
+
+def build_step(state: PlanState, terms=None) -> StepProblem:
+    """Stack the terms' contributions at ``state`` into the step QP
+    (:mod:`dexqp.planning.terms`).
 
     Args:
-        W: (n, k, 6) primitive wrenches; dW: (n, k, 6, 2) their derivatives [N/m].
-        free: (n,) bool, the sites that may move.
-        thresholds, weights: (12,) t_j [N] and w_j.
-        rho: torque scale [m]; radius: trust-region radius Delta [m].
-        margin: [N]; regularization: lambda_reg.
-        hand: :class:`dexqp.hand.setup.HandBlocks` (joint displacements join the
-            variables after y) or None.
-        linear_weight: kappa, adds ``kappa sum_j w_j sigma_j`` (an exact penalty: it keeps
-            the deficiencies at exactly zero against the hand's terms).
-        keep_met: the task is met now: bound ``sigma_j <= t_j + margin - min(h_j, t_j +
-            10 margin)``, so that in the model no support falls below its current value or
-            ``t_j + 10 margin`` (the task stays met) while the hand's terms are improved.
-    """
-    n, k = W.shape[:2]
-    free = np.asarray(free, dtype=bool)
-    idx = np.flatnonzero(free)
-    nf = idx.size
-    proj = np.einsum("jd,nkd->jnk", DIRECTIONS, W)  # (12, n, k)
-    active = proj.argmax(axis=2)  # (12, n)
-    hij = np.maximum(np.take_along_axis(proj, active[..., None], axis=2)[..., 0], 0.0)  # (12, n)
-    base = hij.sum(axis=1)  # (12,)
-    # gradients of the active pieces of the free sites: rho d_j . dW[i, a_ij]  -> (12, nf, 2)
-    dWa = dW[idx[None, :], active[:, idx]]  # (12, nf, 6, 2)
-    grad = rho * np.einsum("jd,jida->jia", DIRECTIONS, dWa)
-    grad[hij[:, idx] <= 0.0] = 0.0
-    slope = grad.reshape(12, 2 * nf)
+        state: the linearisation point (its W and dW are computed if missing).
+        terms: the terms, in order; default :func:`dexqp.planning.terms.default_terms`.
 
-    n_lam = 12 * n * k if formulation == "forces" else 0
-    nv = 0 if hand is None else hand.nv
-    nz = 2 * nf + nv  # [y ; dq]
-    nx = nz + n_lam + 12
-    # cost factor rows: regularisation of y, the slacks, then the hand's |A z - b|^2
+    Raises :class:`dexqp.errors.SingularJacobian` when the hand's terms cannot be built.
+    """
+    if terms is None:
+        terms = default_terms(state)
+    point = StepPoint.at(state)
+    lay = point.layout
+    nx, nz = lay.nx, lay.nz
+    parts = [t.contribute(point) for t in terms]
     p_diag = np.zeros(nx)
-    p_diag[: 2 * nf] = 2.0 * regularization
-    p_diag[nx - 12 :] = 2.0 * np.asarray(weights, dtype=float)
+    linear = np.zeros(nx)
+    lb, ub = np.full(nx, -np.inf), np.full(nx, np.inf)
+    A_rows, b_rows, G_rows, h_rows, model = [], [], [], [], {}
+    for c in parts:
+        if c.diagonal is not None:
+            p_diag += c.diagonal
+        if c.linear is not None:
+            linear += c.linear
+        if c.A is not None:
+            A_rows.append(c.A)
+            b_rows.append(c.b)
+        if c.G is not None:
+            G_rows.append(c.G)
+            h_rows.append(c.h)
+        if c.lb is not None:
+            lb = np.maximum(lb, c.lb)
+        if c.ub is not None:
+            ub = np.minimum(ub, c.ub)
+        model.update(c.model)
     F = np.diag(np.sqrt(p_diag))
     q = np.zeros(nx)
-    if hand is not None:
-        Fh = np.zeros((hand.A.shape[0], nx))
-        Fh[:, :nz] = np.sqrt(2.0) * hand.A
-        F = np.vstack([F, Fh])
-        q[:nz] = -2.0 * hand.A.T @ hand.b
-    q[nx - 12 :] += linear_weight * np.asarray(weights, dtype=float)
-    P = F.T @ F
-    y_box = np.full(2 * nf, radius / rho)
-    lb = np.concatenate(
-        [-y_box, np.zeros(0) if hand is None else hand.lb, np.zeros(n_lam), np.zeros(12)]
-    )
-    t = np.asarray(thresholds, dtype=float)
-    sigma_ub = np.full(12, np.inf)
-    if keep_met:
-        sigma_ub = np.maximum(t + margin - np.minimum(base, t + 10.0 * margin), 0.0)
-    ub = np.concatenate(
-        [y_box, np.zeros(0) if hand is None else hand.ub, np.full(n_lam, np.inf), sigma_ub]
-    )
-    # rows: -slope y - [lambda terms] - sigma <= -(t + margin - constant part)
-    G1 = np.zeros((12, nx))
-    G1[:, : 2 * nf] = -slope
-    G1[:, nx - 12 :] = -np.eye(12)
-    if formulation == "forces":
-        # lambda index (j, i, kk) -> nz + (j n + i) k + kk
-        for j in range(12):
-            cols = nz + (j * n + np.arange(n)[:, None]) * k + np.arange(k)[None, :]
-            G1[j, cols.ravel()] = -proj[j].ravel()
-        h1 = -(np.asarray(thresholds) + margin)
-        # sum_k lambda_ijk <= 1
-        G2 = np.zeros((12 * n, nx))
-        rows = np.repeat(np.arange(12 * n), k)
-        G2[rows, nz + np.arange(n_lam)] = 1.0
-        blocks, rhs = [G1, G2], [h1, np.ones(12 * n)]
-    else:
-        blocks, rhs = [G1], [-(np.asarray(thresholds) + margin - base)]
-    if hand is not None and hand.C.shape[0]:
-        Gc = np.zeros((hand.C.shape[0], nx))
-        Gc[:, :nz] = hand.C
-        blocks.append(Gc)
-        rhs.append(hand.d)
-    G = np.vstack(blocks)
-    h = np.concatenate(rhs)
+    A = b = None
+    if A_rows:
+        A, b = np.vstack(A_rows), np.concatenate(b_rows)
+        Fa = np.zeros((A.shape[0], nx))
+        Fa[:, :nz] = np.sqrt(2.0) * A
+        F = np.vstack([F, Fa])
+        q[:nz] = -2.0 * A.T @ b
+    q += linear
+    base, slope = point.support_model
+    ctx = state.context
     return StepProblem(
-        P=P,
+        P=F.T @ F,
         F=F,
         q=q,
-        G=G,
-        h=h,
+        G=np.vstack(G_rows) if G_rows else np.zeros((0, nx)),
+        h=np.concatenate(h_rows) if h_rows else np.zeros(0),
         lb=lb,
         ub=ub,
-        n_free=nf,
-        n_lambda=n_lam,
-        rho=rho,
+        n_free=lay.n_free,
+        n_lambda=lay.n_lambda,
+        rho=point.rho,
         base=base,
         slope=slope,
-        thresholds=np.asarray(thresholds, dtype=float),
-        weights=np.asarray(weights, dtype=float),
-        margin=margin,
-        formulation=formulation,
-        nv=nv,
-        hand_A=None if hand is None else hand.A,
-        hand_b=None if hand is None else hand.b,
-        hand_scale=None if hand is None else hand.scale,
-        linear_weight=linear_weight,
+        thresholds=model.get("thresholds", np.asarray(state.targets, dtype=float)),
+        weights=model.get("weights", np.asarray(ctx.weights, dtype=float)),
+        margin=model.get("margin", ctx.settings.margin),
+        formulation="forces" if lay.n_lambda else "support",
+        nv=lay.nv,
+        hand_A=None if lay.nv == 0 else A,
+        hand_b=None if lay.nv == 0 else b,
+        hand_scale=None if lay.nv == 0 else point.hand_scale,
+        linear_weight=model.get("linear_weight", 0.0),
+        terms=tuple(type(t).__name__ for t in terms),
     )
 
 

@@ -1,0 +1,273 @@
+"""The plan's state: one immutable value per accepted (or candidate) set of sites.
+
+A :class:`PlanState` holds the sites, the hand's configuration, the grasp's primitive
+wrenches and their supports, and what the planner decides on:
+
+    delta_j = max(0, t'_j - h_j(s))                       deficiency against the targets t' [N]
+    Phi     = sum_j w_j max(0, t_j - h_j(s))^2            true objective (thresholds t) [N^2]
+    merit   = sum_j w_j delta_j^2 + kappa sum_j w_j delta_j + lambda_m |r|^2
+
+(``kappa`` and ``lambda_m |r|^2``, the task penalty and the hand's manipulability error,
+only with a hand; the targets t' are the thresholds, raised by the closure phase of
+:mod:`dexqp.planning.strategies`). :func:`evaluate` is the one place that computes
+these: the start, the QP step's candidate, the search step's candidate and a change of
+targets all go through it, and the history entry is read off the state
+(:meth:`PlanState.history_entry`).
+
+:class:`PlanContext` holds what does not change during a plan (the problem's surface,
+contact model, task and settings) and the operations on sites the planner needs
+(wrenches, moves along the surface, the hand's relaxation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from dexqp.errors import SingularJacobian
+from dexqp.geometry.surface import SurfacePoint
+from dexqp.grasp.contact import wrenches_at
+from dexqp.grasp.wrench_set import DIRECTIONS, support
+from dexqp.planning.problem import GraspProblem
+from dexqp.planning.result import HistoryEntry
+
+#: what produced a state
+ORIGINS = ("start", "qp", "search")
+
+
+@dataclass(frozen=True, eq=False)
+class PlanContext:
+    """The constants of one plan and the operations on sites.
+
+    Attributes:
+        problem: the grasp problem.
+        free: (n,) bool, the sites that may move.
+        thresholds, weights: (12,) t_j [N] and w_j of the task.
+        kappa: task priority of the exact penalty (0 without a hand).
+    """
+
+    problem: GraspProblem
+    free: np.ndarray
+    thresholds: np.ndarray
+    weights: np.ndarray
+    kappa: float
+
+    @classmethod
+    def from_problem(cls, problem: GraspProblem) -> PlanContext:
+        hand = problem.hand
+        return cls(
+            problem=problem,
+            free=np.array([not s.fixed for s in problem.sites]),
+            thresholds=problem.task.thresholds,
+            weights=problem.task.weights,
+            kappa=0.0 if hand is None else hand.task_priority,
+        )
+
+    @property
+    def settings(self):
+        return self.problem.settings
+
+    @property
+    def hand(self):
+        """The :class:`dexqp.hand.setup.HandSetup`, or None."""
+        return self.problem.hand
+
+    @property
+    def rho(self) -> float:
+        return self.problem.rho
+
+    @property
+    def mu(self) -> float:
+        return self.problem.contact.friction
+
+    def wrenches(self, sites, derivatives: bool = False):
+        """Primitive wrenches W (n, k, 6) [N, N m / rho] and, with ``derivatives``, dW
+        (n, k, 6, 2) [N / m] (:func:`dexqp.grasp.contact.wrenches_at`)."""
+        c = self.problem.contact
+        return wrenches_at(
+            sites,
+            c.friction,
+            c.cone_edges,
+            self.problem.center,
+            self.rho,
+            derivatives,
+            c.torsional_friction,
+        )
+
+    def supports(self, sites) -> np.ndarray:
+        """(12,) supports h(d_j) [N] of the grasp wrench set along the twelve directions."""
+        W, _ = self.wrenches(sites)
+        return support(W, DIRECTIONS)
+
+    def penalty(self, delta: np.ndarray) -> float:
+        """kappa sum_j w_j delta_j [N]: the exact penalty that gives the task priority over
+        the manipulability error (0 without a hand or with kappa = 0)."""
+        if self.hand is None or self.kappa == 0:
+            return 0.0
+        return self.kappa * float(self.weights @ delta)
+
+    def hand_error(self, q, sites) -> float:
+        """lambda_m |r|^2, the manipulability term of the merit (0 without a hand).
+        Raises :class:`SingularJacobian` at a singular posture."""
+        if self.hand is None:
+            return 0.0
+        return self.hand.error(q, sites, self.mu)
+
+    def move(self, sites, ds_free: np.ndarray) -> tuple[SurfacePoint, ...]:
+        """The sites after the free ones moved by ds (n_free, 2) [m] along the surface."""
+        out = list(sites)
+        for row, i in enumerate(np.flatnonzero(self.free)):
+            if np.any(ds_free[row] != 0.0):
+                out[i] = self.problem.surface.move(sites[i], ds_free[row])
+        return tuple(out)
+
+    def relax(self, q, sites) -> np.ndarray | None:
+        """The hand frame relaxed onto the sites (inverse kinematics from q): the new q,
+        or None if a site is out of reach."""
+        ik = self.hand.relax(q, np.stack([p.position for p in sites]))
+        return None if ik.unreachable else ik.q
+
+
+@dataclass(frozen=True, eq=False)
+class PlanState:
+    """One state of the plan (module docstring for the formulas).
+
+    Attributes:
+        sites: the sites' SurfacePoints.
+        q: the hand's configuration (7 + m,), or None without a hand.
+        supports: (12,) h_j [N].
+        targets: (12,) the targets t'_j [N] the deficiencies are measured against.
+        deficiency: (12,) delta_j = max(0, t'_j - h_j) [N].
+        objective: Phi against the true thresholds [N^2].
+        manipulability_error: lambda_m |r|^2 (0 without a hand; inf when it was not
+            computed because the task part alone does not beat the bound, or at a
+            singular posture).
+        merit: what a step must lower (module docstring).
+        thresholds_met, targets_met: every h_j >= t_j - tol; every delta_j <= tol.
+        radius: the trust-region radius [m] of the next step from this state.
+        origin: what produced the state: "start", "qp" or "search".
+        W: (n, k, 6) primitive wrenches at the sites, or None (not computed).
+        dW: (n, k, 6, 2) their derivatives [N/m], or None (see :meth:`with_derivatives`).
+        context: the plan's :class:`PlanContext`.
+    """
+
+    sites: tuple[SurfacePoint, ...]
+    q: np.ndarray | None
+    supports: np.ndarray
+    targets: np.ndarray
+    deficiency: np.ndarray
+    objective: float
+    manipulability_error: float
+    merit: float
+    thresholds_met: bool
+    targets_met: bool
+    radius: float
+    origin: str
+    context: PlanContext = field(repr=False)
+    W: np.ndarray | None = field(default=None, repr=False)
+    dW: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(n, 3) site positions [m]."""
+        return np.stack([p.position for p in self.sites])
+
+    def with_derivatives(self) -> PlanState:
+        """This state with W and dW at its sites (computed once, kept by later copies)."""
+        if self.dW is not None:
+            return self
+        W, dW = self.context.wrenches(self.sites, derivatives=True)
+        return replace(self, W=W, dW=dW)
+
+    def with_radius(self, radius: float) -> PlanState:
+        return replace(self, radius=radius)
+
+    def retargeted(self, targets: np.ndarray, radius: float) -> PlanState:
+        """The same sites and configuration measured against new targets."""
+        return evaluate(
+            self.context,
+            self.sites,
+            self.q,
+            targets,
+            radius,
+            self.origin,
+            supports=self.supports,
+            manipulability_error=self.manipulability_error,
+        )
+
+    def history_entry(self, iteration: int, step_norm: float, solve_time_s: float):
+        """The :class:`HistoryEntry` of this state."""
+        return HistoryEntry(
+            iteration,
+            self.objective,
+            step_norm,
+            solve_time_s,
+            self.positions,
+            self.origin,
+            self.q,
+            self.manipulability_error,
+        )
+
+
+def evaluate(
+    context: PlanContext,
+    sites,
+    q: np.ndarray | None,
+    targets: np.ndarray,
+    radius: float,
+    origin: str,
+    *,
+    supports: np.ndarray | None = None,
+    manipulability_error: float | None = None,
+    bound: float = np.inf,
+    strict: bool = False,
+) -> PlanState:
+    """The state at ``sites`` (and q) against ``targets``: supports, deficiencies, Phi,
+    the hand's error and the merit (module docstring).
+
+    Args:
+        supports: the supports if already known (the search computes them), else computed.
+        manipulability_error: lambda_m |r|^2 if already known, else computed.
+        bound: a merit to beat: when the task part of the merit is already >= bound the
+            hand's error (>= 0) is not computed and the merit is inf. A singular posture
+            also gives inf (never move there), unless ``strict``: then
+            :class:`SingularJacobian` is raised (the start).
+    """
+    if origin not in ORIGINS:
+        raise ValueError(f"origin must be one of {ORIGINS}, not {origin!r}")
+    sites = tuple(sites)
+    W = None
+    if supports is None:
+        W, _ = context.wrenches(sites)
+        supports = support(W, DIRECTIONS)
+    weights, tol = context.weights, context.settings.tolerance
+    delta = np.maximum(0.0, targets - supports)
+    task_merit = float(weights @ delta**2) + context.penalty(delta)
+    manip = manipulability_error
+    if manip is None:
+        if task_merit >= bound:
+            manip = np.inf
+        else:
+            try:
+                manip = context.hand_error(q, sites)
+            except SingularJacobian:
+                if strict:
+                    raise
+                manip = np.inf
+    return PlanState(
+        sites=sites,
+        q=q,
+        supports=supports,
+        targets=targets,
+        deficiency=delta,
+        objective=float(weights @ np.maximum(0.0, context.thresholds - supports) ** 2),
+        manipulability_error=manip,
+        merit=task_merit + manip,
+        thresholds_met=bool(np.all(supports >= context.thresholds - tol)),
+        targets_met=bool(np.all(delta <= tol)),
+        radius=radius,
+        origin=origin,
+        context=context,
+        W=W,
+    )

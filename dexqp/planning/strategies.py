@@ -1,0 +1,235 @@
+"""The planner's named strategies: what it does besides taking a QP step.
+
+- :class:`ClosurePhase`: meeting the twelve thresholds does not imply force closure;
+  when they are met without it the targets are raised by 0.25, then 0.5, then 1 times
+  the largest threshold (:data:`CLOSURE_BOOSTS`) until the sites are in closure or the
+  raised targets cannot be met.
+- :class:`Polishing`: with a hand (lambda_m > 0) the plan goes on after the task is met,
+  lowering the manipulability error, until the last :data:`POLISH_WINDOW` accepted
+  steps together lowered the merit by less than :data:`POLISH_TOL` (relative).
+- :class:`PatternSearch`: when the trust region has collapsed, 16 tangent directions
+  per free site at four step lengths (10, 1, 0.1 and 0.01 times ``stall_step``) with the
+  true objective; the best few candidates are tried through the hand's relaxation.
+- :class:`BackendPolicy`: the QP backend (with ``planner.fallback_solver`` as second
+  backend), the warm start, and what a failed solve does: shrink the trust region, and
+  after :data:`MAX_SOLVER_FAILURES` failures in a row stop with the backend's message.
+
+Each strategy holds only its own bookkeeping; the plan's values live in
+:class:`dexqp.planning.state.PlanState`, evaluated by
+:func:`dexqp.planning.state.evaluate`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dexqp.errors import SolverFailure
+from dexqp.planning.state import PlanContext, PlanState, evaluate
+from dexqp.planning.step import solve_step
+
+SEARCH_DIRECTIONS = 16
+SEARCH_TRIES = 3  # with a hand: pattern-search candidates tried through inverse kinematics
+#: the closure phase raises every target by these multiples of the largest threshold, in turn
+CLOSURE_BOOSTS = (0.25, 0.5, 1.0)
+MAX_SOLVER_FAILURES = 5
+# task met, hand present: stop polishing the manipulability when the last POLISH_WINDOW
+# accepted steps together lowered the merit by less than POLISH_TOL (relative)
+POLISH_WINDOW = 5
+POLISH_TOL = 0.02
+
+
+@dataclass
+class Verdict:
+    """How a strategy ends the plan: a status ("converged", "stalled", "max_iterations")
+    and the note that explains it (None: the run's current note stands)."""
+
+    status: str
+    note: str | None = None
+
+
+def closure_note(context: PlanContext, sites) -> str:
+    """Why the sites fail the force-closure requirement, or "" if they pass (or the
+    requirement is off)."""
+    if not context.settings.require_force_closure:
+        return ""
+    from dexqp.grasp.metrics import force_closure
+
+    W, _ = context.wrenches(sites)
+    c = force_closure(W)
+    if c.force_closure:
+        return ""
+    return (
+        f"the twelve thresholds are met but the sites are not in force closure "
+        f"(rank {c.rank} of 6, closure margin {c.margin:.3g}); two hard point "
+        f"contacts transmit no moment about the line through them: add a site, use "
+        f"soft contacts (contact.torsional_friction) or set "
+        f"planner.require_force_closure = false"
+    )
+
+
+class ClosurePhase:
+    """Raise the targets while the thresholds are met without force closure (module
+    docstring). One instance per run: it counts the raises."""
+
+    def __init__(self, context: PlanContext):
+        self.context = context
+        self.stage = 0
+        self.boost = 0.0  # [N] added to every threshold
+
+    def reached_note(self) -> str:
+        return f"force closure reached after raising every threshold by {self.boost:.3g} N"
+
+    def finish(self, state: PlanState) -> PlanState | Verdict:
+        """The targets are met: converged if in force closure; else the state against
+        raised targets (with the initial trust radius), or stalled when every raise
+        has been tried."""
+        closure = closure_note(self.context, state.sites)
+        if not closure:
+            return Verdict("converged", self.reached_note() if self.boost else None)
+        if self.stage >= len(CLOSURE_BOOSTS):
+            return Verdict("stalled", closure)
+        self.stage += 1
+        t = self.context.thresholds
+        t_max = float(t.max())
+        self.boost = CLOSURE_BOOSTS[self.stage - 1] * (t_max if t_max > 0 else 1.0)
+        st = self.context.settings
+        return state.retargeted(t + self.boost, st.trust_region * self.context.rho)
+
+    def reached_on_the_way(self, state: PlanState) -> bool:
+        """Targets raised, thresholds met and the sites already in closure."""
+        return (
+            bool(self.boost)
+            and state.thresholds_met
+            and not closure_note(self.context, state.sites)
+        )
+
+    def search_exhausted(self, state: PlanState) -> Verdict | None:
+        """The raised targets cannot be met (no search step): converged if closure was
+        reached on the way, else stalled with the reason; None outside the phase."""
+        if not (self.boost and state.thresholds_met):
+            return None
+        closure = closure_note(self.context, state.sites)
+        return Verdict("stalled" if closure else "converged", closure or self.reached_note())
+
+
+class Polishing:
+    """Go on lowering the hand's manipulability error after the task is met (module
+    docstring); active with a hand and lambda_m > 0."""
+
+    def __init__(self, context: PlanContext):
+        hand = context.hand
+        self.active = hand is not None and hand.manipulability_weight > 0
+
+    @staticmethod
+    def done(history) -> bool:
+        """Whether the last POLISH_WINDOW accepted steps lowered the merit
+        ``objective + manipulability error`` by less than POLISH_TOL relative."""
+        if len(history) <= POLISH_WINDOW:
+            return False
+        old, new = history[-1 - POLISH_WINDOW], history[-1]
+        m_old = old.objective + (old.manipulability_error or 0.0)
+        m_new = new.objective + (new.manipulability_error or 0.0)
+        return m_old - m_new <= POLISH_TOL * max(m_old, 1e-300)
+
+
+class PatternSearch:
+    """Single-site tangent moves with the true objective, where the QP model sees no
+    descent (module docstring)."""
+
+    def __init__(self, context: PlanContext):
+        self.context = context
+        ang = 2 * np.pi * np.arange(SEARCH_DIRECTIONS) / SEARCH_DIRECTIONS
+        self.directions = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+
+    def candidates(self, state: PlanState) -> list[tuple[float, tuple, float, np.ndarray]]:
+        """Moves that lower ``sum_j w_j max(0, t'_j - h_j)^2`` below its value at the
+        state, best first: list of (value [N^2], sites, length [m], supports)."""
+        ctx = self.context
+        phi = float(ctx.weights @ state.deficiency**2)
+        step = ctx.settings.stall_step * ctx.rho
+        nf = int(ctx.free.sum())
+        found = []
+        for row in range(nf):
+            for length in (10 * step, step, 0.1 * step, 0.01 * step):
+                for d in self.directions:
+                    ds = np.zeros((nf, 2))
+                    ds[row] = length * d
+                    cand = ctx.move(state.sites, ds)
+                    h_c = ctx.supports(cand)
+                    val = float(ctx.weights @ np.maximum(0.0, state.targets - h_c) ** 2)
+                    if val < phi * (1 - 1e-12) - 1e-300:
+                        found.append((val, cand, length, h_c))
+        found.sort(key=lambda c: c[0])
+        return found
+
+    def step(self, state: PlanState) -> tuple[PlanState, float] | None:
+        """The first of the best SEARCH_TRIES candidates that the hand reaches, that keeps
+        met thresholds met and that lowers the merit: (its state, the step length [m]);
+        None if there is none (the plan has stalled)."""
+        ctx = self.context
+        tol = ctx.settings.tolerance
+        r_min = ctx.settings.trust_region_min * ctx.rho
+        for _, cand, length, h_c in self.candidates(state)[:SEARCH_TRIES]:
+            if state.thresholds_met and not np.all(h_c >= ctx.thresholds - tol):
+                continue
+            q_c = None if ctx.hand is None else ctx.relax(state.q, cand)
+            if ctx.hand is not None and q_c is None:
+                continue
+            new = evaluate(
+                ctx,
+                cand,
+                q_c,
+                state.targets,
+                max(10 * length, r_min),
+                "search",
+                supports=h_c,
+                bound=state.merit,
+            )
+            if new.merit < state.merit:
+                return new, length
+        return None
+
+
+class BackendPolicy:
+    """Solve the step QPs: the problem's backend, ``planner.fallback_solver`` when it
+    fails, the previous solution as warm start; counts failures and fallbacks."""
+
+    def __init__(self, context: PlanContext):
+        st = context.settings
+        self.solver = context.problem.solver
+        self.fallback = st.fallback_solver or None
+        self.warm_start = st.warm_start
+        self.x_prev = None
+        self.failures = 0  # in a row
+        self.fallbacks = 0
+        self.solve_s = 0.0
+
+    def solve(self, qp):
+        """``(ds, res)`` from :func:`dexqp.planning.step.solve_step`; raises
+        :class:`SolverFailure` (counted) when the backends fail."""
+        try:
+            ds, res = solve_step(
+                qp, self.solver, self.fallback, self.x_prev if self.warm_start else None
+            )
+        except SolverFailure:
+            self.failures += 1
+            raise
+        self.solve_s += res.solve_time_s
+        self.x_prev = res.x
+        self.failures = 0
+        if res.fallback_reason:
+            self.fallbacks += 1
+        return ds, res
+
+    @property
+    def exhausted(self) -> bool:
+        """MAX_SOLVER_FAILURES failures in a row: the plan stops."""
+        return self.failures >= MAX_SOLVER_FAILURES
+
+    def summary(self) -> str:
+        """The note on steps solved by the fallback ("" if none)."""
+        if not self.fallbacks:
+            return ""
+        return f"{self.fallbacks} steps solved by the fallback backend {self.fallback}"

@@ -1,0 +1,452 @@
+"""The terms of the step QP: each task or limit contributes its part, the step adds them.
+
+The step's variable is ``x = [y ; u ; lambda ; sigma]`` (:class:`StepLayout`):
+
+    y      (2 n_free)   y = ds / rho, the free sites' tangent displacements (dimensionless)
+    u      (nv)         u = dq / scale, the hand's tangent displacement (palm twist and
+                        joint steps; scale = rho [m] for the palm translation, 1 elsewhere)
+    lambda (12 n k)     pyramid edge weights (``forces`` formulation only)
+    sigma  (12)         slacks of the twelve deficiencies [N]
+
+and ``z = [y ; u]`` the motion variables. A term's :class:`Contribution` may hold
+
+    diagonal  (nx,)      adds 1/2 sum_i diagonal_i x_i^2 to the objective
+    linear    (nx,)      adds linear . x
+    A, b      (r, nz)    adds |A z - b|^2 (least-squares rows over z)
+    G, h      (m, nx)    rows G x <= h
+    lb, ub    (nx,)      bounds (intersected with the other terms')
+
+and :func:`dexqp.planning.step.build_step` stacks them in the order of the terms: the
+least-squares rows as the cost factor ``F = [diag(sqrt(diagonal)) ; sqrt(2) A]`` with
+``P = F^T F`` and ``q = -2 A^T b + linear``, the rows in turn, the bounds intersected.
+
+Every term reads the linearisation point (:class:`StepPoint`: the plan state, its
+supports' active pieces, the hand's kinematics) and its own parameters. A new term is a
+class here with a ``contribute(point)`` method, added to :func:`default_terms`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from dexqp.grasp.wrench_set import DIRECTIONS
+from dexqp.hand.setup import DAMPING, JOINT_STEP, TRACK_WEIGHT
+from dexqp.planning.state import PlanState
+
+
+@dataclass(frozen=True)
+class StepLayout:
+    """Sizes and column ranges of ``x = [y ; u ; lambda ; sigma]``."""
+
+    n_free: int
+    nv: int = 0
+    n_lambda: int = 0
+
+    @property
+    def nz(self) -> int:
+        """Size of z = [y ; u]."""
+        return 2 * self.n_free + self.nv
+
+    @property
+    def nx(self) -> int:
+        return self.nz + self.n_lambda + 12
+
+    @property
+    def y(self) -> slice:
+        return slice(0, 2 * self.n_free)
+
+    @property
+    def u(self) -> slice:
+        return slice(2 * self.n_free, self.nz)
+
+    @property
+    def lam(self) -> slice:
+        return slice(self.nz, self.nz + self.n_lambda)
+
+    @property
+    def sigma(self) -> slice:
+        return slice(self.nx - 12, self.nx)
+
+
+@dataclass(frozen=True, eq=False)
+class StepPoint:
+    """Where the step QP is built: a plan state (with W and dW) and what the terms share.
+
+    Attributes:
+        state: the :class:`PlanState` (``state.W``, ``state.dW`` computed).
+        layout: the variables' :class:`StepLayout`.
+    """
+
+    state: PlanState
+    layout: StepLayout
+
+    @classmethod
+    def at(cls, state: PlanState) -> StepPoint:
+        """The point of a state, with the layout its context asks for (pyramid
+        variables in the ``forces`` formulation, the hand's nv with a hand)."""
+        state = state.with_derivatives()
+        ctx = state.context
+        n, k = state.W.shape[:2]
+        forces = ctx.settings.formulation == "forces"
+        nv = 0 if ctx.hand is None else ctx.hand.hand.nv
+        return cls(state, StepLayout(int(ctx.free.sum()), nv, 12 * n * k if forces else 0))
+
+    @property
+    def context(self):
+        return self.state.context
+
+    @property
+    def rho(self) -> float:
+        return self.context.rho
+
+    @cached_property
+    def free_index(self) -> np.ndarray:
+        """Indices of the free sites."""
+        return np.flatnonzero(np.asarray(self.context.free, dtype=bool))
+
+    @cached_property
+    def y_column(self) -> dict[int, int]:
+        """Site index -> its first column in y."""
+        return {int(i): 2 * c for c, i in enumerate(self.free_index)}
+
+    @cached_property
+    def projections(self) -> np.ndarray:
+        """(12, n, k) d_j . w_ik [N]."""
+        return np.einsum("jd,nkd->jnk", DIRECTIONS, self.state.W)
+
+    @cached_property
+    def support_model(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(base (12,), slope (12, 2 n_free))``: the linearised support
+        ``h_j(y) = base_j + slope_j . y`` with ``base_j = sum_i h_ij`` [N] and
+        ``slope = rho d_j . dW_{i a_ij}`` on the active pieces (0 where h_ij = 0)."""
+        proj = self.projections
+        idx = self.free_index
+        active = proj.argmax(axis=2)  # (12, n)
+        hij = np.maximum(np.take_along_axis(proj, active[..., None], axis=2)[..., 0], 0.0)
+        base = hij.sum(axis=1)
+        dWa = self.state.dW[idx[None, :], active[:, idx]]  # (12, nf, 6, 2)
+        grad = self.rho * np.einsum("jd,jida->jia", DIRECTIONS, dWa)
+        grad[hij[:, idx] <= 0.0] = 0.0
+        return base, grad.reshape(12, 2 * idx.size)
+
+    # -- the hand ----------------------------------------------------------------------
+    @cached_property
+    def hand_scale(self) -> np.ndarray:
+        """(nv,) ``dq = scale * u``: rho [m] for the palm translation, 1 elsewhere."""
+        scale = np.ones(self.layout.nv)
+        scale[:3] = self.rho
+        return scale
+
+    @cached_property
+    def z_scale(self) -> np.ndarray:
+        """(nz,) column scale of z = [y ; u] (1 for y, ``hand_scale`` for u)."""
+        return np.concatenate([np.ones(2 * self.layout.n_free), self.hand_scale])
+
+    @cached_property
+    def kinematics(self):
+        """The hand's fingertip positions and Jacobians at q."""
+        return self.context.hand.hand.kinematics(self.state.q)
+
+    @cached_property
+    def finger_terms(self):
+        """Per site ``(J_f, dJ_f, residual or None)`` at q
+        (:meth:`dexqp.hand.setup.HandSetup.finger_terms`; residuals when lambda_m > 0).
+        Raises :class:`dexqp.errors.SingularJacobian`."""
+        setup = self.context.hand
+        return setup.finger_terms(
+            self.state.q, self.state.sites, self.context.mu, setup.manipulability_weight > 0
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Contribution:
+    """One term's part of the step QP (module docstring); None: nothing of that kind."""
+
+    diagonal: np.ndarray | None = None
+    linear: np.ndarray | None = None
+    A: np.ndarray | None = None
+    b: np.ndarray | None = None
+    G: np.ndarray | None = None
+    h: np.ndarray | None = None
+    lb: np.ndarray | None = None
+    ub: np.ndarray | None = None
+    model: dict = field(default_factory=dict)
+
+
+def _full(layout: StepLayout, part: slice, values, fill: float = 0.0) -> np.ndarray:
+    out = np.full(layout.nx, fill)
+    out[part] = values
+    return out
+
+
+# -- the task ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TaskDeficiency:
+    """The twelve deficiency slacks sigma [N] with their costs and rows.
+
+    ``support`` formulation::
+
+        sigma_j >= t'_j + margin - (base_j + slope_j . y)            (12 rows)
+
+    ``forces`` formulation (the pyramid weights lambda of :class:`FrictionPyramid`)::
+
+        sigma_j >= t'_j + margin - (sum_ik lambda_ijk d_j . w_ik + slope_j . y)
+
+    Cost ``sum_j w_j sigma_j^2 + kappa sum_j w_j sigma_j`` [N^2] (the linear part is the
+    exact penalty that keeps met deficiencies at zero against the hand's terms), bounds
+    ``0 <= sigma_j``, and with ``keep_met`` (the thresholds are met now)
+    ``sigma_j <= max(0, t'_j + margin - min(h_j, t'_j + 10 margin))``: in the model no
+    support falls below its value or ``t'_j + 10 margin``. t' are the state's targets.
+    """
+
+    weights: np.ndarray
+    margin: float
+    kappa: float = 0.0
+    keep_met: bool = False
+    forces: bool = False
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        lay = point.layout
+        base, slope = point.support_model
+        w = np.asarray(self.weights, dtype=float)
+        t = np.asarray(point.state.targets, dtype=float)
+        G = np.zeros((12, lay.nx))
+        G[:, lay.y] = -slope
+        G[:, lay.sigma] = -np.eye(12)
+        if self.forces:
+            proj = point.projections
+            n, k = proj.shape[1:]
+            for j in range(12):  # lambda index (j, i, kk) -> nz + (j n + i) k + kk
+                cols = lay.nz + (j * n + np.arange(n)[:, None]) * k + np.arange(k)[None, :]
+                G[j, cols.ravel()] = -proj[j].ravel()
+            h = -(np.asarray(point.state.targets) + self.margin)
+        else:
+            h = -(np.asarray(point.state.targets) + self.margin - base)
+        sigma_ub = np.full(12, np.inf)
+        if self.keep_met:
+            sigma_ub = np.maximum(t + self.margin - np.minimum(base, t + 10.0 * self.margin), 0.0)
+        return Contribution(
+            diagonal=_full(lay, lay.sigma, 2.0 * w),
+            linear=_full(lay, lay.sigma, self.kappa * w),
+            G=G,
+            h=h,
+            lb=_full(lay, lay.sigma, 0.0, -np.inf),
+            ub=_full(lay, lay.sigma, sigma_ub, np.inf),
+            model={
+                "thresholds": t,
+                "weights": w,
+                "margin": self.margin,
+                "linear_weight": self.kappa,
+            },
+        )
+
+
+@dataclass(frozen=True)
+class FrictionPyramid:
+    """The ``forces`` formulation's pyramid weights: for every direction j and site i a
+    contact force in the friction pyramid with normal force <= 1::
+
+        lambda_ijk >= 0,   sum_k lambda_ijk <= 1                      (12 n rows)
+    """
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        lay = point.layout
+        if lay.n_lambda == 0:
+            return Contribution()
+        k = point.state.W.shape[1]
+        rows = lay.n_lambda // k
+        G = np.zeros((rows, lay.nx))
+        G[np.repeat(np.arange(rows), k), lay.nz + np.arange(lay.n_lambda)] = 1.0
+        return Contribution(
+            G=G,
+            h=np.ones(rows),
+            lb=_full(lay, lay.lam, 0.0, -np.inf),
+            ub=np.full(lay.nx, np.inf),
+        )
+
+
+@dataclass(frozen=True)
+class Regularisation:
+    """``lambda_reg |y|^2`` (dimensionless y = ds / rho): keeps the step unique."""
+
+    weight: float
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        lay = point.layout
+        return Contribution(diagonal=_full(lay, lay.y, 2.0 * self.weight))
+
+
+@dataclass(frozen=True)
+class TrustRegion:
+    """The box ``|ds|_inf <= Delta`` [m] (``|y| <= Delta / rho``) on the sites and, with a
+    hand, ``|dq_palm translation| <= Delta`` [m] and ``|dq| <= JOINT_STEP`` [rad] on
+    palm rotation and joints (in u = dq / scale). Delta is the state's radius."""
+
+    joint_step: float = JOINT_STEP
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        lay = point.layout
+        radius = point.state.radius
+        box = np.full(lay.nx, np.inf)
+        box[lay.y] = radius / point.rho
+        if lay.nv:
+            hand_box = np.full(lay.nv, self.joint_step)
+            hand_box[:3] = radius
+            box[lay.u] = hand_box / point.hand_scale
+        return Contribution(lb=-box, ub=box)
+
+
+# -- the hand --------------------------------------------------------------------------------
+def _scaled_rows(point: StepPoint, rows: list[np.ndarray]) -> np.ndarray:
+    """Stack (., nz) rows over z and scale their columns to z = [y ; u]."""
+    return np.vstack(rows) * point.z_scale
+
+
+@dataclass(frozen=True)
+class FingertipCoupling:
+    """Each fingertip follows its site (the paper's superposition, section 2.4)::
+
+        w_track / rho^2 sum_f |J_f dq - rho Dp_i y_i - (p_i - x_f)|^2      [dimensionless]
+
+    with x_f the fingertip of finger f, p_i its site and Dp_i = dp/ds its tangent frame.
+    A heavily weighted penalty rather than an equality (feasible at a joint limit)."""
+
+    weight: float = TRACK_WEIGHT
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        setup, rho, lay = point.context.hand, point.rho, point.layout
+        kin, col = point.kinematics, point.y_column
+        s_t = np.sqrt(self.weight) / rho
+        A_rows, b_rows = [], []
+        for k, (i_f, p) in enumerate(zip(setup.rows, point.state.sites)):
+            A = np.zeros((3, lay.nz))
+            A[:, lay.u] = s_t * kin.jacobians[i_f]
+            if k in col:
+                A[:, col[k] : col[k] + 2] = -s_t * rho * p.dp
+            A_rows.append(A)
+            b_rows.append(s_t * (p.position - kin.positions[i_f]))
+        return Contribution(A=_scaled_rows(point, A_rows), b=np.concatenate(b_rows))
+
+
+@dataclass(frozen=True)
+class ManipulabilityResidual:
+    """The hand's manipulability error, linearised::
+
+        lambda_m |r + R_q dq + R_y y|^2
+
+    r the stacked residual of :mod:`dexqp.hand.manipulability` (``|r|^2`` is the error),
+    ``R_q = dr/dq`` and ``R_y = rho (dr/dn Dn + dr/dt1 Dt1 + dr/dt2 Dt2)`` its derivative
+    through each free site's normal and tangents."""
+
+    weight: float
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        if self.weight <= 0:
+            return Contribution()
+        lay, rho, col = point.layout, point.rho, point.y_column
+        sl = np.sqrt(self.weight)
+        A_rows, b_rows = [], []
+        for k, p in enumerate(point.state.sites):
+            res = point.finger_terms[k][2]
+            A = np.zeros((res.r.size, lay.nz))
+            A[:, lay.u] = sl * res.dr_dq
+            if k in col:
+                Ry = res.dr_dn @ p.dn + res.dr_dt1 @ p.dt1 + res.dr_dt2 @ p.dt2  # (r, 2)
+                A[:, col[k] : col[k] + 2] = sl * rho * Ry
+            A_rows.append(A)
+            b_rows.append(-sl * res.r)
+        return Contribution(A=_scaled_rows(point, A_rows), b=np.concatenate(b_rows))
+
+
+@dataclass(frozen=True)
+class HandDamping:
+    """``lambda_d |u|^2`` (u = dq / scale): keeps the redundant hand's QP well posed."""
+
+    weight: float = DAMPING
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        lay, rho = point.layout, point.rho
+        nv = lay.nv
+        A = np.zeros((nv, lay.nz))
+        A[:, lay.u] = np.sqrt(self.weight) * np.diag(1.0 / np.r_[np.full(3, rho), np.ones(nv - 3)])
+        return Contribution(A=_scaled_rows(point, [A]), b=np.zeros(nv))
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """``q_min - q <= dq_joints <= q_max - q`` [rad] (the bounds widened to contain 0 for a
+    joint at or beyond a limit, so that the QP is feasible at x = 0) and, with a fixed
+    palm, ``dq_palm = 0``."""
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        setup, lay = point.context.hand, point.layout
+        lo, hi = setup.hand.tangent_bounds(point.state.q)
+        if setup.palm == "fixed":
+            lo[:6] = hi[:6] = 0.0
+        lb, ub = np.full(lay.nx, -np.inf), np.full(lay.nx, np.inf)
+        lb[lay.u] = np.minimum(lo, 0.0) / point.hand_scale
+        ub[lay.u] = np.maximum(hi, 0.0) / point.hand_scale
+        return Contribution(lb=lb, ub=ub)
+
+
+@dataclass(frozen=True)
+class TorqueLimits:
+    """The joint torques that press the nominal normal force F [N] into each site,
+    linearised, stay within the joints' efforts [N m]::
+
+        |tau_f + dtau_f/dq dq + dtau_f/dy y| <= max(tau_max, |tau_f|),   tau_f = -F J_f^T n_i
+
+    (the bound contains ``|tau_f|`` so that the QP is feasible at x = 0; two rows per
+    joint with a finite effort)."""
+
+    force: float
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        setup, lay, rho, col = point.context.hand, point.layout, point.rho, point.y_column
+        hand, F = setup.hand, self.force
+        C_rows, d_rows = [], []
+        for k, (i_f, p) in enumerate(zip(setup.rows, point.state.sites)):
+            fin = hand.fingers[i_f]
+            jidx = list(fin.joint_indices)
+            J, dJ, _ = point.finger_terms[k]  # (3, m_f), (3, m_f, nv)
+            tau = -F * J.T @ p.normal  # (m_f,) [N m]
+            C = np.zeros((fin.m, lay.nz))
+            C[:, lay.u] = -F * np.einsum("a,abl->bl", p.normal, dJ)
+            if k in col:
+                C[:, col[k] : col[k] + 2] = -F * rho * (J.T @ p.dn)
+            limit = np.maximum(hand.effort[jidx], np.abs(tau))
+            finite = np.isfinite(limit)
+            C_rows += [C[finite], -C[finite]]
+            d_rows += [(limit - tau)[finite], (limit + tau)[finite]]
+        C = _scaled_rows(point, C_rows)
+        if not C.shape[0]:
+            return Contribution()
+        G = np.zeros((C.shape[0], lay.nx))
+        G[:, : lay.nz] = C
+        return Contribution(G=G, h=np.concatenate(d_rows))
+
+
+def default_terms(state: PlanState) -> list:
+    """The planner's terms at a state, in the order the step stacks them: the task, the
+    pyramid (``forces``), regularisation, trust region, and with a hand the fingertip
+    coupling, the manipulability residual (lambda_m > 0), damping, joint and torque
+    limits. keep_met is on when the state meets the thresholds."""
+    ctx = state.context
+    st = ctx.settings
+    forces = st.formulation == "forces"
+    terms = [
+        TaskDeficiency(ctx.weights, st.margin, ctx.kappa, state.thresholds_met, forces),
+    ]
+    if forces:
+        terms.append(FrictionPyramid())
+    terms += [Regularisation(st.regularization), TrustRegion()]
+    hand = ctx.hand
+    if hand is not None:
+        terms.append(FingertipCoupling())
+        if hand.manipulability_weight > 0:
+            terms.append(ManipulabilityResidual(hand.manipulability_weight))
+        terms += [HandDamping(), JointLimits(), TorqueLimits(hand.contact_force)]
+    return terms
