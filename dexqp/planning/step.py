@@ -40,8 +40,9 @@ least-squares terms (fingertips follow sites, manipulability error, damping), bo
 (joint limits) and rows (torque limits). Two options serve the hand's superposition:
 the linear weight kappa adds ``kappa sum_j w_j sigma_j``, an exact penalty that keeps
 the task's deficiencies at zero against the hand's terms, and ``keep_met`` bounds
-``sigma_j <= t_j + margin - min(h_j, t_j + 10 margin)`` once the task is met, so that
-no support falls below its value or ``t_j + 10 margin`` while the hand's terms improve.
+``sigma_j <= max(0, t_j + margin - min(h_j, t_j + 10 margin))`` once the task is met,
+so that in the model no support falls below ``min(h_j, t_j + margin)`` (its value, or
+the target plus margin) while the hand's terms improve.
 
 The QP is a sum of terms (:mod:`dexqp.planning.terms`, one class per task or limit,
 with its formula): :func:`build_step` only stacks their contributions at a

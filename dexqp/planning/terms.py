@@ -198,8 +198,9 @@ class TaskDeficiency:
     Cost ``sum_j w_j sigma_j^2 + kappa sum_j w_j sigma_j`` [N^2] (the linear part is the
     exact penalty that keeps met deficiencies at zero against the hand's terms), bounds
     ``0 <= sigma_j``, and with ``keep_met`` (the thresholds are met now)
-    ``sigma_j <= max(0, t'_j + margin - min(h_j, t'_j + 10 margin))``: in the model no
-    support falls below its value or ``t'_j + 10 margin``. t' are the state's targets.
+    ``sigma_j <= max(0, t'_j + margin - min(h_j, t'_j + 10 margin))``; with the row this
+    asks ``h_j(y) >= min(h_j, t'_j + margin)``: in the model no support falls below its
+    current value or the target plus margin. t' are the state's targets.
     """
 
     weights: np.ndarray
