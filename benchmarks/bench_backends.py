@@ -34,7 +34,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_planner import cases  # noqa: E402
 
 from dexqp.errors import SolverFailure  # noqa: E402
-from dexqp.grasp.contact import wrenches_at  # noqa: E402
 from dexqp.planning.planner import Planner, plan, project_starts  # noqa: E402
 from dexqp.planning.step import build_step  # noqa: E402
 from dexqp.solvers.backends import (  # noqa: E402
@@ -74,30 +73,19 @@ def bench_plan(problem, solver: str, repeat: int) -> dict:
 def profile_step(problem, solver: str, repeat: int) -> dict:
     """Median [s] of each part of one step at the start sites of ``problem``."""
     planner = Planner(problem)
-    pts = project_starts(problem)
-    st = problem.settings
+    ctx = planner.context
+    start = planner.start(project_starts(problem))
     parts = {k: [] for k in ("wrenches", "build_step", "prepare", "wrapper", "backend", "move")}
     for _ in range(repeat):
         t0 = time.perf_counter()
-        W, dW = wrenches_at(pts, planner.mu, planner.k, planner.center, planner.rho)
+        state = start.with_derivatives()
         t1 = time.perf_counter()
-        qp = build_step(
-            W,
-            dW,
-            planner.free,
-            planner.thresholds,
-            planner.weights,
-            planner.rho,
-            st.trust_region * planner.rho,
-            st.margin,
-            st.regularization,
-            st.formulation,
-        )
+        qp = build_step(state)
         t2 = time.perf_counter()
         res = solve_qp(qp.P, qp.q, qp.G, qp.h, qp.lb, qp.ub, solver)
         t3 = time.perf_counter()
         ds = qp.displacements(res.x)
-        planner._moved(pts, ds)
+        ctx.move(state.sites, ds)
         t4 = time.perf_counter()
         backend = res.backend_time_s if res.backend_time_s is not None else res.solve_time_s
         parts["wrenches"].append(t1 - t0)

@@ -22,8 +22,6 @@ from pathlib import Path
 import numpy as np
 
 from dexqp.geometry.analytic import Sphere
-from dexqp.grasp.contact import wrenches_at
-from dexqp.hand.setup import hand_blocks
 from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import Planner, plan, project_starts
 from dexqp.planning.problem import ContactModel, GraspProblem, SiteSpec, Task
@@ -72,40 +70,17 @@ def time_step(problem, repeat: int) -> tuple[float, float, float]:
     A step: wrenches and derivatives, the hand's terms (with a hand), QP assembly, the
     solve, the sites' retraction and (with a hand) the relaxation of the hand."""
     planner = Planner(problem)
-    pts = project_starts(problem)
-    q = planner.initial_configuration(pts)
-    st = problem.settings
-    radius = st.trust_region * planner.rho
-    kappa = 0.0 if problem.hand is None else problem.hand.task_priority
+    ctx = planner.context
+    start = planner.start(project_starts(problem))
     full, solve = [], []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        W, dW = wrenches_at(
-            pts, planner.mu, planner.k, planner.center, planner.rho, True, planner.gamma
-        )
-        blocks = None
-        if problem.hand is not None:
-            blocks = hand_blocks(
-                problem.hand, q, pts, planner.free, planner.mu, planner.rho, radius
-            )
-        qp = build_step(
-            W,
-            dW,
-            planner.free,
-            planner.thresholds,
-            planner.weights,
-            planner.rho,
-            radius,
-            st.margin,
-            st.regularization,
-            st.formulation,
-            hand=blocks,
-            linear_weight=kappa,
-        )
+        state = start.with_derivatives()
+        qp = build_step(state)
         ds, res = solve_step(qp, problem.solver)
-        moved = planner._moved(pts, ds)
+        moved = ctx.move(state.sites, ds)
         if problem.hand is not None:
-            planner._relax(problem.hand.hand.integrate(q, qp.joint_step(res.x)), moved)
+            ctx.relax(problem.hand.hand.integrate(state.q, qp.joint_step(res.x)), moved)
         full.append(time.perf_counter() - t0)
         solve.append(res.solve_time_s)
     f, s = statistics.median(full), statistics.median(solve)
