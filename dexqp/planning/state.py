@@ -22,6 +22,7 @@ contact model, task and settings) and the operations on sites the planner needs
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -45,6 +46,7 @@ class PlanContext:
         free: (n,) bool, the sites that may move.
         thresholds, weights: (12,) t_j [N] and w_j of the task.
         kappa: task priority of the exact penalty (0 without a hand).
+        rho: torque scale [m]; mu: friction coefficient (the problem's, resolved once).
     """
 
     problem: GraspProblem
@@ -52,6 +54,8 @@ class PlanContext:
     thresholds: np.ndarray
     weights: np.ndarray
     kappa: float
+    rho: float
+    mu: float
 
     @classmethod
     def from_problem(cls, problem: GraspProblem) -> PlanContext:
@@ -62,6 +66,8 @@ class PlanContext:
             thresholds=problem.task.thresholds,
             weights=problem.task.weights,
             kappa=0.0 if hand is None else hand.task_priority,
+            rho=problem.rho,
+            mu=problem.contact.friction,
         )
 
     @property
@@ -73,14 +79,6 @@ class PlanContext:
         """The :class:`dexqp.hand.setup.HandSetup`, or None."""
         return self.problem.hand
 
-    @property
-    def rho(self) -> float:
-        return self.problem.rho
-
-    @property
-    def mu(self) -> float:
-        return self.problem.contact.friction
-
     def wrenches(self, sites, derivatives: bool = False):
         """Primitive wrenches W (n, k, 6) [N, N m / rho] and, with ``derivatives``, dW
         (n, k, 6, 2) [N / m] (:func:`dexqp.grasp.contact.wrenches_at`)."""
@@ -89,11 +87,16 @@ class PlanContext:
             sites,
             c.friction,
             c.cone_edges,
-            self.problem.center,
+            self.center,
             self.rho,
             derivatives,
             c.torsional_friction,
         )
+
+    @cached_property
+    def center(self) -> np.ndarray:
+        """(3,) the centre of mass c [m]."""
+        return self.problem.center
 
     def supports(self, sites) -> np.ndarray:
         """(12,) supports h(d_j) [N] of the grasp wrench set along the twelve directions."""

@@ -183,7 +183,7 @@ def build_step(state: PlanState, terms=None) -> StepProblem:
     parts = [t.contribute(point) for t in terms]
     p_diag = np.zeros(nx)
     linear = np.zeros(nx)
-    lb, ub = np.full(nx, -np.inf), np.full(nx, np.inf)
+    lb, ub = np.full(nx, -np.inf), np.full(nx, np.inf)  # intersected with the terms'
     A_rows, b_rows, G_rows, h_rows, model = [], [], [], [], {}
     for c in parts:
         if c.diagonal is not None:
@@ -197,18 +197,18 @@ def build_step(state: PlanState, terms=None) -> StepProblem:
             G_rows.append(c.G)
             h_rows.append(c.h)
         if c.lb is not None:
-            lb = np.maximum(lb, c.lb)
+            np.maximum(lb, c.lb, out=lb)
         if c.ub is not None:
-            ub = np.minimum(ub, c.ub)
+            np.minimum(ub, c.ub, out=ub)
         model.update(c.model)
     F = np.diag(np.sqrt(p_diag))
     q = np.zeros(nx)
     A = b = None
     if A_rows:
-        A, b = np.vstack(A_rows), np.concatenate(b_rows)
+        A, b = np.concatenate(A_rows, axis=0), np.concatenate(b_rows)
         Fa = np.zeros((A.shape[0], nx))
         Fa[:, :nz] = np.sqrt(2.0) * A
-        F = np.vstack([F, Fa])
+        F = np.concatenate([F, Fa], axis=0)
         q[:nz] = -2.0 * A.T @ b
     q += linear
     base, slope = point.support_model
@@ -217,7 +217,7 @@ def build_step(state: PlanState, terms=None) -> StepProblem:
         P=F.T @ F,
         F=F,
         q=q,
-        G=np.vstack(G_rows) if G_rows else np.zeros((0, nx)),
+        G=np.concatenate(G_rows, axis=0) if G_rows else np.zeros((0, nx)),
         h=np.concatenate(h_rows) if h_rows else np.zeros(0),
         lb=lb,
         ub=ub,

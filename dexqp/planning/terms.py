@@ -28,7 +28,6 @@ class here with a ``contribute(point)`` method, added to :func:`default_terms`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 
@@ -39,126 +38,121 @@ from dexqp.planning.state import PlanState
 
 @dataclass(frozen=True)
 class StepLayout:
-    """Sizes and column ranges of ``x = [y ; u ; lambda ; sigma]``."""
+    """Sizes and column ranges of ``x = [y ; u ; lambda ; sigma]``.
+
+    Attributes:
+        n_free, nv, n_lambda: numbers of free sites, hand variables, pyramid weights.
+        nz, nx: sizes of z = [y ; u] and of x.
+        y, u, lam, sigma: the slices of each block in x.
+    """
 
     n_free: int
     nv: int = 0
     n_lambda: int = 0
+    nz: int = field(init=False)
+    nx: int = field(init=False)
+    y: slice = field(init=False)
+    u: slice = field(init=False)
+    lam: slice = field(init=False)
+    sigma: slice = field(init=False)
 
-    @property
-    def nz(self) -> int:
-        """Size of z = [y ; u]."""
-        return 2 * self.n_free + self.nv
-
-    @property
-    def nx(self) -> int:
-        return self.nz + self.n_lambda + 12
-
-    @property
-    def y(self) -> slice:
-        return slice(0, 2 * self.n_free)
-
-    @property
-    def u(self) -> slice:
-        return slice(2 * self.n_free, self.nz)
-
-    @property
-    def lam(self) -> slice:
-        return slice(self.nz, self.nz + self.n_lambda)
-
-    @property
-    def sigma(self) -> slice:
-        return slice(self.nx - 12, self.nx)
+    def __post_init__(self):
+        nz = 2 * self.n_free + self.nv
+        nx = nz + self.n_lambda + 12
+        for name, value in (
+            ("nz", nz),
+            ("nx", nx),
+            ("y", slice(0, 2 * self.n_free)),
+            ("u", slice(2 * self.n_free, nz)),
+            ("lam", slice(nz, nz + self.n_lambda)),
+            ("sigma", slice(nx - 12, nx)),
+        ):
+            object.__setattr__(self, name, value)
 
 
 @dataclass(frozen=True, eq=False)
 class StepPoint:
-    """Where the step QP is built: a plan state (with W and dW) and what the terms share.
+    """Where the step QP is built: a plan state (with W and dW) and what the terms share,
+    computed once by :meth:`at`.
 
     Attributes:
         state: the :class:`PlanState` (``state.W``, ``state.dW`` computed).
         layout: the variables' :class:`StepLayout`.
+        rho: torque scale [m].
+        free_index: indices of the free sites; y_column: site index -> its first y column.
+        projections: (12, n, k) d_j . w_ik [N].
+        support_model: ``(base (12,), slope (12, 2 n_free))``, the linearised support
+            ``h_j(y) = base_j + slope_j . y``: ``base_j = sum_i h_ij`` [N] with
+            ``h_ij = max(0, max_k d_j . w_ik)``, and ``slope = rho d_j . dW_{i a_ij}`` on the
+            active edges a_ij (0 where h_ij = 0).
+        hand_scale: (nv,) ``dq = scale * u`` (rho [m] for the palm translation, 1 elsewhere).
+        z_scale: (nz,) column scale of z = [y ; u] (1 for y, ``hand_scale`` for u).
+        kinematics: the hand's fingertip positions and Jacobians at q (None without a hand).
+        finger_terms: per site ``(J_f, dJ_f, residual or None)`` at q
+            (:meth:`dexqp.hand.setup.HandSetup.finger_terms`, residuals when lambda_m > 0),
+            or None without a hand.
     """
 
     state: PlanState
     layout: StepLayout
+    rho: float
+    free_index: np.ndarray
+    y_column: dict
+    projections: np.ndarray
+    support_model: tuple
+    hand_scale: np.ndarray
+    z_scale: np.ndarray
+    kinematics: object = None
+    finger_terms: list | None = None
 
     @classmethod
     def at(cls, state: PlanState) -> StepPoint:
         """The point of a state, with the layout its context asks for (pyramid
-        variables in the ``forces`` formulation, the hand's nv with a hand)."""
+        variables in the ``forces`` formulation, the hand's nv with a hand).
+
+        Raises :class:`dexqp.errors.SingularJacobian` when the hand's manipulability
+        residual cannot be built."""
         state = state.with_derivatives()
         ctx = state.context
+        rho = ctx.rho
         n, k = state.W.shape[:2]
         forces = ctx.settings.formulation == "forces"
-        nv = 0 if ctx.hand is None else ctx.hand.hand.nv
-        return cls(state, StepLayout(int(ctx.free.sum()), nv, 12 * n * k if forces else 0))
+        setup = ctx.hand
+        nv = 0 if setup is None else setup.hand.nv
+        idx = np.flatnonzero(np.asarray(ctx.free, dtype=bool))
+        layout = StepLayout(int(idx.size), nv, 12 * n * k if forces else 0)
+        proj = np.einsum("jd,nkd->jnk", DIRECTIONS, state.W)  # (12, n, k)
+        active = proj.argmax(axis=2)  # (12, n)
+        hij = np.maximum(np.take_along_axis(proj, active[..., None], axis=2)[..., 0], 0.0)
+        base = hij.sum(axis=1)
+        dWa = state.dW[idx[None, :], active[:, idx]]  # (12, nf, 6, 2)
+        grad = rho * np.einsum("jd,jida->jia", DIRECTIONS, dWa)
+        grad[hij[:, idx] <= 0.0] = 0.0
+        scale = np.ones(nv)
+        scale[:3] = rho
+        kin = terms = None
+        if setup is not None:
+            kin = setup.hand.kinematics(state.q)
+            terms = setup.finger_terms(
+                state.q, state.sites, ctx.mu, setup.manipulability_weight > 0
+            )
+        return cls(
+            state=state,
+            layout=layout,
+            rho=rho,
+            free_index=idx,
+            y_column={int(i): 2 * c for c, i in enumerate(idx)},
+            projections=proj,
+            support_model=(base, grad.reshape(12, 2 * idx.size)),
+            hand_scale=scale,
+            z_scale=np.concatenate([np.ones(2 * idx.size), scale]),
+            kinematics=kin,
+            finger_terms=terms,
+        )
 
     @property
     def context(self):
         return self.state.context
-
-    @property
-    def rho(self) -> float:
-        return self.context.rho
-
-    @cached_property
-    def free_index(self) -> np.ndarray:
-        """Indices of the free sites."""
-        return np.flatnonzero(np.asarray(self.context.free, dtype=bool))
-
-    @cached_property
-    def y_column(self) -> dict[int, int]:
-        """Site index -> its first column in y."""
-        return {int(i): 2 * c for c, i in enumerate(self.free_index)}
-
-    @cached_property
-    def projections(self) -> np.ndarray:
-        """(12, n, k) d_j . w_ik [N]."""
-        return np.einsum("jd,nkd->jnk", DIRECTIONS, self.state.W)
-
-    @cached_property
-    def support_model(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(base (12,), slope (12, 2 n_free))``: the linearised support
-        ``h_j(y) = base_j + slope_j . y`` with ``base_j = sum_i h_ij`` [N] and
-        ``slope = rho d_j . dW_{i a_ij}`` on the active pieces (0 where h_ij = 0)."""
-        proj = self.projections
-        idx = self.free_index
-        active = proj.argmax(axis=2)  # (12, n)
-        hij = np.maximum(np.take_along_axis(proj, active[..., None], axis=2)[..., 0], 0.0)
-        base = hij.sum(axis=1)
-        dWa = self.state.dW[idx[None, :], active[:, idx]]  # (12, nf, 6, 2)
-        grad = self.rho * np.einsum("jd,jida->jia", DIRECTIONS, dWa)
-        grad[hij[:, idx] <= 0.0] = 0.0
-        return base, grad.reshape(12, 2 * idx.size)
-
-    # -- the hand ----------------------------------------------------------------------
-    @cached_property
-    def hand_scale(self) -> np.ndarray:
-        """(nv,) ``dq = scale * u``: rho [m] for the palm translation, 1 elsewhere."""
-        scale = np.ones(self.layout.nv)
-        scale[:3] = self.rho
-        return scale
-
-    @cached_property
-    def z_scale(self) -> np.ndarray:
-        """(nz,) column scale of z = [y ; u] (1 for y, ``hand_scale`` for u)."""
-        return np.concatenate([np.ones(2 * self.layout.n_free), self.hand_scale])
-
-    @cached_property
-    def kinematics(self):
-        """The hand's fingertip positions and Jacobians at q."""
-        return self.context.hand.hand.kinematics(self.state.q)
-
-    @cached_property
-    def finger_terms(self):
-        """Per site ``(J_f, dJ_f, residual or None)`` at q
-        (:meth:`dexqp.hand.setup.HandSetup.finger_terms`; residuals when lambda_m > 0).
-        Raises :class:`dexqp.errors.SingularJacobian`."""
-        setup = self.context.hand
-        return setup.finger_terms(
-            self.state.q, self.state.sites, self.context.mu, setup.manipulability_weight > 0
-        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -176,8 +170,16 @@ class Contribution:
     model: dict = field(default_factory=dict)
 
 
+def _filled(n: int, value: float) -> np.ndarray:
+    """(n,) array of value (np.full without its Python overhead)."""
+    out = np.empty(n)
+    out.fill(value)
+    return out
+
+
 def _full(layout: StepLayout, part: slice, values, fill: float = 0.0) -> np.ndarray:
-    out = np.full(layout.nx, fill)
+    """(nx,) array: values on the block part, fill elsewhere."""
+    out = np.zeros(layout.nx) if fill == 0.0 else _filled(layout.nx, fill)
     out[part] = values
     return out
 
@@ -226,7 +228,7 @@ class TaskDeficiency:
             h = -(np.asarray(point.state.targets) + self.margin)
         else:
             h = -(np.asarray(point.state.targets) + self.margin - base)
-        sigma_ub = np.full(12, np.inf)
+        sigma_ub = _filled(12, np.inf)
         if self.keep_met:
             sigma_ub = np.maximum(t + self.margin - np.minimum(base, t + 10.0 * self.margin), 0.0)
         return Contribution(
@@ -265,7 +267,6 @@ class FrictionPyramid:
             G=G,
             h=np.ones(rows),
             lb=_full(lay, lay.lam, 0.0, -np.inf),
-            ub=np.full(lay.nx, np.inf),
         )
 
 
@@ -291,7 +292,7 @@ class TrustRegion:
     def contribute(self, point: StepPoint) -> Contribution:
         lay = point.layout
         radius = point.state.radius
-        box = np.full(lay.nx, np.inf)
+        box = _filled(lay.nx, np.inf)
         box[lay.y] = radius / point.rho
         if lay.nv:
             hand_box = np.full(lay.nv, self.joint_step)
@@ -303,7 +304,7 @@ class TrustRegion:
 # -- the hand --------------------------------------------------------------------------------
 def _scaled_rows(point: StepPoint, rows: list[np.ndarray]) -> np.ndarray:
     """Stack (., nz) rows over z and scale their columns to z = [y ; u]."""
-    return np.vstack(rows) * point.z_scale
+    return np.concatenate(rows, axis=0) * point.z_scale
 
 
 @dataclass(frozen=True)
@@ -387,7 +388,7 @@ class JointLimits:
         lo, hi = setup.hand.tangent_bounds(point.state.q)
         if setup.palm == "fixed":
             lo[:6] = hi[:6] = 0.0
-        lb, ub = np.full(lay.nx, -np.inf), np.full(lay.nx, np.inf)
+        lb, ub = _filled(lay.nx, -np.inf), _filled(lay.nx, np.inf)
         lb[lay.u] = np.minimum(lo, 0.0) / point.hand_scale
         ub[lay.u] = np.maximum(hi, 0.0) / point.hand_scale
         return Contribution(lb=lb, ub=ub)
