@@ -12,12 +12,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from dexqp.hand.setup import TRACK_WEIGHT
 from dexqp.io.cli import main
 from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import Planner, plan, project_starts
 from dexqp.planning.state import evaluate
 from dexqp.planning.step import build_step
+from dexqp.planning.terms import TRACK_WEIGHT
 
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = ROOT / "examples" / "tasks"

@@ -48,10 +48,6 @@ from dexqp.hand.manipulability import (
 )
 from dexqp.hand.model import Hand
 
-TRACK_WEIGHT = 1e2  # w_track
-DAMPING = 1e-4  # weight of |u|^2 (u = dq / scale): keeps the redundant hand's QP well posed
-JOINT_STEP = 0.3  # [rad] trust box on joint steps and palm rotation in one QP
-
 
 @dataclass(frozen=True)
 class HandSetup:

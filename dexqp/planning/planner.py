@@ -2,11 +2,13 @@
 
 Each iteration builds the step QP of :mod:`dexqp.planning.step` at the current sites,
 solves it, moves the free sites along the surface (the surface's retraction)
-and accepts the move only if the true objective
+and accepts the move only if the merit decreased; without a hand the merit is the
+true objective
 
     Phi(s) = sum_j w_j delta_j(s)^2                       [N^2]
 
-decreased; the trust-region radius grows after good steps and shrinks after
+(delta_j against the current targets: the thresholds, raised in the closure phase
+below). The trust-region radius grows after good steps and shrinks after
 rejected ones. The objective is non-smooth (the active edge of a pyramid
 changes), so when the radius falls below its minimum the planner searches 16
 tangent directions per free site at four step lengths (10, 1, 0.1 and 0.01
@@ -28,6 +30,20 @@ and climbs on towards the raised targets, never letting a met threshold fall bac
 until the sites are in closure (converged) or the raised targets cannot be met
 (stalled, with the reason).
 
+A step QP the backend cannot solve quarters the trust radius (with
+``planner.fallback_solver`` a second backend is tried first); five failures in a row
+stop the plan with the backend's message.
+
+Structure. A run is a sequence of immutable states (:mod:`dexqp.planning.state`: sites,
+hand configuration, supports, deficiencies, merit, trust radius, origin), each
+evaluated by :func:`dexqp.planning.state.evaluate`. :meth:`Planner.iterate` reads:
+finish if the targets are met, build the step QP at the state
+(:func:`dexqp.planning.step.build_step`, the sum of the terms of
+:mod:`dexqp.planning.terms`), solve it, move, accept or reject, record; the pattern
+search when the trust region has collapsed. The closure phase, the hand's polishing,
+the pattern search and the backend policy are the named strategies of
+:mod:`dexqp.planning.strategies`.
+
 Statuses: "converged" (all twelve deficiencies <= tolerance and, unless
 ``planner.require_force_closure`` is off, the sites in force closure), "stalled"
 (nothing improves; or the thresholds are met without force closure, which the
@@ -45,7 +61,6 @@ import numpy as np
 from dexqp.errors import InputError, SingularJacobian, SolverFailure
 from dexqp.geometry.surface import SurfacePoint
 from dexqp.grasp.wrench_set import direction_names, paper_residual
-from dexqp.hand.setup import finger_report
 from dexqp.planning.problem import GraspProblem
 from dexqp.planning.result import HistoryEntry, PlanResult, Timing
 from dexqp.planning.state import PlanContext, PlanState, evaluate
@@ -360,29 +375,21 @@ class Planner:
     # -- the result --------------------------------------------------------------------
     def _result(self, state: PlanState, first: PlanState, progress: Progress, timing: Timing):
         """The :class:`PlanResult` of a finished run (its final state and bookkeeping)."""
-        ctx, st = self.context, self.settings
+        ctx = self.context
         W = state.W if state.W is not None else ctx.wrenches(state.sites)[0]
         delta = np.maximum(0.0, ctx.thresholds - state.supports)
         tp, tm = self.problem.task.t_plus, self.problem.task.t_minus
-        status, note, iterations = progress.status, progress.note, progress.iterations
-        names = [f"{n} ({d:.3g})" for n, d in zip(direction_names(), delta) if d > st.tolerance]
-        if status == "converged":
-            msg = f"task met: all twelve deficiencies <= {st.tolerance:g} after {iterations} steps"
-            if note:
-                msg += f" ({note})"
-        elif status == "stalled":
-            msg = (
-                "stalled: no small tangent move of a site lowers the objective; deficient: "
-                + ", ".join(names)
-                + "; the task must be relaxed"
-            )
-            if note and names:
-                msg = f"stalled: {note}; deficient: " + ", ".join(names)
-            elif note:
-                msg = f"stalled: {note}"
-        else:
-            msg = f"iteration limit {st.max_iterations} reached; deficient: " + ", ".join(names)
+        status, iterations = progress.status, progress.iterations
+        msg = self._message(status, progress.note, iterations, delta)
         q = state.q
+        manipulability = None
+        if q is not None:
+            from dexqp.hand.setup import finger_report
+
+            manipulability = {
+                "start": finger_report(self.hand, first.q, first.sites, self.mu),
+                "end": finger_report(self.hand, q, state.sites, self.mu),
+            }
         return PlanResult(
             problem=self.problem,
             status=status,
@@ -399,13 +406,27 @@ class Planner:
             rejected_steps=progress.rejected,
             q=q,
             manipulability_error=None if q is None else state.manipulability_error,
-            manipulability=None
-            if q is None
-            else {
-                "start": finger_report(self.hand, first.q, first.sites, self.mu),
-                "end": finger_report(self.hand, q, state.sites, self.mu),
-            },
+            manipulability=manipulability,
         )
+
+    def _message(self, status: str, note: str, iterations: int, delta: np.ndarray) -> str:
+        """The result's one-line message: the status, its note, the deficient terms."""
+        st = self.settings
+        names = [f"{n} ({d:.3g})" for n, d in zip(direction_names(), delta) if d > st.tolerance]
+        if status == "converged":
+            msg = f"task met: all twelve deficiencies <= {st.tolerance:g} after {iterations} steps"
+            return msg + f" ({note})" if note else msg
+        if status == "stalled":
+            if note and names:
+                return f"stalled: {note}; deficient: " + ", ".join(names)
+            if note:
+                return f"stalled: {note}"
+            return (
+                "stalled: no small tangent move of a site lowers the objective; deficient: "
+                + ", ".join(names)
+                + "; the task must be relaxed"
+            )
+        return f"iteration limit {st.max_iterations} reached; deficient: " + ", ".join(names)
 
 
 def extra_starts(problem: GraspProblem, count: int, seed: int) -> list[list[np.ndarray]]:

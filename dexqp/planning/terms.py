@@ -32,8 +32,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dexqp.grasp.wrench_set import DIRECTIONS
-from dexqp.hand.setup import DAMPING, JOINT_STEP, TRACK_WEIGHT
 from dexqp.planning.state import PlanState
+
+TRACK_WEIGHT = 1e2  # w_track of the fingertip coupling
+DAMPING = 1e-4  # weight of |u|^2 (u = dq / scale): keeps the redundant hand's QP well posed
+JOINT_STEP = 0.3  # [rad] trust box on joint steps and palm rotation in one QP
 
 
 @dataclass(frozen=True)
