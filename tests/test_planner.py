@@ -204,3 +204,51 @@ def test_objective_matches_weighted_sum():
     pts = [problem.surface.locate(s.start) for s in problem.sites]
     d, _ = independent_deficiency(problem, [p.position for p in pts])
     assert planner.objective(pts) == pytest.approx(problem.task.weights @ d**2, rel=1e-14)
+
+
+def test_polishing_stops_when_the_window_gains_less_than_its_tolerance():
+    from dexqp.planning.result import HistoryEntry
+    from dexqp.planning.strategies import POLISH_TOL, POLISH_WINDOW, Polishing
+
+    def history(gain):  # merit (objective 0 + error) falling by `gain` per step, relative
+        errors = [1.0 * (1 - gain) ** i for i in range(POLISH_WINDOW + 1)]
+        return [
+            HistoryEntry(i, 0.0, 0.0, 0.0, np.zeros((1, 3)), "qp", None, e)
+            for i, e in enumerate(errors)
+        ]
+
+    small = 0.5 * POLISH_TOL / POLISH_WINDOW  # the window gains about POLISH_TOL / 2
+    assert Polishing.done(history(small))
+    assert not Polishing.done(history(4 * POLISH_TOL / POLISH_WINDOW))
+    assert not Polishing.done(history(small)[:POLISH_WINDOW])  # too short a history
+
+
+def test_closure_phase_raises_the_targets_then_stalls():
+    """Two antipodal hard contacts on a diagonal meet small thresholds without force
+    closure (no moment about their line): the phase raises every target by 0.25, 0.5, 1
+    times the largest threshold, then stalls."""
+    from dexqp.planning.state import PlanContext, evaluate
+    from dexqp.planning.strategies import CLOSURE_BOOSTS, ClosurePhase, Verdict
+
+    s = Sphere(0.05)
+    diagonal = 0.05 * np.ones(3) / np.sqrt(3)
+    problem = GraspProblem(
+        s,
+        Task(0.05),
+        ContactModel(0.5, 4),
+        (SiteSpec("a", tuple(diagonal)), SiteSpec("b", tuple(-diagonal))),
+    )
+    ctx = PlanContext.from_problem(problem)
+    pts = [s.locate(np.array(p.start)) for p in problem.sites]
+    state = evaluate(ctx, pts, None, ctx.thresholds, 1e-3, "start")
+    assert state.thresholds_met
+    phase = ClosurePhase(ctx)
+    for boost in CLOSURE_BOOSTS:
+        state = phase.finish(state)
+        np.testing.assert_allclose(state.targets, ctx.thresholds + boost * 0.05)
+        assert state.radius == problem.settings.trust_region * problem.rho
+        assert phase.reached_on_the_way(state) is False
+    verdict = phase.finish(state)
+    assert isinstance(verdict, Verdict) and verdict.status == "stalled"
+    assert "not in force closure" in verdict.note
+    assert phase.search_exhausted(state).status == "stalled"
