@@ -28,7 +28,6 @@ from bench_planner import cases
 from common import machine, parser
 
 from dexqp.errors import SolverFailure
-from dexqp.grasp.contact import wrenches_at
 from dexqp.planning.planner import Planner, plan
 from dexqp.planning.starts import project_starts
 from dexqp.planning.step import build_step
@@ -64,30 +63,19 @@ def bench_plan(problem, solver: str, repeat: int) -> dict:
 def profile_step(problem, solver: str, repeat: int) -> dict:
     """Median [s] of each part of one step at the start sites of ``problem``."""
     planner = Planner(problem)
-    pts = project_starts(problem)
-    st = problem.settings
+    ctx = planner.context
+    start = planner.start(project_starts(problem))
     parts = {k: [] for k in ("wrenches", "build_step", "prepare", "wrapper", "backend", "move")}
     for _ in range(repeat):
         t0 = time.perf_counter()
-        W, dW = wrenches_at(pts, planner.mu, planner.k, planner.center, planner.rho)
+        state = start.with_derivatives()
         t1 = time.perf_counter()
-        qp = build_step(
-            W,
-            dW,
-            planner.free,
-            planner.thresholds,
-            planner.weights,
-            planner.rho,
-            st.trust_region * planner.rho,
-            st.margin,
-            st.regularization,
-            st.formulation,
-        )
+        qp = build_step(state)
         t2 = time.perf_counter()
         res = solve_qp(qp.P, qp.q, qp.G, qp.h, qp.lb, qp.ub, solver)
         t3 = time.perf_counter()
         ds = qp.displacements(res.x)
-        planner._moved(pts, ds)
+        ctx.move(state.sites, ds)
         t4 = time.perf_counter()
         backend = res.backend_time_s if res.backend_time_s is not None else res.solve_time_s
         parts["wrenches"].append(t1 - t0)

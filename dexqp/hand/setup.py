@@ -48,10 +48,6 @@ from dexqp.hand.manipulability import (
 )
 from dexqp.hand.model import Hand
 
-TRACK_WEIGHT = 1e2  # w_track
-DAMPING = 1e-4  # weight of |u|^2 (u = dq / scale): keeps the redundant hand's QP well posed
-JOINT_STEP = 0.3  # [rad] trust box on joint steps and palm rotation in one QP
-
 
 @dataclass(frozen=True)
 class HandSetup:
@@ -236,119 +232,6 @@ class HandSetup:
     def manipulability(self, q, points, mu: float, derivatives: bool = False) -> HandManipulability:
         """The hand's manipulability residual at q for the sites ``points``."""
         return hand_manipulability(self.hand, q, self.demands(points, mu), derivatives)
-
-
-@dataclass(frozen=True)
-class HandBlocks:
-    """What the hand adds to the step QP, over ``z = [y (2 n_free) ; dq (nv)]``.
-
-    The QP's variable is ``u = dq / scale`` (palm translation in units of rho, so that
-    every column has the same order of magnitude); ``z = [y ; u]`` below.
-
-    Attributes:
-        nv: size of dq.
-        scale: (nv,) ``dq = scale * u`` (rho [m] for the palm translation, 1 elsewhere).
-        lb, ub: (nv,) bounds on u (joint limits and the trust box).
-        A, b: (r, 2 n_free + nv), (r,): ``|A z - b|^2`` is added to the objective.
-        C, d: (t, 2 n_free + nv), (t,): ``C z <= d`` (torque limits).
-        error: lambda_m |r|^2 at z = 0 (the manipulability term now).
-    """
-
-    nv: int
-    scale: np.ndarray
-    lb: np.ndarray
-    ub: np.ndarray
-    A: np.ndarray
-    b: np.ndarray
-    C: np.ndarray
-    d: np.ndarray
-    error: float
-
-
-def hand_blocks(
-    setup: HandSetup, q: np.ndarray, points, free: np.ndarray, mu: float, rho: float, radius: float
-) -> HandBlocks:
-    """Assemble the hand's terms of the step QP (module docstring).
-
-    Args:
-        q: hand configuration (7 + m,); points: the sites' SurfacePoints (one per finger).
-        free: (n,) bool; mu: friction; rho: torque scale [m]; radius: trust radius [m].
-    """
-    hand = setup.hand
-    nv = hand.nv
-    idx = np.flatnonzero(free)
-    col = {int(i): 2 * k for k, i in enumerate(idx)}  # site -> first y column
-    nz = 2 * idx.size + nv
-    kin = hand.kinematics(q)
-    rows = setup.rows
-    A_rows, b_rows, C_rows, d_rows = [], [], [], []
-    s_t = np.sqrt(TRACK_WEIGHT) / rho
-    for k, (i_f, p) in enumerate(zip(rows, points)):
-        A = np.zeros((3, nz))
-        A[:, 2 * idx.size :] = s_t * kin.jacobians[i_f]
-        if k in col:
-            A[:, col[k] : col[k] + 2] = -s_t * rho * p.dp
-        A_rows.append(A)
-        b_rows.append(s_t * (p.position - kin.positions[i_f]))
-    lam = setup.manipulability_weight
-    sl = np.sqrt(lam)
-    error = 0.0
-    F = setup.contact_force
-    M_rows, m_rows = [], []
-    terms = setup.finger_terms(q, points, mu, residuals=lam > 0)
-    for k, (i_f, p) in enumerate(zip(rows, points)):
-        fin = hand.fingers[i_f]
-        jidx = list(fin.joint_indices)
-        J, dJ, res = terms[k]  # (3, m_f), (3, m_f, nv), the residual (with dr/dq)
-        if lam > 0:  # manipulability rows sqrt(lambda) (r + R_q dq + R_y y)
-            error += lam * res.error
-            A = np.zeros((res.r.size, nz))
-            A[:, 2 * idx.size :] = sl * res.dr_dq
-            if k in col:
-                Ry = res.dr_dn @ p.dn + res.dr_dt1 @ p.dt1 + res.dr_dt2 @ p.dt2  # (r, 2)
-                A[:, col[k] : col[k] + 2] = sl * rho * Ry
-            M_rows.append(A)
-            m_rows.append(-sl * res.r)
-        # torque limits: tau = -F J_f^T n for the finger's own joints
-        tau = -F * J.T @ p.normal  # (m_f,) [N m]
-        C = np.zeros((fin.m, nz))
-        C[:, 2 * idx.size :] = -F * np.einsum("a,abl->bl", p.normal, dJ)  # (m_f, nv)
-        if k in col:
-            C[:, col[k] : col[k] + 2] = -F * rho * (J.T @ p.dn)
-        limit = np.maximum(hand.effort[jidx], np.abs(tau))
-        finite = np.isfinite(limit)
-        C_rows += [C[finite], -C[finite]]
-        d_rows += [(limit - tau)[finite], (limit + tau)[finite]]
-    A_rows += M_rows
-    b_rows += m_rows
-    A = np.zeros((nv, nz))
-    A[:, 2 * idx.size :] = np.sqrt(DAMPING) * np.diag(1.0 / np.r_[np.full(3, rho), np.ones(nv - 3)])
-    A_rows.append(A)  # damping of u = dq / scale (the columns are scaled below)
-    b_rows.append(np.zeros(nv))
-    lo, hi = hand.tangent_bounds(q)
-    box = np.full(nv, JOINT_STEP)
-    box[:3] = radius
-    lb, ub = np.maximum(lo, -box), np.minimum(hi, box)
-    if setup.palm == "fixed":
-        lb[:6] = ub[:6] = 0.0
-    lb = np.minimum(lb, 0.0)  # joints at a limit: no bound crossing 0
-    ub = np.maximum(ub, 0.0)
-    scale = np.ones(nv)
-    scale[:3] = rho
-    col_scale = np.concatenate([np.ones(2 * idx.size), scale])  # z = [y ; u]
-    A = np.vstack(A_rows) * col_scale
-    C = (np.vstack(C_rows) if C_rows else np.zeros((0, nz))) * col_scale
-    return HandBlocks(
-        nv=nv,
-        scale=scale,
-        lb=lb / scale,
-        ub=ub / scale,
-        A=A,
-        b=np.concatenate(b_rows),
-        C=C,
-        d=np.concatenate(d_rows) if d_rows else np.zeros(0),
-        error=error,
-    )
 
 
 def finger_report(setup: HandSetup, q: np.ndarray, points, mu: float) -> dict:
