@@ -37,7 +37,7 @@ from dexqp.errors import SolverFailure  # noqa: E402
 from dexqp.grasp.contact import wrenches_at  # noqa: E402
 from dexqp.planning.planner import Planner, plan, project_starts  # noqa: E402
 from dexqp.planning.step import build_step  # noqa: E402
-from dexqp.solvers.backends import (  # noqa: E402
+from dexqp.solvers import (  # noqa: E402
     available_solvers,
     cvxpy_routes,
     recording,

@@ -14,7 +14,7 @@ import statistics
 from pathlib import Path
 
 from dexqp import load_task, plan
-from dexqp.solvers.backends import available_solvers
+from dexqp.solvers import available_solvers
 
 TASKS = Path(__file__).resolve().parents[1] / "examples" / "tasks"
 

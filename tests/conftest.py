@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dexqp.geometry.analytic import CappedCylinder, Ellipsoid, InfiniteCylinder, Sphere
-from dexqp.solvers.backends import available_solvers
+from dexqp.solvers import available_solvers
 
 # backends that solve the step QPs (ECOS and SCS are conic solvers reached through
 # qpsolvers' conversion: kept, with their own tolerances in test_backends)

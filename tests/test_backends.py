@@ -19,20 +19,20 @@ from conftest import BACKENDS
 from dexqp.errors import SolverFailure, SolverNotFound
 from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import plan
-from dexqp.solvers import backends
-from dexqp.solvers.backends import (
-    BACKEND_INFO,
-    CvxpyStepSolver,
+from dexqp.solvers import (
     QPResult,
     check_solver,
+    cvxpy_route,
     cvxpy_routes,
     describe_solvers,
     format_solvers,
-    matrix_format,
     recording,
+    registry,
     solve_qp,
     solve_with_policy,
 )
+from dexqp.solvers.cvxpy_route import CvxpyStepSolver
+from dexqp.solvers.registry import BACKEND_INFO, matrices, matrix_format
 
 ROUTES = cvxpy_routes()
 ALL = list(BACKENDS) + ROUTES
@@ -53,7 +53,7 @@ X_TOL = {
 
 
 def x_tol(name: str) -> float:
-    split = backends._split_cvxpy(name)
+    split = registry.split_cvxpy(name)
     return X_TOL.get(split[0] if split else name, 1e-5)
 
 
@@ -154,8 +154,8 @@ def test_sparse_and_dense_input_both_accepted(solver):
     np.testing.assert_allclose(a.x, x_star, atol=x_tol(solver), rtol=0)
     fmt = matrix_format(solver, 3)
     assert fmt in ("sparse", "dense")
-    if BACKEND_INFO[solver].matrices != "both":
-        assert fmt == BACKEND_INFO[solver].matrices
+    if matrices(solver) != "both":
+        assert fmt == matrices(solver)
 
 
 # -- names, listing, policy ------------------------------------------------------------
@@ -174,11 +174,11 @@ def test_unknown_solver_lists_the_available_ones():
 
 
 def test_uninstalled_backend_names_its_package():
-    missing = [n for n in backends.EXTRAS if n not in BACKENDS]
+    missing = [n for n in registry.EXTRAS if n not in BACKENDS]
     if not missing:
         pytest.skip("every backend dexqp knows is installed")
     name = missing[0]
-    with pytest.raises(SolverNotFound, match=f"pip install {backends.EXTRAS[name]}"):
+    with pytest.raises(SolverNotFound, match=f"pip install {registry.EXTRAS[name]}"):
         check_solver(name)
 
 
@@ -247,22 +247,22 @@ def test_recording_collects_results_and_failures():
 
 @pytest.mark.skipif(not ROUTES, reason="cvxpy with clarabel, osqp or scs is not installed")
 def test_cvxpy_problem_is_compiled_once_per_structure():
-    backends._CVXPY_CACHE.clear()
+    cvxpy_route._CVXPY_CACHE.clear()
     name = ROUTES[0]
     P, q, G, h, lb, ub, x_star, _ = halfplane()
     solve_qp(P, q, G, h, lb, ub, name)
-    (solver,) = backends._CVXPY_CACHE.values()
+    (solver,) = cvxpy_route._CVXPY_CACHE.values()
     assert isinstance(solver, CvxpyStepSolver) and solver.problem.is_dpp()
     # new data, same structure: the same compiled problem answers the new QP. The target
     # moves to (3, 0, 1/2); with both rows active, x1 + x2 = 1 and x1 = x2 give (1/2, 1/2),
     # where grad = (-5, 1) = -2 (1, 1) - 3 (1, -1): multipliers 2, 3 > 0, so that is x*
     q2 = np.array([-6.0, 0.0, -0.5])
     res = solve_qp(P, q2, G, h, lb, ub, name)
-    assert len(backends._CVXPY_CACHE) == 1 and solver.solves == 2
+    assert len(cvxpy_route._CVXPY_CACHE) == 1 and solver.solves == 2
     np.testing.assert_allclose(res.x, [0.5, 0.5, 0.5], atol=x_tol(name))
     # another structure (x3 bounded above as well) compiles a second problem
     solve_qp(P, q, G, h, lb, np.array([2.0, 2.0, 3.0]), name)
-    assert len(backends._CVXPY_CACHE) == 2
+    assert len(cvxpy_route._CVXPY_CACHE) == 2
 
 
 @pytest.mark.skipif(not ROUTES, reason="cvxpy with clarabel, osqp or scs is not installed")

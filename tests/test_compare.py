@@ -14,12 +14,12 @@ from conftest import BACKENDS
 
 import dexqp.planning.planner
 import dexqp.planning.step
-import dexqp.solvers.backends
+import dexqp.solvers.gateway
 from dexqp.errors import SolverFailure, SolverNotFound
 from dexqp.io.cli import main
 from dexqp.io.compare import SCHEMA, compare
 from dexqp.io.taskfile import load_task
-from dexqp.solvers.backends import all_solvers, solve_qp
+from dexqp.solvers import all_solvers, solve_qp
 
 ROOT = Path(__file__).resolve().parents[1]
 FIG32 = ROOT / "examples" / "tasks" / "fig3_2_two_sites.toml"
@@ -87,7 +87,7 @@ def test_a_backend_failing_mid_plan_is_recorded_and_exits_1(monkeypatch, capsys)
                 raise SolverFailure(f"QP backend {solver} found no solution (injected)")
         return solve_qp(P, q, G, h, lb, ub, solver, **kw)
 
-    monkeypatch.setattr(dexqp.solvers.backends, "solve_qp", flaky)
+    monkeypatch.setattr(dexqp.solvers.gateway, "solve_qp", flaky)
     rc = main(["compare", str(FIG32), "--solvers", f"clarabel,{other}", "--repeat", "1"])
     assert rc == 1
     out = capsys.readouterr().out

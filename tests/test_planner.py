@@ -15,7 +15,7 @@ from dexqp.grasp.wrench_set import deficiency
 from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import Planner, plan
 from dexqp.planning.problem import ContactModel, GraspProblem, SiteSpec, Task
-from dexqp.solvers import backends
+from dexqp.solvers import gateway
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "tasks"
 
@@ -159,24 +159,24 @@ def test_solver_failure_is_reported_not_raised(monkeypatch):
     def broken(*args, **kwargs):
         raise SolverFailure("QP backend clarabel found no solution")
 
-    monkeypatch.setattr("dexqp.solvers.backends.solve_qp", broken)
+    monkeypatch.setattr("dexqp.solvers.gateway.solve_qp", broken)
     problem = load_task(EXAMPLES / "fig3_2_two_sites.toml")
     r = plan(problem)
     assert r.status == "stalled"
     assert "found no solution" in r.message
 
 
-@pytest.mark.skipif("daqp" not in backends.available_solvers(), reason="needs daqp")
+@pytest.mark.skipif("daqp" not in gateway.available_solvers(), reason="needs daqp")
 def test_fallback_backend_policy(monkeypatch):
     """planner.fallback_solver: each failed step is solved by the fallback instead."""
-    real = backends.solve_qp
+    real = gateway.solve_qp
 
     def clarabel_broken(P, q, G, h, lb, ub, solver, **kw):
         if solver == "clarabel":
             raise SolverFailure("QP backend clarabel found no solution (injected)")
         return real(P, q, G, h, lb, ub, solver, **kw)
 
-    monkeypatch.setattr("dexqp.solvers.backends.solve_qp", clarabel_broken)
+    monkeypatch.setattr("dexqp.solvers.gateway.solve_qp", clarabel_broken)
     problem = load_task(EXAMPLES / "fig3_2_two_sites.toml").with_settings(fallback_solver="daqp")
     r = plan(problem)
     assert r.converged

@@ -14,7 +14,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent / "reference"))
 from generate import FORMULATIONS, OUT, SOLVERS, TASKS, case_name, reference_record  # noqa: E402
 
-from dexqp.solvers.backends import available_solvers  # noqa: E402
+from dexqp.solvers import available_solvers  # noqa: E402
 
 CASES = [
     pytest.param(t, f, s, id=case_name(t, f, s))

@@ -38,8 +38,9 @@ Objectives.
 Solvers. The SOC problem is an SOCP (Boyd & Wegbreit 2007, "Fast computation of optimal
 contact forces", IEEE T-RO 23(6); Lobo, Vandenberghe, Boyd & Lebret 1998) solved by clarabel
 in its conic form ``min 1/2 x^T P x + q^T x, A x + s = b, s in K`` (``method="clarabel"``) or
-through cvxpy (``method="cvxpy"``); the pyramid problem is a QP in ``lam`` through
-``qpsolvers.solve_problem`` (Kerr & Roth 1986 linearisation).
+through cvxpy (``method="cvxpy"``); the pyramid problem is a QP in ``lam`` solved by the QP gateway
+(:func:`dexqp.solvers.solve_qp`, tolerances ``TOLERANCES["forces"]``; Kerr & Roth 1986
+linearisation).
 
 Verification. Every returned force is checked: ``||G x + w_ext||_inf <= tol * s`` and the
 cone violation ``<= tol * s`` with ``s = max(1, ||w_ext||_inf)`` (tol = 1e-8). The solver's
@@ -64,12 +65,10 @@ space of G, ``x_int = (I - G^+ G) x``; it squeezes the object without moving it.
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass
 
 import clarabel
 import numpy as np
-import qpsolvers
 from scipy import sparse
 from scipy.optimize import linprog
 
@@ -77,20 +76,13 @@ from dexqp.errors import InputError, SolverFailure
 from dexqp.grasp.contact import pyramid_edges
 from dexqp.grasp.metrics import grasp_matrix
 from dexqp.grasp.soft_contact import check_gamma, soft_generators
+from dexqp.solvers import TOLERANCES, solve_qp
 
 STANDARD_GRAVITY = 9.81  # [m/s^2]
 TOL = 1e-8
 
 OBJECTIVES = ("norm", "max_normal")
 
-#: tight default tolerances of the pyramid QP per qpsolvers backend (the answer is polished
-#: and verified afterwards; loose first-order defaults would return visibly suboptimal forces)
-QP_SOLVER_OPTIONS = {
-    "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-10},
-    "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True, "max_iter": 200_000},
-    "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0},
-    "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10},
-}
 SOFT_MODELS = ("decoupled", "elliptic")
 
 
@@ -792,7 +784,7 @@ def optimize_forces_pyramid(
     solver: str = "clarabel",
     solver_options: dict | None = None,
 ) -> ForceSolution:
-    """Optimal contact forces in the linearised friction pyramid (a QP through qpsolvers).
+    """Optimal contact forces in the linearised friction pyramid (a QP through the gateway).
 
     ``f_i = sum_j lam_ij f_ij`` (soft: ``(f_i, m_i) = sum lam_ij^s (f_ij, s gamma)``),
     ``lam >= 0``, ``G x + w_ext = 0``, minimising J (module docstring) over ``lam``:
@@ -802,9 +794,10 @@ def optimize_forces_pyramid(
         positions, normals, t1, t2, mu, center, w_ext, objective, weights, margin, gamma,
         names: as :func:`optimize_forces_soc` (soft fingers use the decoupled model).
         k: pyramid edges (>= 3).
-        solver: qpsolvers backend (the objective is only positive semi-definite in lam:
+        solver: QP backend (the objective is only positive semi-definite in lam:
             clarabel, osqp, proxqp, piqp, scs accept that; quadprog does not).
-        solver_options: keyword options for the backend, over :data:`QP_SOLVER_OPTIONS`.
+        solver_options: keyword options for the backend in its own names, over those of
+            ``dexqp.solvers.TOLERANCES["forces"]``.
 
     Returns:
         :class:`ForceSolution` (cone "pyramid").
@@ -853,26 +846,25 @@ def optimize_forces_pyramid(
             Dw[3::4] = S.weights / S.gamma**2
         P = sparse.csc_matrix(2.0 * (E.T * Dw) @ E)
         q = np.zeros(nv)
-    problem = qpsolvers.Problem(
-        P=P,
-        q=q,
-        G=None if Gin is None else sparse.csc_matrix(Gin),
-        h=h,
-        A=sparse.csc_matrix(A_eq),
-        b=-S.w_ext,
-        lb=lb,
-    )
-    opts = dict(QP_SOLVER_OPTIONS.get(solver, {}))
-    opts.update(solver_options or {})
     method = f"qpsolvers:{solver}"
-    t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        sol = qpsolvers.solve_problem(problem, solver=solver, **opts)
-    dt = time.perf_counter() - t0
-    status = str(sol.extras.get("status", "found" if sol.found else "not found"))
-    if sol.found and sol.x is not None and np.all(np.isfinite(sol.x)):
-        lam = np.maximum(np.asarray(sol.x[:nl], dtype=float), 0.0)
+    try:
+        res = solve_qp(
+            P,
+            q,
+            None if Gin is None else sparse.csc_matrix(Gin),
+            h,
+            lb,
+            None,
+            solver,
+            tol=TOLERANCES["forces"],
+            A=sparse.csc_matrix(A_eq),
+            b=-S.w_ext,
+            options=solver_options,
+        )
+    except SolverFailure as exc:  # infeasible load (or a failed backend): look for a certificate
+        status, dt = str(exc), 0.0
+    else:
+        lam = np.maximum(res.x[:nl], 0.0)
         Ap = np.linalg.pinv(A)
         for _ in range(100):  # alternate: least-norm equality correction, clip lam >= 0
             r = A @ lam + S.w_ext
@@ -880,7 +872,9 @@ def optimize_forces_pyramid(
                 break
             lam = np.maximum(lam - Ap @ r, 0.0)
         x = E @ lam
-        return _finish(S, x, "pyramid", method, status, dt, k, float(-lam.min()))  # <= 0
+        return _finish(
+            S, x, "pyramid", method, res.status, res.solve_time_s, k, float(-lam.min())
+        )  # <= 0
     y = _farkas_lp(A, S.w_ext)
     if y is None:
         raise SolverFailure(f"{method}: no solution ({status}) and no infeasibility certificate")

@@ -59,7 +59,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import qpsolvers
 from scipy import sparse
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, QhullError
@@ -68,6 +67,7 @@ from dexqp.errors import InputError, NumericalError, SolverFailure
 from dexqp.grasp.contact import primitive_wrenches
 from dexqp.grasp.soft_contact import soft_primitive_wrenches
 from dexqp.grasp.wrench_set import deficiency, support
+from dexqp.solvers import TOLERANCES, solve_qp
 
 __all__ = [
     "TOL",
@@ -204,7 +204,8 @@ def support_l1(W, d) -> np.ndarray | float:
 def min_norm_point(points) -> np.ndarray:
     """Point of ``conv{points}`` nearest to the origin.
 
-    Solves ``min |V^T lam|^2  s.t.  lam >= 0, 1^T lam = 1`` (QP through qpsolvers, clarabel),
+    Solves ``min |V^T lam|^2  s.t.  lam >= 0, 1^T lam = 1`` (a QP through the gateway,
+    clarabel, tolerances ``TOLERANCES["min_norm"]``),
     then refines it exactly on the support ``S = {lam_l > 0}``: the projection of the origin
     onto the affine hull of ``V_S``, accepted if its weights are >= 0 and it satisfies the
     optimality condition ``v . x >= |x|^2`` for every point (up to rounding).
@@ -222,18 +223,18 @@ def min_norm_point(points) -> np.ndarray:
     if N == 1:
         return V[0].copy()
     scale = max(1.0, float(np.abs(V).max()))
-    problem = qpsolvers.Problem(
-        P=sparse.csc_matrix(2.0 * (V @ V.T)),
-        q=np.zeros(N),
+    sol = solve_qp(
+        sparse.csc_matrix(2.0 * (V @ V.T)),
+        np.zeros(N),
+        None,
+        None,
+        np.zeros(N),
+        None,
+        "clarabel",
+        tol=TOLERANCES["min_norm"],
         A=sparse.csc_matrix(np.ones((1, N))),
         b=np.array([1.0]),
-        lb=np.zeros(N),
     )
-    sol = qpsolvers.solve_problem(
-        problem, solver="clarabel", tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12
-    )
-    if not sol.found or sol.x is None:
-        raise SolverFailure("min-norm point: the QP solver returned no solution")
     lam = np.maximum(sol.x, 0.0)
     lam /= lam.sum()
     x = lam @ V  # (d,)

@@ -5,7 +5,8 @@ fingertip positions ``p_f(q0)``; a caller-supplied ``project(points (n, 3)) -> (
 maps them onto the object surface, and the projected points are the initial
 interaction sites.
 
-Inverse kinematics: Gauss-Newton iterations, each a QP solved through qpsolvers,
+Inverse kinematics: Gauss-Newton iterations, each a QP solved by the QP gateway
+(:func:`dexqp.solvers.solve_qp`, tolerances ``TOLERANCES["ik"]``),
 
     minimise_dq   sum_f |p_f(q) - x_f + J_f dq|^2 + lambda dq^T W dq
     subject to    max(lower - theta, -delta) <= dq_theta <= min(upper - theta, delta)
@@ -27,11 +28,10 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import qpsolvers
-import scipy.sparse
 
-from dexqp.errors import InputError, SolverFailure, SolverNotFound, UnreachableSite
+from dexqp.errors import InputError, UnreachableSite
 from dexqp.hand.model import Hand
+from dexqp.solvers import TOLERANCES, solve_qp
 
 __all__ = ["HandProjection", "IKResult", "project_hand", "solve_ik"]
 
@@ -166,16 +166,9 @@ def _targets(hand: Hand, targets) -> tuple[tuple[str, ...], np.ndarray]:
 
 
 def _solve(P, c, lb, ub, solver: str, x0) -> np.ndarray:
-    if solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers:
-        P = scipy.sparse.csc_matrix(P)
-    try:
-        x = qpsolvers.solve_qp(P, c, lb=lb, ub=ub, solver=solver, initvals=x0)
-    except qpsolvers.SolverNotFound:
-        avail = ", ".join(qpsolvers.available_solvers)
-        raise SolverNotFound("solver", f"an installed QP solver ({avail})", solver) from None
-    if x is None or not np.all(np.isfinite(x)):
-        raise SolverFailure(f"QP solver {solver} found no solution for the IK step")
-    return np.asarray(x, dtype=float)
+    """The IK step: ``min 1/2 dq^T P dq + c^T dq  s.t.  lb <= dq <= ub`` through the gateway
+    (SolverNotFound for an unknown backend, SolverFailure for a failed or inaccurate one)."""
+    return solve_qp(P, c, None, None, lb, ub, solver, tol=TOLERANCES["ik"], initvals=x0).x
 
 
 def solve_ik(
@@ -199,7 +192,7 @@ def solve_ik(
         q0: (7 + m,) start; finger joints outside their limits are clipped in.
         targets: ``{finger: (3,)}`` [m] or (n_f, 3) in ``hand.finger_names`` order.
         palm: ``"free"`` (the palm pose moves too) or ``"fixed"``.
-        solver: a qpsolvers backend name.
+        solver: a QP backend name (:func:`dexqp.solvers.available_solvers`).
         damping: lambda [m^2] (> 0) on ``dq^T W dq``.
         palm_weight: W's entries for the palm tangent (relative to 1 for joints).
         tolerance: [m] converged when every fingertip is this close to its site.

@@ -176,7 +176,7 @@ def check_summary(problem) -> str:
 def _solve(args) -> int:
     from dexqp.io.taskfile import load_task
     from dexqp.planning.planner import plan
-    from dexqp.solvers.backends import check_solver
+    from dexqp.solvers import check_solver
 
     problem = load_task(args.task)
     if args.solver:
@@ -253,7 +253,7 @@ def main(argv=None) -> int:
                 print(check_summary(load_task(args.task)))
                 return EXIT_OK
             if args.command == "solvers":
-                from dexqp.solvers.backends import format_solvers
+                from dexqp.solvers import format_solvers
 
                 print(format_solvers())
                 return EXIT_OK

@@ -2,7 +2,7 @@
 
 For each backend the whole task is planned ``repeat`` times; a record keeps its status,
 steps, the median time of one step's backend solve (every QP of the runs, rejected steps
-included, from :func:`dexqp.solvers.backends.recording`), the median whole-plan time, the final
+included, from :func:`dexqp.solvers.recording`), the median whole-plan time, the final
 objective Phi [N^2] and the largest distance between its final sites and the reference
 backend's,
 
@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from dexqp.errors import InputError, SolverFailure, SolverNotFound
-from dexqp.solvers.backends import all_solvers, check_solver, recording
+from dexqp.solvers import all_solvers, check_solver, recording
 
 SCHEMA = "dexqp.compare/1"
 SITE_TOL = 1e-3  # [m]

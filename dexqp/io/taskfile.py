@@ -251,7 +251,7 @@ def build_hand(table: dict, base: Path, solver: str):
     """
     from dexqp.hand.model import UTAH_MIT_DESCRIPTION, load_hand
     from dexqp.hand.setup import HandSetup
-    from dexqp.solvers.backends import available_solvers
+    from dexqp.solvers import available_solvers
 
     _check_keys(table, HAND_KEYS, "hand")
     desc = _string(table.get("description", "utah_mit"), "hand.description")
@@ -423,7 +423,7 @@ def _problem(data: dict, base: Path, source: str | None) -> GraspProblem:
             kw[key] = _number(value, f"planner.{key}", 0)
     settings = PlannerSettings(**kw)
 
-    from dexqp.solvers.backends import check_solver
+    from dexqp.solvers import check_solver
 
     check_solver(solver)
     if settings.fallback_solver:

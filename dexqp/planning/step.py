@@ -52,7 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dexqp.grasp.wrench_set import DIRECTIONS
-from dexqp.solvers.backends import QPResult, solve_with_policy
+from dexqp.solvers import QPResult, solve_with_policy
 
 
 @dataclass(frozen=True)
