@@ -71,11 +71,17 @@ TOLERANCES: dict[str, Tolerance | None] = {
     "min_norm": Tolerance(1e-12, 1e-12),
 }
 
-#: the answer checks (module docstring). The values bound the residuals every installed
-#: backend returns on the package's QPs with a margin of 10-100x, measured over every
-#: example task, both formulations, every backend (benchmarks/bench_backends.py and
-#: tests/test_reference.py); a backend beyond them has not solved the QP
-ACCEPTANCE = Acceptance(dual=1e-4, gap=1e-4)
+#: the answer checks (module docstring), relative to the problem's scale. Measured on
+#: every step, IK and min-norm QP of the example tasks (tests/reference, both formulations,
+#: sphere and cylinder cases) per backend, the largest relative values are:
+#:   dual residual: ecos 2.5e-6, daqp 9.1e-7, the others <= 4e-9;
+#:   duality gap:   proxqp 8.6e-5 (it stops on its primal/dual residuals only, not the
+#:                  gap), ecos 2.5e-6, daqp 9.1e-7, the others <= 1e-9.
+#: dual = 1e-4 keeps a 40x margin over the worst; gap = 1e-3 a 10x margin over proxqp.
+#: An answer beyond them is not a solution of the QP (the relative gap of a feasible
+#: non-optimal point is O(1)), so no answer the package accepted before is now rejected
+#: (benchmarks/bench_backends.py: the same steps, status and objective for every backend)
+ACCEPTANCE = Acceptance(dual=1e-4, gap=1e-3)
 
 #: backend option names for (feasibility, gap, iterations) from one Tolerance, checked
 #: against each backend's settings. OSQP >= 1.0 spells polishing ``polishing``; its
