@@ -164,11 +164,11 @@ def test_import_loads_no_cvxpy_qpsolvers_or_scipy():
 
 def test_min_norm_point_routes_through_the_gateway():
     """conv{(1, 1), (1, -1)}: the nearest point to the origin is (1, 0), lam = (1/2, 1/2)."""
-    with recording() as log:
+    with recording("min_norm") as log, recording() as steps:
         x = min_norm_point([[1.0, 1.0], [1.0, -1.0]])
     np.testing.assert_allclose(x, [1.0, 0.0], atol=1e-12)
     (res,) = log
-    assert isinstance(res, QPResult) and res.solver == "clarabel"
+    assert isinstance(res, QPResult) and res.solver == "clarabel" and not steps
     np.testing.assert_allclose(res.x, [0.5, 0.5], atol=1e-9)
 
 
@@ -182,10 +182,10 @@ def test_pyramid_forces_route_through_the_gateway():
     T1 = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
     T2 = np.cross(N, T1)
     w_ext = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])
-    with recording() as log:
+    with recording("forces") as log, recording("step", "ik", "min_norm") as others:
         sol = optimize_forces_pyramid(P, N, T1, T2, 0.5, np.zeros(3), w_ext, k=4)
     (res,) = log
-    assert isinstance(res, QPResult) and res.solver == "clarabel"
+    assert isinstance(res, QPResult) and res.solver == "clarabel" and not others
     np.testing.assert_allclose(sol.forces, -N + [0.0, 0.0, 0.5], atol=1e-6)
     assert sol.objective == pytest.approx(2.5, abs=1e-6)
 
@@ -197,8 +197,8 @@ def test_ik_routes_every_step_through_the_gateway(solver):
     hand = utah_mit_hand()
     q0 = hand.configuration(joints=0.5 * (hand.lower + hand.upper))
     target_q = hand.configuration(joints=0.45 * hand.lower + 0.55 * hand.upper)
-    with recording() as log:
+    with recording("ik") as log, recording() as steps:
         res = solve_ik(hand, q0, hand.fingertip_positions(target_q), solver=solver)
     assert res.converged
     assert len(log) == res.iterations and all(isinstance(r, QPResult) for r in log)
-    assert {r.solver for r in log} == {solver}
+    assert {r.solver for r in log} == {solver} and not steps

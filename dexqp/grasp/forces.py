@@ -857,6 +857,7 @@ def optimize_forces_pyramid(
             None,
             solver,
             tol=TOLERANCES["forces"],
+            purpose="forces",
             A=sparse.csc_matrix(A_eq),
             b=-S.w_ext,
             options=solver_options,

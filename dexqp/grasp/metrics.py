@@ -232,6 +232,7 @@ def min_norm_point(points) -> np.ndarray:
         None,
         "clarabel",
         tol=TOLERANCES["min_norm"],
+        purpose="min_norm",
         A=sparse.csc_matrix(np.ones((1, N))),
         b=np.array([1.0]),
     )

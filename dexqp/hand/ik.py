@@ -168,7 +168,9 @@ def _targets(hand: Hand, targets) -> tuple[tuple[str, ...], np.ndarray]:
 def _solve(P, c, lb, ub, solver: str, x0) -> np.ndarray:
     """The IK step: ``min 1/2 dq^T P dq + c^T dq  s.t.  lb <= dq <= ub`` through the gateway
     (SolverNotFound for an unknown backend, SolverFailure for a failed or inaccurate one)."""
-    return solve_qp(P, c, None, None, lb, ub, solver, tol=TOLERANCES["ik"], initvals=x0).x
+    return solve_qp(
+        P, c, None, None, lb, ub, solver, tol=TOLERANCES["ik"], purpose="ik", initvals=x0
+    ).x
 
 
 def solve_ik(

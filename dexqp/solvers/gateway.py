@@ -90,24 +90,28 @@ class QPResult:
     duality_gap: float | None = None
 
 
-_RECORDERS: list[list] = []
+_RECORDERS: list[tuple[list, frozenset[str]]] = []
 
 
 @contextlib.contextmanager
-def recording():
-    """Collect every :func:`solve_qp` outcome while the block runs: yields a list that
-    receives each :class:`QPResult` and each :class:`SolverFailure` raised, in order."""
+def recording(*purposes: str):
+    """Collect :func:`solve_qp` outcomes while the block runs: yields a list that receives
+    each :class:`QPResult` and each :class:`SolverFailure` raised, in order, of the QPs
+    solved for one of ``purposes`` (default: the step QPs only, ``"step"``; the others are
+    ``"ik"``, ``"forces"``, ``"min_norm"``, the keys of ``TOLERANCES``)."""
     log: list = []
-    _RECORDERS.append(log)
+    entry = (log, frozenset(purposes or ("step",)))
+    _RECORDERS.append(entry)
     try:
         yield log
     finally:
-        _RECORDERS.remove(log)
+        _RECORDERS.remove(entry)
 
 
-def _record(item) -> None:
-    for log in _RECORDERS:
-        log.append(item)
+def _record(item, purpose: str) -> None:
+    for log, purposes in _RECORDERS:
+        if purpose in purposes:
+            log.append(item)
 
 
 def _one_line(text: object, limit: int = 160) -> str:
@@ -426,6 +430,7 @@ def solve_qp(
     A=None,
     b=None,
     options: dict | None = None,
+    purpose: str = "step",
 ) -> QPResult:
     """Solve ``min 1/2 x^T P x + q^T x  s.t.  G x <= h, A x = b, lb <= x <= ub``.
 
@@ -443,6 +448,8 @@ def solve_qp(
             when not given).
         A: (p, n) or None; b: (p,) or None: the equality constraints.
         options: backend options in its own names, over those of ``tol`` (qpsolvers route).
+        purpose: what the QP is for ("step", "ik", "forces", "min_norm"): the outcome goes
+            to the :func:`recording` logs of that purpose.
 
     Raises:
         SolverNotFound: unknown or uninstalled backend.
@@ -483,9 +490,9 @@ def solve_qp(
                 P, q, G, h, A, b, lb, ub, solver, feasibility_tol, tol, initvals, options
             )
     except SolverFailure as exc:
-        _record(exc)
+        _record(exc, purpose)
         raise
-    _record(res)
+    _record(res, purpose)
     return res
 
 
