@@ -31,7 +31,7 @@ from dexqp.errors import SolverFailure
 from dexqp.planning.planner import Planner, plan
 from dexqp.planning.starts import project_starts
 from dexqp.planning.step import build_step
-from dexqp.solvers.backends import available_solvers, cvxpy_routes, recording, solve_qp
+from dexqp.solvers import available_solvers, cvxpy_routes, recording, solve_qp
 
 
 def bench_plan(problem, solver: str, repeat: int) -> dict:

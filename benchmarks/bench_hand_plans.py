@@ -14,7 +14,7 @@ import statistics
 from common import TASKS, machine, parser
 
 from dexqp import load_task, plan
-from dexqp.solvers.backends import available_solvers
+from dexqp.solvers import available_solvers
 
 
 def main():

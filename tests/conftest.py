@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from dexqp.geometry.analytic import CappedCylinder, Ellipsoid, InfiniteCylinder, Sphere
-from dexqp.solvers.backends import available_solvers
+from dexqp.solvers import available_solvers
 
 ROOT = Path(__file__).resolve().parents[1]  # the repository
 EXAMPLES = ROOT / "examples"
