@@ -1,29 +1,19 @@
-"""The hand in a grasp problem: its start, its terms in the step QP, its relaxation.
+"""The hand in a grasp problem: its start, its kinematics for the step QP, its relaxation.
 
 A :class:`HandSetup` places a hand (a :class:`dexqp.hand.model.Hand`) at an approach
 pose in a preshape; its fingertips, projected onto the object, are the initial
 sites (paper section 1, Figure 1-1), one per finger, named after the finger.
 Inverse kinematics then puts each fingertip on its site.
 
-In every migration step the hand adds, over ``z = [y ; dq]`` (``y = ds / rho``,
-``dq`` the hand's tangent displacement: palm twist and joint steps), the terms
-(the paper's "linear superposition" of the manipulator's prerogative with the
-object's, section 2.4):
-
-    w_track / rho^2 sum_f |J_f dq - rho Dp_i y_i - (p_i - x_f)|^2     fingertip follows site
-    lambda_m |r + R_q dq + R_y y|^2                                    manipulability error
-    lambda_d |dq / scale|^2                                            damping
-    q_min - q <= dq_joints <= q_max - q                                joint limits
-    |tau_f + dtau_f/dq dq + dtau_f/dy y| <= max(tau_max, |tau_f|)       torque limits
-
-with ``x_f`` the fingertip of finger f and ``p_i`` its site, ``r`` the stacked
-manipulability residual of :mod:`dexqp.hand.manipulability` (``|r|^2`` is the error),
-``R_q = dr/dq`` and ``R_y`` its derivative through each site's normal and
-tangents, and ``tau_f = -F J_f^T n_i`` the joint torques that press the nominal
-normal force F [N] into the site. The coupling is a heavily weighted penalty, not
-the design sketch's equality: at a joint limit an equality can make the QP
-infeasible, and the relaxation below restores the contact exactly anyway. The
-torque bound is ``max(tau_max, |tau_f|)`` so that the QP is feasible at ``z = 0``.
+In every migration step the hand contributes its terms to the step QP (the paper's
+"linear superposition" of the manipulator's prerogative with the object's, section
+2.4): fingertip coupling, manipulability residual, damping, joint and torque limits.
+They are built in :mod:`dexqp.planning.terms` (``FingertipCoupling``,
+``ManipulabilityResidual``, ``HandDamping``, ``JointLimits``, ``TorqueLimits``) from
+what this module provides: the fingers, their kinematics and the manipulability
+error of :mod:`dexqp.hand.manipulability`. The coupling there is a heavily weighted
+penalty rather than an equality: at a joint limit an equality can make the QP
+infeasible, and the relaxation below restores the contact exactly anyway.
 
 After an accepted step the hand frame relaxes (paper 2.0: "the relaxation of the
 hand frame following a planned excursion"): inverse kinematics with the palm free

@@ -31,7 +31,8 @@ class HistoryEntry:
     Attributes:
         iteration: number of step QPs solved when this state was reached.
         objective: weighted sum of squared deficiencies [N^2].
-        step_norm: largest site displacement of the step that led here [m] (0 at the start).
+        step_norm: the step that led here [m]: max |ds| over the free sites' tangent
+            coordinates for a QP step, the move length for a search step (0 at the start).
         solve_time_s: backend time of that step's QP [s].
         sites: (n, 3) site positions [m].
         kind: "start", "qp" (a QP step) or "search" (a pattern-search step at a kink).
