@@ -4,18 +4,16 @@ soft contacts in the planner, and the [load] section."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import TASKS
 
 from dexqp.grasp.contact import wrenches_at
 from dexqp.io.cli import main
 from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import plan
 
-ROOT = Path(__file__).resolve().parents[1]
-TASKS = ROOT / "examples" / "tasks"
 #: the keys of the result contract's metrics block (docs/definitions.md)
 METRIC_KEYS = (
     "force_closure",

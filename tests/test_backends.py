@@ -9,12 +9,11 @@ duality gap, first-order (ADMM) methods are accurate to about their eps after po
 from __future__ import annotations
 
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from conftest import BACKENDS
+from conftest import BACKENDS, TASKS
 
 from dexqp.errors import SolverFailure, SolverNotFound
 from dexqp.io.taskfile import load_task
@@ -36,7 +35,6 @@ from dexqp.solvers.registry import BACKEND_INFO, matrices, matrix_format
 
 ROUTES = cvxpy_routes()
 ALL = list(BACKENDS) + ROUTES
-TASKS = Path(__file__).resolve().parents[1] / "examples" / "tasks"
 
 #: |x - x*|_inf accepted per backend on the analytic QPs (at dexqp's tolerance 1e-9)
 X_TOL = {

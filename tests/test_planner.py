@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import TASKS
 
 from dexqp.errors import SolverFailure
 from dexqp.geometry.analytic import InfiniteCylinder, Sphere
@@ -16,8 +16,6 @@ from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import Planner, plan
 from dexqp.planning.problem import ContactModel, GraspProblem, SiteSpec, Task
 from dexqp.solvers import gateway
-
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "tasks"
 
 
 def independent_deficiency(problem, positions):
@@ -40,13 +38,13 @@ def independent_deficiency(problem, positions):
 
 @pytest.fixture(scope="module")
 def fig3_1():
-    problem = load_task(EXAMPLES / "fig3_1_single_site.toml")
+    problem = load_task(TASKS / "fig3_1_single_site.toml")
     return problem, plan(problem)
 
 
 @pytest.fixture(scope="module")
 def fig3_2():
-    problem = load_task(EXAMPLES / "fig3_2_two_sites.toml")
+    problem = load_task(TASKS / "fig3_2_two_sites.toml")
     return problem, plan(problem)
 
 
@@ -110,14 +108,14 @@ def test_history_and_monotone_objective(fig3_2):
 
 
 def test_deterministic():
-    problem = load_task(EXAMPLES / "fig3_1_single_site.toml")
+    problem = load_task(TASKS / "fig3_1_single_site.toml")
     a, b = plan(problem), plan(problem)
     np.testing.assert_array_equal(a.positions(), b.positions())
     assert [h.objective for h in a.history] == [h.objective for h in b.history]
 
 
 def test_max_iterations_status():
-    problem = load_task(EXAMPLES / "fig3_2_two_sites.toml").with_settings(max_iterations=1)
+    problem = load_task(TASKS / "fig3_2_two_sites.toml").with_settings(max_iterations=1)
     r = plan(problem)
     assert r.status == "max_iterations" and r.iterations == 1
     assert "iteration limit" in r.message
@@ -126,7 +124,7 @@ def test_max_iterations_status():
 def test_both_pair_types_appear_on_the_cylinder():
     """From different starts the migrating site of Figure 3-2 ends near-antipodal
     (with an axial offset) or at 90 degrees to the fixed one."""
-    base = load_task(EXAMPLES / "fig3_2_two_sites.toml")
+    base = load_task(TASKS / "fig3_2_two_sites.toml")
     angles = []
     for th, z in ((160, 0.02), (150, 0.0)):
         t = np.radians(th)
@@ -160,7 +158,7 @@ def test_solver_failure_is_reported_not_raised(monkeypatch):
         raise SolverFailure("QP backend clarabel found no solution")
 
     monkeypatch.setattr("dexqp.solvers.gateway.solve_qp", broken)
-    problem = load_task(EXAMPLES / "fig3_2_two_sites.toml")
+    problem = load_task(TASKS / "fig3_2_two_sites.toml")
     r = plan(problem)
     assert r.status == "stalled"
     assert "found no solution" in r.message
@@ -177,7 +175,7 @@ def test_fallback_backend_policy(monkeypatch):
         return real(P, q, G, h, lb, ub, solver, **kw)
 
     monkeypatch.setattr("dexqp.solvers.gateway.solve_qp", clarabel_broken)
-    problem = load_task(EXAMPLES / "fig3_2_two_sites.toml").with_settings(fallback_solver="daqp")
+    problem = load_task(TASKS / "fig3_2_two_sites.toml").with_settings(fallback_solver="daqp")
     r = plan(problem)
     assert r.converged
     assert "fallback backend daqp" in r.message
@@ -199,7 +197,7 @@ def test_four_free_sites_on_a_sphere_converge():
 
 
 def test_objective_matches_weighted_sum():
-    problem = load_task(EXAMPLES / "fig3_1_single_site.toml")
+    problem = load_task(TASKS / "fig3_1_single_site.toml")
     planner = Planner(problem)
     pts = [problem.surface.locate(s.start) for s in problem.sites]
     d, _ = independent_deficiency(problem, [p.position for p in pts])

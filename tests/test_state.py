@@ -3,11 +3,9 @@ change of targets and its history entry."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-from conftest import random_points
+from conftest import TASKS, random_points
 
 from dexqp.errors import SingularJacobian
 from dexqp.geometry.analytic import Sphere
@@ -20,7 +18,6 @@ from dexqp.planning.starts import project_starts
 from dexqp.planning.state import PlanContext, evaluate
 
 MU, K, RHO = 0.5, 4, 0.05
-TASKS = Path(__file__).resolve().parents[1] / "examples" / "tasks"
 
 
 def sphere_state(

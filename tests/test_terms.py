@@ -3,10 +3,9 @@ against finite differences of the quantity it linearises."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from conftest import TASKS
 from test_state import RHO, sphere_state
 
 from dexqp.io.taskfile import load_task
@@ -30,7 +29,6 @@ from dexqp.planning.terms import (
     default_terms,
 )
 
-TASKS = Path(__file__).resolve().parents[1] / "examples" / "tasks"
 W12 = np.linspace(1.0, 2.0, 12)
 
 
