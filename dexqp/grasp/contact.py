@@ -271,8 +271,22 @@ class Contacts:
         points = list(points)
         if not points:
             raise InputError("sites", "at least one site", 0)
-        names = ("position", "normal", "t1", "t2") + (DERIVATIVE_NAMES if derivatives else ())
-        return cls(*(np.stack([getattr(q, name) for q in points]) for name in names))
+        # one (n, 4, 3) and one (n, 4, 3, 2) array: this runs for every evaluated state
+        F = np.array([(q.position, q.normal, q.t1, q.t2) for q in points], dtype=float)
+        D = None
+        if derivatives:
+            D = np.array([(q.dp, q.dn, q.dt1, q.dt2) for q in points], dtype=float)
+        if not np.isfinite(F).all() or (D is not None and not np.isfinite(D).all()):
+            raise InputError("sites", "finite positions, normals, tangents and derivatives")
+        F.setflags(write=False)
+        contacts = object.__new__(cls)  # the shapes hold by construction: no re-check
+        for i, name in enumerate(FRAME_NAMES):
+            object.__setattr__(contacts, name, F[:, i])
+        for i, name in enumerate(DERIVATIVE_NAMES):
+            if D is not None:
+                D.setflags(write=False)
+            object.__setattr__(contacts, name, None if D is None else D[:, i])
+        return contacts
 
     # -- properties -----------------------------------------------------------------------
 

@@ -274,29 +274,6 @@ def _status_and_iterations(solver: str, sol) -> tuple[str, int | None]:
     return status, (int(iters) if iters is not None else None)
 
 
-def _status_and_iterations(solver: str, sol) -> tuple[str, int | None]:
-    """The backend's status word and iteration count from qpsolvers' ``Solution.extras``."""
-    ex = sol.extras if isinstance(sol.extras, dict) else {}
-    info = ex.get("info")
-    status, iters = ("solved" if sol.found else "not solved"), None
-    try:
-        if solver == "clarabel" and "status" in ex:
-            status = str(ex["status"])
-        elif solver == "osqp" and info is not None:
-            status, iters = str(info.status), int(info.iter)
-        elif solver in ("piqp", "proxqp") and info is not None:
-            status, iters = str(info.status).split(".")[-1], int(info.iter)
-        elif solver == "scs":
-            status, iters = str(ex.get("status", status)), ex.get("iter")
-        elif solver == "ecos":
-            status, iters = str(ex.get("infostring", status)), ex.get("iter")
-        elif solver == "quadprog" and "iterations" in ex:
-            iters = int(np.atleast_1d(ex["iterations"])[0])
-    except (AttributeError, TypeError, ValueError):  # an extras layout this code does not know
-        pass
-    return status, (int(iters) if iters is not None else None)
-
-
 def _solve_qpsolvers(
     P, q, G, h, A, b, lb, ub, solver, feasibility_tol, tol, initvals, options
 ) -> QPResult:
