@@ -546,16 +546,7 @@ class Hand:
         JW = np.array(pin.getJointJacobian(model, self.data, joint, pin.WORLD))  # (6, nv)
         p = self.data.oMf[f.frame_id].translation.copy()  # [m]
         Jp = JW[:3] - pin.skew(p) @ JW[3:]  # (3, nv)
-        owner = np.full(self.nv, -1)  # the joint each tangent column belongs to
-        for j in model.supports[joint]:
-            if j >= 1:
-                jm = model.joints[j]
-                owner[jm.idx_v : jm.idx_v + jm.nv] = j
-        # only the chain's columns are nonzero: work on them, then scatter
-        cols = np.flatnonzero(owner >= 0)
-        own = owner[cols]
-        # mask[k, l]: column k varies with dq_l (joint(l) supports joint(k) in the chain)
-        mask = own[:, None] >= own[None, :]
+        cols, mask = self._chain_columns(joint)
         v, w = JW[:3, cols].T, JW[3:, cols].T  # (c, 3) linear and angular parts
         Sv, Sw, Sj = _skews(v), _skews(w), _skews(Jp[:, cols].T)  # (c, 3, 3)
         # ad(J_l) J_k = [w_l x v_k + v_l x w_k ; w_l x w_k], as [k, l, :]
@@ -567,6 +558,26 @@ class Hand:
         dJp = np.zeros((self.nv, self.nv, 3))
         dJp[np.ix_(cols, cols)] = sub
         return np.ascontiguousarray(dJp.transpose(2, 0, 1))  # (3, nv, nv)
+
+    def _chain_columns(self, joint: int) -> tuple[np.ndarray, np.ndarray]:
+        """(cols, mask) of the chain from the root to ``joint`` (memoised: the model's
+        structure does not change): ``cols`` the tangent columns of the chain's joints,
+        ``mask[k, l]`` whether column ``cols[k]`` varies with ``dq_cols[l]`` (joint(l)
+        supports joint(k))."""
+        memo = self.__dict__.setdefault("_chain_memo", {})
+        hit = memo.get(joint)
+        if hit is None:
+            model = self.model
+            owner = np.full(self.nv, -1)  # the joint each tangent column belongs to
+            for j in model.supports[joint]:
+                if j >= 1:
+                    jm = model.joints[j]
+                    owner[jm.idx_v : jm.idx_v + jm.nv] = j
+            # only the chain's columns are nonzero: work on them, then scatter
+            cols = np.flatnonzero(owner >= 0)
+            own = owner[cols]
+            hit = memo[joint] = (cols, own[:, None] >= own[None, :])
+        return hit
 
     def finger_jacobian_derivative(self, q: np.ndarray, finger: str) -> np.ndarray:
         """``dJ[:, k, l] = d (J_f[:, v_indices])[:, k] / d dq_l``, (3, m_f, 6 + m).
