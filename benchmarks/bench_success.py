@@ -1,0 +1,224 @@
+"""How often one call finds a grasp, and what a converged grasp costs (issue 9's targets).
+
+    python benchmarks/bench_success.py --objects DIR [--starts N] [--sites 4,3]
+        [--robustness 0.5,1.0] [--baseline-budget S] [--seed K]
+
+For every mesh in the objects folder (``--objects`` or $DEXQP_BENCH_OBJECTS: *.obj,
+*.stl, *.ply), robustness and number of free sites, ``--starts`` seeded start sets (each
+site: a random direction u from the centre of mass, the point ``c + a u`` with a the
+bounding box's half-diagonal, projected onto the surface), every plan a separate call of
+:func:`dexqp.plan` (mu 0.5, k 4, clarabel, the planner's defaults: whatever guidance the
+defaults switch on is used). Reported per case: converged / planned, the statuses, the
+median planning time per plan and per converged grasp (``timing.total_s``: planning only;
+the object model's build is reported apart, once per mesh), and the random-sampling
+baseline beside it:
+
+    baseline: draw n points uniformly on the surface (area-weighted), keep the set if its
+    twelve deficiencies are all <= the planner's tolerance and the set is in force closure
+    (the planner's own definition of "converged"); time per grasp found = time spent /
+    grasps found, within ``--baseline-budget`` seconds per case.
+
+Then Figure 3-1 started every 30 degrees around the cylinder: where the site ends.
+Prints markdown. Times are wall clock on one core.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import fields, replace
+from pathlib import Path
+
+import numpy as np
+from common import TASKS, machine, parser
+
+from dexqp.geometry.mesh import MeshSurface
+from dexqp.grasp.contact import Contacts
+from dexqp.grasp.metrics import force_closure
+from dexqp.grasp.wrench_set import DIRECTIONS, support
+from dexqp.io.taskfile import load_task
+from dexqp.planning.planner import plan
+from dexqp.planning.problem import ContactModel, GraspProblem, PlannerSettings, SiteSpec, Task
+
+MESH_SUFFIXES = (".obj", ".stl", ".ply")
+
+
+def start_sets(surface, center, count: int, n: int, seed: int) -> list[list[tuple]]:
+    """``count`` sets of n start points: ``c + a u`` (u uniform on the sphere, seeded; a
+    the bounding box's largest half-extent) projected onto the surface."""
+    rng = np.random.default_rng(seed)
+    lo, hi = surface.mesh.bounds
+    a = 0.5 * float(np.max(np.asarray(hi) - np.asarray(lo)))
+    out = []
+    for _ in range(count):
+        u = rng.normal(size=(n, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        out.append([tuple(x) for x in surface.project(center + a * u)])
+    return out
+
+
+def problem_for(surface, robustness: float, starts) -> GraspProblem:
+    sites = tuple(SiteSpec(f"s{i}", p) for i, p in enumerate(starts))
+    return GraspProblem(surface, Task(robustness), ContactModel(0.5, 4), sites)
+
+
+def baseline(problem: GraspProblem, n: int, budget_s: float, seed: int) -> tuple[int, float]:
+    """(grasps found, seconds spent) by random area-weighted n-point sets within budget."""
+    import trimesh
+
+    mesh: trimesh.Trimesh = problem.surface.mesh
+    rng = np.random.default_rng(seed)
+    t_plus, t_minus = problem.task.t_plus, problem.task.t_minus
+    thresholds = np.concatenate([t_plus, t_minus])
+    tol = problem.settings.tolerance
+    mu, k, c, rho = (
+        problem.contact.friction,
+        problem.contact.cone_edges,
+        problem.center,
+        problem.rho,
+    )
+    found, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < budget_s:
+        pts, _ = trimesh.sample.sample_surface(mesh, n, seed=int(rng.integers(2**31)))
+        sites = [problem.surface.locate(p) for p in pts]
+        contacts = Contacts.from_points(sites, derivatives=False)
+        W = contacts.wrenches(mu, k, c, rho)
+        h = support(W, DIRECTIONS)
+        if np.all(thresholds - h <= tol) and force_closure(W).force_closure:
+            found += 1
+    return found, time.perf_counter() - t0
+
+
+def mesh_cases(args):
+    files = sorted(p for p in Path(args.objects).iterdir() if p.suffix.lower() in MESH_SUFFIXES)
+    rows = []
+    for path in files:
+        t0 = time.perf_counter()
+        surface = MeshSurface.from_file(path)
+        load_s = time.perf_counter() - t0
+        center = surface.default_center_of_mass()
+        for n in args.sites:
+            for rob in args.robustness:
+                statuses, times, conv_times, model_s, tried = [], [], [], [], []
+                for starts in start_sets(surface, center, args.starts, n, args.seed):
+                    r = plan(problem_for(surface, rob, starts), analyse=False)
+                    statuses.append(r.status)
+                    times.append(r.timing.total_s)
+                    model_s.append(getattr(r.timing, "model_s", 0.0) or 0.0)
+                    tried.append(getattr(r, "candidates_tried", None))
+                    if r.converged:
+                        conv_times.append(r.timing.total_s)
+                found, spent = baseline(
+                    problem_for(surface, rob, starts), n, args.baseline_budget, args.seed
+                )
+                rows.append(
+                    {
+                        "mesh": path.name,
+                        "sites": n,
+                        "robustness": rob,
+                        "converged": sum(s == "converged" for s in statuses),
+                        "planned": len(statuses),
+                        "statuses": {s: statuses.count(s) for s in sorted(set(statuses))},
+                        "median_plan_s": statistics.median(times),
+                        "median_converged_s": statistics.median(conv_times) if conv_times else None,
+                        "total_s": sum(times),
+                        "model_s": max(model_s),
+                        "load_s": load_s,
+                        "tried": [t for t in tried if t is not None],
+                        "baseline_found": found,
+                        "baseline_s": spent,
+                    }
+                )
+                yield rows[-1]
+
+
+def fig31_sweep(**settings):
+    """(start angle, end angle, status) of Figure 3-1 from starts every 30 degrees (4 cm
+    up the axis, as the example), with the task file's planner settings changed by
+    ``settings``."""
+    base = load_task(TASKS / "fig3_1_single_site.toml")
+    base = replace(base, settings=replace(base.settings, **settings))
+    r0 = base.surface.radius
+    out = []
+    for deg in range(0, 360, 30):
+        a = np.radians(deg)
+        spec = replace(base.sites[0], start=(r0 * np.cos(a), r0 * np.sin(a), 0.04))
+        r = plan(replace(base, sites=(spec,)), analyse=False)
+        p = r.positions()[0]
+        out.append((deg, float(np.degrees(np.arctan2(p[1], p[0])) % 360), r.status))
+    return out
+
+
+def fmt_s(x):
+    return "-" if x is None else f"{1e3 * x:.0f} ms"
+
+
+def main():
+    ap = parser(__doc__, repeat=1, objects=True)
+    ap.add_argument("--starts", type=int, default=20, help="seeded start sets per case")
+    ap.add_argument("--sites", default="4,3", help="numbers of free sites")
+    ap.add_argument("--robustness", default="0.5,1.0")
+    ap.add_argument("--baseline-budget", type=float, default=5.0, help="[s] per case")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    args.sites = [int(s) for s in args.sites.split(",")]
+    args.robustness = [float(s) for s in args.robustness.split(",")]
+    print(machine())
+    print()
+    if args.objects is None:
+        print("no --objects folder: mesh cases skipped")
+    else:
+        print(
+            "| mesh | sites | robustness | converged | statuses | median plan | "
+            "median per converged | time per converged grasp | baseline: found in | "
+            "baseline per grasp | model build |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        totals = {}
+        for row in mesh_cases(args):
+            per_grasp = row["total_s"] / row["converged"] if row["converged"] else None
+            base = row["baseline_s"] / row["baseline_found"] if row["baseline_found"] else None
+            print(
+                f"| {row['mesh']} | {row['sites']} | {row['robustness']:g} | "
+                f"{row['converged']}/{row['planned']} | {row['statuses']} | "
+                f"{fmt_s(row['median_plan_s'])} | {fmt_s(row['median_converged_s'])} | "
+                f"{fmt_s(per_grasp)} | {row['baseline_found']} in {row['baseline_s']:.1f} s | "
+                f"{fmt_s(base)} | {fmt_s(row['model_s'])} |",
+                flush=True,
+            )
+            key = (row["sites"], row["robustness"])
+            t = totals.setdefault(key, [0, 0, 0.0, 0, 0.0])
+            t[0] += row["converged"]
+            t[1] += row["planned"]
+            t[2] += row["total_s"]
+            t[3] += row["baseline_found"]
+            t[4] += row["baseline_s"]
+        print()
+        print(
+            "| sites | robustness | converged | time per converged grasp | "
+            "baseline per grasp | ratio |"
+        )
+        print("|---|---|---|---|---|---|")
+        for (n, rob), (c, p, s, bf, bs) in sorted(totals.items()):
+            per = s / c if c else None
+            base = bs / bf if bf else None
+            ratio = f"{base / per:.1f}x" if per and base else "-"
+            print(
+                f"| {n} | {rob:g} | {c}/{p} ({100 * c / p:.0f} %) | {fmt_s(per)} | "
+                f"{fmt_s(base)} | {ratio} |"
+            )
+    variants = {"the task file's settings": {}}
+    if "guidance" in {f.name for f in fields(PlannerSettings)}:
+        variants = {"guidance off": {"guidance": "off"}, "guidance auto": {"guidance": "auto"}}
+    for label, settings in variants.items():
+        print()
+        print(f"Figure 3-1, one site, starts every 30 degrees, {label} (the top is 90 deg):")
+        print()
+        print("| start [deg] | end [deg] | status |")
+        print("|---|---|---|")
+        for deg, end, status in fig31_sweep(**settings):
+            print(f"| {deg} | {end:.1f} | {status} |")
+
+
+if __name__ == "__main__":
+    main()
