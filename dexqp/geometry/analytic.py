@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from dexqp.errors import InputError
+from dexqp.geometry.sampling import SurfaceSample, check_count, kronecker_sequence
 from dexqp.geometry.surface import Surface, SurfacePoint, build_point
 
 
@@ -81,6 +82,15 @@ class _Quadric(Surface):
         n, K, DK = self._geometry(p)
         return build_point(p, n, K, np.eye(3), K, DK, self.length_scale)
 
+    def _sample_of(self, positions: np.ndarray, area: float, seed: int) -> SurfaceSample:
+        """The sample of surface points ``positions`` (N, 3): :meth:`locate`'s frames there
+        (its geometry without the projection, which leaves a surface point in place)."""
+        points = []
+        for p in positions:
+            n, K, DK = self._geometry(p)
+            points.append(build_point(p, n, K, np.eye(3), K, DK, self.length_scale))
+        return SurfaceSample.from_points(points, area, seed)
+
 
 class Sphere(_Quadric):
     """Sphere of radius ``radius`` [m] about ``center`` [m]."""
@@ -118,6 +128,16 @@ class Sphere(_Quadric):
 
     def default_torque_scale(self, center) -> float:
         return float(self.radius + np.linalg.norm(np.asarray(center) - self.center))
+
+    def sample(self, count: int, seed: int = 0) -> SurfaceSample:
+        """Area-uniform by Archimedes' theorem: ``z = R (2 u - 1)`` is uniform on [-R, R] and
+        the azimuth ``2 pi v`` uniform, (u, v) from :func:`kronecker_sequence`; area 4 pi R^2."""
+        u = kronecker_sequence(check_count(count), 2, seed)
+        z = 2.0 * u[:, 0] - 1.0
+        ring = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+        phi = 2.0 * np.pi * u[:, 1]
+        unit = np.stack([ring * np.cos(phi), ring * np.sin(phi), z], axis=1)
+        return self._sample_of(self.center + self.radius * unit, 4.0 * np.pi * self.radius**2, seed)
 
     def describe(self) -> dict:
         return {"kind": self.kind, "radius": self.radius, "center": self.center.tolist()}
@@ -206,6 +226,50 @@ class Ellipsoid(_Quadric):
         pts = self.project(self.center + u)
         return float(np.max(np.linalg.norm(pts - c, axis=1)))
 
+    #: Gauss-Legendre nodes in z and trapezoid nodes in the azimuth of :meth:`area`
+    AREA_NODES = (96, 192)
+
+    def _area_ratio(self, unit: np.ndarray) -> np.ndarray:
+        """Area element of ``x = diag(r) u`` from the unit sphere, ``dA_x / dA_u = r1 r2 r3
+        |u / r|`` (the cofactor rule ``|det D| |D^-T n|`` with n = u), for unit rows u."""
+        return np.prod(self.radii) * np.linalg.norm(unit / self.radii, axis=1)
+
+    def area(self) -> float:
+        """Surface area [m^2], ``integral over the unit sphere of the area ratio``: Gauss-Legendre
+        in z, trapezoid in the azimuth (spectrally accurate: the integrand is smooth and
+        periodic); exact to rounding for a sphere, 1e-12 relative for axis ratios up to 10."""
+        nz, nphi = self.AREA_NODES
+        z, wz = np.polynomial.legendre.leggauss(nz)
+        phi = 2.0 * np.pi * np.arange(nphi) / nphi
+        Z, PHI = np.meshgrid(z, phi, indexing="ij")
+        ring = np.sqrt(1.0 - Z * Z)
+        unit = np.stack([ring * np.cos(PHI), ring * np.sin(PHI), Z], axis=-1).reshape(-1, 3)
+        ratio = self._area_ratio(unit).reshape(nz, nphi)
+        return float(np.sum(wz[:, None] * ratio) * 2.0 * np.pi / nphi)
+
+    def sample(self, count: int, seed: int = 0) -> SurfaceSample:
+        """Area-uniform by rejection on the area element: candidate directions u uniform on
+        the unit sphere (Archimedes, from the first two coordinates of a 3-D
+        :func:`kronecker_sequence`) mapped to ``x = c + R diag(r) u``, each kept when its third
+        coordinate is below ``ratio(u) / max ratio`` (``max = r1 r2 r3 / r_min``; acceptance
+        >= r_min / r_max). The sequence is extended until ``count`` are kept; its prefix does
+        not depend on its length, so the sample is deterministic."""
+        count = check_count(count)
+        top = np.prod(self.radii) / self.radii.min()
+        length = 2 * count
+        while True:
+            u = kronecker_sequence(length, 3, seed)
+            z = 2.0 * u[:, 0] - 1.0
+            ring = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+            phi = 2.0 * np.pi * u[:, 1]
+            unit = np.stack([ring * np.cos(phi), ring * np.sin(phi), z], axis=1)
+            keep = np.flatnonzero(u[:, 2] * top < self._area_ratio(unit))
+            if len(keep) >= count:
+                break
+            length *= 2
+        local = unit[keep[:count]] * self.radii
+        return self._sample_of(self.center + local @ self.R.T, self.area(), seed)
+
     def describe(self) -> dict:
         return {
             "kind": self.kind,
@@ -266,6 +330,25 @@ class InfiniteCylinder(_Quadric):
     def default_torque_scale(self, center) -> float:
         """docs/definitions.md: the radius (the largest distance is unbounded)."""
         return self.radius
+
+    def sample(self, count: int, seed: int = 0) -> SurfaceSample:
+        """Area-uniform on the band ``|(x - center) . axis| <= L`` with ``L = length_scale``
+        (the radius): the surface is infinite, so the band of axial half-length one length
+        scale about the centre stands for it; area ``4 pi R L``. Axial position
+        ``L (2 u - 1)`` and azimuth ``2 pi v`` uniform, (u, v) from :func:`kronecker_sequence`."""
+        u = kronecker_sequence(check_count(count), 2, seed)
+        half = self.length_scale
+        phi = 2.0 * np.pi * u[:, 1]
+        local = np.stack(
+            [
+                self.radius * np.cos(phi),
+                self.radius * np.sin(phi),
+                half * (2.0 * u[:, 0] - 1.0),
+            ],
+            axis=1,
+        )
+        area = 2.0 * np.pi * self.radius * 2.0 * half
+        return self._sample_of(self.center + local @ self.R.T, area, seed)
 
     def describe(self) -> dict:
         return {
@@ -413,6 +496,31 @@ class CappedCylinder(Surface):
         h2 = 0.5 * self.height
         rxy = np.hypot(c[0], c[1])
         return float(max(np.hypot(self.radius + rxy, h2 + abs(c[2])), 0.0))
+
+    def area(self) -> float:
+        """Surface area [m^2]: side ``2 pi R h`` plus two caps ``pi R^2``."""
+        return 2.0 * np.pi * self.radius * (self.height + self.radius)
+
+    def sample(self, count: int, seed: int = 0) -> SurfaceSample:
+        """Area-uniform through one measure-preserving map of the unit square: ``s = u A``
+        (A the area) walks the side (``s < 2 pi R h``: height ``s / (2 pi R) - h/2``), then
+        the top and the bottom cap (radius ``R sqrt(s' / (pi R^2))`` for the remainder s' on
+        the cap), the azimuth is ``2 pi v``; (u, v) from :func:`kronecker_sequence`. The
+        fraction on the caps is ``2 pi R^2 / A`` to within 1 / count. Frames are
+        :meth:`locate`'s (a point on a rim belongs to the side)."""
+        u = kronecker_sequence(check_count(count), 2, seed)
+        R, h = self.radius, self.height
+        side, cap = 2.0 * np.pi * R * h, np.pi * R**2
+        s = u[:, 0] * (side + 2.0 * cap)
+        phi = 2.0 * np.pi * u[:, 1]
+        on_side = s < side
+        on_top = ~on_side & (s < side + cap)
+        rest = np.where(on_top, s - side, s - side - cap)
+        r = np.where(on_side, R, R * np.sqrt(np.clip(rest / cap, 0.0, 1.0)))
+        z = np.where(on_side, s / (2.0 * np.pi * R) - 0.5 * h, np.where(on_top, 0.5, -0.5) * h)
+        local = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+        points = [self.locate(p) for p in self._world(local)]
+        return SurfaceSample.from_points(points, self.area(), seed)
 
     def describe(self) -> dict:
         return {

@@ -62,6 +62,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from dexqp.errors import InputError
+from dexqp.geometry.sampling import SurfaceSample, check_count, kronecker_sequence, triangle_points
 from dexqp.geometry.surface import POLE_TOL, REFERENCE_AXES, Surface, SurfacePoint, build_point
 
 __all__ = [
@@ -707,6 +708,39 @@ class MeshSurface(Surface):
 
     def project(self, points) -> np.ndarray:
         return self.closest(points)[0]
+
+    def sample(self, count: int, seed: int = 0) -> SurfaceSample:
+        """Area-uniform points with the smooth frames of :meth:`point_at` (so of :meth:`locate`).
+
+        A 3-D :func:`dexqp.geometry.sampling.kronecker_sequence` (u0, u1, u2): u0 picks the
+        face by inverting the cumulative face areas (face f with probability ``a_f / A``,
+        stratified), (u1, u2) the point inside it
+        (:func:`~dexqp.geometry.sampling.triangle_points`). The normal and curvature tensor
+        are interpolated as in :meth:`point_at`, vectorised; :func:`build_point` applies the
+        frame rule per point (t1, t2 and the principal curvatures do not depend on the
+        curvature derivative, only on whether there is one).
+        """
+        count = check_count(count)
+        u = kronecker_sequence(count, 3, seed)
+        areas = np.asarray(self._model["face_areas"], dtype=float)
+        cum = np.cumsum(areas)
+        total = float(cum[-1])
+        face = np.minimum(np.searchsorted(cum, u[:, 0] * total, side="right"), len(areas) - 1)
+        b = triangle_points(u[:, 1], u[:, 2])  # (N, 3)
+        idx = self.faces[face]  # (N, 3)
+        p = np.einsum("nk,nkx->nx", b, self.vertices[idx])
+        nt = np.einsum("nk,nkx->nx", b, self.vertex_normals[idx])
+        n = nt / np.linalg.norm(nt, axis=1, keepdims=True)
+        Kb = np.einsum("nk,nkij->nij", b, self.curvature[idx])
+        P = np.eye(3) - n[:, :, None] * n[:, None, :]
+        K = P @ Kb @ P
+        eye = np.eye(3)
+        no_derivative = np.zeros((3, 3, 3))
+        points = [
+            build_point(p[i], n[i], K[i], eye, K[i], lambda: no_derivative, self._length_scale)
+            for i in range(count)
+        ]
+        return SurfaceSample.from_points(points, total, seed)
 
     def locate(self, point) -> SurfacePoint:
         _, fid, b = self.closest(np.asarray(point, dtype=float).reshape(1, 3))

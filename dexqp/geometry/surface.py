@@ -226,3 +226,13 @@ class Surface(ABC):
     def describe(self) -> dict:
         """Parameters as a JSON-ready dict (kind first)."""
         return {"kind": self.kind}
+
+    def sample(self, count: int, seed: int = 0):
+        """An area-uniform :class:`dexqp.geometry.sampling.SurfaceSample` of ``count`` points.
+
+        Deterministic for (surface, count, seed); each point's frame is the one
+        :meth:`locate` gives there. Every surface of the package implements it (see
+        :mod:`dexqp.geometry.sampling`); a surface that cannot be sampled raises
+        NotImplementedError.
+        """
+        raise NotImplementedError(f"{type(self).__name__} cannot be sampled")

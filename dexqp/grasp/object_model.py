@@ -1,26 +1,256 @@
-"""The augmented object model (paper section 2.2): per-vertex wrenches of a mesh.
+"""The augmented object model (paper sections 2.2 and 3): what every point of the object can do.
 
-For every vertex ``v`` of a :class:`dexqp.geometry.mesh.MeshSurface`, at its smooth
-vertex frame (:meth:`~dexqp.geometry.mesh.MeshSurface.vertex_frames`: position ``V_v``
-[m], normal ``N_v``, tangents and their derivatives from the vertex curvature tensors),
-the table holds the primitive wrenches and their derivatives of
-:mod:`dexqp.grasp.contact`,
+Sampled model. :class:`ObjectModel` holds an area-uniform sample of the surface
+(:meth:`dexqp.geometry.surface.Surface.sample`: ``N`` points with frames, resolution
+``spacing = sqrt(area / N)``) as :class:`dexqp.grasp.contact.Contacts`, and per task
+parameters (``mu``, ``k``, centre ``c``, ``rho``, torsional friction ``gamma``) the
+primitive wrenches ``w_ie`` of every sample point i (:meth:`Contacts.wrenches`: the ``k``
+pyramid edges for hard contacts, the ``2k`` soft-finger wrenches of
+:mod:`dexqp.grasp.soft_contact` for ``gamma > 0``) and its contribution to the support of
+each of the twelve task directions ``D_j`` (:data:`dexqp.grasp.wrench_set.DIRECTIONS`),
+
+    C[i, j] = max(0, max_e D_j . w_ie)                                       (N, 12) [N]
+
+so that the support of a set S of sites is ``h_S(D_j) = sum_{i in S} C[i, j]``
+(:func:`dexqp.grasp.wrench_set.site_supports`): a start set is scored by summing rows.
+
+Cache. The sample is computed once per surface content and sample parameters: in memory
+for every surface (keyed by ``surface.describe()``, ``count``, ``seed`` and
+:data:`dexqp.geometry.sampling.SAMPLING_VERSION`), and for meshes also on disk next to the
+mesh model (:func:`dexqp.geometry.mesh.cache_directory`, ``$DEXQP_CACHE_DIR``), in
+``object-model-<sha256>.npz`` keyed by the mesh's content key
+(:attr:`~dexqp.geometry.mesh.MeshSurface.cache_key`), ``count``, ``seed`` and the sampling
+version. :data:`CACHE_STATS` counts builds and hits.
+
+Per-vertex table. :func:`vertex_wrenches` keeps the older per-vertex form of the model for
+a mesh: for every vertex ``v`` at its smooth vertex frame
+(:meth:`~dexqp.geometry.mesh.MeshSurface.vertex_frames`)
 
     W[v, j]  = [ f_vj ; (V_v - c) x f_vj / rho ]                  (V, k, 6)   [N, N]
     dW[v, j] = d W[v, j] / d (du, dv)                              (V, k, 6, 2) [N/m]
 
-for friction ``mu``, ``k`` pyramid edges, centre of mass ``c`` [m] and torque scale
-``rho`` [m]. The table is computed once per mesh instance and model parameters and kept
-in the mesh's generic memo (``mesh.memo``), read-only.
+kept in the mesh's generic memo (``mesh.memo``), read-only.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+import tempfile
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
 import numpy as np
 
-from dexqp.grasp.contact import Contacts
+from dexqp.errors import InputError
+from dexqp.geometry.sampling import ARRAY_NAMES, SAMPLING_VERSION, SurfaceSample, check_count
+from dexqp.grasp.contact import Contacts, check_gamma
+from dexqp.grasp.wrench_set import DIRECTIONS, site_supports
+
+__all__ = [
+    "CACHE_STATS",
+    "DEFAULT_COUNT",
+    "ObjectModel",
+    "clear_memory_cache",
+    "vertex_contacts",
+    "vertex_wrenches",
+]
 
 MEMO_KEY = "dexqp.grasp.object_model.vertex_wrenches"
+
+#: Default sample size N: spacing sqrt(A / N) = 4.0 mm on a sphere of radius 5 cm
+#: (A = 0.031 m^2), 1.2 mm at radius 1.5 cm: fingertip-scale on 3-12 cm objects.
+DEFAULT_COUNT = 2000
+
+#: counters of sample builds and cache hits (tests and benchmarks read them)
+CACHE_STATS = {"builds": 0, "memory_hits": 0, "disk_hits": 0, "disk_writes": 0}
+_MEMORY_CACHE: OrderedDict[str, SurfaceSample] = OrderedDict()
+_MEMORY_CACHE_SIZE = 32
+
+
+def clear_memory_cache() -> None:
+    """Forget every sample held in memory (the disk cache is left alone)."""
+    _MEMORY_CACHE.clear()
+
+
+def _sample_key(surface, count: int, seed: int) -> tuple[str, bool]:
+    """(SHA-256 hex key, whether the sample goes to disk): by the mesh content key for a
+    mesh, by ``surface.describe()`` otherwise."""
+    content = getattr(surface, "cache_key", None)
+    on_disk = isinstance(content, str)
+    if not on_disk:
+        content = json.dumps(surface.describe(), sort_keys=True)
+    text = f"dexqp-object-model/{SAMPLING_VERSION}/{surface.kind}/{content}/{count}/{seed}"
+    return hashlib.sha256(text.encode()).hexdigest(), on_disk
+
+
+def _cache_directory():
+    """The mesh model's cache directory (imported here: trimesh loads only for meshes)."""
+    from dexqp.geometry.mesh import cache_directory
+
+    return cache_directory()
+
+
+def _disk_path(key: str):
+    return _cache_directory() / f"object-model-{key}.npz"
+
+
+def _load_disk(key: str) -> SurfaceSample | None:
+    try:
+        with np.load(_disk_path(key), allow_pickle=False) as data:
+            if int(data["sampling_version"]) != SAMPLING_VERSION or str(data["key"]) != key:
+                return None
+            return SurfaceSample(
+                **{name: np.array(data[name]) for name in ARRAY_NAMES},
+                spacing=float(data["spacing"]),
+                area=float(data["area"]),
+                seed=int(data["seed"]),
+            )
+    except Exception:  # missing, unreadable or stale file: rebuild
+        return None
+
+
+def _save_disk(key: str, sample: SurfaceSample) -> None:
+    """Write the sample atomically; silently skip when the directory is not writable."""
+    directory = _cache_directory()
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".object-model-", suffix=".npz", dir=directory)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(
+                    fh,
+                    sampling_version=np.int64(SAMPLING_VERSION),
+                    key=np.str_(key),
+                    spacing=np.float64(sample.spacing),
+                    area=np.float64(sample.area),
+                    seed=np.int64(sample.seed),
+                    **sample.arrays(),
+                )
+            os.replace(tmp, _disk_path(key))
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        CACHE_STATS["disk_writes"] += 1
+    except OSError:
+        return
+
+
+def _sample_for(surface, count: int, seed: int) -> tuple[SurfaceSample, str]:
+    """(sample, source) with source "memory", "disk" or "built"."""
+    key, on_disk = _sample_key(surface, count, seed)
+    sample = _MEMORY_CACHE.get(key)
+    if sample is not None:
+        _MEMORY_CACHE.move_to_end(key)
+        CACHE_STATS["memory_hits"] += 1
+        return sample, "memory"
+    sample = _load_disk(key) if on_disk else None
+    if sample is not None:
+        CACHE_STATS["disk_hits"] += 1
+        source = "disk"
+    else:
+        sample = surface.sample(count, seed)
+        CACHE_STATS["builds"] += 1
+        source = "built"
+        if on_disk:
+            _save_disk(key, sample)
+    _MEMORY_CACHE[key] = sample
+    while len(_MEMORY_CACHE) > _MEMORY_CACHE_SIZE:
+        _MEMORY_CACHE.popitem(last=False)
+    return sample, source
+
+
+def _parameters(mu, k, center, rho, gamma) -> tuple:
+    """The memo key of the wrench parameters, checked (gamma 0 means hard contacts)."""
+    c = np.asarray(center, dtype=float).reshape(-1)
+    if c.shape != (3,) or not np.all(np.isfinite(c)):
+        raise InputError("center_of_mass", "3 finite numbers", center)
+    g = 0.0 if gamma is None or float(gamma) == 0.0 else check_gamma(gamma)
+    return float(mu), int(k), tuple(c.tolist()), float(rho), g
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectModel:
+    """The sampled augmented object model of a surface (module docstring).
+
+    Build with :meth:`build`. Attributes:
+        surface: the sampled :class:`dexqp.geometry.surface.Surface`.
+        sample: the :class:`dexqp.geometry.sampling.SurfaceSample` (N points).
+        contacts: the sample as :class:`dexqp.grasp.contact.Contacts` (frames only).
+        build_s: seconds spent building this model (sampling, or reading a cache) [s].
+        source: where the sample came from: "memory", "disk", "built" (:meth:`build`) or
+            "given" (:meth:`from_sample`).
+    """
+
+    surface: object
+    sample: SurfaceSample
+    contacts: Contacts
+    build_s: float
+    source: str
+    _memo: dict = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def build(cls, surface, count: int | None = None, seed: int = 0) -> ObjectModel:
+        """The model of ``surface`` with ``count`` sample points (default
+        :data:`DEFAULT_COUNT`), drawn with ``seed``; cached (module docstring)."""
+        t0 = time.perf_counter()
+        count = check_count(DEFAULT_COUNT if count is None else count)
+        sample, source = _sample_for(surface, count, int(seed))
+        contacts = Contacts.from_arrays(sample.arrays())
+        return cls(
+            surface=surface,
+            sample=sample,
+            contacts=contacts,
+            build_s=time.perf_counter() - t0,
+            source=source,
+        )
+
+    @classmethod
+    def from_sample(cls, surface, sample: SurfaceSample) -> ObjectModel:
+        """The model of given points of ``surface`` (e.g. located start points,
+        :meth:`SurfaceSample.from_points`); not cached."""
+        t0 = time.perf_counter()
+        contacts = Contacts.from_arrays(sample.arrays())
+        return cls(surface, sample, contacts, time.perf_counter() - t0, "given")
+
+    def __len__(self) -> int:
+        return len(self.sample)
+
+    @property
+    def count(self) -> int:
+        """N, the number of sample points."""
+        return len(self.sample)
+
+    def wrenches(self, mu: float, k: int, center, rho: float, gamma: float = 0.0) -> np.ndarray:
+        """Primitive wrenches of the sample points, (N, k, 6) for hard contacts
+        (``gamma = 0``) or (N, 2k, 6) soft-finger ones (``gamma > 0`` [m]), read-only,
+        memoised per parameters (:meth:`dexqp.grasp.contact.Contacts.wrenches`)."""
+        key = ("wrenches",) + _parameters(mu, k, center, rho, gamma)
+        W = self._memo.get(key)
+        if W is None:
+            mu_, k_, c, rho_, g = key[1:]
+            W = self.contacts.wrenches(mu_, k_, np.array(c), rho_, g or None)
+            W.setflags(write=False)
+            self._memo[key] = W
+        return W
+
+    def contributions(
+        self, mu: float, k: int, center, rho: float, gamma: float = 0.0
+    ) -> np.ndarray:
+        """``C[i, j] = max(0, max_e D_j . w_ie)`` (N, 12) [N] (module docstring), columns in
+        the order of :data:`dexqp.grasp.wrench_set.DIRECTIONS` (``Fx+ .. Mz+, Fx- .. Mz-``);
+        read-only, memoised per parameters."""
+        key = ("contributions",) + _parameters(mu, k, center, rho, gamma)
+        C = self._memo.get(key)
+        if C is None:
+            C = np.ascontiguousarray(
+                site_supports(self.wrenches(mu, k, center, rho, gamma), DIRECTIONS).T
+            )
+            C.setflags(write=False)
+            self._memo[key] = C
+        return C
 
 
 def vertex_contacts(mesh) -> Contacts:
@@ -29,7 +259,7 @@ def vertex_contacts(mesh) -> Contacts:
 
 
 def vertex_wrenches(mesh, mu: float, k: int, center, rho: float):
-    """Per-vertex primitive wrenches and their derivatives (the augmented object model).
+    """Per-vertex primitive wrenches and their derivatives (the per-vertex object model).
 
     Args:
         mesh: a :class:`dexqp.geometry.mesh.MeshSurface`.
