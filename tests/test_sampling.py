@@ -11,7 +11,13 @@ from scipy.integrate import quad
 from dexqp.errors import InputError
 from dexqp.geometry.analytic import CappedCylinder, Ellipsoid, InfiniteCylinder, Sphere
 from dexqp.geometry.mesh import MeshSurface
-from dexqp.geometry.sampling import SurfaceSample, kronecker_sequence, triangle_points
+from dexqp.geometry.sampling import (
+    SurfaceSample,
+    kronecker_sequence,
+    tangent_frames,
+    triangle_points,
+)
+from dexqp.geometry.surface import build_point
 
 N = 2000
 #: the Kolmogorov-Smirnov statistic of N independent uniforms stays below 1.36 / sqrt(N)
@@ -60,6 +66,33 @@ def test_triangle_points_are_area_uniform():
     # in a triangle, P(b_0 >= t) = (1 - t)^2 (the similar sub-triangle at corner 0)
     assert ks_statistic(b[:, 0], lambda t: 1.0 - (1.0 - t) ** 2) < KS_BOUND
     assert ks_statistic(b[:, 1], lambda t: 1.0 - (1.0 - t) ** 2) < KS_BOUND
+
+
+def test_tangent_frames_equal_build_point():
+    """Random normals (some near the poles, where the reference axis switches) and random
+    tangent tensors, umbilic ones included, with and without a curvature derivative."""
+    rng = np.random.default_rng(0)
+    n = rng.normal(size=(400, 3))
+    n[:40] = [0.0, 0.0, 1.0] + 0.03 * rng.normal(size=(40, 3))  # within asin(0.05) of +z
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    P = np.eye(3) - n[:, :, None] * n[:, None, :]
+    A = rng.normal(size=(400, 3, 3)) * 30.0
+    K = P @ (A + np.swapaxes(A, 1, 2)) @ P
+    K[100:150] = 20.0 * P[100:150]  # umbilic
+    principal = rng.random(400) < 0.8
+    t1, t2, curv = tangent_frames(n, K, 0.05, principal)
+    for i in range(400):
+        q = build_point(
+            np.zeros(3),
+            n[i],
+            K[i],
+            np.eye(3),
+            K[i],
+            np.zeros((3, 3, 3)) if principal[i] else None,
+            0.05,
+        )
+        assert np.allclose(q.t1, t1[i], atol=1e-12) and np.allclose(q.t2, t2[i], atol=1e-12)
+        assert np.allclose(q.curvatures, curv[i], atol=1e-10)
 
 
 def test_sphere_height_and_azimuth_are_uniform():

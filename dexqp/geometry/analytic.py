@@ -83,13 +83,20 @@ class _Quadric(Surface):
         return build_point(p, n, K, np.eye(3), K, DK, self.length_scale)
 
     def _sample_of(self, positions: np.ndarray, area: float, seed: int) -> SurfaceSample:
-        """The sample of surface points ``positions`` (N, 3): :meth:`locate`'s frames there
-        (its geometry without the projection, which leaves a surface point in place)."""
-        points = []
-        for p in positions:
-            n, K, DK = self._geometry(p)
-            points.append(build_point(p, n, K, np.eye(3), K, DK, self.length_scale))
-        return SurfaceSample.from_points(points, area, seed)
+        """The sample of surface points ``positions`` (N, 3) with :meth:`locate`'s frames:
+        n and K of :meth:`_geometry` vectorised over the points, framed by
+        :func:`~dexqp.geometry.sampling.tangent_frames` (build_point's rule, vectorised)."""
+        n, K = self._normals_and_curvatures(positions)
+        return SurfaceSample.from_geometry(positions, n, K, self.length_scale, area, seed)
+
+    def _normals_and_curvatures(self, positions: np.ndarray):
+        """:meth:`_geometry`'s n (N, 3) and K (N, 3, 3) [1/m] at surface points (N, 3)."""
+        H = 2.0 * self.M
+        g = (positions - self.center) @ H  # H symmetric
+        gn = np.linalg.norm(g, axis=1)
+        n = g / gn[:, None]
+        P = np.eye(3) - n[:, :, None] * n[:, None, :]
+        return n, P @ H @ P / gn[:, None, None]
 
 
 class Sphere(_Quadric):
@@ -507,7 +514,8 @@ class CappedCylinder(Surface):
         the top and the bottom cap (radius ``R sqrt(s' / (pi R^2))`` for the remainder s' on
         the cap), the azimuth is ``2 pi v``; (u, v) from :func:`kronecker_sequence`. The
         fraction on the caps is ``2 pi R^2 / A`` to within 1 / count. Frames are
-        :meth:`locate`'s (a point on a rim belongs to the side)."""
+        :meth:`locate`'s (a point on a rim belongs to the side; the flat caps have no
+        curvature derivative, so their frame is the reference one)."""
         u = kronecker_sequence(check_count(count), 2, seed)
         R, h = self.radius, self.height
         side, cap = 2.0 * np.pi * R * h, np.pi * R**2
@@ -519,8 +527,15 @@ class CappedCylinder(Surface):
         r = np.where(on_side, R, R * np.sqrt(np.clip(rest / cap, 0.0, 1.0)))
         z = np.where(on_side, s / (2.0 * np.pi * R) - 0.5 * h, np.where(on_top, 0.5, -0.5) * h)
         local = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-        points = [self.locate(p) for p in self._world(local)]
-        return SurfaceSample.from_points(points, self.area(), seed)
+        on_side |= r >= R * (1 - 1e-15)  # a rim point belongs to the side (locate's rule)
+        pos = self._world(local)
+        n_side, K_side = self._side._normals_and_curvatures(pos)
+        n_cap = np.where(z[:, None] > 0, self.axis, -self.axis)
+        n = np.where(on_side[:, None], n_side, n_cap)
+        K = np.where(on_side[:, None, None], K_side, 0.0)
+        return SurfaceSample.from_geometry(
+            pos, n, K, self.length_scale, self.area(), seed, principal=on_side
+        )
 
     def describe(self) -> dict:
         return {

@@ -716,9 +716,8 @@ class MeshSurface(Surface):
         face by inverting the cumulative face areas (face f with probability ``a_f / A``,
         stratified), (u1, u2) the point inside it
         (:func:`~dexqp.geometry.sampling.triangle_points`). The normal and curvature tensor
-        are interpolated as in :meth:`point_at`, vectorised; :func:`build_point` applies the
-        frame rule per point (t1, t2 and the principal curvatures do not depend on the
-        curvature derivative, only on whether there is one).
+        are interpolated as in :meth:`point_at`, vectorised, and framed by
+        :func:`~dexqp.geometry.sampling.tangent_frames` (build_point's rule, vectorised).
         """
         count = check_count(count)
         u = kronecker_sequence(count, 3, seed)
@@ -734,13 +733,7 @@ class MeshSurface(Surface):
         Kb = np.einsum("nk,nkij->nij", b, self.curvature[idx])
         P = np.eye(3) - n[:, :, None] * n[:, None, :]
         K = P @ Kb @ P
-        eye = np.eye(3)
-        no_derivative = np.zeros((3, 3, 3))
-        points = [
-            build_point(p[i], n[i], K[i], eye, K[i], lambda: no_derivative, self._length_scale)
-            for i in range(count)
-        ]
-        return SurfaceSample.from_points(points, total, seed)
+        return SurfaceSample.from_geometry(p, n, K, self._length_scale, total, seed)
 
     def locate(self, point) -> SurfacePoint:
         _, fid, b = self.closest(np.asarray(point, dtype=float).reshape(1, 3))

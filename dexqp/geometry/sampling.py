@@ -31,12 +31,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from dexqp.errors import InputError
+from dexqp.geometry.surface import POLE_TOL, REFERENCE_AXES, SIGN_TOL, UMBILIC_TOL
 
 __all__ = [
     "SAMPLING_VERSION",
     "SurfaceSample",
     "check_count",
     "kronecker_sequence",
+    "tangent_frames",
     "triangle_points",
 ]
 
@@ -87,6 +89,46 @@ def triangle_points(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """
     r = np.sqrt(u)
     return np.stack([1.0 - r, r * (1.0 - v), r * v], axis=1)
+
+
+def tangent_frames(normals, K, length_scale: float, principal=True):
+    """The frame rule of :func:`dexqp.geometry.surface.build_point`, vectorised over points.
+
+    Args:
+        normals: (N, 3) outward unit normals.
+        K: (N, 3, 3) tangent curvature tensors (``dn = K dp``) [1/m].
+        length_scale: L [m] of the umbilic test.
+        principal: (N,) or scalar: whether the point has a curvature derivative (build_point's
+            ``DK is not None``), i.e. may take the principal frame.
+
+    Returns:
+        (t1, t2, curvatures): (N, 3), (N, 3), (N, 2), equal to build_point's.
+    """
+    n = np.asarray(normals, dtype=float)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    K = np.asarray(K, dtype=float)
+    a_z, a_x = REFERENCE_AXES
+    pa = a_z - n[:, 2:3] * n
+    npa = np.linalg.norm(pa, axis=1, keepdims=True)
+    pole = npa[:, 0] < POLE_TOL
+    pa = np.where(pole[:, None], a_x - n[:, 0:1] * n, pa)
+    npa = np.linalg.norm(pa, axis=1, keepdims=True)
+    e1 = pa / npa
+    e2 = np.cross(n, e1)
+    Ke1, Ke2 = np.einsum("nij,nj->ni", K, e1), np.einsum("nij,nj->ni", K, e2)
+    a, c = np.sum(e1 * Ke1, axis=1), np.sum(e2 * Ke2, axis=1)
+    b = 0.5 * (np.sum(e1 * Ke2, axis=1) + np.sum(e2 * Ke1, axis=1))
+    mean, half = 0.5 * (a + c), np.hypot(0.5 * (a - c), b)
+    k1, k2 = mean + half, mean - half
+    scale = np.maximum(np.maximum(np.abs(k1), np.abs(k2)), 1.0 / length_scale)
+    princ = np.asarray(principal, dtype=bool) & ((k1 - k2) > UMBILIC_TOL * scale)
+    ang = 0.5 * np.arctan2(2.0 * b, a - c)
+    c1, s1 = np.cos(ang), np.sin(ang)
+    flip = (c1 < -SIGN_TOL) | ((np.abs(c1) <= SIGN_TOL) & (s1 > 0))
+    c1, s1 = np.where(flip, -c1, c1), np.where(flip, -s1, s1)
+    t1 = np.where(princ[:, None], c1[:, None] * e1 + s1[:, None] * e2, e1)
+    t2 = np.cross(n, t1)
+    return t1, t2, np.stack([k1, k2], axis=1)
 
 
 def _unit_rows(a, name: str) -> None:
@@ -148,6 +190,18 @@ class SurfaceSample:
         return cls(
             **arrays, spacing=float(np.sqrt(area / len(points))), area=float(area), seed=seed
         )
+
+    @classmethod
+    def from_geometry(
+        cls, position, normal, K, length_scale: float, area: float, seed: int, principal=True
+    ) -> SurfaceSample:
+        """A sample from positions (N, 3), unit normals (N, 3) and curvature tensors
+        (N, 3, 3), framed by :func:`tangent_frames`."""
+        n = np.asarray(normal, dtype=float)
+        n = n / np.linalg.norm(n, axis=1, keepdims=True)
+        t1, t2, curv = tangent_frames(n, K, length_scale, principal)
+        count = len(n)
+        return cls(position, n, t1, t2, curv, float(np.sqrt(area / count)), area, seed)
 
     def __len__(self) -> int:
         return self.position.shape[0]
