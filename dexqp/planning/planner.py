@@ -54,7 +54,7 @@ objective cannot climb towards), "max_iterations". Deterministic for a given inp
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -70,6 +70,7 @@ from dexqp.planning.strategies import (
     ClosurePhase,
     PatternSearch,
     Polishing,
+    Stagnation,
     Verdict,
     closure_note,
 )
@@ -86,6 +87,7 @@ class Progress:
     build_s: float = 0.0
     status: str | None = None
     note: str = ""
+    stagnated: bool = False  # stopped by the guided plan's stop rule (no certificate)
 
     def record(self, state: PlanState, step_norm: float, solve_time_s: float) -> None:
         """Append an accepted state to the history."""
@@ -106,14 +108,17 @@ class Strategies:
     polishing: Polishing
     search: PatternSearch
     backend: BackendPolicy
+    stagnation: Stagnation | None = None  # a guided candidate's stop rule
 
     @classmethod
-    def for_run(cls, context: PlanContext) -> Strategies:
+    def for_run(cls, context: PlanContext, candidate: bool = False) -> Strategies:
+        st = context.settings
         return cls(
             ClosurePhase(context),
             Polishing(context),
             PatternSearch(context),
             BackendPolicy(context),
+            Stagnation(st.stagnation_window, st.stagnation_tol) if candidate else None,
         )
 
 
@@ -175,12 +180,16 @@ class Planner:
         return evaluate(ctx, points, q, ctx.thresholds, radius, "start", strict=True)
 
     # -- the loop --------------------------------------------------------------------
-    def run(self, points) -> PlanResult:
+    def run(self, points, candidate: bool = False) -> PlanResult:
+        """Plan from the sites ``points``. As a ``candidate`` of a guided plan the run
+        stops when its merit stagnates (:class:`Stagnation`) or its trust region
+        collapses, without the pattern search (``result.stagnated``); the guided plan
+        certifies its best candidate at the end (:func:`plan`)."""
         t_start = time.perf_counter()
         state = self.start(list(points))
         first = state
         progress = Progress([state.history_entry(0, 0.0, 0.0)])
-        run = Strategies.for_run(self.context)
+        run = Strategies.for_run(self.context, candidate)
         while progress.status is None:
             state = self.iterate(state, run, progress)
         self.conclude(state, run, progress)
@@ -311,6 +320,12 @@ class Planner:
         progress.record(new, outcome.step_norm, outcome.solve_time_s)
         if state.targets_met and run.polishing.done(progress.history):
             return self.apply(run.closure.finish(new), new, progress), True
+        if run.stagnation is not None and run.stagnation.stagnated(new) and not new.targets_met:
+            progress.stagnated = True
+            progress.stop(
+                run.closure.search_exhausted(new) or Verdict("stalled", run.stagnation.note())
+            )
+            return new, True
         return new.with_radius(self.updated_radius(state, new, outcome)), True
 
     def updated_radius(self, state: PlanState, new: PlanState, outcome: StepOutcome) -> float:
@@ -331,6 +346,11 @@ class Planner:
         pattern search; stalled when it finds nothing."""
         if state.targets_met:
             return self.apply(run.closure.finish(state), state, progress)
+        if run.stagnation is not None:  # a candidate: no search, the plan certifies later
+            progress.stagnated = True
+            note = "the trust region collapsed (no certificate yet)"
+            progress.stop(run.closure.search_exhausted(state) or Verdict("stalled", note))
+            return state
         found = run.search.step(state)
         if found is None:
             verdict = run.closure.search_exhausted(state)
@@ -382,6 +402,7 @@ class Planner:
             q=q,
             manipulability_error=None if q is None else state.manipulability_error,
             manipulability=manipulability,
+            stagnated=progress.stagnated and status != "converged",
         )
 
     def _message(self, status: str, note: str, iterations: int, delta: np.ndarray) -> str:
@@ -405,8 +426,14 @@ class Planner:
 
 
 def plan(problem: GraspProblem, analyse: bool = True) -> PlanResult:
-    """Plan ``problem`` from its start points, and from ``settings.multistart`` extra
-    starts if asked; returns the best run (converged first, then lowest objective).
+    """Plan ``problem``; returns the chosen run.
+
+    With global guidance (``planner.guidance = "auto"`` and no hand: :func:`guided`) the
+    candidates of :mod:`dexqp.planning.candidates` are tried in order, each stopped when
+    its merit stagnates, until one converges; else the best is certified
+    (:func:`guided_plan`). Without it (``"off"``, or a hand) the plan runs from its start
+    points, and from ``settings.multistart`` extra starts if asked, and returns the best
+    run (converged first, then lowest objective): the local migration alone.
 
     The problem's backends and start points are checked first
     (:func:`dexqp.planning.starts.prepare`: an :class:`InputError` naming the task file
@@ -414,21 +441,117 @@ def plan(problem: GraspProblem, analyse: bool = True) -> PlanResult:
     and, for a problem with a load, its forces (computed after planning, outside
     ``timing``).
     """
+    chosen = guided_plan(problem) if guided(problem) else local_plan(problem)
+    return analysed(chosen) if analyse else chosen
+
+
+def guided(problem: GraspProblem) -> bool:
+    """Whether ``problem`` is planned with global guidance: ``planner.guidance = "auto"``
+    and no hand (hand problems keep their palm pose's start sites)."""
+    return problem.settings.guidance == "auto" and problem.hand is None
+
+
+def local_plan(problem: GraspProblem) -> PlanResult:
+    """The local migration from the problem's starts (and its multistart starts)."""
     t0 = time.perf_counter()
     planner = Planner(problem)
     runs = [planner.run(prepare(problem))]
     for starts in extra_starts(problem, problem.settings.multistart, problem.settings.seed):
         runs.append(planner.run(project_starts(problem, starts)))
     if len(runs) == 1:
-        return analysed(runs[0]) if analyse else runs[0]
+        return runs[0]
     best = min(
         range(len(runs)),
         key=lambda r: (not runs[r].converged, runs[r].objective, runs[r].iterations),
     )
     records = [r.start_record(i, i == best) for i, r in enumerate(runs)]
     timing = Timing.combined(time.perf_counter() - t0, (r.timing for r in runs))
-    chosen = runs[best].with_starts(records, timing)
-    return analysed(chosen) if analyse else chosen
+    return runs[best].with_starts(records, timing)
+
+
+def guided_plan(problem: GraspProblem) -> PlanResult:
+    """Global guidance, then the local migration from the best start sets.
+
+    1. The object model (:class:`dexqp.grasp.object_model.ObjectModel`, N =
+       ``planner.sample_points``, cached) is built; its time is ``timing.model_s``,
+       not part of ``timing.total_s``.
+    2. The candidates (:mod:`dexqp.planning.candidates`): the user's start, the
+       multistart starts and the best guided sets, at most ``planner.candidates``,
+       ordered by score.
+    3. Each candidate is planned in turn as a run that stops when its merit stagnates
+       or its trust region collapses (:meth:`Planner.run` with ``candidate``); the
+       first that converges is the answer.
+    4. Else the best (lowest objective) gets the stall certificate (the pattern search
+       of :class:`dexqp.planning.strategies.PatternSearch`): a move that lowers the
+       objective starts another stagnation-stopped run from there, until none does
+       (stalled, certified) or the runs after the candidates together reach
+       ``max_iterations``.
+    """
+    from dexqp.grasp.object_model import ObjectModel
+    from dexqp.planning import candidates as cands
+
+    st = problem.settings
+    tm = time.perf_counter()
+    model = ObjectModel.build(problem.surface, st.sample_points, st.seed)
+    model_s = time.perf_counter() - tm
+    t0 = time.perf_counter()
+    planner = Planner(problem)
+    ctx = planner.context
+    starts = prepare(problem)
+    user = [cands.scored(ctx, starts, "user")]
+    for extra in extra_starts(problem, st.multistart, st.seed):
+        user.append(cands.scored(ctx, project_starts(problem, extra), "multistart"))
+    order = cands.ordered(user, cands.guided(ctx, model, starts, st.candidates), st.candidates)
+    selection_s = time.perf_counter() - t0
+    runs = []
+    for c in order:
+        runs.append(planner.run(c.sites, candidate=True))
+        if runs[-1].converged:
+            break
+    best = min(range(len(runs)), key=lambda r: (not runs[r].converged, runs[r].objective))
+    chosen, certificate_s, extra_runs = runs[best], 0.0, []
+    if not chosen.converged:
+        chosen, certificate_s, extra_runs = certify(planner, chosen)
+    records = [
+        r.candidate_record(i, c.source, c.score, c.objective, i == best)
+        for i, (r, c) in enumerate(zip(runs, order))
+    ]
+    timing = Timing.combined(time.perf_counter() - t0, (r.timing for r in runs + extra_runs))
+    timing = replace(timing, model_s=model_s, selection_s=selection_s, certificate_s=certificate_s)
+    return chosen.with_candidates(records, len(runs), timing)
+
+
+def certify(planner: Planner, best: PlanResult) -> tuple[PlanResult, float, list[PlanResult]]:
+    """The stall certificate on the best candidate (:func:`guided_plan`, step 4): (the
+    final result, the pattern search's time [s], the runs it started)."""
+    ctx = planner.context
+    search = PatternSearch(ctx)
+    budget = planner.settings.max_iterations
+    spent, certificate_s, extra = 0, 0.0, []
+    result = best
+    while True:
+        if result.converged or result.status == "max_iterations":
+            return result, certificate_s, extra
+        state = planner.start(list(result.sites))
+        if state.thresholds_met:  # the closure phase's verdict stands
+            return result, certificate_s, extra
+        t0 = time.perf_counter()
+        found = search.step(state)
+        certificate_s += time.perf_counter() - t0
+        if found is None:
+            delta = np.maximum(0.0, ctx.thresholds - state.supports)
+            msg = planner._message("stalled", "", result.iterations, delta)
+            return (
+                replace(result, status="stalled", message=msg, stagnated=False),
+                (certificate_s),
+                extra,
+            )
+        if spent >= budget:
+            return result, certificate_s, extra
+        run = planner.run(found[0].sites, candidate=True)
+        extra.append(run)
+        spent += max(1, run.iterations)  # a search step counts as one
+        result = result.continued(run)
 
 
 def analysed(result: PlanResult) -> PlanResult:

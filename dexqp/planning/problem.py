@@ -199,6 +199,9 @@ class Load:
 
 
 FORMULATIONS = ("support", "forces")
+GUIDANCE = ("auto", "off")
+#: the object model's default sample size (dexqp.grasp.object_model.DEFAULT_COUNT)
+DEFAULT_COUNT = 2000
 
 
 @dataclass(frozen=True)
@@ -230,6 +233,17 @@ class PlannerSettings:
             stops after five failures in a row with a message naming the backend; a
             backend name tries that backend on each failed step instead.
         warm_start: pass the previous step's solution to backends that can use it.
+        guidance: "auto" (global guidance for problems without a hand: start sets chosen
+            from the object model, :mod:`dexqp.planning.candidates`) or "off" (only the
+            given starts, the local migration alone).
+        candidates: with guidance, how many start sets are tried at most (the user's
+            start among them), in order of their score.
+        sample_points: with guidance, N, the object model's sample points (the default is
+            the model's :data:`dexqp.grasp.object_model.DEFAULT_COUNT`).
+        stagnation_window, stagnation_tol: with guidance, a candidate's run stops when
+            its last ``stagnation_window`` accepted steps together lowered the merit by
+            less than ``stagnation_tol`` (relative); see docs/planner.md for the
+            measured defaults.
     """
 
     max_iterations: int = 200
@@ -248,11 +262,23 @@ class PlannerSettings:
     metrics_linf: str = "auto"
     fallback_solver: str = ""
     warm_start: bool = True
+    guidance: str = "auto"
+    candidates: int = 8
+    sample_points: int = DEFAULT_COUNT
+    stagnation_window: int = 5
+    stagnation_tol: float = 0.01
 
     def __post_init__(self):
-        for name in ("max_iterations", "multistart", "seed"):
+        for name in (
+            "max_iterations",
+            "multistart",
+            "seed",
+            "candidates",
+            "sample_points",
+            "stagnation_window",
+        ):
             v = getattr(self, name)
-            lo = 1 if name == "max_iterations" else 0
+            lo = 0 if name in ("multistart", "seed") else 1
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise InputError(f"planner.{name}", f"an integer >= {lo}", v)
         for name in (
@@ -265,7 +291,7 @@ class PlannerSettings:
             object.__setattr__(
                 self, name, _finite(f"planner.{name}", getattr(self, name), 0.0, strict=True)
             )
-        for name in ("tolerance", "margin", "regularization"):
+        for name in ("tolerance", "margin", "regularization", "stagnation_tol"):
             object.__setattr__(self, name, _finite(f"planner.{name}", getattr(self, name), 0.0))
         if not self.trust_region_min <= self.trust_region <= self.trust_region_max:
             raise InputError(
@@ -283,6 +309,8 @@ class PlannerSettings:
             raise InputError(
                 "planner.metrics_linf", '"auto", "always" or "never"', self.metrics_linf
             )
+        if self.guidance not in GUIDANCE:
+            raise InputError("planner.guidance", f"one of {list(GUIDANCE)}", self.guidance)
         if self.formulation not in FORMULATIONS:
             raise InputError(
                 "planner.formulation", f"one of {list(FORMULATIONS)}", self.formulation

@@ -102,11 +102,17 @@ class HistoryEntry:
 
 @dataclass(frozen=True)
 class Timing:
-    """Wall times of planning [s]: total, in the QP backends, and building the QPs."""
+    """Wall times [s]: planning in total, in the QP backends and building the QPs; with
+    global guidance also the object model's build (``model_s``, not part of
+    ``total_s``), the selection of the start sets and the final stall certificate
+    (``selection_s`` and ``certificate_s``, both part of ``total_s``)."""
 
     total_s: float
     qp_solve_s: float
     qp_build_s: float
+    model_s: float = 0.0
+    selection_s: float = 0.0
+    certificate_s: float = 0.0
 
     @classmethod
     def combined(cls, total_s: float, timings) -> Timing:
@@ -123,6 +129,9 @@ class Timing:
             "total_s": self.total_s,
             "qp_solve_s": self.qp_solve_s,
             "qp_build_s": self.qp_build_s,
+            "model_s": self.model_s,
+            "selection_s": self.selection_s,
+            "certificate_s": self.certificate_s,
         }
 
 
@@ -148,6 +157,11 @@ class PlanResult:
         manipulability: per-finger reports at the start and the end, or None.
         metrics: grasp metrics of the final sites (:class:`dexqp.grasp.metrics.GraspMetrics`).
         forces: the ``forces`` block for the problem's load, or None.
+        stagnated: the run was stopped by a guided plan's stop rule (not certified).
+        candidates: with global guidance, one record per start set tried
+            (:meth:`candidate_record`), in the order tried.
+        candidates_tried: how many start sets were planned from (1 + multistart without
+            guidance).
     """
 
     problem: GraspProblem
@@ -169,6 +183,9 @@ class PlanResult:
     manipulability: dict | None = None
     metrics: object | None = None  # dexqp.grasp.metrics.GraspMetrics
     forces: dict | None = None
+    stagnated: bool = False
+    candidates: tuple[dict, ...] = field(default_factory=tuple)
+    candidates_tried: int = 1
 
     @property
     def converged(self) -> bool:
@@ -195,7 +212,44 @@ class PlanResult:
     def with_starts(self, starts, timing: Timing) -> PlanResult:
         """The result chosen among several starts: their records (:meth:`start_record`)
         and the timing of all of them."""
-        return replace(self, starts=tuple(starts), timing=timing)
+        starts = tuple(starts)
+        return replace(self, starts=starts, timing=timing, candidates_tried=len(starts))
+
+    def continued(self, other: PlanResult) -> PlanResult:
+        """``other``, a run started from a pattern-search move of this one's end, as one
+        result: this history, the move (a "search" entry), then ``other``'s steps (their
+        iterations counted on)."""
+        n = self.iterations
+        tail = tuple(replace(h, iteration=h.iteration + n) for h in other.history)
+        tail = (replace(tail[0], kind="search"),) + tail[1:]
+        return replace(
+            other,
+            iterations=n + other.iterations,
+            rejected_steps=self.rejected_steps + other.rejected_steps,
+            history=self.history + tail,
+        )
+
+    def with_candidates(self, records, tried: int, timing: Timing) -> PlanResult:
+        """The result of a guided plan: the candidates' records and the plan's timing."""
+        return replace(self, candidates=tuple(records), candidates_tried=tried, timing=timing)
+
+    def candidate_record(
+        self, index: int, source: str, score: float, start_objective: float, chosen: bool
+    ) -> dict:
+        """The record of this run as candidate ``index`` (its source, the start score and
+        Phi, the outcome); status "stagnated" for a run stopped by the stop rule."""
+        return {
+            "candidate": index,
+            "source": source,
+            "score": score,
+            "start_objective": start_objective,
+            "status": "stagnated" if self.stagnated else self.status,
+            "iterations": self.iterations,
+            "objective": self.objective,
+            "chosen": chosen,
+            "start_sites": np.asarray(self.history[0].sites).tolist(),
+            "final_sites": self.positions().tolist(),
+        }
 
     def start_record(self, index: int, chosen: bool) -> dict:
         """The record of this plan as start ``index`` of a multi-start run."""
@@ -262,6 +316,8 @@ class PlanResult:
             "task_file": p.source,
             "rejected_steps": int(self.rejected_steps),
             "starts": list(self.starts),
+            "candidates": list(self.candidates),
+            "candidates_tried": int(self.candidates_tried),
             "manipulability": self.manipulability,
         }
 

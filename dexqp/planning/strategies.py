@@ -10,6 +10,9 @@
 - :class:`PatternSearch`: when the trust region has collapsed, 16 tangent directions
   per free site at four step lengths (10, 1, 0.1 and 0.01 times ``stall_step``) with the
   true objective; the best few candidates are tried through the hand's relaxation.
+- :class:`Stagnation`: in a guided plan, a candidate's run stops once its merit
+  stagnates (its last ``planner.stagnation_window`` accepted steps lowered it by less
+  than ``planner.stagnation_tol`` relative).
 - :class:`BackendPolicy`: the QP backend (with ``planner.fallback_solver`` as second
   backend), the warm start, and what a failed solve does: shrink the trust region, and
   after :data:`MAX_SOLVER_FAILURES` failures in a row stop with the backend's message.
@@ -51,7 +54,9 @@ class Verdict:
 
 def closure_note(context: PlanContext, sites) -> str:
     """Why the sites fail the force-closure requirement, or "" if they pass (or the
-    requirement is off)."""
+    requirement is off): the rank of the primitive wrenches, the closure margin and what
+    the rank deficiency means for this number of sites and contact model
+    (:func:`rank_reason`)."""
     if not context.settings.require_force_closure:
         return ""
     from dexqp.grasp.metrics import force_closure
@@ -60,13 +65,73 @@ def closure_note(context: PlanContext, sites) -> str:
     c = force_closure(W)
     if c.force_closure:
         return ""
+    soft = context.problem.contact.torsional_friction > 0
     return (
         f"the twelve thresholds are met but the sites are not in force closure "
-        f"(rank {c.rank} of 6, closure margin {c.margin:.3g}); two hard point "
-        f"contacts transmit no moment about the line through them: add a site, use "
-        f"soft contacts (contact.torsional_friction) or set "
-        f"planner.require_force_closure = false"
+        f"(rank {c.rank} of 6, closure margin {c.margin:.3g}); "
+        f"{rank_reason(len(sites), c.rank, soft)}"
     )
+
+
+def rank_reason(n_sites: int, rank: int, soft: bool) -> str:
+    """What a grasp of ``n_sites`` contacts that is not in force closure lacks, and what
+    to change. A hard point contact transmits forces only (3 per site, through its
+    point); a soft one also a moment about its normal."""
+    fix = "set planner.require_force_closure = false"
+    if n_sites == 1:
+        return (
+            "a single contact can only push: it never resists the opposite force; "
+            f"add sites or {fix}"
+        )
+    if n_sites == 2 and not soft and rank < 6:
+        return (
+            "two hard point contacts transmit no moment about the line through them: "
+            "add a site, use soft contacts (contact.torsional_friction) or " + fix
+        )
+    lacking = (
+        f"their wrenches span only {rank} of the 6 directions"
+        if rank < 6
+        else "their wrenches span all 6 directions but do not surround the origin, so "
+        "some wrench is resisted by none of them"
+    )
+    kind = "soft" if soft else "hard point"
+    return (
+        f"the {n_sites} {kind} contacts do not resist every wrench ({lacking}): add a "
+        f"site, raise the friction (contact.friction)"
+        + ("" if soft else ", use soft contacts (contact.torsional_friction)")
+        + f" or {fix}"
+    )
+
+
+class Stagnation:
+    """The candidate stop rule of a guided plan (:mod:`dexqp.planning.planner`): a run
+    stops once its last ``window`` accepted steps together lowered the merit by less
+    than ``tol`` relative, ``m_old - m_new <= tol * m_old`` (``planner.stagnation_window``
+    and ``planner.stagnation_tol``). A change of targets (the closure phase) starts a
+    new window."""
+
+    def __init__(self, window: int, tol: float):
+        self.window = int(window)
+        self.tol = float(tol)
+        self.merits: list[float] = []
+        self.targets: np.ndarray | None = None
+
+    def stagnated(self, state: PlanState) -> bool:
+        """Record an accepted state; whether the run has stagnated."""
+        if self.targets is None or not np.array_equal(self.targets, state.targets):
+            self.targets = state.targets
+            self.merits = []
+        self.merits.append(float(state.merit))
+        if len(self.merits) <= self.window:
+            return False
+        old, new = self.merits[-1 - self.window], self.merits[-1]
+        return old - new <= self.tol * max(old, 1e-300)
+
+    def note(self) -> str:
+        return (
+            f"the merit fell by less than {self.tol:g} (relative) over the last "
+            f"{self.window} accepted steps"
+        )
 
 
 class ClosurePhase:

@@ -1,0 +1,97 @@
+"""The start sets a guided plan tries, in order: guided sets and the user's own starts.
+
+Every candidate is scored with the same evaluation (:mod:`dexqp.planning.guidance`):
+its twelve supports h_j [N] at the candidate's sites, the score
+``min_{t_j > 0} h_j / t_j`` and ``Phi = sum_j w_j max(0, t_j - h_j)^2`` [N^2]. A guided
+set's supports are the object model's contributions of its sample points plus the
+fixed sites' own (true) supports; the user's start sites (and ``planner.multistart``
+extra starts) are scored by their true supports at the projected points. The list is
+ordered by (-score, Phi); on a tie a user start comes before a guided set.
+
+``planner.candidates`` is how many start sets are tried at most: the user's start and
+the multistart starts always, the best guided sets for the rest.
+
+Points of a guided set keep :data:`DIVERSITY_SPACINGS` sample spacings from each other
+and from the fixed sites: closer sites would act as one (their wrenches nearly equal),
+and three spacings still lets two sites share a fingertip-scale feature.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dexqp.geometry.surface import SurfacePoint
+from dexqp.planning.guidance import order_key, scores, select_sets
+from dexqp.planning.state import PlanContext
+
+#: smallest distance between two sites of a guided set, in sample spacings
+DIVERSITY_SPACINGS = 3.0
+SOURCES = ("user", "multistart", "guided")
+
+
+@dataclass(frozen=True, eq=False)
+class Candidate:
+    """One start set: its sites, where it came from, its score and Phi (module docstring)."""
+
+    sites: tuple[SurfacePoint, ...]
+    source: str
+    score: float
+    objective: float
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.stack([p.position for p in self.sites])
+
+    def key(self) -> tuple:
+        """Sort key: (-score, Phi, user before guided)."""
+        return order_key(self.score, self.objective) + (self.source == "guided",)
+
+
+def scored(context: PlanContext, sites, source: str) -> Candidate:
+    """A candidate scored by the true supports at ``sites``."""
+    h = context.supports(list(sites))
+    s, phi = scores(h[None], context.thresholds, context.weights)
+    return Candidate(tuple(sites), source, float(s[0]), float(phi[0]))
+
+
+def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
+    """The ``count`` best guided sets of the object model ``model``
+    (:class:`dexqp.grasp.object_model.ObjectModel`): the free sites chosen among its
+    sample points, the fixed ones at their projected ``starts``."""
+    problem = context.problem
+    c = problem.contact
+    C = model.contributions(
+        c.friction, c.cone_edges, problem.center, problem.rho, c.torsional_friction
+    )
+    fixed = [p for p, free in zip(starts, context.free) if not free]
+    base = context.supports(fixed) if fixed else np.zeros(C.shape[1])
+    sample = model.sample
+    sets = select_sets(
+        C,
+        context.thresholds,
+        context.weights,
+        int(context.free.sum()),
+        count=count,
+        base=base,
+        positions=sample.position,
+        fixed_positions=np.stack([p.position for p in fixed]) if fixed else None,
+        min_distance=DIVERSITY_SPACINGS * sample.spacing,
+    )
+    out = []
+    for s in sets:
+        chosen = iter(s.indices)
+        sites = [
+            problem.surface.locate(sample.position[next(chosen)]) if free else p
+            for p, free in zip(starts, context.free)
+        ]
+        out.append(Candidate(tuple(sites), "guided", s.score, s.objective))
+    return out
+
+
+def ordered(user: list[Candidate], guided_sets: list[Candidate], count: int) -> list[Candidate]:
+    """The user's candidates and the best guided sets, at most ``count`` (at least the
+    user's), ordered by :meth:`Candidate.key`."""
+    room = max(0, count - len(user))
+    return sorted(user + guided_sets[:room], key=Candidate.key)
