@@ -182,7 +182,11 @@ def test_closure_phase_reaches_closure(kind):
         for i, (a, e) in enumerate(((0, 30), (60, -30), (120, 30), (180, -30)))
     )
     problem = GraspProblem(
-        surface, Task(0.5), ContactModel(0.5, 4), sites, PlannerSettings(max_start_distance=1.0)
+        surface,
+        Task(0.5),
+        ContactModel(0.5, 4),
+        sites,
+        PlannerSettings(max_start_distance=1.0, guidance="off"),  # the local closure phase
     )
     from dexqp.planning.analysis import site_metrics
     from dexqp.planning.starts import project_starts

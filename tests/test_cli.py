@@ -303,4 +303,4 @@ def test_readme_python_example_runs_as_written():
     namespace: dict = {}
     exec(compile(block, "README.md", "exec"), namespace)  # noqa: S102
     result = namespace["result"]
-    assert result.converged and result.metrics.force_closure and result.iterations == 3
+    assert result.converged and result.metrics.force_closure

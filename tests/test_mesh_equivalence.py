@@ -50,7 +50,8 @@ def test_mesh_and_analytic_sphere_agree(mesh, case):
             ContactModel(0.5, 4, torque_scale=R, center_of_mass=(0, 0, 0)),
             tuple(SiteSpec(f"s{i}", tuple(x), f) for i, (x, f) in enumerate(zip(starts, fixed))),
         )
-        results.append(plan(problem))
+        # the same migration from the same starts: the local planner alone
+        results.append(plan(problem.with_settings(guidance="off")))
     a, m = results
     assert a.converged and m.converged, (a.message, m.message)
     moved = np.max(np.linalg.norm(a.positions() - np.array(starts), axis=1))

@@ -144,7 +144,7 @@ def test_multistart_is_deterministic_and_never_worse():
         Task(0.5),
         ContactModel(0.5, 4),
         (SiteSpec("a", (0.05, 0, 0), True), SiteSpec("b", (0.0, 0.05, 0.03))),
-    )
+    ).with_settings(guidance="off")  # multistart of the local migration
     single = plan(problem)
     multi = plan(problem.with_settings(multistart=4, seed=1))
     assert len(multi.starts) == 5 and sum(s["chosen"] for s in multi.starts) == 1

@@ -16,20 +16,26 @@ ordering key of :func:`order_key`. Points of a set keep at least ``min_distance`
 each other and from the fixed sites (sites must not coincide).
 
 Search: a beam search of width B (each of the B best partial sets extended by every
-allowed point, the B best distinct extensions kept), then 1-swap passes on each final
-set (replace one point by the best allowed point while that improves the key), then
-the ``count`` best sets that are not near-duplicates of a better one (every point
-within ``min_distance`` of a point of it).
+allowed point, the B best distinct extensions kept; at the last depth the whole pool of
+extensions is kept), the ``count`` best sets that are not near-duplicates of a better
+one (every point within ``min_distance`` of a point of it), 1-swap passes on each
+(replace one point by the best allowed point while that improves the key), and again
+the ``count`` best distinct sets.
 
-Why a beam of width 16 with 2 swap passes (:data:`BEAM_WIDTH`, :data:`SWAP_PASSES`).
-Measured on the analytic sphere and on seven benchmark meshes (N = 2000 points, 4 free
-sites, mu 0.5, k 4, robustness 1.0), against the exact MILP (scipy.optimize.milp,
-HiGHS, no diversity; ``max z`` s.t. ``sum_i C[i, j] x_i >= t_j z - b_j``,
-``sum x = n``): greedy (B = 1) plus swaps reaches 0.80-0.97 of the optimal score in
-about 5 ms; B = 16 plus swaps reaches 0.95-1.0 in 20-60 ms; the MILP takes 1-12 s
-per object. Beam with swaps is within a few per cent of the optimum at a hundredth of
-the MILP's time, and the local migration closes the remaining gap; the greedy choice
-misses good sets when the first, best single point is not part of any best set.
+Why a beam of width 8 (:data:`BEAM_WIDTH`, the default ``planner.candidates``) with 2
+swap passes (:data:`SWAP_PASSES`). Measured on seven benchmark meshes (N = 2000
+area-uniform points, 4 free sites, mu 0.5, k 4, t_j = 1 N, count 8), best score of
+beam + swaps / exact MILP optimum (scipy.optimize.milp, HiGHS, no diversity rule:
+``max z`` s.t. ``sum_i C[i, j] x_i >= t_j z - b_j``, ``sum x = n``): 1.307/1.378,
+1.21/1.213, 0.516/0.517, 1.217/1.278, 1.204/1.245, 1.157/1.24, 1.187/1.21, in 22-28
+ms per object; the MILP took 0.9-60 s (median 5 s). Width 16 took 32-38 ms and was
+not better (1.249, 1.096, 0.516, 1.217, 1.204, 1.155, 1.199); greedy without swaps
+(B = 1, count 1) reached 0.39-1.18 in 1.4 ms. Beam with swaps is within 6 % of the
+optimum on six of the seven at a hundredth of the MILP's time, and the local
+migration closes the rest; greedy alone misses good sets when the best single point is
+not part of a best set. Partial sets score 0 while a direction has no contributor, so
+they are ranked by Phi then: a set whose points only pay off together (a "needle")
+can be missed, which the measured objects do not show.
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 #: beam width of :func:`select_sets` (module docstring: measured)
-BEAM_WIDTH = 16
+BEAM_WIDTH = 8
 #: 1-swap improvement passes on each final set
 SWAP_PASSES = 2
 
@@ -229,9 +235,8 @@ def select_sets(
                     pool[key] = ext
         if not pool:
             break
-        ranked = sorted(pool.values(), key=lambda e: (-e[2], e[3], tuple(sorted(e[0]))))
-        finals = ranked[:width]
-        beam = [(e[0], e[1]) for e in finals]
+        finals = sorted(pool.values(), key=lambda e: (-e[2], e[3], tuple(sorted(e[0]))))
+        beam = [(e[0], e[1]) for e in finals[:width]]
     sets = [SiteSet(c, h, float(s), float(p)) for c, h, s, p in finals if len(c) == n_free]
     sets = [sel.swapped(s, swap_passes) for s in sel.distinct(sets, count)]
     return sel.distinct(sets, count)

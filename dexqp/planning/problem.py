@@ -18,6 +18,7 @@ import numpy as np
 
 from dexqp.errors import InputError
 from dexqp.geometry.surface import Surface
+from dexqp.grasp.object_model import DEFAULT_COUNT
 from dexqp.grasp.wrench_set import DOF_NAMES
 
 if TYPE_CHECKING:
@@ -200,8 +201,6 @@ class Load:
 
 FORMULATIONS = ("support", "forces")
 GUIDANCE = ("auto", "off")
-#: the object model's default sample size (dexqp.grasp.object_model.DEFAULT_COUNT)
-DEFAULT_COUNT = 2000
 
 
 @dataclass(frozen=True)

@@ -32,9 +32,9 @@ def case_name(task: Path, formulation: str, solver: str) -> str:
 def reference_record(task: Path, formulation: str, solver: str) -> dict:
     """Plan one case and keep what the reference test compares."""
     problem = load_task(task)
-    problem = replace(
-        problem, solver=solver, settings=replace(problem.settings, formulation=formulation)
-    )
+    # guidance off: the references guard the local migration alone
+    settings = replace(problem.settings, formulation=formulation, guidance="off")
+    problem = replace(problem, solver=solver, settings=settings)
     result = plan(problem, analyse=False)
     return {
         "task": task.name,

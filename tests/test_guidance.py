@@ -1,0 +1,191 @@
+"""Global guidance: the selection on a contribution matrix, the candidates a guided plan
+tries, the candidate stop rule, the result's records, and the closure messages."""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from conftest import TASKS
+
+from dexqp.errors import InputError
+from dexqp.geometry.analytic import Sphere
+from dexqp.io.taskfile import load_task, problem_from_table, read_table
+from dexqp.planning.guidance import evaluate_set, select_sets
+from dexqp.planning.planner import plan
+from dexqp.planning.problem import ContactModel, GraspProblem, PlannerSettings, SiteSpec, Task
+from dexqp.planning.strategies import Stagnation, rank_reason
+
+T = np.ones(12)
+W = np.ones(12)
+
+
+def planted(n_points=200, seed=0):
+    """C with four planted rows, each 1 along three of the twelve directions (together
+    all twelve) and 0 elsewhere; every other row below 0.3 along three random
+    directions. Only the planted set reaches score 1: without planted row r, its three
+    directions get at most 3 x 0.3 < 1."""
+    rng = np.random.default_rng(seed)
+    C = np.zeros((n_points, 12))
+    for row in C:
+        cols = rng.choice(12, 3, replace=False)
+        row[cols] = 0.3 * rng.random(3)
+    rows = (17, 60, 111, 190)
+    for r, cols in zip(rows, np.arange(12).reshape(4, 3)):
+        C[r] = 0.0
+        C[r, cols] = 1.0
+    return C, rows
+
+
+def test_beam_finds_the_planted_set():
+    C, rows = planted()
+    best = select_sets(C, T, W, 4, count=3)[0]
+    assert sorted(best.indices) == sorted(rows)
+    assert best.score == pytest.approx(1.0)
+    assert best.objective == pytest.approx(0.0)
+    again = evaluate_set(best.indices, C, T, W)
+    np.testing.assert_allclose(again.supports, C[list(rows)].sum(0))
+
+
+def test_fixed_contributions_are_a_constant():
+    C, rows = planted()
+    base = C[rows[0]].copy()
+    best = select_sets(C, T, W, 3, count=1, base=base)[0]
+    assert sorted(best.indices) == sorted(rows[1:])
+    np.testing.assert_allclose(best.supports, C[list(rows)].sum(0))
+
+
+def test_diversity_and_determinism():
+    rng = np.random.default_rng(3)
+    C = rng.random((300, 12))
+    pos = rng.random((300, 3))
+    fixed = np.array([[0.5, 0.5, 0.5]])
+    d = 0.1
+    sets = select_sets(C, T, W, 4, count=5, positions=pos, fixed_positions=fixed, min_distance=d)
+    assert 2 <= len(sets) <= 5
+    for s in sets:
+        p = pos[list(s.indices)]
+        gaps = np.linalg.norm(p[:, None] - p[None], axis=2)[np.triu_indices(4, 1)]
+        assert gaps.min() >= d
+        assert np.linalg.norm(p - fixed, axis=1).min() >= d
+    keys = [s.key for s in sets]
+    assert keys == sorted(keys)
+    again = select_sets(C, T, W, 4, count=5, positions=pos, fixed_positions=fixed, min_distance=d)
+    assert [s.indices for s in again] == [s.indices for s in sets]
+
+
+def test_wider_beam_is_never_worse_than_greedy():
+    rng = np.random.default_rng(5)
+    C = rng.random((400, 12)) ** 4
+    greedy = select_sets(C, T, W, 4, count=1, beam_width=1, swap_passes=0)[0]
+    beam = select_sets(C, T, W, 4, count=1)[0]
+    assert beam.key <= greedy.key
+
+
+def clustered_sphere_problem(guidance: str) -> GraspProblem:
+    """Four free sites on a sphere, all started near its top: their supports along -z
+    (pushing down) are zero, a DOF no site contributes to."""
+    starts = [(0.004 * np.cos(a), 0.004 * np.sin(a), 0.05) for a in (0.0, 1.6, 3.2, 4.8)]
+    return GraspProblem(
+        Sphere(0.05),
+        Task(0.5),
+        ContactModel(0.5, 4),
+        tuple(SiteSpec(f"s{i}", s) for i, s in enumerate(starts)),
+        PlannerSettings(guidance=guidance),
+    )
+
+
+@pytest.fixture(scope="module")
+def clustered():
+    return plan(clustered_sphere_problem("off")), plan(clustered_sphere_problem("auto"))
+
+
+def test_guided_candidate_converges_where_the_given_starts_do_not(clustered):
+    off, auto = clustered
+    assert off.status != "converged"
+    assert auto.status == "converged"
+    first = auto.candidates[0]
+    assert first["source"] == "guided" and first["status"] == "converged"
+    assert first["score"] >= 1.0  # the chosen set already meets the task
+    user = [c for c in auto.candidates if c["source"] == "user"]
+    assert not user or user[0]["score"] < first["score"]
+    assert auto.candidates_tried == len(auto.candidates) >= 1
+    assert np.all(auto.deficiency <= 1e-6)
+
+
+def test_json_has_candidates_and_model_time(clustered):
+    _, auto = clustered
+    out = json.loads(json.dumps(auto.to_json()))
+    assert out["candidates_tried"] == len(out["candidates"])
+    assert {"start_sites", "score", "status", "iterations"} <= set(out["candidates"][0])
+    assert out["timing"]["model_s"] >= 0.0
+    assert "certificate_s" in out["timing"]
+
+
+def test_stop_rule_counts_the_window():
+    rule = Stagnation(3, 0.01)
+    t = np.ones(12)
+    merits = [10.0, 5.0, 4.99, 4.98, 4.97]
+    got = [rule.stagnated(SimpleNamespace(merit=m, targets=t)) for m in merits]
+    # 5.0 -> 4.97 over three steps is a 0.6 % decrease; 10 -> 4.98 is not stagnation
+    assert got == [False, False, False, False, True]
+    # new targets (the closure phase) start a new window
+    assert not rule.stagnated(SimpleNamespace(merit=4.96, targets=t + 1))
+
+
+def test_stagnating_candidate_is_stopped_and_the_next_tried():
+    problem = load_task(TASKS / "fig3_2_soft.toml").with_settings(guidance="auto")
+    r = plan(problem, analyse=False)
+    first, last = r.candidates[0], r.candidates[-1]
+    assert first["status"] == "stagnated"
+    assert 0 < first["iterations"] < problem.settings.max_iterations
+    assert last["status"] == "converged" and last["chosen"]
+    assert r.candidates_tried == len(r.candidates) >= 2
+    assert r.converged
+
+
+def test_planner_keys_are_checked(tmp_path):
+    base = read_table(TASKS / "fig3_1_single_site.toml")
+    for key, bad in (
+        ("guidance", "sometimes"),
+        ("candidates", 0),
+        ("sample_points", 0),
+        ("stagnation_window", 0),
+        ("stagnation_tol", -1.0),
+    ):
+        data = json.loads(json.dumps(base))
+        data["planner"][key] = bad
+        with pytest.raises(InputError, match=f"planner.{key}"):
+            problem_from_table(data, base_dir=TASKS)
+
+
+@pytest.mark.parametrize(
+    "n,rank,soft,words",
+    [
+        (1, 3, False, "single contact can only push"),
+        (2, 5, False, "no moment about the line through them"),
+        (3, 6, False, "3 hard point contacts"),
+        (4, 5, True, "span only 5 of the 6 directions"),
+    ],
+)
+def test_closure_message_fits_the_number_of_sites(n, rank, soft, words):
+    msg = rank_reason(n, rank, soft)
+    assert words in msg
+    assert "two hard point" not in msg or n == 2
+
+
+def test_closure_note_with_three_sites_names_three():
+    from dexqp.planning.state import PlanContext
+    from dexqp.planning.strategies import closure_note
+
+    sites = tuple(
+        SiteSpec(f"s{i}", (0.01 * np.cos(a), 0.01 * np.sin(a), 0.05))
+        for i, a in enumerate((0.0, 2.1, 4.2))
+    )
+    problem = GraspProblem(Sphere(0.05), Task(0.5), ContactModel(0.5, 4), sites)
+    ctx = PlanContext.from_problem(problem)
+    note = closure_note(ctx, [problem.surface.locate(np.array(s.start)) for s in sites])
+    assert "3 hard point contacts" in note and "closure margin" in note
+    assert "two hard" not in note
