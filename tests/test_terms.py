@@ -8,6 +8,7 @@ import pytest
 from conftest import TASKS
 from test_state import RHO, sphere_state
 
+from dexqp.grasp.wrench_set import DIRECTIONS
 from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import Planner
 from dexqp.planning.starts import project_starts
@@ -15,6 +16,8 @@ from dexqp.planning.state import PlanContext, evaluate
 from dexqp.planning.terms import (
     DAMPING,
     JOINT_STEP,
+    PLATEAU_TEMPERATURE,
+    PLATEAU_WEIGHT,
     TRACK_WEIGHT,
     FingertipCoupling,
     FrictionPyramid,
@@ -27,6 +30,7 @@ from dexqp.planning.terms import (
     TorqueLimits,
     TrustRegion,
     default_terms,
+    plateau_model,
 )
 
 W12 = np.linspace(1.0, 2.0, 12)
@@ -43,16 +47,24 @@ def test_task_deficiency_rows_costs_and_bounds():
     term = TaskDeficiency(W12, margin=1e-3, kappa=0.7)
     c = term.contribute(point)
     base, slope = point.support_model
+    plateau, p_base, p_slope, p_eps = point.plateau_model
+    assert plateau.any() and not plateau.all()  # the case has rows of both kinds
+    row_base = np.where(plateau, p_base, base)
+    row_slope = np.where(plateau[:, None], p_slope, slope)
+    w_row = np.where(plateau, PLATEAU_WEIGHT * p_eps, 1.0) * W12
     t = point.state.targets
     np.testing.assert_allclose(base, point.state.supports, rtol=1e-14)
     rng = np.random.default_rng(2)
     for _ in range(5):
         x = rng.normal(size=lay.nx)
         y, sigma = x[lay.y], x[lay.sigma]
-        # G x <= h  <=>  sigma_j >= t_j + margin - (base_j + slope_j y)
-        np.testing.assert_allclose(c.G @ x - c.h, t + 1e-3 - (base + slope @ y) - sigma, atol=1e-12)
+        # G x <= h  <=>  sigma_j >= t_j + margin - (base_j + slope_j y), the surrogate's
+        # base and slope on the plateau rows
+        np.testing.assert_allclose(
+            c.G @ x - c.h, t + 1e-3 - (row_base + row_slope @ y) - sigma, atol=1e-12
+        )
         assert 0.5 * x @ (c.diagonal * x) + c.linear @ x == pytest.approx(
-            W12 @ sigma**2 + 0.7 * W12 @ sigma, rel=1e-13
+            w_row @ sigma**2 + 0.7 * w_row @ sigma, rel=1e-13
         )
     np.testing.assert_array_equal(c.lb[lay.sigma], 0.0)
     assert np.all(np.isinf(c.ub))  # keep_met off: no upper bound
@@ -71,6 +83,39 @@ def test_keep_met_bounds_keep_every_support():
     np.testing.assert_allclose(ub, np.maximum(0.0, t + m - np.minimum(base, t + 10 * m)))
     # with sigma at its bound the row asks h_j(y) >= min(h_j, t_j + margin)
     np.testing.assert_allclose(t + m - ub, np.minimum(base, t + m), rtol=1e-14)
+
+
+def test_plateau_rows_are_the_directions_no_site_supports():
+    """The mask is exactly h_j = 0 < t_j; the nearest plateau direction weighs 1, the
+    others exp(-(gap in nearest projection) / tau); off: no plateau rows."""
+    point = point_of(seed=1, weights=W12, free=[True, False, True])
+    plateau, _, _, p_eps = point.plateau_model
+    h, t = point.state.supports, point.state.targets
+    np.testing.assert_array_equal(plateau, (h <= 0.0) & (t > 0.0))
+    free = np.flatnonzero(point.context.free)
+    near = np.einsum("jd,nkd->jnk", DIRECTIONS, point.state.W[free]).max(axis=(1, 2))
+    tau = PLATEAU_TEMPERATURE * t
+    top = near[plateau].max()
+    np.testing.assert_allclose(p_eps[plateau], np.exp((near - top) / tau)[plateau], rtol=1e-12)
+    np.testing.assert_array_equal(p_eps[~plateau], 1.0)
+    off = plateau_model(point.state, point.free_index, point.support_model[0], "off")
+    assert not off[0].any()
+    with pytest.raises(ValueError):
+        plateau_model(point.state, point.free_index, point.support_model[0], "soft")
+
+
+def test_keep_met_leaves_plateau_slacks_unbounded():
+    """A raised target on a direction no site supports: the row is the surrogate's, and
+    its slack has no keep_met bound (the QP stays feasible at y = 0)."""
+    met = sphere_state(seed=1, robustness=0.0)
+    assert met.thresholds_met
+    state = met.retargeted(np.full(12, 0.5), met.radius)
+    point = StepPoint.at(state)
+    plateau = point.plateau_model[0]
+    assert plateau.any()
+    c = TaskDeficiency(np.ones(12), margin=1e-4, keep_met=True).contribute(point)
+    ub = c.ub[point.layout.sigma]
+    assert np.all(np.isinf(ub[plateau])) and np.all(np.isfinite(ub[~plateau]))
 
 
 def test_deficiency_slope_is_the_derivative_of_the_true_supports():

@@ -91,3 +91,66 @@ def paper_residual(W: np.ndarray, T, rank_tol: float = 1e-9) -> np.ndarray:
     Tb = B @ T
     mag = np.where(Tb > 0, np.minimum(Tb, Mp), np.maximum(Tb, Mm))
     return T - mag @ B
+
+
+# -- surrogates of a zero support (the step QP's plateaus, docs/planner.md) ----------------
+def best_edges(W: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each site's best edge along each direction: ``(p, a)``, each (m, n), with
+    ``p_mi = max_j d_m . w_ij`` [N] (negative where site i cannot push along d_m) and
+    ``a_mi`` that edge (the first one on a tie), so that ``h_i(d_m) = max(0, p_mi)``.
+
+    Args:
+        W: (n, k, 6) primitive wrenches; D: (m, 6) directions.
+    """
+    proj = np.einsum("md,nkd->mnk", np.asarray(D, dtype=float), np.asarray(W, dtype=float))
+    a = proj.argmax(axis=2)
+    return np.take_along_axis(proj, a[..., None], axis=2)[..., 0], a
+
+
+def nearest_edge_weights(p: np.ndarray, temperature) -> np.ndarray:
+    """Weights ``lambda_mi = exp(p_mi / tau_m) / sum_i' exp(p_mi' / tau_m)`` over the sites:
+    the softmax of the best-edge projections p (m, n) [N] with temperature tau (m,) or
+    scalar [N] (> 0); the site nearest to pushing along d_m weighs most.
+
+    With weights in [0, 1], ``sum_i lambda_mi p_mi <= sum_i max(0, p_mi) = h(d_m)``: the
+    weighted best-edge projection, and its linearisation with the weights held, is a lower
+    bound of the support (the nearest-direction surrogate of a zero support).
+    """
+    p = np.asarray(p, dtype=float)
+    tau = np.broadcast_to(np.asarray(temperature, dtype=float), p.shape[:1])[:, None]
+    e = np.exp((p - p.max(axis=1, keepdims=True)) / tau)
+    return e / e.sum(axis=1, keepdims=True)
+
+
+def smoothed_site_supports(W: np.ndarray, D: np.ndarray, temperature, dW=None):
+    """Per-site smoothed supports ``g_i(d_m) = tau_m log(1 + sum_j exp(d_m . w_ij / tau_m))``
+    [N] (log-sum-exp of the edges and the zero vertex), and with ``dW`` their derivatives.
+
+    ``h_i(d_m) <= g_i(d_m) <= h_i(d_m) + tau_m log(k + 1)``, and g is smooth: where the
+    support is 0 (every edge projection negative) its gradient still points to the edges
+    nearest to pushing, weighted by ``pi_ij = exp(p_ij / tau) / (1 + sum_j' exp(p_ij' /
+    tau))``, a weight that vanishes like ``exp(p_ij / tau)`` deep on a plateau.
+
+    Args:
+        W: (n, k, 6) primitive wrenches; D: (m, 6) directions.
+        temperature: tau, (m,) or scalar [N] (> 0).
+        dW: (n, k, 6, 2) derivatives of W along each site's two tangent coordinates [N / m].
+
+    Returns:
+        g (m, n) [N], and with dW also ``dg`` (m, n, 2) [N / m], the derivative of g_i(d_m)
+        along site i's tangent coordinates.
+    """
+    D = np.asarray(D, dtype=float)
+    proj = np.einsum("md,nkd->mnk", D, np.asarray(W, dtype=float))  # (m, n, k)
+    tau = np.broadcast_to(np.asarray(temperature, dtype=float), D.shape[:1])[:, None, None]
+    top = np.maximum(proj.max(axis=2, keepdims=True), 0.0)  # the largest of edges and 0
+    e = np.exp((proj - top) / tau)
+    total = np.exp(-top / tau) + e.sum(axis=2, keepdims=True)
+    # on a plateau (top = 0) log1p keeps the tiny value exp(p / tau) that log(1 + .) drops
+    inner = np.where(top > 0.0, np.log(total), np.log1p(e.sum(axis=2, keepdims=True)))
+    g = (top + tau * inner)[..., 0]
+    if dW is None:
+        return g
+    pi = e / total  # (m, n, k)
+    dproj = np.einsum("md,nkda->mnka", D, np.asarray(dW, dtype=float))
+    return g, np.einsum("mnk,mnka->mna", pi, dproj)

@@ -31,9 +31,28 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dexqp.grasp.wrench_set import DIRECTIONS
+from dexqp.grasp.wrench_set import (
+    DIRECTIONS,
+    best_edges,
+    nearest_edge_weights,
+    smoothed_site_supports,
+)
 from dexqp.planning.state import PlanState
 
+#: how the step QP models a deficient direction that no site supports (a plateau):
+#: "nearest" (the nearest-direction surrogate), "smoothed" (log-sum-exp support) or "off".
+#: "nearest" measured best (docs/planner.md, "Plateaus"): clustered 4-site starts on a
+#: sphere / ellipsoid converge 6 / 9 of 10 (0 / 0 with "smoothed" or "off").
+PLATEAU_SURROGATE = "nearest"
+#: eps, the weight of a plateau row relative to w_j. Its pull 2 eps w (t - p) exceeds a
+#: supported row's 2 w delta only once delta < eps (t - p): at 1e-4 near the margin, so
+#: the surrogate yields to every true gradient (at 1e-2 Figure 3-1's axial climb slowed
+#: from 9 to 147 steps), and its curvature eps w |slope|^2 still exceeds the
+#: regularisation (1e-6) a hundredfold, so that a plateau step reaches the crossing.
+PLATEAU_WEIGHT = 1e-4
+#: T, the surrogates' temperature as a fraction of the direction's target, tau_j = T t'_j
+#: [N]: a site within tau of pushing leads. 0.05-0.5 measured the same within one plan.
+PLATEAU_TEMPERATURE = 0.1
 TRACK_WEIGHT = 1e2  # w_track of the fingertip coupling
 DAMPING = 1e-4  # weight of |u|^2 (u = dq / scale): keeps the redundant hand's QP well posed
 JOINT_STEP = 0.3  # [rad] trust box on joint steps and palm rotation in one QP
@@ -88,6 +107,9 @@ class StepPoint:
             ``h_j(y) = base_j + slope_j . y``: ``base_j = sum_i h_ij`` [N] with
             ``h_ij = max(0, max_k d_j . w_ik)``, and ``slope = rho d_j . dW_{i a_ij}`` on the
             active edges a_ij (0 where h_ij = 0).
+        plateau_model: ``(mask (12,), base (12,), slope (12, 2 n_free))``: the directions
+            on a plateau (deficient, no site supports them: ``h_j = 0 < t'_j``) and their
+            surrogate linearisation (:func:`plateau_model`); mask all False when off.
         hand_scale: (nv,) ``dq = scale * u`` (rho [m] for the palm translation, 1 elsewhere).
         z_scale: (nz,) column scale of z = [y ; u] (1 for y, ``hand_scale`` for u).
         kinematics: the hand's fingertip positions and Jacobians at q (None without a hand).
@@ -103,6 +125,7 @@ class StepPoint:
     y_column: dict
     projections: np.ndarray
     support_model: tuple
+    plateau_model: tuple
     hand_scale: np.ndarray
     z_scale: np.ndarray
     kinematics: object = None
@@ -147,6 +170,7 @@ class StepPoint:
             y_column={int(i): 2 * c for c, i in enumerate(idx)},
             projections=proj,
             support_model=(base, grad.reshape(12, 2 * idx.size)),
+            plateau_model=plateau_model(state, idx, base),
             hand_scale=scale,
             z_scale=np.concatenate([np.ones(2 * idx.size), scale]),
             kinematics=kin,
@@ -156,6 +180,67 @@ class StepPoint:
     @property
     def context(self):
         return self.state.context
+
+
+def plateau_model(state: PlanState, free_index: np.ndarray, base: np.ndarray, mode=None):
+    """The surrogate linearisation of the directions on a plateau (module constants
+    :data:`PLATEAU_SURROGATE`, :data:`PLATEAU_TEMPERATURE`).
+
+    Direction j is on a plateau when it is deficient and no site supports it,
+    ``h_j = sum_i max(0, p_ij) = 0 < t'_j`` (p_ij the best-edge projection of site i,
+    :func:`dexqp.grasp.wrench_set.best_edges`): the active-piece model has slope 0 there
+    and the step QP would not move for it. With tau_j = T t'_j [N]:
+
+    * ``"nearest"``: the nearest-direction surrogate ``s_j(y) = sum_i lambda_ij (p_ij +
+      rho d_j . dW_{i a_ij} y_i)`` over the free sites, lambda_ij the softmax of p_ij /
+      tau_j (:func:`dexqp.grasp.wrench_set.nearest_edge_weights`), held fixed. A lower
+      bound of the support (every lambda_ij <= 1), exact in slope for the nearest site,
+      negative at y = 0: the QP's row ``sigma_j >= t'_j + margin - s_j(y)`` asks each site
+      to turn its best edge until the projection reaches the target, a step the size of
+      the way there.
+    * ``"smoothed"``: the log-sum-exp support ``g_j = sum_i tau_j log(1 + sum_k
+      exp(d_j . w_ik / tau_j))`` and its gradient
+      (:func:`dexqp.grasp.wrench_set.smoothed_site_supports`), an upper bound within
+      ``tau_j log(k + 1)`` per site, whose gradient on a plateau shrinks like
+      ``exp(p_ij / tau_j)``.
+
+    The row of a plateau direction weighs ``eps_j = exp((n_j - max_j' n_j') / tau_j)``
+    with ``n_j = max_i p_ij`` over the plateau directions (times :data:`PLATEAU_WEIGHT`
+    in :class:`TaskDeficiency`): the direction some site is nearest to pushing along,
+    which a step can reach, weighs 1 and leads; one that is several tau farther hardly
+    pulls (on Figure 3-1's plateaus the two nearest directions point to the top, the two
+    farthest away from it: equal weights cancel them).
+
+    Returns ``(mask (12,), base (12,), slope (12, 2 n_free), eps (12,))``: base [N] and
+    slope [N] are the surrogate's on the masked rows and 0 elsewhere, eps 1 elsewhere.
+    """
+    mode = PLATEAU_SURROGATE if mode is None else mode
+    if mode not in ("nearest", "smoothed", "off"):
+        raise ValueError(f"plateau surrogate must be nearest, smoothed or off, not {mode!r}")
+    nf = free_index.size
+    t = np.asarray(state.targets, dtype=float)
+    tol = state.context.settings.tolerance
+    mask = (base <= 0.0) & (t > tol) & (nf > 0) & (mode != "off")
+    pbase, pslope, eps = np.zeros(12), np.zeros((12, nf, 2)), np.ones(12)
+    if not mask.any():
+        return mask, pbase, pslope.reshape(12, 2 * nf), eps
+    rho = state.context.rho
+    D = DIRECTIONS[mask]
+    tau = PLATEAU_TEMPERATURE * t[mask]
+    W, dW = state.W[free_index], state.dW[free_index]
+    p, a = best_edges(W, D)  # (m, nf)
+    near = p.max(axis=1)  # (m,) the nearest site's projection
+    eps[mask] = np.exp((near - near.max()) / tau)
+    if mode == "nearest":
+        lam = nearest_edge_weights(p, tau)
+        dWa = dW[np.arange(nf)[None, :], a]  # (m, nf, 6, 2)
+        pbase[mask] = (lam * p).sum(axis=1)
+        pslope[mask] = rho * lam[..., None] * np.einsum("md,mida->mia", D, dWa)
+    else:
+        g, dg = smoothed_site_supports(W, D, tau, dW)
+        pbase[mask] = g.sum(axis=1)
+        pslope[mask] = rho * dg
+    return mask, pbase, pslope.reshape(12, 2 * nf), eps
 
 
 @dataclass(frozen=True, eq=False)
@@ -206,6 +291,20 @@ class TaskDeficiency:
     ``sigma_j <= max(0, t'_j + margin - min(h_j, t'_j + 10 margin))``; with the row this
     asks ``h_j(y) >= min(h_j, t'_j + margin)``: in the model no support falls below its
     current value or the target plus margin. t' are the state's targets.
+
+    **Plateaus.** A direction that is deficient and that no site supports (``h_j = 0 <
+    t'_j``) has slope 0 in the active-piece model. Its row uses the surrogate of
+    :attr:`StepPoint.plateau_model` instead (in both formulations; its lambda columns are
+    dropped)::
+
+        sigma_j >= t'_j + margin - s_j(y)   with cost  eps eps_j (w_j sigma_j^2 + kappa w_j sigma_j)
+
+    eps = :data:`PLATEAU_WEIGHT`, eps_j of :func:`plateau_model`: the surrogate steers the
+    sites where the true model has no gradient, and yields to the rows of supported
+    directions where they pull another way. The surrogate only shapes the step: the planner
+    accepts a move only if the true merit decreases (``StepProblem.slope`` and ``base``,
+    which predict that merit, stay the active-piece model), so it never accepts a worse
+    grasp. keep_met puts no upper bound on a plateau slack (a zero support cannot fall).
     """
 
     weights: np.ndarray
@@ -222,21 +321,26 @@ class TaskDeficiency:
         G = np.zeros((12, lay.nx))
         G[:, lay.y] = -slope
         G[:, lay.sigma] = -np.eye(12)
+        plateau, p_base, p_slope, p_eps = point.plateau_model
+        G[plateau, lay.y] = -p_slope[plateau]
         if self.forces:
             proj = point.projections
             n, k = proj.shape[1:]
             for j in range(12):  # lambda index (j, i, kk) -> nz + (j n + i) k + kk
                 cols = lay.nz + (j * n + np.arange(n)[:, None]) * k + np.arange(k)[None, :]
-                G[j, cols.ravel()] = -proj[j].ravel()
-            h = -(np.asarray(point.state.targets) + self.margin)
+                if not plateau[j]:
+                    G[j, cols.ravel()] = -proj[j].ravel()
+            h = -(t + self.margin - np.where(plateau, p_base, 0.0))
         else:
-            h = -(np.asarray(point.state.targets) + self.margin - base)
+            h = -(t + self.margin - np.where(plateau, p_base, base))
         sigma_ub = _filled(12, np.inf)
         if self.keep_met:
             sigma_ub = np.maximum(t + self.margin - np.minimum(base, t + 10.0 * self.margin), 0.0)
+            sigma_ub[plateau] = np.inf
+        w_row = np.where(plateau, PLATEAU_WEIGHT * p_eps * w, w)
         return Contribution(
-            diagonal=_full(lay, lay.sigma, 2.0 * w),
-            linear=_full(lay, lay.sigma, self.kappa * w),
+            diagonal=_full(lay, lay.sigma, 2.0 * w_row),
+            linear=_full(lay, lay.sigma, self.kappa * w_row),
             G=G,
             h=h,
             lb=_full(lay, lay.sigma, 0.0, -np.inf),
