@@ -22,7 +22,7 @@ from dexqp.grasp.wrench_set import (
     smoothed_site_supports,
 )
 from dexqp.io.taskfile import load_task
-from dexqp.planning.problem import ContactModel, GraspProblem, SiteSpec, Task
+from dexqp.planning.problem import ContactModel, GraspProblem, PlannerSettings, SiteSpec, Task
 from dexqp.planning.state import PlanContext, evaluate
 
 MU, K, R = 0.5, 4, 0.04
@@ -147,6 +147,7 @@ def clustered_problem(seed):
         task=Task(robustness=0.5),
         contact=ContactModel(friction=MU, cone_edges=K),
         sites=sites,
+        settings=PlannerSettings(guidance="off"),  # the local migration from these starts
     )
 
 
