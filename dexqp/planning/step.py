@@ -19,7 +19,10 @@ only the active piece replaces ``h_ij`` by a lower bound that is exact at
 ``y = 0`` (the convex-concave procedure): the QP's objective majorises the
 linearised deficiency, so its decrease is a decrease of the model, and every
 QP is 14 to 20 variables and 12 rows. The piece ``max(0, .)`` is kept at 0 when
-the zero vertex is active, again a lower bound.
+the zero vertex is active, again a lower bound, except on a plateau (a deficient
+direction that no site supports): there the task term steers by the free sites' nearest
+edges (:func:`dexqp.planning.terms.plateau_model`), while acceptance stays on the true
+merit.
 
 The ``forces`` formulation makes the friction pyramid explicit: for every
 direction and site, edge weights ``lambda_ijk >= 0`` with ``sum_k lambda_ijk <= 1``
