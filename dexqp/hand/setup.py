@@ -15,6 +15,14 @@ error of :mod:`dexqp.hand.manipulability`. The coupling there is a heavily weigh
 penalty rather than an equality: at a joint limit an equality can make the QP
 infeasible, and the relaxation below restores the contact exactly anyway.
 
+Approach. With ``approach = "given"`` the palm pose is the user's. With ``"auto"``
+(:mod:`dexqp.planning.approach` picks the pose) the palm pose may be left out
+(``palm_position = None``); the sampler places the palm on rays from the object's
+centre with its *approach axis* (:meth:`HandSetup.axis`, palm frame) pointing at the
+centre. The axis is ``approach_axis`` when given, else the direction from the palm
+frame to the mean preshaped fingertip, ``g / |g|`` with ``g = mean_f p_f`` in the palm
+frame (:meth:`HandSetup.palm_tips`): the way the preshaped fingers reach, for any hand.
+
 After an accepted step the hand frame relaxes (paper 2.0: "the relaxation of the
 hand frame following a planned excursion"): inverse kinematics with the palm free
 (:func:`dexqp.hand.ik.solve_ik`) re-solves palm and joints onto the new sites; a
@@ -24,7 +32,7 @@ step whose sites the hand cannot reach within ``reach_tolerance`` is rejected.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -38,6 +46,9 @@ from dexqp.hand.manipulability import (
 )
 from dexqp.hand.model import Hand
 
+#: the values of ``HandSetup.approach``
+APPROACHES = ("given", "auto")
+
 
 @dataclass(frozen=True)
 class HandSetup:
@@ -45,7 +56,8 @@ class HandSetup:
 
     Attributes:
         hand: the hand model.
-        palm_position: (3,) [m] approach position of the palm in the object frame.
+        palm_position: (3,) [m] approach position of the palm in the object frame, or
+            None (only with ``approach = "auto"``: the approach search picks it).
         palm_quaternion_xyzw: (4,) approach orientation of the palm.
         preshape: finger joint values, by name (missing joints: 0, clipped to limits).
         fingers: the fingers that make sites (default: all); site i is finger i.
@@ -63,10 +75,17 @@ class HandSetup:
         reach_tolerance: [m] a fingertip farther than this from its site is unreachable.
         ik_solver: QP backend of the inverse kinematics.
         urdf: the URDF path as given (for the result); default the description's.
+        approach: "given" (plan from the palm pose above) or "auto" (sample palm poses
+            around the object and plan from the best: :mod:`dexqp.planning.approach`;
+            a given pose is one more candidate there).
+        approach_axis: (3,) the palm-frame direction that points at the object, or None
+            for the direction to the mean preshaped fingertip (:meth:`axis`).
+        approach_candidates: with ``"auto"``, how many palm poses (best score first)
+            planning tries at most before it reports the best failure (>= 1).
     """
 
     hand: Hand
-    palm_position: tuple[float, float, float]
+    palm_position: tuple[float, float, float] | None = None
     palm_quaternion_xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
     preshape: Mapping[str, float] = field(default_factory=dict)
     fingers: tuple[str, ...] | None = None
@@ -79,6 +98,9 @@ class HandSetup:
     reach_tolerance: float = 1e-4
     ik_solver: str = "daqp"
     urdf: str | None = None
+    approach: str = "given"
+    approach_axis: tuple[float, float, float] | None = None
+    approach_candidates: int = 4
 
     def __post_init__(self):
         fingers = self.hand.finger_names if self.fingers is None else tuple(self.fingers)
@@ -93,6 +115,31 @@ class HandSetup:
                 raise InputError(f"hand.preshape.{name}", f"a joint of {self.hand.name}", name)
         if self.palm not in ("free", "fixed"):
             raise InputError("hand.palm", '"free" or "fixed"', self.palm)
+        if self.approach not in APPROACHES:
+            raise InputError("hand.approach", '"auto" or "given"', self.approach)
+        n = self.approach_candidates
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise InputError("hand.approach_candidates", "an integer >= 1", n)
+        if self.palm_position is None and self.approach != "auto":
+            raise InputError(
+                "hand.palm_position",
+                'the palm\'s approach position [x, y, z] [m] (or approach = "auto")',
+                None,
+            )
+        if self.palm_position is not None:
+            pos = np.asarray(self.palm_position, dtype=float).reshape(-1)
+            if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+                raise InputError("hand.palm_position", "3 finite numbers [m]", self.palm_position)
+            object.__setattr__(self, "palm_position", tuple(float(x) for x in pos))
+        if self.approach_axis is not None:
+            a = np.asarray(self.approach_axis, dtype=float).reshape(-1)
+            if a.shape != (3,) or not np.all(np.isfinite(a)) or not np.linalg.norm(a) > 0:
+                raise InputError(
+                    "hand.approach_axis", "a nonzero 3-vector (palm frame)", self.approach_axis
+                )
+            object.__setattr__(
+                self, "approach_axis", tuple(float(x) for x in a / np.linalg.norm(a))
+            )
         for key in ("manipulability_weight", "task_priority"):
             v = getattr(self, key)
             if not np.isfinite(v) or v < 0:
@@ -118,13 +165,59 @@ class HandSetup:
         """Indices of :attr:`fingers` in the hand's finger order."""
         return [self.hand.finger_names.index(f) for f in self.fingers]
 
-    def approach_configuration(self) -> np.ndarray:
-        """q (7 + m,) of the approach pose in the preshape (joints clipped to limits)."""
+    def preshape_joints(self) -> np.ndarray:
+        """theta (m,) [rad] of the preshape (missing joints 0, clipped to the limits)."""
         theta = np.zeros(self.hand.m)
         for name, value in self.preshape.items():
             theta[self.hand.joint_names.index(name)] = value
-        theta = np.clip(theta, self.hand.lower, self.hand.upper)
-        return self.hand.configuration(self.palm_position, self.palm_quaternion_xyzw, theta)
+        return np.clip(theta, self.hand.lower, self.hand.upper)
+
+    def approach_configuration(self) -> np.ndarray:
+        """q (7 + m,) of the approach pose in the preshape (joints clipped to limits).
+
+        Raises :class:`InputError` (key ``hand.palm_position``) when no pose is set
+        (``approach = "auto"`` before the approach search has picked one)."""
+        if self.palm_position is None:
+            raise InputError(
+                "hand.palm_position",
+                'a palm pose: with approach = "auto" plan through '
+                "dexqp.planning.approach (approach_candidates, plan_with_approach)",
+                None,
+            )
+        return self.configuration(self.palm_position, self.palm_quaternion_xyzw)
+
+    def configuration(self, palm_position, palm_quaternion_xyzw) -> np.ndarray:
+        """q (7 + m,) with the palm at a pose [m] and the fingers in the preshape."""
+        return self.hand.configuration(palm_position, palm_quaternion_xyzw, self.preshape_joints())
+
+    def palm_tips(self) -> np.ndarray:
+        """(n, 3) [m] the site-making fingertips in the palm frame, in the preshape."""
+        return self.fingertips(self.configuration((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
+
+    def axis(self) -> np.ndarray:
+        """(3,) unit approach axis in the palm frame: ``approach_axis`` if given, else
+        ``g / |g|`` with ``g`` the mean of :meth:`palm_tips` (the preshaped fingers'
+        reach). Raises :class:`InputError` (``hand.approach_axis``) when ``g = 0``."""
+        if self.approach_axis is not None:
+            return np.asarray(self.approach_axis, dtype=float)
+        g = self.palm_tips().mean(axis=0)
+        norm = float(np.linalg.norm(g))
+        if not norm > 1e-9:
+            raise InputError(
+                "hand.approach_axis",
+                "a palm-frame direction (the mean preshaped fingertip is at the palm origin)",
+                None,
+            )
+        return g / norm
+
+    def at_pose(self, palm_position, palm_quaternion_xyzw) -> HandSetup:
+        """A copy placed at a given palm pose (``approach = "given"``)."""
+        return replace(
+            self,
+            palm_position=tuple(float(x) for x in palm_position),
+            palm_quaternion_xyzw=tuple(float(x) for x in palm_quaternion_xyzw),
+            approach="given",
+        )
 
     def fingertips(self, q: np.ndarray) -> np.ndarray:
         """(n, 3) [m] positions of the site-making fingertips at q."""
