@@ -94,6 +94,9 @@ HAND_KEYS = {
     "palm",
     "reach_tolerance",
     "ik_solver",
+    "approach",
+    "approach_axis",
+    "approach_candidates",
 }
 CONTACT_KEYS = {"friction", "cone_edges", "torsional_friction"}
 TASK_KEYS = {"robustness", "positive", "negative", "weights_positive", "weights_negative"}
@@ -250,7 +253,10 @@ def build_hand(table: dict, base: Path, solver: str):
     """The :class:`dexqp.hand.setup.HandSetup` of a ``[hand]`` table.
 
     ``description`` is ``"utah_mit"`` (the hand shipped with dexqp) or the path of a
-    hand description file (relative to the task file).
+    hand description file (relative to the task file). ``approach`` is ``"given"`` (the
+    default with a ``palm_position``) or ``"auto"`` (the default without one: the palm
+    pose is searched for when planning, :mod:`dexqp.planning.approach`); nothing is
+    solved here.
     """
     from dexqp.hand.model import UTAH_MIT_DESCRIPTION, load_hand
     from dexqp.hand.setup import HandSetup
@@ -269,9 +275,26 @@ def build_hand(table: dict, base: Path, solver: str):
                 desc,
             )
     hand = load_hand(path)
-    if "palm_position" not in table:
-        raise InputError("hand.palm_position", "the palm's approach position [x, y, z] [m]", None)
-    pos = tuple(_vector(table["palm_position"], "hand.palm_position", 3))
+    approach = _string(
+        table.get("approach", "given" if "palm_position" in table else "auto"), "hand.approach"
+    )
+    if approach not in ("auto", "given"):
+        raise InputError("hand.approach", '"auto" or "given"', approach)
+    if "palm_position" not in table and approach == "given":
+        raise InputError(
+            "hand.palm_position",
+            'the palm\'s approach position [x, y, z] [m] (or approach = "auto")',
+            None,
+        )
+    pos = None
+    if "palm_position" in table:
+        pos = tuple(_vector(table["palm_position"], "hand.palm_position", 3))
+    axis = None
+    if "approach_axis" in table:
+        axis = tuple(_vector(table["approach_axis"], "hand.approach_axis", 3))
+        if not float(np.linalg.norm(axis)) > 0:
+            raise InputError("hand.approach_axis", "a nonzero 3-vector (palm frame)", axis)
+    count = _integer(table.get("approach_candidates", 4), "hand.approach_candidates", 1)
     quat = tuple(
         _vector(
             table.get("palm_quaternion_xyzw", [0.0, 0.0, 0.0, 1.0]), "hand.palm_quaternion_xyzw", 4
@@ -330,13 +353,24 @@ def build_hand(table: dict, base: Path, solver: str):
         ),
         ik_solver=_string(ik, "hand.ik_solver"),
         urdf=str(hand.description.urdf),
+        approach=approach,
+        approach_axis=axis,
+        approach_candidates=count,
     )
 
 
-def hand_sites(setup, raw_sites) -> list[SiteSpec]:
+def hand_sites(setup, raw_sites, center=(0.0, 0.0, 0.0)) -> list[SiteSpec]:
     """One site per finger of the hand, named after it, starting at its fingertip in the
-    approach pose; ``[[sites]]`` entries (by finger name) may set ``start`` and ``fixed``."""
-    tips = setup.fingertips(setup.approach_configuration())
+    approach pose; ``[[sites]]`` entries (by finger name) may set ``start`` and ``fixed``.
+
+    Without a palm pose (``approach = "auto"``) the starts are the preshaped fingertips
+    with the palm unrotated and their centroid at ``center`` [m] (forward kinematics
+    only): placeholders that the approach search replaces by projected fingertips."""
+    if setup.palm_position is None:
+        tips = setup.palm_tips()
+        tips = tips - tips.mean(axis=0) + np.asarray(center, dtype=float)
+    else:
+        tips = setup.fingertips(setup.approach_configuration())
     override = {}
     if not isinstance(raw_sites, list):
         raise InputError("sites", "a list of [[sites]] tables", raw_sites)
@@ -406,7 +440,8 @@ def _problem(data: dict, base: Path, source: str | None) -> GraspProblem:
     setup = None
     if "hand" in data:
         setup = build_hand(data["hand"], base, solver)
-        sites = hand_sites(setup, data.get("sites", []))
+        center = model.center_of_mass or surface.default_center_of_mass()
+        sites = hand_sites(setup, data.get("sites", []), (0.0,) * 3 if center is None else center)
     else:
         sites = plain_sites(data.get("sites"))
 
