@@ -19,19 +19,21 @@ are the initial sites. With ``[hand] approach = "auto"`` that pose is searched f
    of the extent; ``d >= e(u)`` keeps the palm origin out of the object (no collision
    checking is done). With a given palm pose (``approach = "auto"`` and
    ``palm_position``) that pose is one more candidate.
-2. **Projection.** The preshaped fingertips ``x_f`` (:func:`dexqp.hand.ik.project_hand`
-   geometry) are projected onto the surface: sites ``s_f``, reach ``r_f = |x_f - s_f|``.
+2. **Projection.** The preshaped fingertips ``x_f = p + R x_f^palm`` (what
+   :func:`dexqp.hand.ik.project_hand` computes at the pose, here for all poses at once)
+   are projected onto the surface: sites ``s_f``, reach ``r_f = |x_f - s_f|``.
 3. **Score** (lower is better)
 
-       score = Phi(s) + Phi_0 (mean_f r_f / l)^2,   Phi(s) = sum_j w_j max(0, t_j - h_j(s))^2
+       score = Phi(s) + beta Phi_0 (mean_f r_f / l)^2,   Phi(s) = sum_j w_j max(0, t_j - h_j(s))^2
 
    ``Phi`` is the planner's true objective at the projected sites [N^2] (supports
    ``h_j`` of :mod:`dexqp.grasp.wrench_set`), ``Phi_0 = sum_j w_j t_j^2`` its value with
    no support at all and ``l`` the hand's reach (the largest palm-to-fingertip distance
-   of the preshape): a pose whose fingertips must travel a whole hand length counts as
-   badly as sites that support nothing. Ties at ``Phi = 0`` are broken by force closure
-   (the exact LP of :func:`dexqp.grasp.metrics.force_closure`): a pose whose projected
-   sites already meet the task in closure comes first.
+   of the preshape): with ``beta = 1`` (``reach_weight``) a pose whose fingertips must
+   travel a whole hand length counts as badly as sites that support nothing. Force
+   closure breaks ties at ``Phi = 0`` (the exact LP of
+   :func:`dexqp.grasp.metrics.force_closure`, run in score order on those poses only):
+   a pose whose projected sites already meet the task in closure comes first.
 4. **Reach.** In score order, inverse kinematics from the pose (palm free, as the planner
    starts, :meth:`dexqp.hand.setup.HandSetup.relax`) must put every fingertip on its site
    within ``0.1 reach_tolerance``; at most one pose per ray is kept (poses on one ray
@@ -43,10 +45,15 @@ are the initial sites. With ``[hand] approach = "auto"`` that pose is searched f
 :func:`approach_search` the same with the scores and timings; :func:`plan_with_approach`
 plans them in order and stops at the first converged plan. Deterministic for a seed.
 
-Defaults (measured on the Utah/MIT hand and a 4 cm sphere, docs/hand_planning.md):
-32 rays x 6 rolls x 2 stand-offs = 384 poses, about 0.1 s to score on a sphere; 6 rolls
-(60 degrees) because a roll error of 30 degrees is within what the palm-free inverse
-kinematics absorbs; stand-offs (0, 0.5) of the extent.
+Defaults (measured with the Utah/MIT hand, robustness 0.5, on a 4 cm sphere and seven
+benchmark meshes of 3-12 cm; converged with 4 candidates, docs/hand_planning.md):
+32 rays x 6 rolls x 2 stand-offs (0, 0.5) = 384 poses: 7 of 8, the first pose converging
+on 6; 4 rolls: 5 of 8; 16 rays: 7 of 8 with more retries (the sphere's first pose
+failed); 64 rays x 8 rolls x 3 stand-offs: 7 of 8 at four times the search time (about
+6 s on a mesh instead of 1.2-1.6 s; 0.2-0.5 s on the sphere). Both stand-offs are
+chosen on the meshes (about half the 50 best poses each). ``reach_weight`` 0, 1 and 4
+gave the same 7 of 8: the objective decides, the reach term breaks near-ties.
+Most of the search time is the surface projection (``locate``) of 4 x 384 fingertips.
 """
 
 from __future__ import annotations
@@ -84,12 +91,14 @@ class ApproachSettings:
         standoffs: fractions ``s`` of the extent ``e(u)`` (each >= 0).
         ik_checks: inverse kinematics tried at most per search (>= 1); None for
             ``max(4 count, 16)``.
+        reach_weight: beta of the reach term ``beta Phi_0 (mean_f r_f / l)^2`` (>= 0).
     """
 
     rays: int = 32
     rolls: int = 6
     standoffs: tuple[float, ...] = (0.0, 0.5)
     ik_checks: int | None = None
+    reach_weight: float = 1.0
 
     def __post_init__(self):
         for key in ("rays", "rolls"):
@@ -100,6 +109,9 @@ class ApproachSettings:
         if not s or not all(np.isfinite(x) and x >= 0 for x in s):
             raise InputError("approach.standoffs", "numbers >= 0 (fractions of the extent)", s)
         object.__setattr__(self, "standoffs", s)
+        w = self.reach_weight
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not np.isfinite(w) or w < 0:
+            raise InputError("approach.reach_weight", "a finite number >= 0", w)
         n = self.ik_checks
         if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1):
             raise InputError("approach.ik_checks", "an integer >= 1", n)
@@ -301,7 +313,7 @@ def approach_search(
     h = site_supports(W, DIRECTIONS).reshape(len(DIRECTIONS), len(poses), n).sum(axis=2)
     delta = np.maximum(0.0, ctx.thresholds[:, None] - h)  # (12, P) [N]
     phi = ctx.weights @ delta**2  # (P,) [N^2]
-    score = phi + phi0 * (reach.mean(axis=1) / ell) ** 2
+    score = phi + settings.reach_weight * phi0 * (reach.mean(axis=1) / ell) ** 2
     scored = []  # (score, order, ray index, candidate, site points)
     for k, (i, roll, s, R, p) in enumerate(poses):
         ray = rays[i] if i >= 0 else (p - c) / max(np.linalg.norm(p - c), 1e-300)
