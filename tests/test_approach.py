@@ -3,6 +3,7 @@ from the chosen poses with the Utah/MIT hand and with a hand written here, task 
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -327,6 +328,9 @@ def test_auto_task_file_loads_without_solving_and_plans(tmp_path, monkeypatch):
     result = plan_with_approach(problem)
     assert result.status == "converged", result.message
     assert result.starts[0]["approach"]["reached"] is True
+    out = json.loads(json.dumps(result.to_json()))  # the records are JSON-ready
+    assert out["starts"][0]["approach_search"]["poses"] == 32 * 6 * 2
+    assert out["hand"]["palm"]["position"] is not None
 
 
 def test_auto_is_the_default_without_a_palm_position(tmp_path):
