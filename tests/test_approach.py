@@ -23,7 +23,6 @@ from dexqp.planning.approach import (
     approach_candidates,
     approach_search,
     fibonacci_directions,
-    plan_with_approach,
     pose_rotation,
 )
 from dexqp.planning.planner import plan
@@ -252,7 +251,7 @@ def test_pincer_hand_converges_on_a_sphere(pincer):
         load_hand(pincer), None, preshape=PINCER_PRESHAPE, approach="auto", ik_solver="daqp"
     )
     problem = hand_problem(setup, Sphere(0.03, center=(0.01, -0.02, 0.005)))
-    result = plan_with_approach(problem, count=4)
+    result = plan(replace(problem, hand=replace(problem.hand, approach_candidates=4)))
     assert result.status == "converged", result.message
     assert result.metrics.force_closure
     assert 1 <= len(result.starts) <= 4
@@ -325,7 +324,7 @@ def test_auto_task_file_loads_without_solving_and_plans(tmp_path, monkeypatch):
     with pytest.raises(InputError, match="hand.palm_position"):
         problem.hand.approach_configuration()
     monkeypatch.undo()
-    result = plan_with_approach(problem)
+    result = plan(problem)
     assert result.status == "converged", result.message
     assert result.starts[0]["approach"]["reached"] is True
     out = json.loads(json.dumps(result.to_json()))  # the records are JSON-ready

@@ -180,8 +180,8 @@ class HandSetup:
         if self.palm_position is None:
             raise InputError(
                 "hand.palm_position",
-                'a palm pose: with approach = "auto" plan through '
-                "dexqp.planning.approach (approach_candidates, plan_with_approach)",
+                'a palm pose: with approach = "auto" dexqp.plan searches for one '
+                "(dexqp.planning.approach.approach_candidates lists the poses)",
                 None,
             )
         return self.configuration(self.palm_position, self.palm_quaternion_xyzw)

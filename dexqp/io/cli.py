@@ -150,9 +150,12 @@ def check_summary(problem) -> str:
     ]
     if problem.hand is not None:
         h = problem.hand
+        if h.approach == "auto":
+            palm = f"palm pose by automatic approach ({h.approach_candidates} poses at most)"
+        else:
+            palm = f"palm at {[round(float(v), 4) for v in h.palm_position]} m"
         lines.append(
-            f"  hand {h.hand.name}: fingers {list(h.fingers)}, palm at "
-            f"{[round(float(v), 4) for v in h.palm_position]} m, "
+            f"  hand {h.hand.name}: fingers {list(h.fingers)}, {palm}, "
             f"{h.hand.m} joints, manipulability weight {h.manipulability_weight:g}, "
             f"palm {h.palm}"
         )
@@ -165,6 +168,8 @@ def check_summary(problem) -> str:
     lines.append(
         f"  force closure {closure}, torsional friction {problem.contact.torsional_friction:g} m"
     )
+    if not pts and problem.sites:
+        lines.append(f"  sites {[s.name for s in problem.sites]}: placed by the approach search")
     for spec, sp in zip(problem.sites, pts):
         d = float(((sp.position - spec.start) ** 2).sum() ** 0.5)
         lines.append(

@@ -42,8 +42,8 @@ are the initial sites. With ``[hand] approach = "auto"`` that pose is searched f
 
 :func:`approach_candidates` returns copies of the problem placed at the chosen poses
 (``approach = "given"``, start sites = the projected fingertips), best first;
-:func:`approach_search` the same with the scores and timings; :func:`plan_with_approach`
-plans them in order and stops at the first converged plan. Deterministic for a seed.
+:func:`approach_search` the same with the scores and timings; :func:`dexqp.plan` plans
+them in order and stops at the first converged plan. Deterministic for a seed.
 
 Defaults (measured with the Utah/MIT hand, robustness 0.5, on a 4 cm sphere and seven
 benchmark meshes of 3-12 cm; converged with 4 candidates, docs/hand_planning.md):
@@ -76,7 +76,6 @@ __all__ = [
     "approach_candidates",
     "approach_search",
     "fibonacci_directions",
-    "plan_with_approach",
     "pose_rotation",
 ]
 
@@ -403,45 +402,3 @@ def approach_candidates(
     """Copies of ``problem`` with the hand at the ``count`` best palm poses, best first
     (:func:`approach_search`, which also gives the scores and timings)."""
     return list(approach_search(problem, count, seed, settings).problems)
-
-
-def plan_with_approach(
-    problem: GraspProblem,
-    count: int | None = None,
-    seed: int = 0,
-    settings: ApproachSettings | None = None,
-    analyse: bool = True,
-):
-    """Plan from the best palm poses in order and stop at the first converged plan.
-
-    ``count`` defaults to ``problem.hand.approach_candidates``. Returns that plan's
-    :class:`dexqp.planning.result.PlanResult` (or, when none converges, the best: lowest
-    objective, then fewest iterations) with one ``starts`` record per pose tried (the
-    pose, its score, the plan's status) and the timing of the search and all plans.
-    """
-    from dexqp.planning.planner import analysed, plan
-    from dexqp.planning.result import Timing
-
-    t0 = time.perf_counter()
-    if problem.hand is None:
-        raise InputError("hand", "a [hand] section (the approach places a hand)", None)
-    count = problem.hand.approach_candidates if count is None else count
-    search = approach_search(problem, count, seed, settings)
-    runs = []
-    for placed in search.problems:
-        runs.append(plan(placed, analyse=False))
-        if runs[-1].converged:
-            break
-    best = min(
-        range(len(runs)),
-        key=lambda r: (not runs[r].converged, runs[r].objective, runs[r].iterations),
-    )
-    records = []
-    for i, (run, cand) in enumerate(zip(runs, search.chosen)):
-        rec = run.start_record(i, i == best)
-        rec["approach"] = cand.record(i)
-        records.append(rec)
-    records[0]["approach_search"] = search.timing()
-    timing = Timing.combined(time.perf_counter() - t0, (r.timing for r in runs))
-    chosen = runs[best].with_starts(records, timing)
-    return analysed(chosen) if analyse else chosen

@@ -62,7 +62,7 @@ from dexqp.errors import SingularJacobian, SolverFailure
 from dexqp.grasp.wrench_set import direction_names, paper_residual
 from dexqp.planning.problem import GraspProblem
 from dexqp.planning.result import HistoryEntry, PlanResult, Timing
-from dexqp.planning.starts import extra_starts, prepare, project_starts
+from dexqp.planning.starts import check_backends, extra_starts, prepare, project_starts
 from dexqp.planning.state import PlanContext, PlanState, evaluate
 from dexqp.planning.step import StepProblem, build_step
 from dexqp.planning.strategies import (
@@ -441,8 +441,51 @@ def plan(problem: GraspProblem, analyse: bool = True) -> PlanResult:
     and, for a problem with a load, its forces (computed after planning, outside
     ``timing``).
     """
-    chosen = guided_plan(problem) if guided(problem) else local_plan(problem)
+    if approached(problem):
+        chosen = approach_plan(problem)
+    elif guided(problem):
+        chosen = guided_plan(problem)
+    else:
+        chosen = local_plan(problem)
     return analysed(chosen) if analyse else chosen
+
+
+def approached(problem: GraspProblem) -> bool:
+    """Whether ``problem``'s palm pose is searched for: a hand with ``approach = "auto"``."""
+    return problem.hand is not None and problem.hand.approach == "auto"
+
+
+def approach_plan(problem: GraspProblem) -> PlanResult:
+    """The automatic approach: plan from the best palm poses of
+    :func:`dexqp.planning.approach.approach_search` (``hand.approach_candidates`` of
+    them, seeded by ``planner.seed``) in order, and stop at the first converged plan;
+    else return the best (converged first, then lowest objective, then fewest steps).
+    The result's ``starts`` has one record per pose tried (``approach``: the pose, its
+    score, whether inverse kinematics reached it; the first also ``approach_search``:
+    poses scored, IK runs and times). ``timing.total_s`` includes the search."""
+    from dexqp.planning.approach import approach_search
+
+    t0 = time.perf_counter()
+    check_backends(problem)  # the sites are placed by the search: only the backends here
+    hand = problem.hand
+    search = approach_search(problem, hand.approach_candidates, problem.settings.seed)
+    runs = []
+    for placed in search.problems:
+        runs.append(plan(placed, analyse=False))
+        if runs[-1].converged:
+            break
+    best = min(
+        range(len(runs)),
+        key=lambda r: (not runs[r].converged, runs[r].objective, runs[r].iterations),
+    )
+    records = []
+    for i, (run, cand) in enumerate(zip(runs, search.chosen)):
+        rec = run.start_record(i, i == best)
+        rec["approach"] = cand.record(i)
+        records.append(rec)
+    records[0]["approach_search"] = search.timing()
+    timing = Timing.combined(time.perf_counter() - t0, (r.timing for r in runs))
+    return runs[best].with_starts(records, timing)
 
 
 def guided(problem: GraspProblem) -> bool:

@@ -94,6 +94,12 @@ def extra_starts(problem: GraspProblem, count: int, seed: int) -> list[list[np.n
 
 
 def prepare(problem: GraspProblem) -> list[SurfacePoint]:
-    """Check the backends, then project the given starts: the first plan's start sites."""
+    """Check the backends, then project the given starts: the first plan's start sites.
+
+    With a hand whose palm pose is searched for (``hand.approach = "auto"``) the search
+    places the sites (:mod:`dexqp.planning.approach`): only the backends are checked
+    here, and the list is empty."""
     check_backends(problem)
+    if problem.hand is not None and problem.hand.approach == "auto":
+        return []
     return project_starts(problem)
