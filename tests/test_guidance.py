@@ -84,6 +84,53 @@ def test_wider_beam_is_never_worse_than_greedy():
     assert beam.key <= greedy.key
 
 
+def test_the_beam_stays_diverse_so_that_several_distinct_sets_come_back():
+    """Points on a line, all alike but for their place: a beam of one partial set's
+    neighbours would give back a single set; the diverse beam gives ``count`` sets, each
+    pair differing in at least one point by more than min_distance."""
+    n = 400
+    pos = np.stack([np.linspace(0.0, 1.0, n), np.zeros(n), np.zeros(n)], axis=1)
+    C = np.tile(np.linspace(1.0, 0.9, n)[:, None], (1, 12)) * 0.3
+    d = 0.01
+    sets = select_sets(C, T, W, 3, count=6, positions=pos, min_distance=d, beam_width=6)
+    assert len(sets) == 6
+    for i, a in enumerate(sets):
+        for b in sets[:i]:
+            pa, pb = pos[list(a.indices)], pos[list(b.indices)]
+            nearest = np.linalg.norm(pa[:, None] - pb[None], axis=2).min(axis=1)
+            assert nearest.max() >= d  # not a near-duplicate of a better set
+
+
+def test_closure_first_moves_the_first_met_set_in_closure_to_the_front(monkeypatch):
+    from dexqp.planning import candidates as cands
+
+    calls = []
+
+    class Context:
+        settings = PlannerSettings()
+
+        @staticmethod
+        def wrenches(sites):
+            return np.asarray(sites, dtype=float), None
+
+    def closure(W):
+        calls.append(float(W[0]))
+        return SimpleNamespace(force_closure=float(W[0]) == 3.0)
+
+    monkeypatch.setattr("dexqp.grasp.metrics.force_closure", closure)
+    order = [
+        cands.Candidate((1.0,), "guided", 1.5, 0.0),  # meets the task, no closure
+        cands.Candidate((2.0,), "user", 0.5, 1.0),  # does not meet it: not checked
+        cands.Candidate((3.0,), "guided", 1.2, 0.0),  # meets it in closure
+        cands.Candidate((4.0,), "guided", 1.1, 0.0),  # never reached
+    ]
+    out = cands.closure_first(Context, order)
+    assert [c.sites[0] for c in out] == [3.0, 1.0, 2.0, 4.0]
+    assert calls == [1.0, 3.0]
+    Context.settings = PlannerSettings(require_force_closure=False)
+    assert cands.closure_first(Context, order) == order
+
+
 def clustered_sphere_problem(guidance: str) -> GraspProblem:
     """Four free sites on a sphere, all started near its top: their supports along -z
     (pushing down) are zero, a DOF no site contributes to."""
@@ -135,7 +182,10 @@ def test_stop_rule_counts_the_window():
     assert not rule.stagnated(SimpleNamespace(merit=4.96, targets=t + 1))
 
 
-def test_stagnating_candidate_is_stopped_and_the_next_tried():
+def test_stagnating_candidate_is_stopped_and_the_next_tried(monkeypatch):
+    # the candidates in score order, without closure-first (which would put a set that
+    # converges at once first here): the first stagnates in the closure phase
+    monkeypatch.setattr("dexqp.planning.candidates.closure_first", lambda ctx, order: order)
     problem = load_task(TASKS / "fig3_2_soft.toml").with_settings(guidance="auto")
     r = plan(problem, analyse=False)
     first, last = r.candidates[0], r.candidates[-1]

@@ -6,7 +6,10 @@ its twelve supports h_j [N] at the candidate's sites, the score
 set's supports are the object model's contributions of its sample points plus the
 fixed sites' own (true) supports; the user's start sites (and ``planner.multistart``
 extra starts) are scored by their true supports at the projected points. The list is
-ordered by (-score, Phi); on a tie a user start comes before a guided set.
+ordered by (-score, Phi); on a tie a user start comes before a guided set. The first
+candidate that already meets the task in force closure then goes first
+(:func:`closure_first`): meeting the twelve thresholds does not imply closure, and a
+met set without it can cost its whole run in the closure phase.
 
 ``planner.candidates`` is how many start sets are tried at most: the user's start and
 the multistart starts always, the best guided sets for the rest.
@@ -88,6 +91,24 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
         ]
         out.append(Candidate(tuple(sites), "guided", s.score, s.objective))
     return out
+
+
+def closure_first(context: PlanContext, order: list[Candidate]) -> list[Candidate]:
+    """``order`` with the first candidate that already meets the task (score >= 1) in
+    force closure moved to the front: a plan that converges at once. The candidates are
+    checked in order and the search stops at the first such one (one closure LP per
+    candidate that meets the task without closure before it); the rest keep their
+    order. Without ``planner.require_force_closure`` the order is returned unchanged."""
+    if not context.settings.require_force_closure:
+        return order
+    from dexqp.grasp.metrics import force_closure
+
+    for i, c in enumerate(order):
+        if c.score >= 1.0:
+            W, _ = context.wrenches(list(c.sites))
+            if force_closure(W).force_closure:
+                return [c, *order[:i], *order[i + 1 :]]
+    return order
 
 
 def ordered(user: list[Candidate], guided_sets: list[Candidate], count: int) -> list[Candidate]:

@@ -19,8 +19,11 @@ Search: a beam search of width B (each of the B best partial sets extended by ev
 allowed point, the B best distinct extensions kept; at the last depth the whole pool of
 extensions is kept), the ``count`` best sets that are not near-duplicates of a better
 one (every point within ``min_distance`` of a point of it), 1-swap passes on each
-(replace one point by the best allowed point while that improves the key), and again
-the ``count`` best distinct sets.
+(replace one point by the best allowed point while that improves the key; a swapped set
+that became a near-duplicate of a better kept one stays unswapped), and again the
+``count`` best distinct sets. The beam itself is kept diverse the same way at every
+depth: otherwise it fills with one partial set's neighbours and the final sets collapse
+into one.
 
 Why a beam of width 8 (:data:`BEAM_WIDTH`, the default ``planner.candidates``) with 2
 swap passes (:data:`SWAP_PASSES`). Measured on seven benchmark meshes (N = 2000
@@ -181,13 +184,30 @@ class _Selector:
 
     def near_duplicate(self, a: SiteSet, b: SiteSet) -> bool:
         """Every point of a lies within min_distance of a point of b (or a == b as sets)."""
-        if set(a.indices) == set(b.indices):
+        return self._near(a.indices, b.indices)
+
+    def _near(self, a: tuple[int, ...], b: tuple[int, ...]) -> bool:
+        if set(a) == set(b):
             return True
         if self.positions is None or self.d2 == 0:
             return False
-        pa, pb = self.positions[list(a.indices)], self.positions[list(b.indices)]
+        pa, pb = self.positions[list(a)], self.positions[list(b)]
         d2 = ((pa[:, None, :] - pb[None, :, :]) ** 2).sum(axis=2)
         return bool(np.all(d2.min(axis=1) < self.d2))
+
+    def diverse(self, ranked, width: int) -> list:
+        """The beam of the next depth: the best ``width`` of ``ranked`` (extensions, best
+        first), none a near-duplicate of a better kept one, filled up with the best of
+        the rest when fewer remain. Without this the beam fills with one partial set's
+        neighbours, and the final sets collapse into one after the swaps."""
+        kept: list = []
+        for e in ranked:
+            if not any(self._near(e[0], k[0]) for k in kept):
+                kept.append(e)
+                if len(kept) == width:
+                    return kept
+        rest = [e for e in ranked if all(e is not k for k in kept)]
+        return kept + rest[: width - len(kept)]
 
 
 def select_sets(
@@ -236,7 +256,14 @@ def select_sets(
         if not pool:
             break
         finals = sorted(pool.values(), key=lambda e: (-e[2], e[3], tuple(sorted(e[0]))))
-        beam = [(e[0], e[1]) for e in finals[:width]]
+        beam = [(e[0], e[1]) for e in sel.diverse(finals, width)]
     sets = [SiteSet(c, h, float(s), float(p)) for c, h, s, p in finals if len(c) == n_free]
-    sets = [sel.swapped(s, swap_passes) for s in sel.distinct(sets, count)]
-    return sel.distinct(sets, count)
+    out: list[SiteSet] = []
+    for s in sel.distinct(sets, count):
+        # a swap that turns the set into a near-duplicate of a better one is not taken
+        t = sel.swapped(s, swap_passes)
+        for candidate in (t, s):
+            if not any(sel.near_duplicate(candidate, o) for o in out):
+                out.append(candidate)
+                break
+    return sel.distinct(out, count)

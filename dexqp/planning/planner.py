@@ -520,7 +520,7 @@ def guided_plan(problem: GraspProblem) -> PlanResult:
        not part of ``timing.total_s``.
     2. The candidates (:mod:`dexqp.planning.candidates`): the user's start, the
        multistart starts and the best guided sets, at most ``planner.candidates``,
-       ordered by score.
+       ordered by score, the first that meets the task in force closure first.
     3. Each candidate is planned in turn as a run that stops when its merit stagnates
        or its trust region collapses (:meth:`Planner.run` with ``candidate``); the
        first that converges is the answer.
@@ -545,6 +545,7 @@ def guided_plan(problem: GraspProblem) -> PlanResult:
     for extra in extra_starts(problem, st.multistart, st.seed):
         user.append(cands.scored(ctx, project_starts(problem, extra), "multistart"))
     order = cands.ordered(user, cands.guided(ctx, model, starts, st.candidates), st.candidates)
+    order = cands.closure_first(ctx, order)
     selection_s = time.perf_counter() - t0
     runs = []
     for c in order:
