@@ -51,7 +51,6 @@ import hashlib
 import math
 import os
 import sys
-import tempfile
 import warnings
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -61,6 +60,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from dexqp.cache import cache_directory, load_arrays, save_arrays
 from dexqp.errors import InputError
 from dexqp.geometry.sampling import SurfaceSample, check_count, kronecker_sequence, triangle_points
 from dexqp.geometry.surface import POLE_TOL, REFERENCE_AXES, Surface, SurfacePoint, build_point
@@ -151,12 +151,6 @@ class WalkResult:
 # ----------------------------------------------------------------------------- cache
 
 
-def cache_directory() -> Path:
-    """Directory of the on-disk model cache: ``$DEXQP_CACHE_DIR`` or ``~/.cache/dexqp``."""
-    env = os.environ.get("DEXQP_CACHE_DIR")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "dexqp"
-
-
 def clear_memory_cache() -> None:
     """Forget every model held in memory (the disk cache is left alone)."""
     _MEMORY_CACHE.clear()
@@ -173,42 +167,17 @@ def _content_key(vertices: np.ndarray, faces: np.ndarray) -> str:
     return h.hexdigest()
 
 
-def _disk_path(key: str) -> Path:
-    return cache_directory() / f"mesh-{key}.npz"
-
-
 def _load_disk(key: str) -> dict | None:
-    path = _disk_path(key)
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            if int(data["format_version"]) != CACHE_FORMAT_VERSION or str(data["key"]) != key:
-                return None
-            return {name: np.array(data[name]) for name in _MODEL_ARRAYS}
-    except Exception:  # missing, unreadable or stale file: rebuild
+    data = load_arrays("mesh", key, CACHE_FORMAT_VERSION)
+    if data is None or any(name not in data for name in _MODEL_ARRAYS):
         return None
+    return {name: data[name] for name in _MODEL_ARRAYS}
 
 
 def _save_disk(key: str, model: dict) -> None:
-    """Write the model atomically; silently skip when the directory is not writable."""
-    directory = cache_directory()
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".mesh-", suffix=".npz", dir=directory)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(
-                    fh,
-                    format_version=np.int64(CACHE_FORMAT_VERSION),
-                    key=np.str_(key),
-                    **{name: model[name] for name in _MODEL_ARRAYS},
-                )
-            os.replace(tmp, _disk_path(key))
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+    arrays = {name: model[name] for name in _MODEL_ARRAYS}
+    if save_arrays("mesh", key, CACHE_FORMAT_VERSION, arrays):
         CACHE_STATS["disk_writes"] += 1
-    except OSError:
-        return
 
 
 def _model_for(vertices: np.ndarray, faces: np.ndarray) -> tuple[str, dict, str]:

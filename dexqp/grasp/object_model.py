@@ -17,7 +17,7 @@ so that the support of a set S of sites is ``h_S(D_j) = sum_{i in S} C[i, j]``
 Cache. The sample is computed once per surface content and sample parameters: in memory
 for every surface (keyed by ``surface.describe()``, ``count``, ``seed`` and
 :data:`dexqp.geometry.sampling.SAMPLING_VERSION`), and for meshes also on disk next to the
-mesh model (:func:`dexqp.geometry.mesh.cache_directory`, ``$DEXQP_CACHE_DIR``), in
+mesh model (:func:`dexqp.cache.cache_directory`, ``$DEXQP_CACHE_DIR``), in
 ``object-model-<sha256>.npz`` keyed by the mesh's content key
 (:attr:`~dexqp.geometry.mesh.MeshSurface.cache_key`), ``count``, ``seed`` and the sampling
 version. :data:`CACHE_STATS` counts builds and hits.
@@ -36,14 +36,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from dexqp.cache import load_arrays, save_arrays
 from dexqp.errors import InputError
 from dexqp.geometry.sampling import ARRAY_NAMES, SAMPLING_VERSION, SurfaceSample, check_count
 from dexqp.grasp.contact import Contacts, check_gamma
@@ -70,6 +69,8 @@ MEMO_KEY = "dexqp.grasp.object_model.vertex_wrenches"
 DEFAULT_COUNT = 2000
 
 #: counters of sample builds and cache hits (tests and benchmarks read them)
+#: the kind of cache file (dexqp.cache): object-model-<key>.npz
+CACHE_KIND = "object-model"
 CACHE_STATS = {"builds": 0, "memory_hits": 0, "disk_hits": 0, "disk_writes": 0}
 _MEMORY_CACHE: OrderedDict[str, SurfaceSample] = OrderedDict()
 _MEMORY_CACHE_SIZE = 32
@@ -91,56 +92,25 @@ def _sample_key(surface, count: int, seed: int) -> tuple[str, bool]:
     return hashlib.sha256(text.encode()).hexdigest(), on_disk
 
 
-def _cache_directory():
-    """The mesh model's cache directory (imported here: trimesh loads only for meshes)."""
-    from dexqp.geometry.mesh import cache_directory
-
-    return cache_directory()
-
-
-def _disk_path(key: str):
-    return _cache_directory() / f"object-model-{key}.npz"
-
-
 def _load_disk(key: str) -> SurfaceSample | None:
+    data = load_arrays(CACHE_KIND, key, SAMPLING_VERSION)
+    if data is None:
+        return None
     try:
-        with np.load(_disk_path(key), allow_pickle=False) as data:
-            if int(data["sampling_version"]) != SAMPLING_VERSION or str(data["key"]) != key:
-                return None
-            return SurfaceSample(
-                **{name: np.array(data[name]) for name in ARRAY_NAMES},
-                spacing=float(data["spacing"]),
-                area=float(data["area"]),
-                seed=int(data["seed"]),
-            )
-    except Exception:  # missing, unreadable or stale file: rebuild
+        return SurfaceSample(
+            **{name: data[name] for name in ARRAY_NAMES},
+            spacing=float(data["spacing"]),
+            area=float(data["area"]),
+            seed=int(data["seed"]),
+        )
+    except Exception:  # an array missing or malformed: rebuild
         return None
 
 
 def _save_disk(key: str, sample: SurfaceSample) -> None:
-    """Write the sample atomically; silently skip when the directory is not writable."""
-    directory = _cache_directory()
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".object-model-", suffix=".npz", dir=directory)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(
-                    fh,
-                    sampling_version=np.int64(SAMPLING_VERSION),
-                    key=np.str_(key),
-                    spacing=np.float64(sample.spacing),
-                    area=np.float64(sample.area),
-                    seed=np.int64(sample.seed),
-                    **sample.arrays(),
-                )
-            os.replace(tmp, _disk_path(key))
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+    arrays = dict(sample.arrays(), spacing=sample.spacing, area=sample.area, seed=sample.seed)
+    if save_arrays(CACHE_KIND, key, SAMPLING_VERSION, arrays):
         CACHE_STATS["disk_writes"] += 1
-    except OSError:
-        return
 
 
 def _sample_for(surface, count: int, seed: int) -> tuple[SurfaceSample, str]:
