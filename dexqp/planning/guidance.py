@@ -106,8 +106,11 @@ def evaluate_set(indices, C, thresholds, weights, base=None) -> SiteSet:
 def _best_rows(score: np.ndarray, phi: np.ndarray, allowed: np.ndarray, m: int) -> np.ndarray:
     """Indices of the m best allowed rows by (-score, Phi), best first."""
     rows = np.flatnonzero(allowed)
-    if rows.size == 0:
-        return rows
+    if rows.size > m:
+        # only rows scoring at least the m-th best can be among the m best (ties kept, so
+        # the answer is that of the full sort)
+        s = score[rows]
+        rows = rows[s >= np.partition(s, rows.size - m)[rows.size - m]]
     order = np.lexsort((phi[rows], -score[rows]))
     return rows[order[:m]]
 
