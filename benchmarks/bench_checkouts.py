@@ -4,7 +4,8 @@
         [--rounds R] [--solvers clarabel,daqp]
 
 For each checkout, a fresh interpreter started in that folder (so it imports that
-checkout's dexqp: ``PYTHONPATH`` is set to it) plans every task of examples/tasks with
+checkout's dexqp: ``PYTHONPATH`` is set to it) plans every task of examples/tasks (the
+checkout's own copy of each file, which keys a later version added may differ in) with
 each solver: one untimed plan, then ``--repeat`` timed ones, through the public API
 ``dexqp.load_task(path).with_solver(name)`` and ``dexqp.plan(problem, analyse=False)``
 (which every checkout since the first has). The checkouts take turns, ``--rounds`` times,
@@ -63,7 +64,7 @@ def main():
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--solvers", default="clarabel,daqp")
     args = ap.parse_args()
-    tasks = sorted(TASKS.glob("*.toml"))
+    tasks = [Path("examples") / "tasks" / p.name for p in sorted(TASKS.glob("*.toml"))]
     samples: dict[tuple[int, str], list] = {}
     for _ in range(args.rounds):
         for i, folder in enumerate(args.checkout):
