@@ -47,7 +47,9 @@ the pattern search and the backend policy are the named strategies of
 Statuses: "converged" (all twelve deficiencies <= tolerance and, unless
 ``planner.require_force_closure`` is off, the sites in force closure), "stalled"
 (nothing improves; or the thresholds are met without force closure, which the
-objective cannot climb towards), "max_iterations". Deterministic for a given input
+objective cannot climb towards), "max_iterations", and before any step "infeasible" (a
+threshold above its bound, :mod:`dexqp.planning.bounds`: no placement of the sites can
+meet it). Deterministic for a given input
 (multi-start included: its extra start points come from a seeded generator).
 """
 
@@ -425,7 +427,7 @@ class Planner:
         return f"iteration limit {st.max_iterations} reached; deficient: " + ", ".join(names)
 
 
-def plan(problem: GraspProblem, analyse: bool = True) -> PlanResult:
+def plan(problem: GraspProblem, analyse: bool = True, bounds: bool = True) -> PlanResult:
     """Plan ``problem``; returns the chosen run.
 
     With global guidance (``planner.guidance = "auto"`` and no hand: :func:`guided`) the
@@ -440,14 +442,67 @@ def plan(problem: GraspProblem, analyse: bool = True) -> PlanResult:
     and key). With ``analyse`` (the default) the result carries the final grasp's metrics
     and, for a problem with a load, its forces (computed after planning, outside
     ``timing``).
+
+    With ``bounds`` (the default) the task's bounds are computed first
+    (:mod:`dexqp.planning.bounds`): a threshold above its bound ends the plan at once
+    with status "infeasible" (:func:`infeasible_result`); every result carries them.
     """
+    if bounds:
+        certified = task_bounds_of(problem)
+        if certified.infeasible:
+            chosen = infeasible_result(problem, certified)
+            return analysed(chosen) if analyse else chosen
     if approached(problem):
         chosen = approach_plan(problem)
     elif guided(problem):
         chosen = guided_plan(problem)
     else:
         chosen = local_plan(problem)
+    if bounds:
+        chosen = chosen.with_bounds(certified)
     return analysed(chosen) if analyse else chosen
+
+
+# -- the task's bounds: certified infeasible tasks stop before planning ------------------
+def task_bounds_of(problem: GraspProblem):
+    """The problem's :class:`dexqp.planning.bounds.TaskBounds`, after the checks planning
+    starts with (bad input is reported first)."""
+    from dexqp.planning.bounds import task_bounds
+
+    if approached(problem):
+        check_backends(problem)
+        return task_bounds(problem)
+    return task_bounds(problem, prepare(problem))
+
+
+def infeasible_result(problem: GraspProblem, bounds) -> PlanResult:
+    """The result of a task some threshold of which exceeds its bound: status
+    "infeasible", no step, the start sites (located on the surface) as its sites."""
+    t0 = time.perf_counter()
+    if approached(problem):
+        sites = [problem.surface.locate(np.asarray(s.start)) for s in problem.sites]
+    else:
+        sites = prepare(problem)
+    ctx = PlanContext.from_problem(problem)
+    W = ctx.wrenches(sites)[0]
+    delta = np.maximum(0.0, ctx.thresholds - ctx.supports(sites))
+    objective = float(ctx.weights @ delta**2)
+    tp, tm = problem.task.t_plus, problem.task.t_minus
+    return PlanResult(
+        problem=problem,
+        status="infeasible",
+        iterations=0,
+        sites=tuple(sites),
+        deficiency_plus=delta[:6],
+        deficiency_minus=delta[6:],
+        objective=objective,
+        paper_residual_plus=paper_residual(W, tp),
+        paper_residual_minus=paper_residual(W, -tm),
+        history=(HistoryEntry.start(objective, sites),),
+        timing=Timing(bounds.time_s + time.perf_counter() - t0, 0.0, 0.0),
+        message=bounds.message(),
+        bounds=bounds,
+    )
 
 
 def approached(problem: GraspProblem) -> bool:
@@ -471,7 +526,7 @@ def approach_plan(problem: GraspProblem) -> PlanResult:
     search = approach_search(problem, hand.approach_candidates, problem.settings.seed)
     runs = []
     for placed in search.problems:
-        runs.append(plan(placed, analyse=False))
+        runs.append(plan(placed, analyse=False, bounds=False))
         if runs[-1].converged:
             break
     best = min(

@@ -11,7 +11,7 @@ from dexqp.grasp.wrench_set import direction_names
 from dexqp.planning.problem import GraspProblem
 
 SCHEMA = "dexqp.result/1"
-STATUSES = ("converged", "stalled", "max_iterations")
+STATUSES = ("converged", "stalled", "max_iterations", "infeasible")
 
 
 def _positions(points) -> np.ndarray:
@@ -141,7 +141,8 @@ class PlanResult:
 
     Attributes:
         problem: the problem solved.
-        status: "converged", "stalled" or "max_iterations".
+        status: "converged", "stalled", "max_iterations" or "infeasible" (a threshold
+            above its bound: no plan was run, the sites are the start sites).
         iterations: step QPs solved.
         sites: final local geometry of every site, in the problem's order.
         deficiency_plus, deficiency_minus: (6,) final delta+- [N].
@@ -162,6 +163,7 @@ class PlanResult:
             (:meth:`candidate_record`), in the order tried.
         candidates_tried: how many start sets were planned from (1 + multistart without
             guidance).
+        bounds: the task's bounds (:class:`dexqp.planning.bounds.TaskBounds`), or None.
     """
 
     problem: GraspProblem
@@ -186,6 +188,7 @@ class PlanResult:
     stagnated: bool = False
     candidates: tuple[dict, ...] = field(default_factory=tuple)
     candidates_tried: int = 1
+    bounds: object | None = None  # dexqp.planning.bounds.TaskBounds
 
     @property
     def converged(self) -> bool:
@@ -208,6 +211,10 @@ class PlanResult:
     def with_analysis(self, metrics, forces: dict | None) -> PlanResult:
         """The same result with its grasp metrics and ``forces`` block."""
         return replace(self, metrics=metrics, forces=forces)
+
+    def with_bounds(self, bounds) -> PlanResult:
+        """The same result with the task's bounds (:mod:`dexqp.planning.bounds`)."""
+        return replace(self, bounds=bounds)
 
     def with_starts(self, starts, timing: Timing) -> PlanResult:
         """The result chosen among several starts: their records (:meth:`start_record`)
@@ -319,6 +326,7 @@ class PlanResult:
             "candidates": list(self.candidates),
             "candidates_tried": int(self.candidates_tried),
             "manipulability": self.manipulability,
+            "bounds": None if self.bounds is None else self.bounds.to_json(),
         }
 
     def hand_json(self) -> dict | None:

@@ -1,0 +1,120 @@
+"""The task's bounds: whether n contacts could meet the twelve thresholds at all.
+
+The support of n sites along D_j is a sum of per-site contributions (docs/definitions.md),
+so with the fixed sites F (their actual contributions ``c_j(p_i)``, pyramid and frame as
+planned) and ``n_free`` free sites
+
+    B_j = sum_{i in F} c_j(p_i) + n_free * best_j                                  [N]
+
+where ``best_j`` is the upper bound of one contact's contribution anywhere on the surface
+(:func:`dexqp.grasp.bounds.single_contact_bound`, resolution term included). No placement
+of the sites has a support above B_j, so a threshold ``t_j > B_j + tolerance`` cannot be
+met (a converged plan has ``h_j >= t_j - tolerance``): the task is "infeasible" and must be
+relaxed. With a hand the same bound holds (fingertips only restrict where sites go); it
+is not narrowed to the reachable part of the surface (docs/planner.md).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from dexqp.grasp.bounds import SingleContactBound, single_contact_bound
+from dexqp.grasp.contact import Contacts
+from dexqp.grasp.wrench_set import DIRECTIONS, direction_names, site_supports
+from dexqp.planning.problem import GraspProblem
+
+
+@dataclass(frozen=True)
+class TaskBounds:
+    """The bounds B_j of a problem's twelve thresholds (module docstring).
+
+    Attributes:
+        upper: (12,) B_j [N], in the order of DIRECTIONS (``Fx+ .. Mz+, Fx- .. Mz-``).
+        thresholds: (12,) t_j [N]; tolerance: the plan's tolerance [N].
+        contacts: n, the number of sites; free: how many are free.
+        single: the one-contact bound it is built from.
+        time_s: time to compute it [s].
+    """
+
+    upper: np.ndarray
+    thresholds: np.ndarray
+    tolerance: float
+    contacts: int
+    free: int
+    single: SingleContactBound
+    time_s: float
+
+    @property
+    def exceeded(self) -> list[int]:
+        """Indices j with ``t_j > B_j + tolerance``."""
+        return [int(j) for j in np.flatnonzero(self.thresholds > self.upper + self.tolerance)]
+
+    @property
+    def infeasible(self) -> bool:
+        return bool(self.exceeded)
+
+    def message(self) -> str:
+        """ "the task must be relaxed: with 4 contacts My- is at most 0.94 on this object;
+        asked 1" (one clause per exceeded DOF)."""
+        names = direction_names()
+        parts = [
+            f"{names[j]} is at most {self.upper[j]:.3g} on this object; asked {self.thresholds[j]:g}"
+            for j in self.exceeded
+        ]
+        return f"the task must be relaxed: with {self.contacts} contacts " + ", ".join(parts)
+
+    def to_json(self) -> dict:
+        """The ``bounds`` block of dexqp.result/1 (docs/definitions.md)."""
+
+        def pair(v):
+            v = [None if not np.isfinite(x) else float(x) for x in v]
+            return {"positive": v[:6], "negative": v[6:]}
+
+        return {
+            **pair(self.upper),
+            "contacts": self.contacts,
+            "free": self.free,
+            "single_contact": pair(self.single.best),
+            "resolution": pair(self.single.resolution),
+            "cells": self.single.cells,
+            "method": self.single.method,
+            "exceeded": [direction_names()[j] for j in self.exceeded],
+            "time_s": self.time_s,
+        }
+
+
+def task_bounds(problem: GraspProblem, fixed_points=None) -> TaskBounds:
+    """The :class:`TaskBounds` of ``problem``. ``fixed_points``: the projected sites
+    (:func:`dexqp.planning.starts.project_starts`, in the problem's order), needed only
+    when some site is fixed (else the fixed starts are located on the surface here)."""
+    t0 = time.perf_counter()
+    c = problem.contact
+    gamma = c.torsional_friction
+    single = single_contact_bound(
+        problem.surface, c.friction, problem.center, problem.rho, gamma,
+        seed=problem.settings.seed,
+    )  # fmt: skip
+    fixed = [i for i, s in enumerate(problem.sites) if s.fixed]
+    n_free = len(problem.sites) - len(fixed)
+    upper = n_free * single.best
+    if fixed:
+        if fixed_points:
+            pts = [fixed_points[i] for i in fixed]
+        else:
+            pts = [problem.surface.locate(np.asarray(problem.sites[i].start)) for i in fixed]
+        W = Contacts.from_points(pts, derivatives=False).wrenches(
+            c.friction, c.cone_edges, problem.center, problem.rho, gamma or None
+        )
+        upper = upper + site_supports(W, DIRECTIONS).sum(axis=1)
+    return TaskBounds(
+        upper,
+        problem.task.thresholds,
+        problem.settings.tolerance,
+        len(problem.sites),
+        n_free,
+        single,
+        time.perf_counter() - t0,
+    )
