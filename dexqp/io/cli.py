@@ -2,7 +2,8 @@
 
 The CLI only parses and prints; everything it does is callable from Python.
 Exit status (docs/definitions.md): 0 success (solve: converged); 1 ran but did not
-converge (the message names the deficient DOF); 2 bad input (one line naming
+converge (the message names the deficient DOF), or the task is "infeasible" (a threshold
+above its bound); 2 bad input (one line naming
 the file and key, no traceback).
 """
 
@@ -176,7 +177,28 @@ def check_summary(problem) -> str:
             f"  site {spec.name}: start projected {d:.3g} m onto the surface"
             f"{' (fixed)' if spec.fixed else ''}"
         )
+    lines += bounds_lines(problem, pts)
     return "\n".join(lines)
+
+
+def bounds_lines(problem, pts) -> list[str]:
+    """The task's bounds beside its thresholds (:mod:`dexqp.planning.bounds`)."""
+    from dexqp.grasp.wrench_set import DOF_NAMES
+    from dexqp.planning.bounds import task_bounds
+
+    b = task_bounds(problem, pts or None)
+    lines = [
+        f"  bounds with {b.contacts} contacts ({b.single.method}, {b.single.cells} cells, "
+        f"{b.time_s * 1e3:.0f} ms):",
+        "  DOF      t+     bound+        t-     bound-",
+    ]
+    for j, name in enumerate(DOF_NAMES):
+        lines.append(
+            f"  {name:<4}{_fmt(b.thresholds[j])}{_fmt(b.upper[j])}"
+            f"{_fmt(b.thresholds[6 + j])}{_fmt(b.upper[6 + j])}"
+        )
+    lines.append(f"  {b.message()}" if b.infeasible else "  every threshold is within its bound")
+    return lines
 
 
 def _solve(args) -> int:

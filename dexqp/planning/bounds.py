@@ -60,8 +60,9 @@ class TaskBounds:
         """ "the task must be relaxed: with 4 contacts My- is at most 0.94 on this object;
         asked 1" (one clause per exceeded DOF)."""
         names = direction_names()
+        t, b = self.thresholds, self.upper
         parts = [
-            f"{names[j]} is at most {self.upper[j]:.3g} on this object; asked {self.thresholds[j]:g}"
+            f"{names[j]} is at most {b[j]:.3g} on this object; asked {t[j]:g}"
             for j in self.exceeded
         ]
         return f"the task must be relaxed: with {self.contacts} contacts " + ", ".join(parts)
