@@ -118,6 +118,7 @@ def mesh_cases(args):
                         "robustness": rob,
                         "converged": sum(s == "converged" for s in statuses),
                         "planned": len(statuses),
+                        "infeasible": sum(s == "infeasible" for s in statuses),
                         "statuses": {s: statuses.count(s) for s in sorted(set(statuses))},
                         "median_plan_s": statistics.median(times),
                         "median_converged_s": statistics.median(conv_times) if conv_times else None,
@@ -169,18 +170,19 @@ def main():
         print("no --objects folder: mesh cases skipped")
     else:
         print(
-            "| mesh | sites | robustness | converged | statuses | median plan | "
+            "| mesh | sites | robustness | converged | certified infeasible | statuses | "
+            "median plan | "
             "median per converged | time per converged grasp | baseline: found in | "
             "baseline per grasp | model build |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
         totals = {}
         for row in mesh_cases(args):
             per_grasp = row["total_s"] / row["converged"] if row["converged"] else None
             base = row["baseline_s"] / row["baseline_found"] if row["baseline_found"] else None
             print(
                 f"| {row['mesh']} | {row['sites']} | {row['robustness']:g} | "
-                f"{row['converged']}/{row['planned']} | {row['statuses']} | "
+                f"{row['converged']}/{row['planned']} | {row['infeasible']} | {row['statuses']} | "
                 f"{fmt_s(row['median_plan_s'])} | {fmt_s(row['median_converged_s'])} | "
                 f"{fmt_s(per_grasp)} | {row['baseline_found']} in {row['baseline_s']:.1f} s | "
                 f"{fmt_s(base)} | {fmt_s(row['model_s'])} |",
