@@ -79,10 +79,10 @@ __all__ = [
     "surface_cells",
 ]
 
-#: Default number of cells (sample points or mesh sub-triangles). Measured on the 7
-#: benchmark meshes (3-12 cm, 124-660 faces) at mu 0.5: the resolution term is 0.02-0.05
-#: of the force bound at 32768 sub-triangles, and building the cells and the bound takes
-#: 20-60 ms; the Voronoi cells of 20000 points on a sphere take about 60 ms.
+#: Default number of cells of the analytic surfaces (sample points on a sphere or an
+#: ellipsoid, grid cells on a capped cylinder; meshes refine their faces instead, MESH_*).
+#: Measured on a sphere of radius 5 cm, mu 0.5, rho = R: the bound exceeds the closed form
+#: by 2% (forces) and 14% (moments) at 20000 points, built in 0.14 s.
 DEFAULT_CELLS = 20000
 
 
