@@ -80,6 +80,28 @@ def test_mesh_bound_above_dense_sampling():
     assert np.all(b.resolution <= 0.05 * b.best)
 
 
+def test_the_bound_is_computed_once_per_object_and_contact_model(tmp_path, monkeypatch):
+    """In memory for the same (surface, contact model); for a mesh also on disk: a fresh
+    process (an emptied memory) reads the same numbers back."""
+    trimesh = pytest.importorskip("trimesh")
+    import dexqp.grasp.bounds as B
+    from dexqp.geometry.mesh import MeshSurface
+
+    monkeypatch.setenv("DEXQP_CACHE_DIR", str(tmp_path))
+    mesh = MeshSurface(trimesh.creation.box(extents=(0.04, 0.03, 0.02)))
+    c = mesh.default_center_of_mass()
+    rho = mesh.default_torque_scale(c)
+    first = single_contact_bound(mesh, MU, c, rho)
+    assert single_contact_bound(mesh, MU, c, rho) is first
+    assert single_contact_bound(mesh, 2 * MU, c, rho) is not first  # another contact model
+    assert len(list(tmp_path.glob("contact-bound-*.npz"))) == 2
+    monkeypatch.setattr(B, "_MEMORY", type(B._MEMORY)())
+    monkeypatch.setattr(B, "_single_contact_bound", lambda *a: pytest.fail("recomputed"))
+    again = single_contact_bound(mesh, MU, c, rho)
+    np.testing.assert_array_equal(again.best, first.best)
+    assert (again.cells, again.method) == (first.cells, first.method)
+
+
 def _sphere_problem(robustness, sites=2, **settings):
     s = Sphere(0.05)
     starts = [(0.05, 0, 0), (-0.05, 0, 0), (0, 0.05, 0), (0, -0.05, 0)][:sites]

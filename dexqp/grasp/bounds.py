@@ -61,11 +61,15 @@ closed forms on a sphere.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
+from dexqp.cache import load_arrays, save_arrays
 from dexqp.errors import InputError
 from dexqp.grasp.wrench_set import DIRECTIONS
 
@@ -84,6 +88,11 @@ __all__ = [
 #: Measured on a sphere of radius 5 cm, mu 0.5, rho = R: the bound exceeds the closed form
 #: by 2% (forces) and 14% (moments) at 20000 points, built in 0.14 s.
 DEFAULT_CELLS = 20000
+#: the kind and format version of the bound's cache files (dexqp.cache)
+CACHE_KIND = "contact-bound"
+BOUND_VERSION = 1
+_MEMORY: OrderedDict[str, object] = OrderedDict()
+_MEMORY_SIZE = 64
 
 
 @dataclass(frozen=True, eq=False)
@@ -327,7 +336,64 @@ def single_contact_bound(
     """The upper bound of one contact's contribution anywhere on ``surface`` (module
     docstring), for friction ``mu``, centre ``c`` [m], torque scale ``rho`` [m] and
     torsional friction ``gamma`` [m] (0: hard contacts); valid for every pyramid size k
-    and tangent frame."""
+    and tangent frame.
+
+    A property of the object and the contact model, like the augmented object model: it
+    is computed once per (surface content, mu, c, rho, gamma, count, seed) and kept in
+    memory, and for a mesh also on disk (:mod:`dexqp.cache`, ``contact-bound-<key>.npz``);
+    ``time_s`` is the time of the computation it came from."""
+    key = _bound_key(surface, mu, center, rho, gamma, count, seed)
+    hit = _MEMORY.get(key)
+    if hit is not None:
+        _MEMORY.move_to_end(key)
+        return hit
+    mesh = getattr(surface, "kind", None) == "mesh"
+    data = load_arrays(CACHE_KIND, key, BOUND_VERSION) if mesh else None
+    if data is not None:
+        found = SingleContactBound(
+            data["best"],
+            data["sampled"],
+            data["resolution"],
+            int(data["cells"]),
+            str(data["method"]),
+            float(data["time_s"]),
+        )
+    else:
+        found = _single_contact_bound(surface, mu, center, rho, gamma, count, seed)
+        if mesh:
+            save_arrays(
+                CACHE_KIND,
+                key,
+                BOUND_VERSION,
+                {
+                    "best": found.best,
+                    "sampled": found.sampled,
+                    "resolution": found.resolution,
+                    "cells": np.int64(found.cells),
+                    "method": np.str_(found.method),
+                    "time_s": np.float64(found.time_s),
+                },
+            )
+    _MEMORY[key] = found
+    while len(_MEMORY) > _MEMORY_SIZE:
+        _MEMORY.popitem(last=False)
+    return found
+
+
+def _bound_key(surface, mu, center, rho, gamma, count, seed) -> str:
+    """SHA-256 of the surface's content (a mesh's content key, else its parameters), the
+    contact parameters and :data:`BOUND_VERSION`."""
+    ident = surface.cache_key if getattr(surface, "kind", None) == "mesh" else surface.describe()
+    c = [float(x) for x in np.asarray(center, dtype=float).reshape(3)]
+    text = json.dumps(
+        [BOUND_VERSION, ident, float(mu), c, float(rho), float(gamma), int(count), int(seed)],
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _single_contact_bound(surface, mu, center, rho, gamma, count, seed) -> SingleContactBound:
     t0 = time.perf_counter()
     if getattr(surface, "kind", None) == "mesh":
         best, sampled, used = _mesh_bound(surface, mu, center, rho, gamma)
