@@ -84,7 +84,7 @@ def baseline(problem: GraspProblem, n: int, budget_s: float, seed: int) -> tuple
         contacts = Contacts.from_points(sites, derivatives=False)
         W = contacts.wrenches(mu, k, c, rho)
         h = support(W, DIRECTIONS)
-        if np.all(thresholds - h <= tol) and force_closure(W).force_closure:
+        if np.all(thresholds - h <= tol) and force_closure(W, distance=False).force_closure:
             found += 1
     return found, time.perf_counter() - t0
 

@@ -113,7 +113,8 @@ def test_closure_first_moves_the_first_met_set_in_closure_to_the_front(monkeypat
         def wrenches(sites):
             return np.asarray(sites, dtype=float), None
 
-    def closure(W):
+    def closure(W, distance=True):
+        assert not distance  # the verdict alone: no min-norm QP
         calls.append(float(W[0]))
         return SimpleNamespace(force_closure=float(W[0]) == 3.0)
 

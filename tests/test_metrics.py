@@ -152,6 +152,33 @@ def test_closure_margin_on_known_sets():
     assert c.distance > 0
 
 
+def test_closure_verdict_without_the_distance_skips_the_min_norm_qp(monkeypatch):
+    shifted = np.vstack([np.eye(6), -np.ones((1, 6))]) + np.array([2.0, 0, 0, 0, 0, 0])
+    monkeypatch.setattr(M, "min_norm_point", lambda V: pytest.fail("min-norm QP solved"))
+    c = M.force_closure(shifted, distance=False)
+    assert not c.force_closure and c.margin == 0 and c.distance is None
+
+
+def test_min_norm_point_retries_at_the_step_tolerance(monkeypatch):
+    """A backend that fails at 1e-12 ("AlmostSolved") is retried at 1e-9; the answer is
+    the exact min-norm point of a segment: the foot of the perpendicular from 0."""
+    from dexqp.errors import SolverFailure
+    from dexqp.solvers import TOLERANCES
+
+    real, asked = M.solve_qp, []
+
+    def flaky(*args, tol=None, **kwargs):
+        asked.append(tol)
+        if tol is TOLERANCES["min_norm"]:
+            raise SolverFailure("QP backend clarabel found no solution (status AlmostSolved)")
+        return real(*args, tol=tol, **kwargs)
+
+    monkeypatch.setattr(M, "solve_qp", flaky)
+    seg = np.array([[1.0, -1.0, 0.0], [1.0, 3.0, 0.0]])
+    np.testing.assert_allclose(M.min_norm_point(seg), [1.0, 0.0, 0.0], atol=1e-9)
+    assert asked == [TOLERANCES["min_norm"], TOLERANCES["step"]]
+
+
 def test_single_contact_is_degenerate_not_an_error():
     P, N, T1, T2 = sphere_sites([[0, 0, 1.0]])
     m = M.grasp_metrics(Contacts(P, N, T1, T2), 0.5, 4, np.zeros(3), 1.0)

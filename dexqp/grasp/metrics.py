@@ -155,7 +155,8 @@ def min_norm_point(points) -> np.ndarray:
     """Point of ``conv{points}`` nearest to the origin.
 
     Solves ``min |V^T lam|^2  s.t.  lam >= 0, 1^T lam = 1`` (a QP through the gateway,
-    clarabel, tolerances ``TOLERANCES["min_norm"]``),
+    clarabel, tolerances ``TOLERANCES["min_norm"]``, then ``TOLERANCES["step"]`` if that
+    fails),
     then refines it exactly on the support ``S = {lam_l > 0}``: the projection of the origin
     onto the affine hull of ``V_S``, accepted if its weights are >= 0 and it satisfies the
     optimality condition ``v . x >= |x|^2`` for every point (up to rounding).
@@ -173,19 +174,14 @@ def min_norm_point(points) -> np.ndarray:
     if N == 1:
         return V[0].copy()
     scale = max(1.0, float(np.abs(V).max()))
-    sol = solve_qp(
-        sparse.csc_matrix(2.0 * (V @ V.T)),
-        np.zeros(N),
-        None,
-        None,
-        np.zeros(N),
-        None,
-        "clarabel",
-        tol=TOLERANCES["min_norm"],
-        purpose="min_norm",
-        A=sparse.csc_matrix(np.ones((1, N))),
-        b=np.array([1.0]),
-    )
+    args = (sparse.csc_matrix(2.0 * (V @ V.T)), np.zeros(N), None, None, np.zeros(N), None)
+    ones = dict(A=sparse.csc_matrix(np.ones((1, N))), b=np.array([1.0]), purpose="min_norm")
+    try:
+        sol = solve_qp(*args, "clarabel", tol=TOLERANCES["min_norm"], **ones)
+    except SolverFailure:
+        # at 1e-12 Clarabel can stop "AlmostSolved" on nearly degenerate hulls; the
+        # step tolerance (1e-9) is enough: the answer is refined exactly below
+        sol = solve_qp(*args, "clarabel", tol=TOLERANCES["step"], **ones)
     lam = np.maximum(sol.x, 0.0)
     lam /= lam.sum()
     x = lam @ V  # (d,)
@@ -220,13 +216,14 @@ class Closure:
             combination of the wrenches (margin > tolerance).
         margin: ``N t*`` in [0, 1] (see the module docstring).
         rank: numerical rank of the (6, N) wrench matrix.
-        distance: distance [N] from the origin to ``conv{w_ij}`` (0 if the origin is in it).
+        distance: distance [N] from the origin to ``conv{w_ij}`` (0 if the origin is in it;
+            None when not asked for, :func:`force_closure`).
     """
 
     force_closure: bool
     margin: float
     rank: int
-    distance: float
+    distance: float | None
 
 
 def _rank(points: np.ndarray, rtol: float) -> int:
@@ -278,13 +275,20 @@ def closure_margin(points, tol: MetricTolerances = TOL) -> float:
     return float(min(1.0, max(0.0, N * res.x[-1])))
 
 
-def force_closure(W, tol: MetricTolerances = TOL) -> Closure:
-    """Exact force-closure test of the primitive wrenches ``W`` (n, m, 6) or (N, 6)."""
+def force_closure(W, tol: MetricTolerances = TOL, distance: bool = True) -> Closure:
+    """Exact force-closure test of the primitive wrenches ``W`` (n, m, 6) or (N, 6).
+
+    With ``distance`` False the distance from the origin to the hull (a min-norm QP when
+    the origin is outside) is not computed and is None: for callers that need only the
+    verdict."""
     V = _as_sets(W).reshape(-1, 6)  # (N, 6)
     rank = _rank(V, tol.rank_rtol)
     margin = closure_margin(V, tol)
     closed = rank == 6 and margin > tol.closure_margin
-    distance = 0.0 if margin > 0 else float(np.linalg.norm(min_norm_point(V)))
+    if margin > 0:
+        distance = 0.0
+    else:
+        distance = float(np.linalg.norm(min_norm_point(V))) if distance else None
     return Closure(force_closure=bool(closed), margin=margin, rank=rank, distance=distance)
 
 
@@ -359,13 +363,13 @@ def minkowski_points(W, include_origin: bool = True, tol: MetricTolerances = TOL
 def epsilon_l1(W, tol: MetricTolerances = TOL) -> tuple[float, float]:
     """(epsilon_l1 [N], volume [N^6]) of ``conv(union_ij w_ij)``; epsilon 0 unless in closure."""
     V = _as_sets(W).reshape(-1, 6)
-    return _epsilon(V, force_closure(V, tol).force_closure, tol)
+    return _epsilon(V, force_closure(V, tol, distance=False).force_closure, tol)
 
 
 def epsilon_linf(W, tol: MetricTolerances = TOL) -> tuple[float, float]:
     """(epsilon_linf [N], volume [N^6]) of ``sum_i conv{0, w_i0, ..}``; epsilon 0 unless closed."""
     sets = _as_sets(W)
-    closed = force_closure(sets, tol).force_closure
+    closed = force_closure(sets, tol, distance=False).force_closure
     return _epsilon(minkowski_points(sets, True, tol), closed, tol)
 
 

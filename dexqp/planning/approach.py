@@ -378,7 +378,7 @@ def _closure_first(ctx: PlanContext, scored, tolerance: float, closed_max: int):
     closed, rest = [], []
     for _, _, i, cand, points in scored:
         if len(closed) < closed_max and cand.objective <= tolerance:
-            if force_closure(ctx.wrenches(points)[0]).force_closure:
+            if force_closure(ctx.wrenches(points)[0], distance=False).force_closure:
                 closed.append((i, replace(cand, closure=True)))
                 continue
         rest.append((i, cand))

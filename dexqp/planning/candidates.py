@@ -106,7 +106,7 @@ def closure_first(context: PlanContext, order: list[Candidate]) -> list[Candidat
     for i, c in enumerate(order):
         if c.score >= 1.0:
             W, _ = context.wrenches(list(c.sites))
-            if force_closure(W).force_closure:
+            if force_closure(W, distance=False).force_closure:
                 return [c, *order[:i], *order[i + 1 :]]
     return order
 

@@ -62,7 +62,7 @@ def closure_note(context: PlanContext, sites) -> str:
     from dexqp.grasp.metrics import force_closure
 
     W, _ = context.wrenches(sites)
-    c = force_closure(W)
+    c = force_closure(W, distance=False)
     if c.force_closure:
         return ""
     soft = context.problem.contact.torsional_friction > 0
