@@ -57,9 +57,10 @@ def start_sets(surface, center, count: int, n: int, seed: int) -> list[list[tupl
     return out
 
 
-def problem_for(surface, robustness: float, starts) -> GraspProblem:
+def problem_for(surface, robustness: float, starts, guidance: str = "auto") -> GraspProblem:
     sites = tuple(SiteSpec(f"s{i}", p) for i, p in enumerate(starts))
-    return GraspProblem(surface, Task(robustness), ContactModel(0.5, 4), sites)
+    settings = PlannerSettings(guidance=guidance)
+    return GraspProblem(surface, Task(robustness), ContactModel(0.5, 4), sites, settings)
 
 
 def baseline(problem: GraspProblem, n: int, budget_s: float, seed: int) -> tuple[int, float]:
@@ -101,7 +102,7 @@ def mesh_cases(args):
             for rob in args.robustness:
                 statuses, times, conv_times, model_s, tried = [], [], [], [], []
                 for starts in start_sets(surface, center, args.starts, n, args.seed):
-                    r = plan(problem_for(surface, rob, starts), analyse=False)
+                    r = plan(problem_for(surface, rob, starts, args.guidance), analyse=False)
                     statuses.append(r.status)
                     times.append(r.timing.total_s)
                     model_s.append(getattr(r.timing, "model_s", 0.0) or 0.0)
@@ -161,10 +162,13 @@ def main():
     ap.add_argument("--robustness", default="0.5,1.0")
     ap.add_argument("--baseline-budget", type=float, default=5.0, help="[s] per case")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--guidance", default="auto", choices=("auto", "off"), help="planner.guidance")
+    ap.add_argument("--no-figure", action="store_true", help="skip the Figure 3-1 sweep")
     args = ap.parse_args()
     args.sites = [int(s) for s in args.sites.split(",")]
     args.robustness = [float(s) for s in args.robustness.split(",")]
     print(machine())
+    print(f"planner.guidance = {args.guidance!r}")
     print()
     if args.objects is None:
         print("no --objects folder: mesh cases skipped")
@@ -209,6 +213,8 @@ def main():
                 f"| {n} | {rob:g} | {c}/{p} ({100 * c / p:.0f} %) | {fmt_s(per)} | "
                 f"{fmt_s(base)} | {ratio} |"
             )
+    if args.no_figure:
+        return
     variants = {"the task file's settings": {}}
     if "guidance" in {f.name for f in fields(PlannerSettings)}:
         variants = {"guidance off": {"guidance": "off"}, "guidance auto": {"guidance": "auto"}}
