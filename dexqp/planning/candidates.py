@@ -21,8 +21,6 @@ and three spacings still lets two sites share a fingertip-scale feature.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from dexqp.geometry.surface import SurfacePoint
@@ -34,14 +32,28 @@ DIVERSITY_SPACINGS = 3.0
 SOURCES = ("user", "multistart", "guided")
 
 
-@dataclass(frozen=True, eq=False)
 class Candidate:
-    """One start set: its sites, where it came from, its score and Phi (module docstring)."""
+    """One start set: its sites, where it came from, its score and Phi (module docstring).
 
-    sites: tuple[SurfacePoint, ...]
-    source: str
-    score: float
-    objective: float
+    A guided set's sites are located on the surface when first asked for (``locate``):
+    most plans converge from the first candidate, and locating on a mesh costs about half
+    a millisecond a point.
+    """
+
+    __slots__ = ("_sites", "_locate", "source", "score", "objective")
+
+    def __init__(self, sites, source: str, score: float, objective: float, locate=None):
+        self._sites = None if sites is None else tuple(sites)
+        self._locate = locate
+        self.source = source
+        self.score = score
+        self.objective = objective
+
+    @property
+    def sites(self) -> tuple[SurfacePoint, ...]:
+        if self._sites is None:
+            self._sites = tuple(self._locate())
+        return self._sites
 
     @property
     def positions(self) -> np.ndarray:
@@ -82,15 +94,18 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
         fixed_positions=np.stack([p.position for p in fixed]) if fixed else None,
         min_distance=DIVERSITY_SPACINGS * sample.spacing,
     )
-    out = []
-    for s in sets:
-        chosen = iter(s.indices)
-        sites = [
-            problem.surface.locate(sample.position[next(chosen)]) if free else p
-            for p, free in zip(starts, context.free)
-        ]
-        out.append(Candidate(tuple(sites), "guided", s.score, s.objective))
-    return out
+
+    def locator(indices):
+        def locate():
+            chosen = iter(indices)
+            return [
+                problem.surface.locate(sample.position[next(chosen)]) if free else p
+                for p, free in zip(starts, context.free)
+            ]
+
+        return locate
+
+    return [Candidate(None, "guided", s.score, s.objective, locator(s.indices)) for s in sets]
 
 
 def closure_first(context: PlanContext, order: list[Candidate]) -> list[Candidate]:

@@ -127,6 +127,7 @@ class _Selector:
         self.positions = None if positions is None else np.asarray(positions, dtype=float)
         self.d2 = float(min_distance) ** 2
         self.free_mask = np.ones(n_pts, dtype=bool)
+        self._far: dict[int, np.ndarray] = {}
         if self.positions is not None and self.d2 > 0 and fixed_positions is not None:
             for p in np.asarray(fixed_positions, dtype=float).reshape(-1, 3):
                 self.free_mask &= self.far(p)
@@ -137,12 +138,20 @@ class _Selector:
             return np.ones(self.C.shape[0], dtype=bool)
         return np.einsum("ij,ij->i", self.positions - p, self.positions - p) >= self.d2
 
+    def far_from(self, i: int) -> np.ndarray:
+        """:meth:`far` of sample point i, memoised (the beam and the swaps ask for the same
+        points many times)."""
+        mask = self._far.get(i)
+        if mask is None:
+            mask = self._far[i] = self.far(self.positions[i])
+        return mask
+
     def allowed(self, chosen) -> np.ndarray:
         mask = self.free_mask.copy()
         for i in chosen:
             mask[i] = False
             if self.positions is not None:
-                mask &= self.far(self.positions[i])
+                mask &= self.far_from(i)
         return mask
 
     def extensions(self, chosen: tuple[int, ...], h: np.ndarray, m: int):
@@ -194,9 +203,8 @@ class _Selector:
             return True
         if self.positions is None or self.d2 == 0:
             return False
-        pa, pb = self.positions[list(a)], self.positions[list(b)]
-        d2 = ((pa[:, None, :] - pb[None, :, :]) ** 2).sum(axis=2)
-        return bool(np.all(d2.min(axis=1) < self.d2))
+        # every i of a closer than min_distance to some j of b (the memoised masks)
+        return all(any(not self.far_from(j)[i] for j in b) for i in a)
 
     def diverse(self, ranked, width: int) -> list:
         """The beam of the next depth: the best ``width`` of ``ranked`` (extensions, best
