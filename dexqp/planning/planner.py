@@ -447,32 +447,36 @@ def plan(problem: GraspProblem, analyse: bool = True, bounds: bool = True) -> Pl
     (:mod:`dexqp.planning.bounds`): a threshold above its bound ends the plan at once
     with status "infeasible" (:func:`infeasible_result`); every result carries them.
     """
+    starts = None  # the projected starts, checked once here when the bounds need them
     if bounds:
-        certified = task_bounds_of(problem)
+        if not approached(problem):
+            starts = prepare(problem)
+        certified = task_bounds_of(problem, starts)
         if certified.infeasible:
             chosen = infeasible_result(problem, certified)
             return analysed(chosen) if analyse else chosen
     if approached(problem):
         chosen = approach_plan(problem)
     elif guided(problem):
-        chosen = guided_plan(problem)
+        chosen = guided_plan(problem, starts)
     else:
-        chosen = local_plan(problem)
+        chosen = local_plan(problem, starts)
     if bounds:
         chosen = chosen.with_bounds(certified)
     return analysed(chosen) if analyse else chosen
 
 
 # -- the task's bounds: certified infeasible tasks stop before planning ------------------
-def task_bounds_of(problem: GraspProblem):
+def task_bounds_of(problem: GraspProblem, starts=None):
     """The problem's :class:`dexqp.planning.bounds.TaskBounds`, after the checks planning
-    starts with (bad input is reported first)."""
+    starts with (bad input is reported first). ``starts``: the problem's projected starts
+    (:func:`dexqp.planning.starts.prepare`), if already at hand."""
     from dexqp.planning.bounds import task_bounds
 
     if approached(problem):
         check_backends(problem)
         return task_bounds(problem)
-    return task_bounds(problem, prepare(problem))
+    return task_bounds(problem, prepare(problem) if starts is None else starts)
 
 
 def infeasible_result(problem: GraspProblem, bounds) -> PlanResult:
@@ -549,11 +553,12 @@ def guided(problem: GraspProblem) -> bool:
     return problem.settings.guidance == "auto" and problem.hand is None
 
 
-def local_plan(problem: GraspProblem) -> PlanResult:
-    """The local migration from the problem's starts (and its multistart starts)."""
+def local_plan(problem: GraspProblem, starts=None) -> PlanResult:
+    """The local migration from the problem's starts (and its multistart starts);
+    ``starts``: those starts already projected (:func:`dexqp.planning.starts.prepare`)."""
     t0 = time.perf_counter()
     planner = Planner(problem)
-    runs = [planner.run(prepare(problem))]
+    runs = [planner.run(prepare(problem) if starts is None else starts)]
     for starts in extra_starts(problem, problem.settings.multistart, problem.settings.seed):
         runs.append(planner.run(project_starts(problem, starts)))
     if len(runs) == 1:
@@ -567,8 +572,9 @@ def local_plan(problem: GraspProblem) -> PlanResult:
     return runs[best].with_starts(records, timing)
 
 
-def guided_plan(problem: GraspProblem) -> PlanResult:
-    """Global guidance, then the local migration from the best start sets.
+def guided_plan(problem: GraspProblem, starts=None) -> PlanResult:
+    """Global guidance, then the local migration from the best start sets (``starts``:
+    the problem's starts already projected, :func:`dexqp.planning.starts.prepare`).
 
     1. The object model (:class:`dexqp.grasp.object_model.ObjectModel`, N =
        ``planner.sample_points``, cached) is built; its time is ``timing.model_s``,
@@ -595,7 +601,7 @@ def guided_plan(problem: GraspProblem) -> PlanResult:
     t0 = time.perf_counter()
     planner = Planner(problem)
     ctx = planner.context
-    starts = prepare(problem)
+    starts = prepare(problem) if starts is None else starts
     user = [cands.scored(ctx, starts, "user")]
     for extra in extra_starts(problem, st.multistart, st.seed):
         user.append(cands.scored(ctx, project_starts(problem, extra), "multistart"))
