@@ -192,6 +192,30 @@ def _checked(name: str, solution, feasibility_tol: float):
     return x, 0.5 * xPx + qx, primal, dual, gap
 
 
+def _accepted(
+    name: str, sol, feasibility_tol: float, status: str, iterations, times, backend_s, warm
+) -> QPResult:
+    """The :class:`QPResult` of a backend's answer that passes :func:`_checked` (else
+    SolverFailure). ``times``: (t0, t1, t2) [s], before the build, before and after the
+    backend's call; ``backend_s``: the backend's own time [s] (or None)."""
+    x, obj, primal, dual, gap = _checked(name, sol, feasibility_tol)
+    t0, t1, t2 = times
+    return QPResult(
+        x=x,
+        objective=obj,
+        solver=name,
+        solve_time_s=t2 - t1,
+        max_violation=primal,
+        status=status,
+        iterations=iterations,
+        build_time_s=t1 - t0,
+        backend_time_s=backend_s,
+        warm_started=warm,
+        dual_residual=dual,
+        duality_gap=gap,
+    )
+
+
 # -- the qpsolvers route ---------------------------------------------------------------
 
 _HIGHS_PRIMED = False
@@ -307,21 +331,8 @@ def _solve_qpsolvers(
     status, iters = _status_and_iterations(solver, sol)
     if not sol.found:
         raise SolverFailure(f"QP backend {solver} found no solution (status {status})")
-    x, obj, primal, dual, gap = _checked(solver, sol, feasibility_tol)
-    return QPResult(
-        x=x,
-        objective=obj,
-        solver=solver,
-        solve_time_s=t2 - t1,
-        max_violation=primal,
-        status=status,
-        iterations=iters,
-        build_time_s=t1 - t0,
-        backend_time_s=sol.solve_time,
-        warm_started=warm,
-        dual_residual=dual,
-        duality_gap=gap,
-    )
+    times = (t0, t1, t2)
+    return _accepted(solver, sol, feasibility_tol, status, iters, times, sol.solve_time, warm)
 
 
 # -- the cvxpy route -------------------------------------------------------------------
@@ -371,21 +382,8 @@ def _solve_cvxpy(
         as_format(P, "dense"), q, Gr if has_rows else None, hr if has_rows else None, Ad, b, lb, ub
     )
     sol = qpsolvers.Solution(problem, found=True, x=x, y=y, z=z, z_box=z_box)
-    x, obj, primal, dual, gap = _checked(name, sol, feasibility_tol)
-    return QPResult(
-        x=x,
-        objective=obj,
-        solver=name,
-        solve_time_s=t2 - t1,
-        max_violation=primal,
-        status=status,
-        iterations=iters,
-        build_time_s=t1 - t0,
-        backend_time_s=backend_t,
-        warm_started=initvals is not None and backend in ("osqp", "scs"),
-        dual_residual=dual,
-        duality_gap=gap,
-    )
+    warm = initvals is not None and backend in ("osqp", "scs")
+    return _accepted(name, sol, feasibility_tol, status, iters, (t0, t1, t2), backend_t, warm)
 
 
 # -- entry points ----------------------------------------------------------------------
