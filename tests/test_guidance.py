@@ -240,3 +240,17 @@ def test_closure_note_with_three_sites_names_three():
     note = closure_note(ctx, [problem.surface.locate(np.array(s.start)) for s in sites])
     assert "3 hard point contacts" in note and "closure margin" in note
     assert "two hard" not in note
+
+
+def test_a_task_that_asks_nothing_writes_valid_json():
+    """All thresholds 0: every candidate's score is inf, written as null (no inf in JSON)."""
+    problem = GraspProblem(
+        Sphere(0.04),
+        Task(0.0),
+        ContactModel(0.5, 4),
+        tuple(SiteSpec(f"s{i}", p) for i, p in enumerate([(0.04, 0, 0), (-0.04, 0, 0)])),
+        PlannerSettings(require_force_closure=False),
+    )
+    r = plan(problem)
+    out = json.loads(json.dumps(r.to_json(), allow_nan=False))
+    assert out["converged"] and out["candidates"][0]["score"] is None

@@ -248,7 +248,7 @@ class PlanResult:
         return {
             "candidate": index,
             "source": source,
-            "score": score,
+            "score": float(score) if np.isfinite(score) else None,  # inf: no threshold > 0
             "start_objective": start_objective,
             "status": "stagnated" if self.stagnated else self.status,
             "iterations": self.iterations,
