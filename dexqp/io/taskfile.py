@@ -249,6 +249,20 @@ def plain_sites(raw_sites) -> list[SiteSpec]:
     return sites
 
 
+def _finger_vectors(table: dict, name: str, form: str, what: str, unit: str) -> dict:
+    """``[hand.NAME]``: a table of finger = [[x, y, z], ...] -> {finger: (K, 3) array}."""
+    raw = table.get(name, {})
+    if not isinstance(raw, dict):
+        raise InputError(f"hand.{name}", f"a table of finger = [{form}, ...] [{unit}]", raw)
+    out = {}
+    for f, rows in raw.items():
+        key = f"hand.{name}.{f}"
+        if not isinstance(rows, list) or not rows:
+            raise InputError(key, f"a list of {form} {what} [{unit}]", rows)
+        out[f] = np.array([_vector(v, f"{key}[{i}]", 3) for i, v in enumerate(rows)])
+    return out
+
+
 def build_hand(table: dict, base: Path, solver: str):
     """The :class:`dexqp.hand.setup.HandSetup` of a ``[hand]`` table.
 
@@ -311,26 +325,8 @@ def build_hand(table: dict, base: Path, solver: str):
         if not isinstance(fingers, list):
             raise InputError("hand.fingers", "a list of finger names", fingers)
         fingers = tuple(_string(f, f"hand.fingers[{i}]") for i, f in enumerate(fingers))
-    vel = table.get("task_velocities", {})
-    if not isinstance(vel, dict):
-        raise InputError(
-            "hand.task_velocities", "a table of finger = [[vx, vy, vz], ...] [m/s]", vel
-        )
-    velocity = {}
-    for f, dirs in vel.items():
-        key = f"hand.task_velocities.{f}"
-        if not isinstance(dirs, list) or not dirs:
-            raise InputError(key, "a list of [vx, vy, vz] velocities [m/s]", dirs)
-        velocity[f] = np.array([_vector(d, f"{key}[{i}]", 3) for i, d in enumerate(dirs)])
-    forces = table.get("task_forces", {})
-    if not isinstance(forces, dict):
-        raise InputError("hand.task_forces", "a table of finger = [[fx, fy, fz], ...] [N]", forces)
-    task_forces = {}
-    for f, fs in forces.items():
-        key = f"hand.task_forces.{f}"
-        if not isinstance(fs, list) or not fs:
-            raise InputError(key, "a list of [fx, fy, fz] forces [N]", fs)
-        task_forces[f] = np.array([_vector(v, f"{key}[{i}]", 3) for i, v in enumerate(fs)])
+    velocity = _finger_vectors(table, "task_velocities", "[vx, vy, vz]", "velocities", "m/s")
+    task_forces = _finger_vectors(table, "task_forces", "[fx, fy, fz]", "forces", "N")
     ik = table.get("ik_solver")
     if ik is None:
         ik = "daqp" if "daqp" in available_solvers() else solver
