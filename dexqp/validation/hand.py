@@ -65,12 +65,15 @@ from dexqp.errors import InputError
 if TYPE_CHECKING:  # pragma: no cover
     import mujoco
 
-#: [N m/rad] default joint stiffness of the position actuators. At the Utah/MIT hand's
-#: lever arms (0.02-0.12 m) it gives fingertip stiffnesses of about 0.7-25 kN/m per
-#: joint, stiff against the 1.5 N disturbance (mm-level motion), while the squeeze
-#: offset ``K_p^-1 J^T f`` stays large (mm of fingertip travel per N) against the
-#: contacts' sub-mm penetration. Measured in docs/validation_hand.md.
-DEFAULT_KP = 5.0
+#: [N m/rad] default joint stiffness of the position actuators. The realised force's
+#: error grows as ``kp delta / sigma^2`` (``delta`` the contact's give, ``sigma`` the
+#: fingertip Jacobian's singular value along the force): with the Utah/MIT hand's
+#: singular values of 0.02-0.11 m and MuJoCo contacts that give 0.05 mm at 2 N
+#: (solref 0.004 s), kp = 2 realises the squeeze within 1 % on the fingers and 3 % on a
+#: nearly straight thumb (5: 1.4 % and 7 %). The fingertip stiffness is then
+#: ``kp / sigma^2`` = 170-5000 N/m per finger, so the 1.5 N disturbance moves a
+#: four-finger grasp by millimetres, well inside the 2 cm of the protocol.
+DEFAULT_KP = 2.0
 
 #: damping ratio of each position actuator, relative to the critical damping of its
 #: joint's reflected inertia (MuJoCo ``dampratio``, computed at compile time).

@@ -1,0 +1,210 @@
+"""Hand mode of the validation (dexqp/validation/hand.py): the planned hand in MuJoCo.
+
+Independent checks: MuJoCo's fingertip frames and Jacobians against Pinocchio's
+(dexqp.hand.model), the squeeze's contact forces against the commanded ones with the
+object held still, a link's penetration against the analytic depth.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from conftest import TASKS, THREE_FINGER, random_configuration
+
+mujoco = pytest.importorskip("mujoco")
+
+from dexqp.errors import InputError  # noqa: E402
+from dexqp.validation.hand import Hand  # noqa: E402
+
+
+def _scene(effector: Hand, static_spheres=(), timestep: float = 1e-3, free_sphere=None):
+    """A gravity-free scene with the hand, static spheres ``(centre, radius)`` and
+    optionally a free one (a body of its own: the palm, welded to the world, does not
+    collide with the world's static geoms)."""
+    spec = mujoco.MjSpec()
+    spec.option.timestep = timestep
+    spec.option.gravity = [0.0, 0.0, 0.0]
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    # without the no-slip pass MuJoCo's soft friction creeps under a steady tangential
+    # load, and the squeeze's friction part fades within a second
+    spec.option.noslip_iterations = 20
+    for k, (centre, radius) in enumerate(static_spheres):
+        geom = spec.worldbody.add_geom(
+            name=f"object/{k}",
+            type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            size=[radius, 0.0, 0.0],
+            pos=list(map(float, centre)),
+        )
+        geom.friction = [1.0, 0.0, 0.0]
+        geom.solref = [0.004, 1.0]
+        geom.solimp = [0.95, 0.99, 0.001, 0.5, 2.0]
+    if free_sphere is not None:
+        body = spec.worldbody.add_body(name="object", pos=list(map(float, free_sphere[0])))
+        body.add_freejoint()
+        body.add_geom(
+            name="object/free", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[free_sphere[1], 0, 0]
+        )
+    effector.attach(spec)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    effector.bind(model, data)
+    return model, data
+
+
+@pytest.fixture(scope="module")
+def planned():
+    """The utah_mit_sphere example planned once (global guidance off), as its JSON."""
+    from dexqp import load_task, plan
+
+    problem = load_task(TASKS / "utah_mit_sphere.toml")
+    problem = replace(problem, settings=replace(problem.settings, guidance="off"))
+    return json.loads(json.dumps(plan(problem, analyse=False).to_json()))
+
+
+def test_planned_fingertips_and_jacobians_match_pinocchio(planned):
+    from dexqp.hand.model import utah_mit_hand
+
+    sites = [s["name"] for s in planned["sites"]]
+    effector = Hand.from_result(planned, np.zeros((len(sites), 3)))
+    model, data = _scene(effector)
+    tips = np.array([planned["hand"]["fingertips"][s]["position"] for s in sites])
+    assert np.abs(effector.fingertip_positions(data) - tips).max() < 1e-9
+    # the squeeze's Jacobians: Pinocchio's finger columns of the same joints
+    pin_hand = utah_mit_hand()
+    block = planned["hand"]
+    q = pin_hand.configuration(
+        block["palm"]["position"], block["palm"]["quaternion_xyzw"], block["q"]
+    )
+    for i, site in enumerate(sites):
+        finger = block["fingertips"][site]["finger"]
+        J = pin_hand.fingertip_jacobian(q, finger)[:, 6:]
+        assert np.abs(effector.jacobians[i] - J).max() < 1e-9
+
+
+@pytest.mark.parametrize("which", ["utah_mit", "three_finger"])
+def test_random_configurations_match_pinocchio(which):
+    from dexqp.hand.model import load_hand, utah_mit_hand
+
+    pin_hand = utah_mit_hand() if which == "utah_mit" else load_hand(THREE_FINGER)
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        q = random_configuration(pin_hand, rng)
+        block = pin_hand.state_dict(q)
+        sites = list(block["fingertips"])
+        effector = Hand(block, sites, np.zeros((len(sites), 3)))
+        model, data = _scene(effector)
+        assert (
+            np.abs(effector.fingertip_positions(data) - pin_hand.fingertip_positions(q)).max()
+            < 1e-9
+        )
+        assert np.allclose(data.qpos[effector._qpos], pin_hand.joints(q))
+
+
+def test_a_hand_block_that_does_not_match_the_urdf_is_refused(planned):
+    sites = [s["name"] for s in planned["sites"]]
+    block = json.loads(json.dumps(planned["hand"]))
+    block["fingertips"][sites[2]]["position"][0] += 1e-4  # 0.1 mm off
+    effector = Hand(block, sites, np.zeros((len(sites), 3)), file="r.json")
+    with pytest.raises(InputError) as err:
+        _scene(effector)
+    message = str(err.value)
+    assert "\n" not in message
+    assert message.startswith(f"r.json: hand.fingertips.{sites[2]}.position: expected")
+    assert "0.0001 m away" in message
+
+
+@pytest.mark.parametrize(
+    ("change", "key"),
+    [
+        (lambda b: b.update(urdf="/nonexistent/hand.urdf"), "hand.urdf"),
+        (lambda b: b.update(q=b["q"][:-1]), "hand.q"),
+        (lambda b: b["palm"].update(quaternion_xyzw=[0, 0, 0]), "hand.palm.quaternion_xyzw"),
+        (lambda b: b["fingertips"].clear(), "hand.fingertips."),
+    ],
+)
+def test_bad_hand_blocks(planned, change, key):
+    sites = [s["name"] for s in planned["sites"]]
+    block = json.loads(json.dumps(planned["hand"]))
+    change(block)
+    with pytest.raises(InputError, match=f"^r.json: {key}"):
+        Hand(block, sites, np.zeros((len(sites), 3)), file="r.json")
+
+
+def _pads_and_normals(pin_hand, q):
+    """Each fingertip's position and its pad normal (the distal link's +z: the palmar
+    side, towards the object), from Pinocchio."""
+    pin_hand.fingertip_positions(q)  # forward kinematics
+    frames = [pin_hand.data.oMf[f.frame_id] for f in pin_hand.fingers]
+    return np.array([M.translation for M in frames]), np.array([M.rotation[:, 2] for M in frames])
+
+
+def test_squeeze_through_the_fingers_realises_the_forces():
+    """With the object held still, the joint targets q + Kp^-1 J^T f make each
+    fingertip press with f (normal and friction parts), up to the contact's give."""
+    from dexqp.hand.model import utah_mit_hand
+
+    pin_hand = utah_mit_hand()
+    joints = {n: 0.0 for n in pin_hand.joint_names}
+    joints.update(
+        {f"{d}_flex{k}": 0.4 for d in ("index", "middle", "ring") for k in (1, 2)},
+    )
+    # no finger straight: there the fingertip Jacobian loses the rank along the finger
+    # and J^T f no longer determines the force along it
+    joints.update({"index_abduction": -0.2, "ring_abduction": 0.2})
+    joints.update({"thumb_flex1": 0.3, "thumb_flex2": 0.3, "thumb_flex3": 0.3})
+    q = pin_hand.configuration(joints=joints)
+    pads, normals = _pads_and_normals(pin_hand, q)
+    radius = 0.012
+    # a sphere per fingertip, touching the pad at its normal (the pad only)
+    spheres = [(p + radius * n, radius) for p, n in zip(pads, normals, strict=True)]
+    rng = np.random.default_rng(0)
+    forces = []
+    for n in normals:
+        t = rng.normal(size=3)
+        t -= (t @ n) * n
+        t /= np.linalg.norm(t)
+        forces.append(2.0 * n + 0.6 * t)  # 2 N into the sphere, 0.6 N along it (mu = 1)
+    forces = np.array(forces)
+    block = pin_hand.state_dict(q)
+    effector = Hand(block, list(block["fingertips"]), forces)
+    model, data = _scene(effector, spheres)
+    assert not [c for c in effector.contacts(model, data) if c.depth > 1e-6]  # at rest: touching
+    steps = 600
+    for k in range(steps):
+        effector.control(model, data, min(1.0, k / 300))
+        mujoco.mj_step(model, data)
+    mujoco.mj_forward(model, data)
+    contacts = effector.contacts(model, data)
+    for i, finger in enumerate(pin_hand.finger_names):
+        mine = [c for c in contacts if c.other.startswith("object/")]
+        mine = [c for c in mine if c.body.startswith(finger)]
+        assert {c.body for c in mine} == {f"{finger}_distal"}  # the pad, nothing else
+        on_object = -sum(c.force for c in mine)
+        assert np.linalg.norm(on_object - forces[i]) < 0.05 * np.linalg.norm(forces[i])
+    # the squeeze is off at s = 0: the targets are the planned joints
+    effector.control(model, data, 0.0)
+    assert np.array_equal(data.ctrl[effector._actuators], np.asarray(block["q"]))
+
+
+def test_a_link_that_penetrates_the_object_is_reported():
+    """The palm box pushed 5 mm into a sphere: the contact reports 5 mm on the palm."""
+    from dexqp.hand.model import utah_mit_hand
+
+    pin_hand = utah_mit_hand()
+    q = pin_hand.configuration()
+    block = pin_hand.state_dict(q)
+    radius, depth = 0.03, 0.005
+    # the palm's palmar face is z = +0.015 in the palm frame (= object frame here); a
+    # sphere below the wrist half of the palm, clear of the fingers and the thumb
+    centre = np.array([0.0, 0.03, 0.015 + radius - depth])
+    effector = Hand(block, list(block["fingertips"]), np.zeros((4, 3)))
+    model, data = _scene(effector, free_sphere=(centre, radius))
+    palm = [c for c in effector.contacts(model, data) if c.body == "palm"]
+    assert palm, "the palm's penetration was not reported"
+    assert abs(max(c.depth for c in palm) - depth) < 1e-6
+    assert {c.other for c in effector.contacts(model, data)} == {"object/free"}
+    assert {f"hand/{c.geom}" for c in palm} <= effector.contact_geoms()
