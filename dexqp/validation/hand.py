@@ -23,8 +23,11 @@ so ``f_c = s f`` exactly. What this neglects, each an error of the realised forc
 - the fingers move by the contacts' penetration (MuJoCo's contacts are soft) and by
   the object's motion: ``q_now != q`` changes the torque by ``kp (q - q_now)``, i.e. the
   fingertip force by the finger's stiffness ``(J K_p^-1 J^T)^-1`` times the fingertip's
-  displacement. The offset ``K_p^-1 J^T f`` is large against the penetration when
-  ``kp`` is small, which is why ``kp`` is moderate (see :data:`DEFAULT_KP`);
+  displacement, an error of about ``kp delta / sigma^2`` for a give ``delta`` along a
+  singular value ``sigma`` of ``J``: which is why ``kp`` is small (:data:`DEFAULT_KP`);
+- friction creep: MuJoCo's soft friction slides slowly under a steady tangential load
+  unless the scene runs the no-slip pass (``noslip_iterations``); without it the
+  friction part of the squeeze fades within a second;
 - ``J`` is evaluated once, at the planned ``q`` (not at the current configuration);
 - contacts other than at the fingertip (another link on the object) take part of the
   torque; a joint at its limit passes part of it to the limit;
@@ -41,7 +44,8 @@ choice); their own ``friction`` is the result's ``mu`` for the hand-hand contact
 Contacts between a body and its parent are off (MuJoCo's default); those between two
 links of the same digit are excluded (the joint ranges keep a digit's links apart; a
 simple cylinder model would only make them touch at the knuckles); between different
-digits and between the palm and a digit's links beyond the first they are on.
+digits and between the palm and a digit's links beyond the second
+(:data:`PALM_EXCLUDED_LINKS`) they are on.
 
 Check. :meth:`Hand.bind` compares MuJoCo's fingertip frames at ``q`` with the result's
 fingertip positions (computed by Pinocchio) and raises :class:`InputError` when one is
