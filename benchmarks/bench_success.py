@@ -39,22 +39,17 @@ from dexqp.grasp.wrench_set import DIRECTIONS, support
 from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import plan
 from dexqp.planning.problem import ContactModel, GraspProblem, PlannerSettings, SiteSpec, Task
+from dexqp.planning.starts import random_starts
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
 
 
 def start_sets(surface, center, count: int, n: int, seed: int) -> list[list[tuple]]:
-    """``count`` sets of n start points: ``c + a u`` (u uniform on the sphere, seeded; a
-    the bounding box's largest half-extent) projected onto the surface."""
+    """``count`` sets of n start points (:func:`dexqp.planning.starts.random_starts`:
+    ``c + a u``, u uniform on the sphere, a the bounding box's largest half-extent,
+    projected onto the surface), from one generator seeded with ``seed``."""
     rng = np.random.default_rng(seed)
-    lo, hi = surface.mesh.bounds
-    a = 0.5 * float(np.max(np.asarray(hi) - np.asarray(lo)))
-    out = []
-    for _ in range(count):
-        u = rng.normal(size=(n, 3))
-        u /= np.linalg.norm(u, axis=1, keepdims=True)
-        out.append([tuple(x) for x in surface.project(center + a * u)])
-    return out
+    return [[tuple(x) for x in random_starts(surface, center, n, rng)] for _ in range(count)]
 
 
 def problem_for(surface, robustness: float, starts, guidance: str = "auto") -> GraspProblem:

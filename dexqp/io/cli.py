@@ -1,10 +1,11 @@
-"""Command line: ``dexqp solve``, ``dexqp check``, ``dexqp solvers``.
+"""Command line: ``dexqp solve``, ``dexqp check``, ``dexqp solvers``, ``dexqp batch``, ...
 
 The CLI only parses and prints; everything it does is callable from Python.
 Exit status (docs/definitions.md): 0 success (solve: converged); 1 ran but did not
 converge (the message names the deficient DOF), or the task is "infeasible" (a threshold
 above its bound); 2 bad input (one line naming
-the file and key, no traceback).
+the file and key, no traceback); 130 interrupted (Ctrl-C). ``dexqp batch``'s statuses:
+:mod:`dexqp.io.batch_cli`.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 
 from dexqp.errors import DexqpError, InputError
 
-EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 class _Parser(argparse.ArgumentParser):
@@ -63,6 +64,20 @@ def _parser() -> argparse.ArgumentParser:
     )
     g.add_argument("source", help="a result JSON (dexqp solve --json) or a task file")
     g.add_argument("--json", metavar="OUT", help="write the metrics block here")
+    b = sub.add_parser(
+        "batch", help="plan many grasps of many objects into a store (docs/batch.md)"
+    )
+    b.add_argument("spec", help="batch spec (.toml or .json): a [batch] table and task sections")
+    b.add_argument(
+        "--workers", type=int, metavar="N", help="local worker processes (default: all CPUs)"
+    )
+    b.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster ('local' starts one)")
+    b.add_argument("--store", metavar="PATH", help="the SQLite store (default: SPEC.sqlite)")
+    b.add_argument("--export", metavar="OUT.jsonl", help="write the stored grasps, one JSON a line")
+    b.add_argument(
+        "--report", action="store_true", help="print the summary of the store (plans nothing)"
+    )
+    b.add_argument("--json", action="store_true", help="with --report: print it as JSON")
     return p
 
 
@@ -293,12 +308,19 @@ def main(argv=None) -> int:
                 return run_cli(args)
             if args.command == "metrics":
                 return _metrics(args)
+            if args.command == "batch":
+                from dexqp.io.batch_cli import run_cli as batch_cli
+
+                return batch_cli(args)
     except InputError as exc:
         print(f"dexqp: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except DexqpError as exc:
         print(f"dexqp: {exc}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
+    except KeyboardInterrupt:  # outside a batch's own handling: no traceback
+        print("dexqp: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except BrokenPipeError:  # output piped into a closed reader (e.g. head)
         sys.stderr.close()
         return EXIT_OK

@@ -103,3 +103,28 @@ def prepare(problem: GraspProblem) -> list[SurfacePoint]:
     if problem.hand is not None and problem.hand.approach == "auto":
         return []
     return project_starts(problem)
+
+
+def start_radius(surface) -> float:
+    """The radius a [m] of :func:`random_starts`: half the largest extent of a mesh's
+    vertex bounding box, the surface's length scale for the analytic surfaces."""
+    vertices = getattr(surface, "vertices", None)
+    if vertices is not None:
+        v = np.asarray(vertices, dtype=float)
+        return 0.5 * float(np.max(v.max(axis=0) - v.min(axis=0)))
+    return float(surface.length_scale)
+
+
+def random_starts(surface, center, n: int, rng: np.random.Generator, radius=None) -> np.ndarray:
+    """n seeded start points (n, 3) [m] on the surface: the closest surface points of
+
+        x_i = c + a u_i,    u_i = g_i / |g_i|,  g_i ~ N(0, I_3)
+
+    (u uniform on the unit sphere), drawn as one ``rng.normal(size=(n, 3))``, so that the
+    points depend only on the generator's state; ``c`` is ``center`` [m] and ``a`` is
+    ``radius`` [m] (default :func:`start_radius`). The benchmarks' seeded starts and
+    ``dexqp batch``'s random start sets are this function."""
+    a = start_radius(surface) if radius is None else float(radius)
+    u = rng.normal(size=(int(n), 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return surface.project(np.asarray(center, dtype=float).reshape(1, 3) + a * u)
