@@ -142,6 +142,7 @@ def test_the_store_holds_the_seed_and_the_seeded_starts(clean):
         ("bad task key", SPEC.replace("robustness", "robust"), "task.robust"),
         ("bad friction", SPEC + "[contact]\nfriction = -1\n", "contact.friction"),
         ("bad planner value", SPEC.replace('"off"', '"sometimes"'), "planner.guidance"),
+        ("sites with a hand", SPEC + '[hand]\ndescription = "utah_mit"\n', "batch.sites"),
     ],
 )
 def test_bad_specs_exit_2_with_one_line(tmp_path, capsys, label, text, key):
@@ -151,6 +152,21 @@ def test_bad_specs_exit_2_with_one_line(tmp_path, capsys, label, text, key):
     assert err.startswith(f"dexqp: error: {spec}: {key}: expected "), err
     assert "\n" not in err
     assert not (tmp_path / "s").exists() or not grasps(tmp_path / "s")
+
+
+def test_a_hand_spec_seeds_each_grasp_s_approach(tmp_path):
+    text = (
+        '[batch]\nobjects = ["egg.stl"]\ngrasps_per_object = 3\n[hand]\ndescription = "utah_mit"\n'
+    )
+    spec = load_spec(make_batch(tmp_path, text=text))
+    assert spec.sites is None and spec.planned == 3
+    jobs = batch_run.pending_jobs(spec, {("egg.stl", 1)})
+    assert [j.index for j in jobs] == [0, 2]
+    for job in jobs:
+        problem = batch_run.grasp_problem(spec, job)
+        assert problem.settings.seed == job.seed == grasp_seed(0, job.object.sha256, job.index)
+        assert problem.hand.approach == "auto"
+        assert [s.name for s in problem.sites] == list(problem.hand.fingers)
 
 
 def test_validate_is_refused_until_dexqp_validation_exists(tmp_path, capsys):

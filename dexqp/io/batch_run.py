@@ -22,9 +22,9 @@ The run (:func:`run_batch`):
    process; or Ray tasks) with at most :data:`IN_FLIGHT_PER_WORKER` per worker in flight;
    each finished grasp is stored by this process in one transaction.
 4. Ctrl-C (KeyboardInterrupt): no grasp is started any more, the running ones are
-   stored as they finish (a second Ctrl-C drops them), and the outcome says
-   ``interrupted``. A SIGKILL loses the running grasps only: they are planned again by
-   the next run.
+   stored as they finish (a second Ctrl-C drops them; on Ray they are cancelled), and
+   the outcome says ``interrupted``. A SIGKILL loses the running grasps only: they are
+   planned again by the next run.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ import signal
 import socket
 import sys
 import time
+from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 
@@ -73,8 +74,10 @@ def pending_jobs(spec: BatchSpec, done: set[tuple[str, int]]) -> list[GraspJob]:
 
 # ------------------------------------------------------------------------- one grasp
 
-#: template problems built in this process: (settings hash, name, file sha256) -> problem
-_TEMPLATES: dict[tuple[str, str, str], object] = {}
+#: template problems built in this process: (settings hash, name, file sha256) -> problem,
+#: the most recently used :data:`TEMPLATES_KEPT` (the grasps come object by object)
+_TEMPLATES: OrderedDict[tuple[str, str, str], object] = OrderedDict()
+TEMPLATES_KEPT = 8
 
 
 def template_problem(spec: BatchSpec, obj: BatchObject):
@@ -87,6 +90,9 @@ def template_problem(spec: BatchSpec, obj: BatchObject):
     if problem is None:
         problem = problem_from_table(spec.task_table(obj), spec.base_dir, source=str(spec.path))
         _TEMPLATES[key] = problem
+        while len(_TEMPLATES) > TEMPLATES_KEPT:
+            _TEMPLATES.popitem(last=False)
+    _TEMPLATES.move_to_end(key)
     return problem
 
 
@@ -130,7 +136,7 @@ def plan_grasp(spec: BatchSpec, job: GraspJob) -> GraspRow:
     one bad grasp, and a rerun does not retry it (delete its row to retry)."""
     from dexqp.planning.planner import plan
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         result = plan(grasp_problem(spec, job))
         data = result.to_json()
@@ -139,7 +145,8 @@ def plan_grasp(spec: BatchSpec, job: GraspJob) -> GraspRow:
         message = f"{type(exc).__name__}: {exc}".splitlines()[0]
         return GraspRow(
             job.object.name, job.index, job.seed, "error", False, None, None, None, None, None,
-            None, time.perf_counter() - t0, worker_name(), None, None, {"error": message},
+            None, time.perf_counter() - t0, time.process_time() - c0, worker_name(), None, None,
+            {"error": message},
         )  # fmt: skip
     m = result.metrics
     return GraspRow(
@@ -155,6 +162,7 @@ def plan_grasp(spec: BatchSpec, job: GraspJob) -> GraspRow:
         q=None if result.q is None else np.asarray(result.q).tolist(),
         total_s=float(result.timing.total_s),
         wall_s=time.perf_counter() - t0,
+        cpu_s=time.process_time() - c0,
         worker=worker_name(),
         validation=validation,
         held=held,

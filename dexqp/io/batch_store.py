@@ -49,6 +49,7 @@ GRASP_COLUMNS = (
     ("q", "TEXT", "JSON hand configuration (7 + m) or NULL without a hand"),
     ("total_s", "REAL", "planning wall time (timing.total_s) [s]"),
     ("wall_s", "REAL", "the worker's wall time for the whole grasp [s]"),
+    ("cpu_s", "REAL", "the worker's CPU time (user + system) for the whole grasp [s]"),
     ("worker", "TEXT", "host:pid of the process that planned it"),
     ("run", "INTEGER", "the runs.id of the run that stored it"),
     ("created_at", "REAL NOT NULL", "when it was stored (unix seconds, UTC)"),
@@ -76,6 +77,7 @@ class GraspRow:
     q: list | None
     total_s: float | None
     wall_s: float
+    cpu_s: float
     worker: str
     validation: dict | None
     held: bool | None
@@ -225,6 +227,7 @@ class BatchStore:
             _json(row.q),
             row.total_s,
             row.wall_s,
+            row.cpu_s,
             row.worker,
             run,
             now,
