@@ -9,6 +9,7 @@ milliseconds to a few tenths of a second a grasp, with mixed statuses.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import shutil
@@ -18,6 +19,7 @@ import subprocess
 import sys
 import time
 import types
+from dataclasses import replace
 from importlib.machinery import ModuleSpec
 
 import numpy as np
@@ -207,6 +209,49 @@ def test_validate_calls_dexqp_validation_on_every_result(tmp_path, monkeypatch):
     report = store.report()
     store.close()
     assert report["validated"] == 4 and report["held"] == report["converged"]
+
+
+def test_progress_is_a_bar_on_a_terminal_and_plain_lines_otherwise():
+    from dexqp.io.batch_store import GraspRow
+
+    row = GraspRow("a", 0, 1, "converged", True, 0.0, 0.1, True, [], None, 0.0, 0.0, 0.0, "w",
+                   None, None, {})  # fmt: skip
+    for bar in (True, False):
+        stream = io.StringIO()
+        p = batch_run.Progress(total=3, done=1, stream=stream, bar=bar)
+        p.update(row)
+        p.update(replace(row, converged=False, status="stalled"))
+        p.close()
+        text = stream.getvalue()
+        if bar:  # tqdm: count, rate, the converged count as a postfix
+            assert "3/3" in text and "grasp/s" in text and "converged=1" in text
+        else:
+            assert text == text.strip() + "\n" and text.startswith("dexqp batch: 3/3 grasps stored")
+            assert "(1 converged this run)" in text
+
+
+def test_the_example_spec_runs_reports_and_exports(tmp_path, capsys):
+    spec = EXAMPLES / "batch" / "spec.toml"
+    store = tmp_path / "example.sqlite"
+    assert main(["batch", str(spec), "--workers", "0", "--store", str(store)]) == 0
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith("dexqp batch: done: 8/8")
+    assert main(["batch", str(spec), "--store", str(store), "--report"]) == 0
+    out = capsys.readouterr().out
+    assert "8/8 grasps stored" in out and "../meshes/egg.stl" in out and "capsule.stl" in out
+    assert main(["batch", str(spec), "--store", str(store), "--export", str(tmp_path / "g")]) == 0
+    lines = [json.loads(x) for x in (tmp_path / "g").read_text().splitlines()]
+    assert len(lines) == 8 and {"object", "index", "status", "result"} <= set(lines[0])
+
+
+def test_ray_missing_is_one_line(tmp_path, capsys, monkeypatch):
+    spec = make_batch(tmp_path, n=1)
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    assert main(["batch", str(spec), "--ray", "local", "--store", str(tmp_path / "s")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert (
+        err
+        == "dexqp: error: --ray: expected the ray package (pip install 'dexqp[ray]'), got 'local'"
+    )
 
 
 # ------------------------------------------------------------------------ the store

@@ -236,6 +236,7 @@ class _Pool:
         self.name = f"{workers} local processes"
         self.capacity = workers * (1 + IN_FLIGHT_PER_WORKER)
         self.pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker)
+        self.pool.submit(os.getpid)  # start the processes now, while the models are built
         self.futures: set = set()
 
     def submit(self, job):
@@ -446,19 +447,23 @@ def run_batch(
         if not jobs:
             outcome.elapsed_s = time.perf_counter() - t_start
             return outcome
-        tw = time.perf_counter()
-        for obj in dict.fromkeys(j.object for j in jobs):
-            store.set_model_time(obj.name, warm(spec, obj))
-        outcome.warm_s = time.perf_counter() - tw
         if ray is not None:
             executor = _Ray(spec, ray, workers or None)
         elif workers == 0:
             executor = _Serial(spec)
-        else:
+        else:  # started now: the fork server imports while the models are built
             executor = _Pool(spec, min(workers, len(jobs)))
         outcome.where = executor.name
-        run = store.start_run(workers, executor.name)
-        bar = Progress(spec.planned, stored_before, stream, progress)
+        try:
+            tw = time.perf_counter()
+            for obj in dict.fromkeys(j.object for j in jobs):
+                store.set_model_time(obj.name, warm(spec, obj))
+            outcome.warm_s = time.perf_counter() - tw
+            run = store.start_run(workers, executor.name)
+            bar = Progress(spec.planned, stored_before, stream, progress)
+        except BaseException:
+            executor.close(abandon=True)
+            raise
         try:
             _drive(executor, iter(jobs), store, run, outcome, bar, on_row)
         finally:
