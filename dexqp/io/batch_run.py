@@ -171,10 +171,11 @@ def plan_grasp(spec: BatchSpec, job: GraspJob) -> GraspRow:
 
 
 def warm(spec: BatchSpec, obj: BatchObject) -> float:
-    """Build the object's models in this process (and so in the disk cache) and check the
-    backends and the starts of its first grasp; returns the seconds it took."""
-    from dexqp.planning.planner import guided
-    from dexqp.planning.starts import prepare
+    """Build the object's models in this process, and so in the disk cache: the mesh
+    model, the task's contact bound (:mod:`dexqp.planning.bounds`, which every plan
+    computes first) and, with global guidance, the object model; this checks the backends
+    and the starts of its first grasp too. Returns the seconds it took."""
+    from dexqp.planning.planner import guided, task_bounds_of
 
     t0 = time.perf_counter()
     problem = grasp_problem(spec, GraspJob(obj, 0, grasp_seed(spec.seed, obj.sha256, 0)))
@@ -182,7 +183,7 @@ def warm(spec: BatchSpec, obj: BatchObject) -> float:
         from dexqp.grasp.object_model import ObjectModel
 
         ObjectModel.build(problem.surface, problem.settings.sample_points, problem.settings.seed)
-    prepare(problem)
+    task_bounds_of(problem)  # prepare(problem) first: backends and starts
     return time.perf_counter() - t0
 
 
