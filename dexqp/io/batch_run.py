@@ -345,10 +345,13 @@ class Progress:
             bar = bool(getattr(self.stream, "isatty", lambda: False)())
         self.bar = None
         if bar:
+            import shutil
+
             from tqdm import tqdm
 
+            width = shutil.get_terminal_size().columns  # 80 when the terminal reports 0
             self.bar = tqdm(
-                total=total, initial=done, unit="grasp", file=self.stream, dynamic_ncols=True
+                total=total, initial=done, unit="grasp", file=self.stream, ncols=width
             )
 
     def update(self, row: GraspRow) -> None:
