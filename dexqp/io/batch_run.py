@@ -350,9 +350,7 @@ class Progress:
             from tqdm import tqdm
 
             width = shutil.get_terminal_size().columns  # 80 when the terminal reports 0
-            self.bar = tqdm(
-                total=total, initial=done, unit="grasp", file=self.stream, ncols=width
-            )
+            self.bar = tqdm(total=total, initial=done, unit="grasp", file=self.stream, ncols=width)
 
     def update(self, row: GraspRow) -> None:
         self.done += 1
