@@ -172,6 +172,10 @@ def test_a_hand_spec_seeds_each_grasp_s_approach(tmp_path):
 
 
 def test_validate_is_refused_until_dexqp_validation_exists(tmp_path, capsys):
+    import importlib.util
+
+    if importlib.util.find_spec("dexqp.validation") is not None:
+        pytest.skip("dexqp.validation exists: batch.validate is accepted")
     spec = make_batch(tmp_path, text=SPEC.replace("sites = 4", "sites = 4\nvalidate = true"))
     assert main(["batch", str(spec), "--workers", "0", "--store", str(tmp_path / "s")]) == 2
     err = capsys.readouterr().err.strip()
