@@ -62,6 +62,7 @@ from scipy.spatial import cKDTree
 
 from dexqp.cache import cache_directory, load_arrays, save_arrays
 from dexqp.errors import InputError
+from dexqp.geometry.mesh_file import read_mesh_file, unreadable
 from dexqp.geometry.sampling import SurfaceSample, check_count, kronecker_sequence, triangle_points
 from dexqp.geometry.surface import POLE_TOL, REFERENCE_AXES, Surface, SurfacePoint, build_point
 
@@ -280,8 +281,8 @@ def _mixed_voronoi_areas(tri: np.ndarray, angles: np.ndarray, areas: np.ndarray)
 def _clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
     """Merge duplicate vertices, drop duplicate/degenerate faces and orient every face outward.
 
-    Orientation: trimesh makes the winding consistent, then each connected piece
-    is flipped if its signed volume about its own centroid,
+    Orientation: the winding is made consistent (:func:`_consistent_winding`), then each
+    connected piece is flipped if its signed volume about its own centroid,
     ``sum_f (c_f - c) . (a_f n_f) / 3``, is negative (exact for closed pieces,
     a majority vote for open ones).
     """
@@ -292,7 +293,12 @@ def _clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
     mesh.remove_unreferenced_vertices()
     if len(mesh.faces) == 0:
         return mesh
-    trimesh.repair.fix_winding(mesh)
+    if not mesh.is_winding_consistent:
+        mesh = trimesh.Trimesh(
+            vertices=mesh.vertices,
+            faces=_consistent_winding(mesh.faces, mesh.face_adjacency, mesh.face_adjacency_edges),
+            process=False,
+        )
     F = len(mesh.faces)
     labels = np.zeros(F, dtype=np.int64)
     for i, comp in enumerate(
@@ -315,6 +321,58 @@ def _clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
         faces[flip] = faces[flip][:, ::-1]
         mesh = trimesh.Trimesh(vertices=mesh.vertices, faces=faces, process=False)
     return mesh
+
+
+def _edge_direction(faces: np.ndarray, face: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(E,) True where face ``face[e]`` runs along its edge ``edges[e] = (a, b)`` from a to b."""
+    f = faces[face]  # (E, 3)
+    at_a = np.argmax(f == edges[:, :1], axis=1)  # corner of a in the face
+    return f[np.arange(len(f)), (at_a + 1) % 3] == edges[:, 1]
+
+
+def _consistent_winding(faces: np.ndarray, adjacency: np.ndarray, edges: np.ndarray):
+    """Faces re-wound so that every pair of adjacent faces runs its shared edge in opposite
+    directions (a consistent orientation), keeping the first face of each connected piece.
+
+    Two adjacent faces f, g agree when they run their edge (a, b) in opposite directions;
+    otherwise one of them must be flipped: ``r(f, g) = 1``. Over a spanning tree of the
+    face graph (breadth-first from a virtual root joined to one face of every piece, with
+    ``r = 0``), face v is flipped when the XOR of r along its tree path to the root is 1;
+    the XORs are accumulated by pointer jumping (log2(depth) vectorised passes). On a
+    non-orientable piece no winding is consistent and the tree's choice is kept. Uses
+    scipy's graph routines (trimesh's ``fix_winding`` needs networkx, not a dependency).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    F = len(faces)
+    pairs = np.sort(np.asarray(adjacency, dtype=np.int64).reshape(-1, 2), axis=1)
+    pairs, first = np.unique(pairs, axis=0, return_index=True)
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)[first]
+    same = _edge_direction(faces, pairs[:, 0], edges) == _edge_direction(faces, pairs[:, 1], edges)
+    flip = same  # r(f, g) = 1: the two faces run their shared edge the same way
+    n_comp, labels = connected_components(
+        coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(F, F)),
+        directed=False,
+    )
+    heads = np.unique(labels, return_index=True)[1]  # one face per piece
+    root = F
+    rows = np.concatenate([pairs[:, 0], pairs[:, 1], np.full(n_comp, root), heads])
+    cols = np.concatenate([pairs[:, 1], pairs[:, 0], heads, np.full(n_comp, root)])
+    data = np.concatenate([flip, flip, np.zeros(2 * n_comp, dtype=bool)]).astype(np.int8) + 1
+    graph = coo_matrix((data, (rows, cols)), shape=(F + 1, F + 1)).tocsr()
+    _, pred = breadth_first_order(graph, root, directed=True, return_predecessors=True)
+    pred[root] = root
+    parity = (np.asarray(graph[pred, np.arange(F + 1)]).ravel() - 1).clip(0).astype(np.int8)
+    parity[root] = 0
+    anc = pred
+    while np.any(anc != root):
+        parity = parity ^ parity[anc]
+        anc = anc[anc]
+    out = np.array(faces, dtype=np.int64)
+    flipped = parity[:F].astype(bool)
+    out[flipped] = out[flipped][:, ::-1]
+    return out
 
 
 def _neighbour_table(faces: np.ndarray, adjacency: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -457,9 +515,9 @@ def _as_trimesh(obj, file: str | None) -> trimesh.Trimesh:
     if isinstance(obj, trimesh.Scene):
         meshes = [g for g in obj.dump() if isinstance(g, trimesh.Trimesh)]
         if not meshes:
-            raise _mesh_error(
-                "object.file", "a mesh with triangle faces", "a scene without meshes", file
-            )
+            if file is not None:
+                raise unreadable(Path(file), Path(file).suffix.lstrip("."), "no triangle faces")
+            raise _mesh_error("object.file", "a mesh with triangle faces", "a scene without meshes")
         return trimesh.util.concatenate(meshes)
     if isinstance(obj, trimesh.Trimesh):
         return obj
@@ -582,13 +640,7 @@ class MeshSurface(Surface):
         ext = p.suffix.lower().lstrip(".")
         if ext not in SUPPORTED_FORMATS:
             raise InputError("object.file", f"a .stl, .obj, .ply or .glb file, not {p}")
-        try:
-            loaded = trimesh.load(str(p), file_type=ext, process=True)
-        except Exception as exc:
-            reason = str(exc).splitlines()[0][:80] if str(exc) else type(exc).__name__
-            raise _mesh_error(
-                "object.file", f"a readable {ext.upper()} mesh", reason, str(p)
-            ) from exc
+        loaded = read_mesh_file(p, ext)
         tm = _as_trimesh(loaded, str(p))
         if len(tm.faces) == 0 or len(tm.vertices) == 0:
             raise _mesh_error("object.file", "a mesh with at least one face", "none", str(p))
