@@ -168,11 +168,56 @@ def _content_key(vertices: np.ndarray, faces: np.ndarray) -> str:
     return h.hexdigest()
 
 
+def _model_is_sound(m: dict) -> bool:
+    """Whether a model read from disk has the shapes, dtypes and finite values of
+    :func:`_build_model`'s, and face normals that are its faces' (so not, e.g., negated)."""
+    try:
+        V, F = m["vertices"], m["faces"]
+        nV, nF = len(V), len(F)
+        shapes = {
+            "vertices": ((nV, 3), "f"),
+            "faces": ((nF, 3), "i"),
+            "face_normals": ((nF, 3), "f"),
+            "face_areas": ((nF,), "f"),
+            "vertex_normals": ((nV, 3), "f"),
+            "curvature": ((nV, 3, 3), "f"),
+            "curvature_derivative": ((nV, 3, 3, 3), "f"),
+            "bary_gradients": ((nF, 3, 3), "f"),
+            "neighbours": ((nF, 3), "i"),
+            "corner_angles": ((nF, 3), "f"),
+            "watertight": ((), "b"),
+            "center_mass": ((3,), "f"),
+            "min_altitude": ((), "f"),
+        }
+        for name, (shape, kind) in shapes.items():
+            a = m[name]
+            if a.shape != shape or a.dtype.kind != kind:
+                return False
+            if kind == "f" and name != "center_mass" and not np.all(np.isfinite(a)):
+                return False
+        if nF == 0 or F.min() < 0 or F.max() >= nV:
+            return False
+        if m["neighbours"].min() < -1 or m["neighbours"].max() >= nF:
+            return False
+        if bool(m["watertight"]) and not np.all(np.isfinite(m["center_mass"])):
+            return False
+        tri = V[F]
+        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # 2 a_f n_f
+        if not np.allclose(_normalize(cross), m["face_normals"], rtol=0.0, atol=1e-9):
+            return False
+        # each vertex normal on the side of the area-weighted normal of its faces
+        around = _accumulate(F.ravel(), np.repeat(cross, 3, axis=0), nV)
+        return bool(np.all(np.sum(around * m["vertex_normals"], axis=1) > 0))
+    except (KeyError, IndexError, TypeError, ValueError):
+        return False
+
+
 def _load_disk(key: str) -> dict | None:
     data = load_arrays("mesh", key, CACHE_FORMAT_VERSION)
     if data is None or any(name not in data for name in _MODEL_ARRAYS):
         return None
-    return {name: data[name] for name in _MODEL_ARRAYS}
+    model = {name: data[name] for name in _MODEL_ARRAYS}
+    return model if _model_is_sound(model) else None
 
 
 def _save_disk(key: str, model: dict) -> None:

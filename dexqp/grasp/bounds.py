@@ -349,6 +349,8 @@ def single_contact_bound(
         return hit
     mesh = getattr(surface, "kind", None) == "mesh"
     data = load_arrays(CACHE_KIND, key, BOUND_VERSION) if mesh else None
+    if data is not None and not _bound_is_sound(data):
+        data = None  # wrong shapes or values: rebuilt
     if data is not None:
         found = SingleContactBound(
             data["best"],
@@ -378,6 +380,18 @@ def single_contact_bound(
     while len(_MEMORY) > _MEMORY_SIZE:
         _MEMORY.popitem(last=False)
     return found
+
+
+def _bound_is_sound(data: dict) -> bool:
+    """Whether a bound read from disk has (12,) arrays without NaN and a valid count."""
+    try:
+        for name in ("best", "sampled", "resolution"):
+            a = data[name]
+            if a.shape != (12,) or a.dtype.kind != "f" or np.any(np.isnan(a)):
+                return False
+        return int(data["cells"]) >= 0 and np.isfinite(float(data["time_s"]))
+    except (KeyError, TypeError, ValueError):
+        return False
 
 
 def _bound_key(surface, mu, center, rho, gamma, count, seed) -> str:

@@ -96,8 +96,8 @@ def _load_disk(key: str) -> SurfaceSample | None:
     data = load_arrays(CACHE_KIND, key, SAMPLING_VERSION)
     if data is None:
         return None
-    try:
-        return SurfaceSample(
+    try:  # SurfaceSample checks the arrays' shapes and finiteness
+        sample = SurfaceSample(
             **{name: data[name] for name in ARRAY_NAMES},
             spacing=float(data["spacing"]),
             area=float(data["area"]),
@@ -105,6 +105,8 @@ def _load_disk(key: str) -> SurfaceSample | None:
         )
     except Exception:  # an array missing or malformed: rebuild
         return None
+    sound = np.isfinite(sample.spacing) and sample.spacing > 0 and np.isfinite(sample.area)
+    return sample if sound and sample.area > 0 else None
 
 
 def _save_disk(key: str, sample: SurfaceSample) -> None:

@@ -1,4 +1,4 @@
-"""Command line: ``dexqp solve``, ``dexqp check``, ``dexqp solvers``.
+"""Command line: ``dexqp solve``, ``dexqp check``, ``dexqp solvers``, ``dexqp cache``, ...
 
 The CLI only parses and prints; everything it does is callable from Python.
 Exit status (docs/definitions.md): 0 success (solve: converged); 1 ran but did not
@@ -63,6 +63,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     g.add_argument("source", help="a result JSON (dexqp solve --json) or a task file")
     g.add_argument("--json", metavar="OUT", help="write the metrics block here")
+    k = sub.add_parser("cache", help="the model cache: its folder and size, or empty it")
+    k.add_argument("action", choices=("info", "clear"), help="info: folder, entries, size")
     return p
 
 
@@ -259,6 +261,17 @@ def _metrics(args) -> int:
     return EXIT_OK
 
 
+def _cache(args) -> int:
+    """``dexqp cache info`` (folder, entries, total size) and ``dexqp cache clear``."""
+    from dexqp.cache import cache_directory, cache_info, clear_cache
+
+    if args.action == "clear":
+        print(f"removed {clear_cache()} entries from {cache_directory()}")
+    else:
+        print("\n".join(cache_info().lines()))
+    return EXIT_OK
+
+
 def _write_json(path: str, data: dict) -> None:
     try:
         Path(path).write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
@@ -293,6 +306,8 @@ def main(argv=None) -> int:
                 return run_cli(args)
             if args.command == "metrics":
                 return _metrics(args)
+            if args.command == "cache":
+                return _cache(args)
     except InputError as exc:
         print(f"dexqp: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
