@@ -174,3 +174,161 @@ def test_winding_repair_matches_trimesh_networkx_repair():
     trimesh.repair.fix_winding(mixed)  # consistent, from its own start face: either sign
     theirs = np.asarray(mixed.faces) if mixed.volume > 0 else np.asarray(mixed.faces)[:, ::-1]
     assert _cyclic(ours) == _cyclic(theirs) == _cyclic(ball.faces)
+
+
+# ----------------------------------------------------------------------------- units, repairs
+
+
+def _obj_text(vertices, faces) -> str:
+    return "".join(f"v {x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in vertices) + "".join(
+        f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces
+    )
+
+
+def test_nan_vertex_names_the_mesh_vertices_not_the_centre_of_mass(tmp_path):
+    ball = _ball()
+    v = ball.vertices.copy()
+    v[3] = [np.nan, 0.0, np.inf]
+    path = tmp_path / "nan.obj"
+    path.write_text(_obj_text(v, ball.faces))
+    with pytest.raises(InputError) as err:
+        MeshSurface.from_file(path)
+    text = str(err.value)
+    assert err.value.key == "object.file" and str(path) in text
+    assert "finite vertex coordinates" in text and f"of the mesh's {len(v)} vertices" in text
+    assert "vertex 3" in text and "center_of_mass" not in text
+    with pytest.raises(InputError, match="object.vertices"):
+        MeshSurface.from_arrays(v, ball.faces)
+
+
+def _warnings_of(make):
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        m = make()
+    return m, [str(w.message) for w in caught]
+
+
+def test_a_mesh_in_millimetres_warns_and_suggests_scale():
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=45.0)  # 90 "m": millimetres
+    m, shown = _warnings_of(lambda: MeshSurface(ball))
+    assert len(m.warnings) == 1 and m.warnings[0] in shown
+    assert "90 m across" in m.warnings[0] and "object.scale = 0.001" in m.warnings[0]
+    m, _ = _warnings_of(lambda: MeshSurface(ball, scale=0.001))
+    assert m.warnings == ()
+
+
+def test_a_mesh_smaller_than_a_fingertip_warns():
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.001)  # 2 mm across
+    m, _ = _warnings_of(lambda: MeshSurface(ball))
+    assert len(m.warnings) == 1 and "smaller than a fingertip" in m.warnings[0]
+    assert "0.002 m across" in m.warnings[0] and "object.scale" in m.warnings[0]
+
+
+def test_a_mesh_closed_by_the_cleaning_says_so_and_counts_dropped_faces():
+    ball = _ball()
+    extra = np.vstack([ball.faces, ball.faces[:2], [[0, 0, 1]]])  # 2 duplicates, 1 degenerate
+    m, shown = _warnings_of(lambda: MeshSurface.from_arrays(ball.vertices, extra))
+    assert m.watertight and len(m.faces) == len(ball.faces)
+    dropped = [w for w in m.warnings if "faces dropped" in w]
+    assert dropped == [f"the mesh: 3 of {len(extra)} faces dropped (duplicate or degenerate)"]
+    closed = [w for w in m.warnings if "closed it" in w]
+    assert len(closed) == 1 and "centre of mass is computed" in closed[0]
+    assert set(m.warnings) <= set(shown)
+    clear_memory_cache()  # the same notes from the disk cache
+    again, _ = _warnings_of(lambda: MeshSurface.from_arrays(ball.vertices, extra))
+    assert again.cache_source == "disk" and again.warnings == m.warnings
+    clean, _ = _warnings_of(lambda: MeshSurface(ball))
+    assert clean.warnings == ()
+
+
+def test_open_mesh_with_bad_faces_and_a_given_centre_counts_them(tmp_path):
+    from conftest import run_cli
+
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=R)
+    keep = ball.triangles_center[:, 2] < 0.8 * R
+    faces = np.vstack([ball.faces[keep], [[0, 0, 1], [2, 2, 2]]])
+    (tmp_path / "open.obj").write_text(_obj_text(ball.vertices, faces))
+    task = tmp_path / "t.toml"
+    task.write_text(
+        '[object]\ntype = "mesh"\nfile = "open.obj"\ncenter_of_mass = [0, 0, 0]\n'
+        "[[sites]]\nstart = [0.05, 0, 0]\n[[sites]]\nstart = [-0.05, 0, 0]\n"
+        '[planner]\nguidance = "off"\nmax_iterations = 3\n'
+    )
+    status, out, err = run_cli("solve", task, "--json", tmp_path / "r.json", "--quiet")
+    assert status in (0, 1), err
+    import json
+
+    result = json.loads((tmp_path / "r.json").read_text())
+    dropped = f"2 of {len(faces)} faces dropped (duplicate or degenerate)"
+    assert any(dropped in w for w in result["warnings"])
+    assert any("not watertight" in w for w in result["warnings"])
+    assert result["model"]["center_of_mass_given"] is True
+    lines = [ln for ln in err.splitlines() if ln.startswith("dexqp: warning:")]
+    assert any(dropped in ln for ln in lines)
+
+
+def test_centre_of_mass_computed_is_said_in_check_and_json(tmp_path):
+    from conftest import run_cli
+
+    _ball().export(str(tmp_path / "ball.stl"))
+    task = tmp_path / "t.toml"
+    task.write_text(
+        '[object]\ntype = "mesh"\nfile = "ball.stl"\n'
+        "[[sites]]\nstart = [0.05, 0, 0]\n[[sites]]\nstart = [-0.05, 0, 0]\n"
+    )
+    status, out, err = run_cli("check", task)
+    assert status == 0, err
+    assert "(computed)" in out and "warning" not in err
+
+
+# ----------------------------------------------------------------------------- big meshes
+
+
+def test_a_mesh_above_the_face_budget_is_decimated_and_says_so(monkeypatch, capsys):
+    from dexqp.geometry import mesh as meshmod
+
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=R)  # 1280 faces
+    monkeypatch.setattr(meshmod, "PROGRESS_AFTER_S", -1.0)  # every stage reported
+    m, _ = _warnings_of(lambda: MeshSurface(ball, face_budget=400))
+    assert 300 <= len(m.faces) <= 400 and m.watertight
+    note = [w for w in m.warnings if "decimated" in w]
+    assert note == [
+        f"the mesh has 1280 faces, more than the planning budget of 400 (object.max_faces): "
+        f"decimated to {len(m.faces)} faces"
+    ]
+    err = capsys.readouterr().err
+    assert "dexqp: mesh model of the mesh (1280 faces): decimating 1280 faces to 400" in err
+    assert "normals and curvature" in err
+    # still the ball: on the sphere to the decimation's accuracy, outward, centre of mass 0
+    r = np.linalg.norm(m.vertices, axis=1)
+    assert np.all(np.abs(r - R) < 0.05 * R)  # 400 faces: coarse
+    assert np.linalg.norm(m.default_center_of_mass()) < 5e-3 * R
+    centroids = m.vertices[m.faces].mean(axis=1)
+    assert np.min(np.sum(m.face_normals * centroids, axis=1)) > 0
+    # the budget is part of the key; under it, the mesh is kept whole
+    whole, _ = _warnings_of(lambda: MeshSurface(ball))
+    assert len(whole.faces) == 1280 and whole.cache_key != m.cache_key
+    assert not any("decimated" in w for w in whole.warnings)
+    assert MeshSurface(ball, face_budget=5000).cache_key == whole.cache_key
+    with pytest.raises(InputError, match="object.max_faces"):
+        MeshSurface(ball, face_budget=2)
+
+
+def test_max_faces_task_key(tmp_path):
+    from conftest import run_cli
+
+    trimesh.creation.icosphere(subdivisions=3, radius=R).export(str(tmp_path / "ball.stl"))
+    base = '[object]\ntype = "mesh"\nfile = "ball.stl"\n'
+    sites = "[[sites]]\nstart = [0.05, 0, 0]\n[[sites]]\nstart = [-0.05, 0, 0]\n"
+    (tmp_path / "a.toml").write_text(base + "max_faces = 600\n" + sites)
+    status, out, err = run_cli("check", tmp_path / "a.toml")
+    assert status == 0, err
+    import re
+
+    faces = int(re.search(r"'faces': (\d+)", out).group(1))
+    assert "decimated to" in err and 450 <= faces <= 600
+    (tmp_path / "b.toml").write_text(base + "max_faces = 2.5\n" + sites)
+    status, out, err = run_cli("check", tmp_path / "b.toml")
+    assert status == 2 and err.count("\n") == 1 and "object.max_faces" in err

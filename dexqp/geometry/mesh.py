@@ -51,6 +51,7 @@ import hashlib
 import math
 import os
 import sys
+import time
 import warnings
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -69,6 +70,9 @@ from dexqp.geometry.surface import POLE_TOL, REFERENCE_AXES, Surface, SurfacePoi
 __all__ = [
     "CACHE_FORMAT_VERSION",
     "CACHE_STATS",
+    "DEFAULT_FACE_BUDGET",
+    "MAX_OBJECT_EXTENT",
+    "MIN_OBJECT_EXTENT",
     "MeshSurface",
     "MeshTolerances",
     "MeshWarning",
@@ -79,7 +83,22 @@ __all__ = [
 ]
 
 #: bump when the content or meaning of the cached arrays changes
-CACHE_FORMAT_VERSION = 1
+CACHE_FORMAT_VERSION = 2
+#: Default face budget of the planning model: a mesh with more faces is decimated to it
+#: (quadric decimation, fast_simplification). Measured (icosphere, one core): the model
+#: build costs about 50 us and 3.2 kB of peak memory per face (20480 faces: 1.2 s,
+#: +68 MB; 327680: 22 s, +1.05 GB); at 100000 faces it is about 5 s and 0.4 GB, and the
+#: mean edge of a 12 cm object is about 1 mm, a tenth of a fingertip. The task-file key
+#: ``object.max_faces`` (or ``MeshSurface(..., face_budget=N)``) sets another.
+DEFAULT_FACE_BUDGET = 100_000
+#: Largest extent of an object any hand could hold [m]; beyond it a warning suggests
+#: ``object.scale`` (a 4.5 cm object written in millimetres measures 45 m).
+MAX_OBJECT_EXTENT = 1.0
+#: Smallest extent of an object a fingertip can grasp [m] (fingertip pads are 1-2 cm wide);
+#: below it a warning suggests ``object.scale``.
+MIN_OBJECT_EXTENT = 0.005
+#: a model build that has run longer than this reports each stage on stderr [s]
+PROGRESS_AFTER_S = 2.0
 #: counters of model builds and cache hits (tests and benchmarks read them)
 CACHE_STATS = {"builds": 0, "memory_hits": 0, "disk_hits": 0, "disk_writes": 0}
 _MEMORY_CACHE: OrderedDict[str, dict] = OrderedDict()
@@ -99,6 +118,9 @@ _MODEL_ARRAYS = (
     "watertight",
     "center_mass",
     "min_altitude",
+    "input_faces",
+    "kept_faces",
+    "closed_by_cleaning",
 )
 SUPPORTED_FORMATS = ("stl", "obj", "ply", "glb")
 
@@ -157,12 +179,14 @@ def clear_memory_cache() -> None:
     _MEMORY_CACHE.clear()
 
 
-def _content_key(vertices: np.ndarray, faces: np.ndarray) -> str:
-    """SHA-256 of the cache format version and the vertex (float64) and face (int64) arrays."""
+def _content_key(vertices: np.ndarray, faces: np.ndarray, budget: int) -> str:
+    """SHA-256 of the cache format version, the vertex (float64) and face (int64) arrays,
+    and the face budget when the mesh has more faces than it (it is decimated then)."""
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.ascontiguousarray(faces, dtype=np.int64)
     h = hashlib.sha256()
-    h.update(f"dexqp-mesh-model/{CACHE_FORMAT_VERSION}/{v.shape}/{f.shape}".encode())
+    over = f"/budget {budget}" if len(f) > budget else ""
+    h.update(f"dexqp-mesh-model/{CACHE_FORMAT_VERSION}/{v.shape}/{f.shape}{over}".encode())
     h.update(v.tobytes())
     h.update(f.tobytes())
     return h.hexdigest()
@@ -188,6 +212,9 @@ def _model_is_sound(m: dict) -> bool:
             "watertight": ((), "b"),
             "center_mass": ((3,), "f"),
             "min_altitude": ((), "f"),
+            "input_faces": ((), "i"),
+            "kept_faces": ((), "i"),
+            "closed_by_cleaning": ((), "b"),
         }
         for name, (shape, kind) in shapes.items():
             a = m[name]
@@ -196,6 +223,8 @@ def _model_is_sound(m: dict) -> bool:
             if kind == "f" and name != "center_mass" and not np.all(np.isfinite(a)):
                 return False
         if nF == 0 or F.min() < 0 or F.max() >= nV:
+            return False
+        if not nF <= int(m["kept_faces"]) <= int(m["input_faces"]):
             return False
         if m["neighbours"].min() < -1 or m["neighbours"].max() >= nF:
             return False
@@ -226,9 +255,11 @@ def _save_disk(key: str, model: dict) -> None:
         CACHE_STATS["disk_writes"] += 1
 
 
-def _model_for(vertices: np.ndarray, faces: np.ndarray) -> tuple[str, dict, str]:
+def _model_for(
+    vertices: np.ndarray, faces: np.ndarray, budget: int, name: str
+) -> tuple[str, dict, str]:
     """(key, model, source) with source "memory", "disk" or "built"."""
-    key = _content_key(vertices, faces)
+    key = _content_key(vertices, faces, budget)
     model = _MEMORY_CACHE.get(key)
     if model is not None:
         _MEMORY_CACHE.move_to_end(key)
@@ -237,7 +268,7 @@ def _model_for(vertices: np.ndarray, faces: np.ndarray) -> tuple[str, dict, str]
     model = _load_disk(key)
     source = "disk"
     if model is None:
-        model = _build_model(vertices, faces)
+        model = _build_model(vertices, faces, budget, _Progress(name, len(faces)))
         CACHE_STATS["builds"] += 1
         if len(model["faces"]) == 0:  # nothing left after cleaning: not cached, rejected
             return key, model, "built"
@@ -323,19 +354,40 @@ def _mixed_voronoi_areas(tri: np.ndarray, angles: np.ndarray, areas: np.ndarray)
     return np.where(any_obtuse, mixed, vor)
 
 
-def _clean_mesh(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
-    """Merge duplicate vertices, drop duplicate/degenerate faces and orient every face outward.
+def _merged_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[trimesh.Trimesh, bool, int]:
+    """The mesh with duplicate vertices merged, duplicate and degenerate faces dropped:
+    (mesh, whether the merged mesh was closed before the faces were dropped, faces before)."""
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
+    mesh.merge_vertices()
+    closed = bool(len(mesh.faces) and mesh.is_watertight and mesh.is_winding_consistent)
+    before = len(mesh.faces)
+    mesh.update_faces(mesh.unique_faces())
+    mesh.update_faces(mesh.nondegenerate_faces())
+    mesh.remove_unreferenced_vertices()
+    return mesh, closed, before
+
+
+def _decimated(mesh: trimesh.Trimesh, budget: int) -> trimesh.Trimesh:
+    """The mesh reduced to ``budget`` faces by quadric decimation (Garland & Heckbert 1997,
+    fast_simplification's implementation), duplicate and degenerate faces dropped again."""
+    import fast_simplification
+
+    v, f = fast_simplification.simplify(
+        np.asarray(mesh.vertices, dtype=np.float64),
+        np.asarray(mesh.faces, dtype=np.int64),
+        target_count=int(budget),
+    )
+    return _merged_mesh(v, f)[0]
+
+
+def _clean_mesh(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Orient every face of a merged mesh (:func:`_merged_mesh`) outward.
 
     Orientation: the winding is made consistent (:func:`_consistent_winding`), then each
     connected piece is flipped if its signed volume about its own centroid,
     ``sum_f (c_f - c) . (a_f n_f) / 3``, is negative (exact for closed pieces,
     a majority vote for open ones).
     """
-    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
-    mesh.merge_vertices()
-    mesh.update_faces(mesh.unique_faces())
-    mesh.update_faces(mesh.nondegenerate_faces())
-    mesh.remove_unreferenced_vertices()
     if len(mesh.faces) == 0:
         return mesh
     if not mesh.is_winding_consistent:
@@ -469,14 +521,43 @@ def _fit_third_form(eu, ev, d11, d12, d22) -> np.ndarray:
     return C
 
 
-def _build_model(vertices: np.ndarray, faces: np.ndarray) -> dict:
-    """The augmented object model of a mesh: cleaned arrays and per-vertex / per-face geometry."""
-    mesh = _clean_mesh(vertices, faces)
+class _Progress:
+    """Stage lines on stderr for a model build that has run longer than
+    :data:`PROGRESS_AFTER_S` (``dexqp: mesh model of NAME (F faces): STAGE, t s``)."""
+
+    def __init__(self, name: str, faces: int):
+        self.name, self.faces = name, faces
+        self.t0 = time.perf_counter()
+
+    def __call__(self, stage: str) -> None:
+        elapsed = time.perf_counter() - self.t0
+        if elapsed > PROGRESS_AFTER_S:
+            print(
+                f"dexqp: mesh model of {self.name} ({self.faces} faces): {stage}, {elapsed:.1f} s",
+                file=sys.stderr,
+                flush=True,
+            )
+
+
+def _build_model(
+    vertices: np.ndarray, faces: np.ndarray, budget: int, progress=lambda stage: None
+) -> dict:
+    """The augmented object model of a mesh: cleaned arrays and per-vertex / per-face
+    geometry; a mesh of more than ``budget`` faces is decimated to it first
+    (:func:`_decimated`). ``progress(stage)`` is called as each stage starts."""
+    merged, closed, input_faces = _merged_mesh(vertices, faces)
+    kept = len(merged.faces)
+    if kept > budget:
+        progress(f"decimating {kept} faces to {budget}")
+        merged = _decimated(merged, budget)
+    progress("orienting the faces")
+    mesh = _clean_mesh(merged)
     V = np.asarray(mesh.vertices, dtype=np.float64)  # (V, 3) [m]
     Fc = np.asarray(mesh.faces, dtype=np.int64)  # (F, 3)
     nV, nF = len(V), len(Fc)
     if nF == 0:
         return {"vertices": V, "faces": Fc}
+    progress("normals and curvature")
     tri = V[Fc]  # (F, 3, 3)
     edge = np.roll(tri, -2, axis=1) - np.roll(tri, -1, axis=1)  # (F, 3, 3) e_i = p_{i+2} - p_{i+1}
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (F, 3)
@@ -523,6 +604,7 @@ def _build_model(vertices: np.ndarray, faces: np.ndarray) -> dict:
     C_c = np.einsum("fkai,fkbj,fkcl,fijl->fkabc", M, M, M, C_f) * w[:, :, None, None, None]
     C_v = _accumulate(corner_v, C_c.reshape(-1, 2, 2, 2), nV) / wsum[:, None, None, None]
     DKv = np.einsum("vxa,vyb,vzc,vabc->vxyz", E, E, E, C_v)  # (V, 3, 3, 3) [1/m^2]
+    progress("neighbour table")
     adj = np.asarray(mesh.face_adjacency, dtype=np.int64).reshape(-1, 2)
     adj_edges = np.asarray(mesh.face_adjacency_edges, dtype=np.int64).reshape(-1, 2)
     watertight = bool(mesh.is_watertight and mesh.is_winding_consistent)
@@ -541,6 +623,9 @@ def _build_model(vertices: np.ndarray, faces: np.ndarray) -> dict:
         "watertight": np.bool_(watertight),
         "center_mass": com,
         "min_altitude": np.float64(np.median(min_alt)),
+        "input_faces": np.int64(input_faces),
+        "kept_faces": np.int64(kept),
+        "closed_by_cleaning": np.bool_(watertight and not closed),
     }
 
 
@@ -589,7 +674,14 @@ class MeshSurface(Surface):
 
     kind = "mesh"
 
-    def __init__(self, mesh, *, file: str | os.PathLike | None = None, scale: float = 1.0):
+    def __init__(
+        self,
+        mesh,
+        *,
+        file: str | os.PathLike | None = None,
+        scale: float = 1.0,
+        face_budget: int | None = None,
+    ):
         self.file = None if file is None else str(file)
         where = self.file
         tm = _as_trimesh(mesh, where)
@@ -597,10 +689,19 @@ class MeshSurface(Surface):
         if not np.isfinite(s) or s <= 0:
             raise _mesh_error("object.scale", "a finite number > 0", scale)
         self.scale = s
-        verts = np.asarray(tm.vertices, dtype=np.float64) * s
+        budget = DEFAULT_FACE_BUDGET if face_budget is None else face_budget
+        if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 4:
+            raise _mesh_error("object.max_faces", "an integer >= 4", face_budget)
+        self.face_budget = int(budget)
+        raw = np.asarray(tm.vertices, dtype=np.float64)
         faces = np.asarray(tm.faces, dtype=np.int64)
-        self._check_arrays(verts, faces, where)
-        key, model, source = _model_for(verts, faces)
+        self._check_arrays(raw, faces, where)
+        with np.errstate(over="ignore"):
+            verts = raw * s
+        if not np.all(np.isfinite(verts)):
+            raise _mesh_error("object.scale", "a scale that keeps the vertices finite", scale)
+        name = self.file or "the mesh"
+        key, model, source = _model_for(verts, faces, self.face_budget, name)
         if len(model["faces"]) == 0:
             raise _mesh_error(
                 "object.file" if where else "object.faces",
@@ -629,15 +730,49 @@ class MeshSurface(Surface):
         #: per-instance memo of quantities derived from this mesh by higher layers
         #: (e.g. :func:`dexqp.grasp.object_model.vertex_wrenches`); keys are chosen by them
         self.memo: dict = {}
-        if not self._watertight:
-            name = self.file or "the mesh"
-            warnings.warn(
-                MeshWarning(
-                    f"{name} is not watertight: its centre of mass cannot be computed "
-                    "and must be given in the task file"
-                ),
-                stacklevel=_caller_stacklevel(),
+        #: what the user must know about this mesh (also warned as MeshWarning): repairs,
+        #: decimation, a size no hand fits; the result JSON lists them under "warnings"
+        self.warnings: tuple[str, ...] = tuple(self._notes(name, float((hi - lo).max())))
+        for text in self.warnings:
+            warnings.warn(MeshWarning(text), stacklevel=_caller_stacklevel())
+
+    def _notes(self, name: str, extent: float) -> list[str]:
+        """The warnings of :attr:`warnings` (docs/mesh.md, "Warnings")."""
+        m = self._model
+        given, kept, F = int(m["input_faces"]), int(m["kept_faces"]), len(self.faces)
+        notes = []
+        if kept < given:
+            notes.append(
+                f"{name}: {given - kept} of {given} faces dropped (duplicate or degenerate)"
             )
+        if F < kept:
+            notes.append(
+                f"{name} has {kept} faces, more than the planning budget of "
+                f"{self.face_budget} (object.max_faces): decimated to {F} faces"
+            )
+        if not self._watertight:
+            notes.append(
+                f"{name} is not watertight: its centre of mass cannot be computed "
+                "and must be given in the task file"
+            )
+        elif bool(m["closed_by_cleaning"]):
+            notes.append(
+                f"{name} is not closed and consistently wound as given; the cleaning "
+                "(removing duplicate and degenerate faces, repairing the winding) closed it, so "
+                "its centre of mass is computed (uniform density) unless given"
+            )
+        if extent > MAX_OBJECT_EXTENT:
+            notes.append(
+                f"{name} is {extent:.4g} m across, larger than any hand could hold "
+                f"(> {MAX_OBJECT_EXTENT:g} m): are its units millimetres? then set "
+                "object.scale = 0.001"
+            )
+        elif extent < MIN_OBJECT_EXTENT:
+            notes.append(
+                f"{name} is {extent:.4g} m across, smaller than a fingertip "
+                f"(< {MIN_OBJECT_EXTENT:g} m): check its units and object.scale"
+            )
+        return notes
 
     # -- construction ---------------------------------------------------------------------
 
@@ -647,8 +782,16 @@ class MeshSurface(Surface):
         key_f = "object.file" if where else "object.faces"
         if verts.ndim != 2 or verts.shape[1] != 3 or len(verts) == 0:
             raise _mesh_error(key_v, "a non-empty (V, 3) array of vertices", verts.shape, where)
-        if not np.all(np.isfinite(verts)):
-            raise _mesh_error(key_v, "finite vertex coordinates", "NaN or inf", where)
+        bad = ~np.all(np.isfinite(verts), axis=1) if verts.size else np.zeros(0, bool)
+        if bad.any():
+            first = int(np.argmax(bad))
+            raise _mesh_error(
+                key_v,
+                "finite vertex coordinates",
+                f"NaN or inf in {int(bad.sum())} of the mesh's {len(verts)} vertices "
+                f"(first: vertex {first})",
+                where,
+            )
         if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
             raise _mesh_error(key_f, "a non-empty (F, 3) array of triangles", faces.shape, where)
         if faces.min() < 0 or faces.max() >= len(verts):
@@ -660,7 +803,9 @@ class MeshSurface(Surface):
             )
 
     @classmethod
-    def from_arrays(cls, vertices, faces, scale: float = 1.0) -> MeshSurface:
+    def from_arrays(
+        cls, vertices, faces, scale: float = 1.0, face_budget: int | None = None
+    ) -> MeshSurface:
         """A mesh from vertices (V, 3) [m] and triangles (F, 3) of vertex indices."""
         v = np.asarray(vertices, dtype=float)
         try:
@@ -668,11 +813,15 @@ class MeshSurface(Surface):
         except (TypeError, ValueError) as exc:
             raise InputError("object.faces", "an (F, 3) array of integers", faces) from exc
         cls._check_arrays(v, f, None)
-        return cls(trimesh.Trimesh(vertices=v, faces=f, process=False), scale=scale)
+        tm = trimesh.Trimesh(vertices=v, faces=f, process=False)
+        return cls(tm, scale=scale, face_budget=face_budget)
 
     @classmethod
-    def from_file(cls, path, scale: float = 1.0) -> MeshSurface:
-        """Load an STL, OBJ, PLY or GLB file; the coordinates are multiplied by ``scale``.
+    def from_file(cls, path, scale: float = 1.0, face_budget: int | None = None) -> MeshSurface:
+        """Load an STL, OBJ, PLY or GLB file; the coordinates are multiplied by ``scale``;
+        a mesh of more than ``face_budget`` faces (default :data:`DEFAULT_FACE_BUDGET`) is
+        decimated to it. The file is read as it is (trimesh's ``process=False``: a NaN
+        vertex is reported, not dropped with its faces); the cleaning is the constructor's.
 
         Raises:
             InputError: key "object.file" for a missing, unreadable or empty file.
@@ -689,7 +838,7 @@ class MeshSurface(Surface):
         tm = _as_trimesh(loaded, str(p))
         if len(tm.faces) == 0 or len(tm.vertices) == 0:
             raise _mesh_error("object.file", "a mesh with at least one face", "none", str(p))
-        return cls(tm, file=p, scale=scale)
+        return cls(tm, file=p, scale=scale, face_budget=face_budget)
 
     # -- properties -----------------------------------------------------------------------
 

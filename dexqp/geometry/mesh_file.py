@@ -124,8 +124,9 @@ def check_mesh_bytes(path: Path, ext: str) -> str | None:
 
 
 def read_mesh_file(path: Path, ext: str):
-    """``trimesh.load`` of ``path`` (format ``ext``) after the checks of the module
-    docstring; any failure is one :class:`InputError` (key ``object.file``)."""
+    """``trimesh.load`` of ``path`` (format ``ext``, unprocessed: the arrays as written)
+    after the checks of the module docstring; any failure is one :class:`InputError`
+    (key ``object.file``)."""
     try:
         reason = check_mesh_bytes(path, ext)
     except OSError as exc:
@@ -133,7 +134,7 @@ def read_mesh_file(path: Path, ext: str):
     if reason is not None:
         raise unreadable(path, ext, reason)
     try:
-        return trimesh.load(str(path), file_type=ext, process=True)
+        return trimesh.load(str(path), file_type=ext, process=False)
     except Exception as exc:  # a parser's own error: its first line, as the reason
         text = str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
         raise unreadable(path, ext, text) from None

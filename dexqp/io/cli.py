@@ -145,7 +145,8 @@ def check_summary(problem) -> str:
         f"  object: {problem.surface.describe()}",
         f"  friction {problem.contact.friction:g}, {problem.contact.cone_edges} cone edges, "
         f"torque scale {problem.rho:.6g} m, centre of mass "
-        f"{[round(float(v), 6) for v in problem.center]}",
+        f"{[round(float(v), 6) for v in problem.center]}"
+        + (" (given)" if problem.contact.center_of_mass is not None else " (computed)"),
         f"  task t+ = {problem.task.t_plus.tolist()}",
         f"  task t- = {problem.task.t_minus.tolist()}",
         f"  solver {problem.solver}, formulation {problem.settings.formulation}, "

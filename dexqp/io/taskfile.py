@@ -14,6 +14,7 @@ Layout (every section but ``object`` and ``sites`` is optional)::
     axis = [0, 0, 1]                #       (cylinders)
     file = "mug.stl"                #       (mesh; relative to the task file)
     scale = 1.0                     #       (mesh: vertices are multiplied by it)
+    max_faces = 100000              #       (mesh: decimated above it; docs/mesh.md)
     center_of_mass = [0, 0, 0]      # [m]   optional (required for an open mesh)
     torque_scale = 0.05             # [m]   optional (rho)
 
@@ -67,7 +68,7 @@ OBJECT_TYPES = {
     "ellipsoid": {"radii", "center"},
     "infinite_cylinder": {"radius", "center", "axis"},
     "cylinder": {"radius", "height", "center", "axis"},
-    "mesh": {"file", "scale"},
+    "mesh": {"file", "scale", "max_faces"},
 }
 OBJECT_COMMON = {"type", "center_of_mass", "torque_scale"}
 TOP_KEYS = {"name", "solver", "object", "contact", "task", "sites", "planner", "hand", "load"}
@@ -224,7 +225,8 @@ def build_surface(obj: dict, base_dir: Path):
     if not file.is_file():
         raise InputError("object.file", "an existing mesh file", str(file))
     scale = _number(obj.get("scale", 1.0), "object.scale", 0, True)
-    return MeshSurface.from_file(file, scale=scale)
+    budget = _integer(obj["max_faces"], "object.max_faces", 4) if "max_faces" in obj else None
+    return MeshSurface.from_file(file, scale=scale, face_budget=budget)
 
 
 def plain_sites(raw_sites) -> list[SiteSpec]:

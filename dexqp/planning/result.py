@@ -294,6 +294,7 @@ class PlanResult:
             "cone_edges": p.contact.cone_edges,
             "torque_scale": p.rho,
             "center_of_mass": p.center.tolist(),
+            "center_of_mass_given": p.contact.center_of_mass is not None,
         }
 
     def to_json(self) -> dict:
@@ -327,6 +328,7 @@ class PlanResult:
             "candidates_tried": int(self.candidates_tried),
             "manipulability": self.manipulability,
             "bounds": None if self.bounds is None else self.bounds.to_json(),
+            "warnings": list(getattr(p.surface, "warnings", ())),
         }
 
     def hand_json(self) -> dict | None:
