@@ -223,7 +223,7 @@ def test_state_dict_follows_the_json_contract(hand):
     rng = np.random.default_rng(4)
     q = random_configuration(hand, rng)
     state = hand.state_dict(q, sites={"index": "s0", "thumb": "s3"})
-    assert set(state) == {"urdf", "joint_names", "q", "palm", "fingertips"}
+    assert set(state) == {"urdf", "joint_names", "q", "q_by_joint", "palm", "fingertips"}
     assert state["joint_names"] == list(hand.joint_names)
     np.testing.assert_allclose(state["q"], q[7:])
     np.testing.assert_allclose(state["palm"]["position"], q[:3])

@@ -27,7 +27,10 @@ built), so importing this module, or the planner above it, does not load it.
 
 from __future__ import annotations
 
+import difflib
+import os
 import sys
+import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -54,6 +57,7 @@ __all__ = [
     "HandKinematics",
     "Hand",
     "load_hand",
+    "tip_frames",
     "utah_mit_hand",
     "UTAH_MIT_DESCRIPTION",
 ]
@@ -251,6 +255,53 @@ def _skews(x: np.ndarray) -> np.ndarray:
     return S
 
 
+def _parse_urdf(path: Path):
+    """(Pinocchio model with a free-flyer root, None) or (None, the parser's reason).
+
+    urdfdom, the parser under Pinocchio, prints its errors on the C-level stderr
+    (``Error: ...`` and ``at line N in joint.cpp``) before Pinocchio raises; the file
+    descriptor 2 is pointed at a temporary file around the parse, so that nothing but
+    dexqp's one line reaches the terminal, and the first of those lines becomes the
+    reason.
+    """
+    import pinocchio as pin
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as captured:
+        os.dup2(captured.fileno(), 2)
+        try:
+            model = pin.buildModelFromUrdf(str(path), pin.JointModelFreeFlyer())
+            error = None
+        except (RuntimeError, ValueError) as exc:
+            model, error = None, exc
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        if model is not None:
+            return model, None
+        captured.seek(0)
+        lines = captured.read().decode("utf-8", "replace").splitlines()
+    said = [
+        ln.strip().removeprefix("Error:").strip()
+        for ln in lines
+        if ln.strip() and not ln.strip().startswith("at line")
+    ]
+    own = str(error).splitlines()[0] if str(error) else type(error).__name__
+    return None, own + (f": {said[0]}" if said else "")
+
+
+def tip_frames(model) -> list[str]:
+    """The frames at the leaves of the kinematic tree (no other frame has them as parent),
+    e.g. the fingertips, in the model's order."""
+    parents = {int(f.parentFrame) for f in model.frames}
+    return [
+        f.name
+        for i, f in enumerate(model.frames)
+        if i not in parents and f.name not in ("universe", "root_joint")
+    ]
+
+
 class Hand:
     """A hand model on Pinocchio with a free-flyer palm (see the module docstring).
 
@@ -269,20 +320,15 @@ class Hand:
     """
 
     def __init__(self, description: HandDescription):
-        import pinocchio as pin
 
         self.description = description
         where = None if description.file is None else str(description.file)
         urdf = description.urdf
         if not urdf.is_file():
             raise InputError("urdf", "an existing URDF file", str(urdf), file=where)
-        try:
-            model = pin.buildModelFromUrdf(str(urdf), pin.JointModelFreeFlyer())
-        except (RuntimeError, ValueError) as exc:
-            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise InputError(
-                "urdf", f"a URDF Pinocchio can read ({msg})", str(urdf), where
-            ) from None
+        model, msg = _parse_urdf(urdf)
+        if model is None:
+            raise InputError("urdf", f"a URDF Pinocchio can read ({msg})", str(urdf), where)
         self.model = model
         self.data = model.createData()
         self.name = description.name or model.name
@@ -297,6 +343,17 @@ class Hand:
         self.nv = model.nv
         self.lower = np.array(model.lowerPositionLimit[7:], dtype=float)  # (m,)
         self.upper = np.array(model.upperPositionLimit[7:], dtype=float)  # (m,)
+        inverted = np.flatnonzero(~(self.lower <= self.upper))  # NaN limits count too
+        if inverted.size:
+            i = int(inverted[0])
+            raise InputError(
+                "urdf",
+                "joint limits with lower <= upper",
+                f"joint {self.joint_names[i]}: lower {self.lower[i]:g} > upper "
+                f"{self.upper[i]:g}"
+                + (f" (and {inverted.size - 1} more)" if inverted.size > 1 else ""),
+                where,
+            )
         effort = np.array(model.effortLimit[6:], dtype=float)  # (m,) [N m]
         speed = np.array(model.velocityLimit[6:], dtype=float)  # (m,) [rad/s]
         self.effort = np.where(effort > 0, effort, np.inf)
@@ -313,8 +370,15 @@ class Hand:
             return None
         if not self.model.existFrame(name):
             frames = sorted({f.name for f in self.model.frames} - {"universe", "root_joint"})
-            shown = ", ".join(frames[:8]) + (", ..." if len(frames) > 8 else "")
-            raise InputError(key, f"a frame of the URDF ({shown})", name, where)
+            closest = difflib.get_close_matches(name, frames, n=5, cutoff=0.0)
+            tips = tip_frames(self.model)
+            shown = ", ".join(tips[:12]) + (", ..." if len(tips) > 12 else "")
+            raise InputError(
+                key,
+                f"a frame of the URDF (closest: {', '.join(closest)}; tip frames: {shown})",
+                name,
+                where,
+            )
         return int(self.model.getFrameId(name))
 
     def _resolve_fingers(self, where: str | None) -> tuple[Finger, ...]:
@@ -613,6 +677,7 @@ class Hand:
             "urdf": str(self.description.urdf),
             "joint_names": list(self.joint_names),
             "q": [float(x) for x in self.joints(q)],
+            "q_by_joint": dict(zip(self.joint_names, (float(x) for x in self.joints(q)))),
             "palm": {
                 "position": [float(x) for x in pose.position],
                 "quaternion_xyzw": [float(x) for x in pose.quaternion_xyzw],
