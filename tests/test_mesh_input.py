@@ -136,7 +136,7 @@ def test_no_networkx_import_when_planning_a_mesh(tmp_path):
         "class Block:\n"
         "    def find_spec(self, name, *a):\n"
         "        if name.split('.')[0] in ('networkx', 'charset_normalizer'):\n"
-        "            raise ImportError('No module named ' + repr(name))\n"
+        "            raise ModuleNotFoundError('No module named ' + repr(name), name=name)\n"
         "sys.meta_path.insert(0, Block())\n"
         "from dexqp.geometry.mesh import MeshSurface\n"
         f"m = MeshSurface.from_file({str(path)!r})\n"

@@ -33,7 +33,16 @@ from dexqp.errors import InputError, UnreachableSite
 from dexqp.hand.model import Hand
 from dexqp.solvers import TOLERANCES, solve_qp
 
-__all__ = ["HandProjection", "IKResult", "project_hand", "solve_ik"]
+__all__ = ["DEFAULT_IK_SOLVER", "HandProjection", "IKResult", "project_hand", "solve_ik"]
+
+#: The IK backend unless ``hand.ik_solver`` names another: clarabel, a core dependency, so
+#: the answer is the same wherever dexqp is installed (it used to be daqp when daqp was
+#: importable, which moved the four-finger examples' final sites by up to 21 mm).
+#: Measured (benchmarks/bench_ik_backends.py, benchmarks/RESULTS.md): clarabel solves all
+#: 20 reachable Utah/MIT targets to 1e-4 m (16 ms per solve) and both hand examples
+#: converge; osqp, the other core backend, fails the gateway's answer check on every IK
+#: QP (its ADMM answers violate the bounds by up to 8e-4, above the 1e-6 asked).
+DEFAULT_IK_SOLVER = "clarabel"
 
 
 @dataclass(frozen=True)
@@ -178,7 +187,7 @@ def solve_ik(
     q0: np.ndarray,
     targets: Mapping[str, Sequence[float]] | np.ndarray,
     palm: str = "free",
-    solver: str = "daqp",
+    solver: str = DEFAULT_IK_SOLVER,
     damping: float = 1e-6,
     palm_weight: float = 1.0,
     tolerance: float = 1e-4,

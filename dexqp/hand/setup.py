@@ -37,7 +37,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from dexqp.errors import InputError, SingularJacobian
-from dexqp.hand.ik import IKResult, solve_ik
+from dexqp.hand.ik import DEFAULT_IK_SOLVER, IKResult, solve_ik
 from dexqp.hand.manipulability import (
     FingerDemand,
     HandManipulability,
@@ -73,7 +73,8 @@ class HandSetup:
             frame), on top of the contact's own directions.
         palm: "free" (the hand frame moves and relaxes) or "fixed".
         reach_tolerance: [m] a fingertip farther than this from its site is unreachable.
-        ik_solver: QP backend of the inverse kinematics.
+        ik_solver: QP backend of the inverse kinematics (default
+            :data:`dexqp.hand.ik.DEFAULT_IK_SOLVER`, clarabel, whatever else is installed).
         urdf: the URDF path as given (for the result); default the description's.
         approach: "given" (plan from the palm pose above) or "auto" (sample palm poses
             around the object and plan from the best: :mod:`dexqp.planning.approach`;
@@ -96,7 +97,7 @@ class HandSetup:
     task_forces: Mapping[str, np.ndarray] = field(default_factory=dict)
     palm: str = "free"
     reach_tolerance: float = 1e-4
-    ik_solver: str = "daqp"
+    ik_solver: str = DEFAULT_IK_SOLVER
     urdf: str | None = None
     approach: str = "given"
     approach_axis: tuple[float, float, float] | None = None

@@ -272,11 +272,12 @@ def build_hand(table: dict, base: Path, solver: str):
     hand description file (relative to the task file). ``approach`` is ``"given"`` (the
     default with a ``palm_position``) or ``"auto"`` (the default without one: the palm
     pose is searched for when planning, :mod:`dexqp.planning.approach`); nothing is
-    solved here.
+    solved here. ``hand.ik_solver`` defaults to :data:`dexqp.hand.ik.DEFAULT_IK_SOLVER`
+    whatever ``solver`` (the step backend) and the installed backends are.
     """
+    from dexqp.hand.ik import DEFAULT_IK_SOLVER
     from dexqp.hand.model import UTAH_MIT_DESCRIPTION, load_hand
     from dexqp.hand.setup import HandSetup
-    from dexqp.solvers import available_solvers
 
     _check_keys(table, HAND_KEYS, "hand")
     desc = _string(table.get("description", "utah_mit"), "hand.description")
@@ -329,9 +330,7 @@ def build_hand(table: dict, base: Path, solver: str):
         fingers = tuple(_string(f, f"hand.fingers[{i}]") for i, f in enumerate(fingers))
     velocity = _finger_vectors(table, "task_velocities", "[vx, vy, vz]", "velocities", "m/s")
     task_forces = _finger_vectors(table, "task_forces", "[fx, fy, fz]", "forces", "N")
-    ik = table.get("ik_solver")
-    if ik is None:
-        ik = "daqp" if "daqp" in available_solvers() else solver
+    ik = table.get("ik_solver", DEFAULT_IK_SOLVER)  # fixed: not what else is installed
     return HandSetup(
         hand=hand,
         palm_position=pos,

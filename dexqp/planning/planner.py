@@ -428,6 +428,38 @@ class Planner:
 
 
 def plan(problem: GraspProblem, analyse: bool = True, bounds: bool = True) -> PlanResult:
+    """Plan ``problem``; returns the chosen run, with the backends that ran
+    (:func:`backends_that_ran`) and, as :func:`_plan` says, its bounds and analysis."""
+    from dexqp.solvers.gateway import recording
+
+    with recording("step") as steps, recording("ik") as ik:
+        chosen = _plan(problem, analyse, bounds)
+    return chosen.with_backends(backends_that_ran(problem, steps, ik, chosen))
+
+
+def backends_that_ran(problem: GraspProblem, steps, ik, result: PlanResult) -> dict:
+    """``{step, ik, forces}``: the backends that answered the step QPs and the IK QPs
+    (``steps``, ``ik``: :func:`dexqp.solvers.gateway.recording` logs), in the order first
+    used (a step backend that failed before the fallback answered counts too), and the
+    forces block's method (None without a load or without analysis)."""
+
+    def names(log, first=None) -> list[str]:
+        out: list[str] = []
+        for item in log:
+            name = getattr(item, "solver", None)
+            if name is None:
+                continue
+            if getattr(item, "fallback_reason", None) and first and first not in out:
+                out.append(first)
+            if name not in out:
+                out.append(name)
+        return out
+
+    forces = result.forces.get("method") if result.forces else None
+    return {"step": names(steps, problem.solver), "ik": names(ik), "forces": forces}
+
+
+def _plan(problem: GraspProblem, analyse: bool = True, bounds: bool = True) -> PlanResult:
     """Plan ``problem``; returns the chosen run.
 
     With global guidance (``planner.guidance = "auto"`` and no hand: :func:`guided`) the

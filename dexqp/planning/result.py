@@ -164,6 +164,8 @@ class PlanResult:
         candidates_tried: how many start sets were planned from (1 + multistart without
             guidance).
         bounds: the task's bounds (:class:`dexqp.planning.bounds.TaskBounds`), or None.
+        backends: ``{step: [..], ik: [..], forces: method or None}``, the backends that
+            ran (set by :func:`dexqp.planning.planner.plan`), or None.
     """
 
     problem: GraspProblem
@@ -189,6 +191,7 @@ class PlanResult:
     candidates: tuple[dict, ...] = field(default_factory=tuple)
     candidates_tried: int = 1
     bounds: object | None = None  # dexqp.planning.bounds.TaskBounds
+    backends: dict | None = None  # {step, ik, forces}: the backends that ran (planner.plan)
 
     @property
     def converged(self) -> bool:
@@ -211,6 +214,10 @@ class PlanResult:
     def with_analysis(self, metrics, forces: dict | None) -> PlanResult:
         """The same result with its grasp metrics and ``forces`` block."""
         return replace(self, metrics=metrics, forces=forces)
+
+    def with_backends(self, backends: dict) -> PlanResult:
+        """The same result with the backends that ran (``{step, ik, forces}``)."""
+        return replace(self, backends=backends)
 
     def with_bounds(self, bounds) -> PlanResult:
         """The same result with the task's bounds (:mod:`dexqp.planning.bounds`)."""
@@ -329,6 +336,7 @@ class PlanResult:
             "manipulability": self.manipulability,
             "bounds": None if self.bounds is None else self.bounds.to_json(),
             "warnings": list(getattr(p.surface, "warnings", ())),
+            "backends": self.backends,
         }
 
     def hand_json(self) -> dict | None:
