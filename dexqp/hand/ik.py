@@ -39,7 +39,7 @@ __all__ = ["DEFAULT_IK_SOLVER", "HandProjection", "IKResult", "project_hand", "s
 #: the answer is the same wherever dexqp is installed (it used to be daqp when daqp was
 #: importable, which moved the four-finger examples' final sites by up to 21 mm).
 #: Measured (benchmarks/bench_ik_backends.py, benchmarks/RESULTS.md): clarabel solves all
-#: 20 reachable Utah/MIT targets to 1e-4 m (16 ms per solve) and both hand examples
+#: 20 reachable Utah/MIT targets to 1e-4 m (9 ms per solve) and both hand examples
 #: converge; osqp, the other core backend, fails the gateway's answer check on every IK
 #: QP (its ADMM answers violate the bounds by up to 8e-4, above the 1e-6 asked).
 DEFAULT_IK_SOLVER = "clarabel"
@@ -182,6 +182,25 @@ def _solve(P, c, lb, ub, solver: str, x0) -> np.ndarray:
     ).x
 
 
+def _moving_columns(hand: Hand, fingers: Sequence[str], palm: str) -> np.ndarray:
+    """The tangent coordinates the IK QP solves for: the palm's six (palm free) and the
+    joints that support a targeted fingertip frame (Pinocchio's ``model.supports``).
+
+    Every other joint has a zero Jacobian column and ``c = 0``, so its QP part decouples
+    into ``min lambda dq^2`` over bounds that contain 0: its optimum is ``dq = 0``
+    exactly. Leaving it out gives that exactly with any backend (an interior-point
+    backend stops at ``dq ~ sqrt(gap / lambda)``, 0.03 rad at lambda 1e-6) and a smaller
+    QP.
+    """
+    model = hand.model
+    joints = set()
+    for name in fingers:
+        frame = model.frames[hand.finger(name).frame_id]
+        joints.update(int(model.idx_vs[j]) for j in model.supports[frame.parentJoint] if j >= 2)
+    palm_cols = list(range(6)) if palm == "free" else []
+    return np.array(palm_cols + sorted(joints), dtype=np.int64)
+
+
 def solve_ik(
     hand: Hand,
     q0: np.ndarray,
@@ -228,7 +247,7 @@ def solve_ik(
         raise InputError("q0", f"a configuration of size {hand.nq}", q.shape)
     q[7:] = np.clip(q[7:], hand.lower, hand.upper)
 
-    cols = np.arange(hand.nv) if palm == "free" else np.arange(6, hand.nv)
+    cols = _moving_columns(hand, names, palm)
     w = np.ones(hand.nv)
     w[:6] = palm_weight
     W = np.diag(w[cols])
