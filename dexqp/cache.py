@@ -25,6 +25,7 @@ Imports only numpy and the standard library.
 from __future__ import annotations
 
 import hashlib
+import io
 import os
 import re
 import stat
@@ -119,10 +120,12 @@ def load_arrays(kind: str, key: str, version: int) -> dict[str, np.ndarray] | No
         with os.fdopen(fd, "rb") as fh:
             if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
                 return None
-            with np.load(fh, allow_pickle=False) as data:
-                if int(data["format_version"]) != version or str(data["key"]) != key:
-                    return None
-                arrays = {name: np.array(data[name]) for name in data.files}
+            content = fh.read()  # one read; zipfile on bytes in memory is the fastest
+        with np.load(io.BytesIO(content), allow_pickle=False) as data:
+            if int(data["format_version"]) != version or str(data["key"]) != key:
+                return None
+            arrays = {name: data[name] for name in data.files}
+        del content
     except Exception:  # missing, unreadable or stale file: the caller rebuilds
         return None
     stored = str(arrays.pop("digest", ""))

@@ -118,9 +118,7 @@ _MODEL_ARRAYS = (
     "watertight",
     "center_mass",
     "min_altitude",
-    "input_faces",
-    "kept_faces",
-    "closed_by_cleaning",
+    "cleaning",
 )
 SUPPORTED_FORMATS = ("stl", "obj", "ply", "glb")
 
@@ -194,7 +192,8 @@ def _content_key(vertices: np.ndarray, faces: np.ndarray, budget: int) -> str:
 
 def _model_is_sound(m: dict) -> bool:
     """Whether a model read from disk has the shapes, dtypes and finite values of
-    :func:`_build_model`'s, and face normals that are its faces' (so not, e.g., negated)."""
+    :func:`_build_model`'s, and face and vertex normals that are its faces' (recomputed
+    to 1e-9: so not, e.g., negated)."""
     try:
         V, F = m["vertices"], m["faces"]
         nV, nF = len(V), len(F)
@@ -212,9 +211,7 @@ def _model_is_sound(m: dict) -> bool:
             "watertight": ((), "b"),
             "center_mass": ((3,), "f"),
             "min_altitude": ((), "f"),
-            "input_faces": ((), "i"),
-            "kept_faces": ((), "i"),
-            "closed_by_cleaning": ((), "b"),
+            "cleaning": ((3,), "i"),
         }
         for name, (shape, kind) in shapes.items():
             a = m[name]
@@ -224,7 +221,8 @@ def _model_is_sound(m: dict) -> bool:
                 return False
         if nF == 0 or F.min() < 0 or F.max() >= nV:
             return False
-        if not nF <= int(m["kept_faces"]) <= int(m["input_faces"]):
+        given, kept, closed = (int(x) for x in m["cleaning"])
+        if not nF <= kept <= given or closed not in (0, 1):
             return False
         if m["neighbours"].min() < -1 or m["neighbours"].max() >= nF:
             return False
@@ -234,9 +232,9 @@ def _model_is_sound(m: dict) -> bool:
         cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # 2 a_f n_f
         if not np.allclose(_normalize(cross), m["face_normals"], rtol=0.0, atol=1e-9):
             return False
-        # each vertex normal on the side of the area-weighted normal of its faces
-        around = _accumulate(F.ravel(), np.repeat(cross, 3, axis=0), nV)
-        return bool(np.all(np.sum(around * m["vertex_normals"], axis=1) > 0))
+        # the vertex normals are those of the faces (recomputed: O(F), as built)
+        N = _vertex_normals(tri, F.ravel(), nV)
+        return bool(np.allclose(N, m["vertex_normals"], rtol=0.0, atol=1e-9))
     except (KeyError, IndexError, TypeError, ValueError):
         return False
 
@@ -539,6 +537,15 @@ class _Progress:
             )
 
 
+def _vertex_normals(tri: np.ndarray, corner_v: np.ndarray, nV: int) -> np.ndarray:
+    """(V, 3) unit vertex normals by Max's weights: the sum over a vertex's corners of
+    ``(a x b) / (|a|^2 |b|^2)``, a and b the corner's two edges in winding order."""
+    ea = np.roll(tri, -1, axis=1) - tri  # (F, 3, 3) corner i -> i+1
+    eb = np.roll(tri, -2, axis=1) - tri  # (F, 3, 3) corner i -> i+2
+    wn = np.cross(ea, eb) / (np.sum(ea * ea, 2) * np.sum(eb * eb, 2))[:, :, None]  # [1/m^2]
+    return _normalize(_accumulate(corner_v, wn.reshape(-1, 3), nV))
+
+
 def _build_model(
     vertices: np.ndarray, faces: np.ndarray, budget: int, progress=lambda stage: None
 ) -> dict:
@@ -573,10 +580,7 @@ def _build_model(
     # corner's two edges in winding order (exact when the vertex and its neighbours lie on a
     # sphere; the weighting Rusinkiewicz 2004 uses)
     corner_v = Fc.ravel()  # (3F,)
-    ea = np.roll(tri, -1, axis=1) - tri  # (F, 3, 3) corner i -> i+1
-    eb = np.roll(tri, -2, axis=1) - tri  # (F, 3, 3) corner i -> i+2
-    wn = np.cross(ea, eb) / (np.sum(ea * ea, 2) * np.sum(eb * eb, 2))[:, :, None]  # [1/m^2]
-    N = _normalize(_accumulate(corner_v, wn.reshape(-1, 3), nV))  # (V, 3)
+    N = _vertex_normals(tri, corner_v, nV)  # (V, 3)
     # Rusinkiewicz: per-face second fundamental form in the face basis (u, v)
     u = _normalize(edge[:, 0])
     v = np.cross(fn, u)
@@ -623,9 +627,9 @@ def _build_model(
         "watertight": np.bool_(watertight),
         "center_mass": com,
         "min_altitude": np.float64(np.median(min_alt)),
-        "input_faces": np.int64(input_faces),
-        "kept_faces": np.int64(kept),
-        "closed_by_cleaning": np.bool_(watertight and not closed),
+        # faces given, faces kept by the cleaning (before any decimation), 1 if the cleaning
+        # closed the mesh (one array: each .npz member costs a read)
+        "cleaning": np.array([input_faces, kept, int(watertight and not closed)], np.int64),
     }
 
 
@@ -739,7 +743,8 @@ class MeshSurface(Surface):
     def _notes(self, name: str, extent: float) -> list[str]:
         """The warnings of :attr:`warnings` (docs/mesh.md, "Warnings")."""
         m = self._model
-        given, kept, F = int(m["input_faces"]), int(m["kept_faces"]), len(self.faces)
+        given, kept, closed = (int(x) for x in m["cleaning"])
+        F = len(self.faces)
         notes = []
         if kept < given:
             notes.append(
@@ -755,7 +760,7 @@ class MeshSurface(Surface):
                 f"{name} is not watertight: its centre of mass cannot be computed "
                 "and must be given in the task file"
             )
-        elif bool(m["closed_by_cleaning"]):
+        elif closed:
             notes.append(
                 f"{name} is not closed and consistently wound as given; the cleaning "
                 "(removing duplicate and degenerate faces, repairing the winding) closed it, so "
