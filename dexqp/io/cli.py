@@ -1,4 +1,5 @@
-"""Command line: ``dexqp solve``, ``dexqp check``, ``dexqp solvers``, ``dexqp batch``, ...
+"""Command line: ``dexqp solve``, ``dexqp check``, ``dexqp solvers``, ``dexqp batch``,
+``dexqp cache``, ...
 
 The CLI only parses and prints; everything it does is callable from Python.
 Exit status (docs/definitions.md): 0 success (solve: converged); 1 ran but did not
@@ -78,6 +79,8 @@ def _parser() -> argparse.ArgumentParser:
         "--report", action="store_true", help="print the summary of the store (plans nothing)"
     )
     b.add_argument("--json", action="store_true", help="with --report: print it as JSON")
+    k = sub.add_parser("cache", help="the model cache: its folder and size, or empty it")
+    k.add_argument("action", choices=("info", "clear"), help="info: folder, entries, size")
     return p
 
 
@@ -158,7 +161,8 @@ def check_summary(problem) -> str:
         f"  object: {problem.surface.describe()}",
         f"  friction {problem.contact.friction:g}, {problem.contact.cone_edges} cone edges, "
         f"torque scale {problem.rho:.6g} m, centre of mass "
-        f"{[round(float(v), 6) for v in problem.center]}",
+        f"{[round(float(v), 6) for v in problem.center]}"
+        + (" (given)" if problem.contact.center_of_mass is not None else " (computed)"),
         f"  task t+ = {problem.task.t_plus.tolist()}",
         f"  task t- = {problem.task.t_minus.tolist()}",
         f"  solver {problem.solver}, formulation {problem.settings.formulation}, "
@@ -274,6 +278,17 @@ def _metrics(args) -> int:
     return EXIT_OK
 
 
+def _cache(args) -> int:
+    """``dexqp cache info`` (folder, entries, total size) and ``dexqp cache clear``."""
+    from dexqp.cache import cache_directory, cache_info, clear_cache
+
+    if args.action == "clear":
+        print(f"removed {clear_cache()} entries from {cache_directory()}")
+    else:
+        print("\n".join(cache_info().lines()))
+    return EXIT_OK
+
+
 def _write_json(path: str, data: dict) -> None:
     try:
         Path(path).write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
@@ -312,6 +327,8 @@ def main(argv=None) -> int:
                 from dexqp.io.batch_cli import run_cli as batch_cli
 
                 return batch_cli(args)
+            if args.command == "cache":
+                return _cache(args)
     except InputError as exc:
         print(f"dexqp: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
