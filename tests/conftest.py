@@ -7,6 +7,7 @@ Nothing here imports Pinocchio at collection time: the hand fixtures build on fi
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -65,9 +66,19 @@ def write_task(tmp_path: Path, text: str, name: str = "task.toml") -> Path:
 
 
 def run_python(*args, cwd: Path = ROOT, timeout: float = 300) -> subprocess.CompletedProcess:
-    """``python ARGS...`` in a fresh interpreter (this one's executable), output captured."""
+    """``python ARGS...`` in a fresh interpreter (this one's executable), output captured.
+
+    The checkout under test (ROOT) comes first on PYTHONPATH, so that the subprocess imports
+    the same dexqp as the tests, whether or not (and wherever) it is installed."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
     return subprocess.run(
-        [sys.executable, *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=timeout
+        [sys.executable, *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=timeout,
+        env=env,
     )
 
 
