@@ -13,6 +13,31 @@ Every message is one line, so that the CLI can print it as it is.
 
 from __future__ import annotations
 
+#: characters of an offending value shown in a message
+VALUE_SHOWN_MAX = 200
+
+
+def plain(value):
+    """``value`` with numpy scalars and arrays as Python numbers and lists, so that its
+    ``repr`` reads ``0.05``, never ``np.float64(0.05)``; long containers are cut (the
+    message shows at most :data:`VALUE_SHOWN_MAX` characters of them anyway)."""
+    if hasattr(value, "tolist") and hasattr(value, "dtype"):  # numpy scalar or array
+        value = value.tolist()
+    if isinstance(value, (list, tuple)):
+        items = [plain(v) for v in value[:VALUE_SHOWN_MAX]]
+        return tuple(items) if isinstance(value, tuple) else items
+    if isinstance(value, dict):
+        return {k: plain(v) for k, v in list(value.items())[:VALUE_SHOWN_MAX]}
+    if isinstance(value, str) and len(value) > VALUE_SHOWN_MAX:
+        return value[:VALUE_SHOWN_MAX]
+    if isinstance(value, int) and value.bit_length() > 256:  # never str() a 10^5-digit int
+        return f"an integer of about {int(value.bit_length() * 0.30103) + 1} digits"
+    return value
+
+
+def _cut(text: str) -> str:
+    return text if len(text) <= VALUE_SHOWN_MAX else text[: VALUE_SHOWN_MAX - 3] + "..."
+
 
 class DexqpError(Exception):
     """Base class of every error that dexqp raises on purpose."""
@@ -36,14 +61,14 @@ class InputError(DexqpError, ValueError):
         super().__init__(self._message())
 
     def _message(self) -> str:
-        where = [str(self.file)] if self.file else []
+        where = [_cut(str(self.file))] if self.file else []
         if self.key:
-            where.append(self.key)
+            where.append(_cut(str(self.key)))
         text = f"expected {self.expected}"
         if self.got is not None:
-            shown = repr(self.got)
-            if len(shown) > 200:
-                shown = shown[:197] + "..."
+            shown = repr(plain(self.got))
+            if len(shown) > VALUE_SHOWN_MAX:
+                shown = shown[: VALUE_SHOWN_MAX - 3] + "..."
             text += f", got {shown}"
         return ": ".join(where + [text]).replace("\n", " ")
 

@@ -218,7 +218,7 @@ def test_result_file_metrics_are_the_metrics_of_the_final_sites(tmp_path):
     with pytest.raises(InputError, match="r.json: sites"):
         metrics_of_result_json(data, "r.json")
     data["sites"][1]["normal"] = [0.0, float("nan"), 1.0]
-    with pytest.raises(InputError, match="r.json: sites: expected finite"):
+    with pytest.raises(InputError, match=r"r.json: sites\[1\]\.normal\[1\]: .*got nan"):
         metrics_of_result_json(data, "r.json")
 
 

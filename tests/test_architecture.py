@@ -24,7 +24,7 @@ LAYERS = ("errors", "solvers", "geometry", "grasp", "hand", "planning", "io")
 FACADE = {"dexqp", "dexqp.__main__"}
 
 #: modules at the bottom of every layer (importable from anywhere)
-FOUNDATION = {"errors", "version", "cache"}
+FOUNDATION = {"errors", "version", "cache", "limits"}
 
 
 def module_name(path: Path) -> str:

@@ -19,23 +19,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from dexqp import limits as L
 from dexqp.errors import InputError
 from dexqp.geometry.sampling import SurfaceSample, check_count, kronecker_sequence
 from dexqp.geometry.surface import Surface, SurfacePoint, build_point
 
 
 def _positive(name: str, value) -> float:
-    v = float(value)
-    if not np.isfinite(v) or v <= 0:
-        raise InputError(name, "a finite number > 0", value)
-    return v
+    """A length of the surface [m], within :data:`dexqp.limits.LENGTH`."""
+    return L.LENGTH.check(name, value)
 
 
-def _vec3(name: str, value) -> np.ndarray:
-    v = np.asarray(value, dtype=float)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise InputError(name, "3 finite numbers", value)
-    return v
+def _vec3(name: str, value, limit: L.Limit = L.COORDINATE) -> np.ndarray:
+    """A point [m] (or, with ``limit`` DIRECTION, an axis) as a (3,) array."""
+    if isinstance(value, np.ndarray):
+        value = value.reshape(-1) if value.size == 3 else value
+    return np.array(limit.vector(name, value, 3))
 
 
 def _axis_frame(axis) -> np.ndarray:
@@ -156,16 +155,16 @@ class Ellipsoid(_Quadric):
     kind = "ellipsoid"
 
     def __init__(self, radii, center=(0.0, 0.0, 0.0), rotation=None):
-        r = _vec3("radii", radii)
-        if np.any(r <= 0):
-            raise InputError("radii", "3 numbers > 0", radii)
-        self.radii = r
+        self.radii = _vec3("radii", radii, L.LENGTH)
         self.center = _vec3("center", center)
-        R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
+        try:
+            R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
+        except (TypeError, ValueError):
+            R = np.zeros(0)
         if R.shape != (3, 3) or not np.allclose(R.T @ R, np.eye(3), atol=1e-9):
             raise InputError("rotation", "a 3 x 3 rotation matrix", rotation)
         self.R = R
-        self.M = R @ np.diag(1.0 / r**2) @ R.T
+        self.M = R @ np.diag(1.0 / self.radii**2) @ R.T
 
     @property
     def length_scale(self) -> float:
@@ -294,7 +293,7 @@ class InfiniteCylinder(_Quadric):
     def __init__(self, radius: float, center=(0.0, 0.0, 0.0), axis=(0.0, 0.0, 1.0)):
         self.radius = _positive("radius", radius)
         self.center = _vec3("center", center)
-        self.R = _axis_frame(_vec3("axis", axis))
+        self.R = _axis_frame(_vec3("axis", axis, L.DIRECTION))
         self.axis = self.R[:, 2]
         self.M = (np.eye(3) - np.outer(self.axis, self.axis)) / self.radius**2
 
@@ -380,7 +379,7 @@ class CappedCylinder(Surface):
         self.radius = _positive("radius", radius)
         self.height = _positive("height", height)
         self.center = _vec3("center", center)
-        self.R = _axis_frame(_vec3("axis", axis))
+        self.R = _axis_frame(_vec3("axis", axis, L.DIRECTION))
         self.axis = self.R[:, 2]
         self._side = InfiniteCylinder(radius, center, self.axis)
 

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from dexqp import limits as L
 from dexqp.errors import InputError, SingularJacobian
 from dexqp.hand.ik import IKResult, solve_ik
 from dexqp.hand.manipulability import (
@@ -144,10 +145,12 @@ class HandSetup:
             v = getattr(self, key)
             if not np.isfinite(v) or v < 0:
                 raise InputError(f"hand.{key}", "a finite number >= 0", v)
-        for key in ("contact_force", "reach_tolerance"):
-            v = getattr(self, key)
-            if not np.isfinite(v) or v <= 0:
-                raise InputError(f"hand.{key}", "a finite number > 0", v)
+        object.__setattr__(
+            self, "contact_force", L.CONTACT_FORCE.check("hand.contact_force", self.contact_force)
+        )
+        v = self.reach_tolerance
+        if not np.isfinite(v) or v <= 0:
+            raise InputError("hand.reach_tolerance", "a finite number > 0", v)
         for f, vel in self.task_velocities.items():
             if f not in fingers:
                 raise InputError(f"hand.task_velocities.{f}", f"one of {fingers}", f)

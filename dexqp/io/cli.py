@@ -10,23 +10,27 @@ the file and key, no traceback).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 
+from dexqp import limits as L
 from dexqp.errors import DexqpError, InputError
+from dexqp.io.output import check_output, write_json_atomic
 
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT = 0, 1, 2
+#: characters of an argparse error line shown (it may quote a very long argument)
+ARGUMENT_SHOWN_MAX = 300
 
 
 class _Parser(argparse.ArgumentParser):
     """argparse that exits with status 2 and one line on bad arguments."""
 
     def error(self, message):  # noqa: D401
-        self.exit(EXIT_BAD_INPUT, f"dexqp: error: {message}\n")
+        """One line, whatever the arguments hold (newlines, a 50 MB argument)."""
+        one_line = " ".join(str(message).split())
+        self.exit(EXIT_BAD_INPUT, f"dexqp: error: {L.shorten(one_line, ARGUMENT_SHOWN_MAX)}\n")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -76,7 +80,7 @@ def summary(result) -> str:
 
     p = result.problem
     lines = [
-        f"{p.name}: {result.status} after {result.iterations} steps "
+        f"{L.shorten(p.name)}: {result.status} after {result.iterations} steps "
         f"({result.timing.total_s * 1e3:.1f} ms, solver {p.solver}); "
         f"objective {result.objective:.6g}"
     ]
@@ -139,7 +143,7 @@ def check_summary(problem) -> str:
 
     pts = prepare(problem)
     lines = [
-        f"{problem.source or problem.name}: valid",
+        f"{L.shorten(problem.source or problem.name)}: valid",
         f"  object: {problem.surface.describe()}",
         f"  friction {problem.contact.friction:g}, {problem.contact.cone_edges} cone edges, "
         f"torque scale {problem.rho:.6g} m, centre of mass "
@@ -207,27 +211,38 @@ def _solve(args) -> int:
     from dexqp.planning.starts import prepare
     from dexqp.solvers import check_solver
 
+    _check_outputs(args, [args.task])
     problem = load_task(args.task)
     if args.solver:
         problem = problem.with_solver(check_solver(args.solver))
     if args.multistart is not None:
-        if args.multistart < 0:
-            raise InputError("--multistart", "an integer >= 0", args.multistart)
+        L.MULTISTART.check("--multistart", args.multistart)
         problem = problem.with_settings(multistart=args.multistart)
     prepare(problem)  # backends and start points: one line naming the file, before planning
-    if args.plot:
-        from dexqp.io.plotting import require_matplotlib
-
-        require_matplotlib()
     result = plan(problem)
     if args.json:
-        _write_json(args.json, result.to_json())
+        write_json_atomic(args.json, result.to_json())
+        args.written.append(args.json)
     if args.plot:
         from dexqp.io.plotting import plot_result
 
         plot_result(result, args.plot)
-    print(summary(result) if not args.quiet else f"{problem.name}: {result.message}")
+        args.written.append(args.plot)
+    name = L.shorten(problem.name)
+    print(summary(result) if not args.quiet else f"{name}: {result.message}")
     return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
+
+
+def _check_outputs(args, inputs) -> None:
+    """``--json OUT`` and ``--plot OUT`` checked before anything is read or planned
+    (:func:`dexqp.io.output.check_output`): neither may replace an input or the other."""
+    json_out, plot_out = getattr(args, "json", None), getattr(args, "plot", None)
+    if json_out:
+        check_output(json_out, inputs)
+    if plot_out:
+        from dexqp.io.plotting import check_plot_output
+
+        check_plot_output(plot_out, [*inputs, json_out])
 
 
 def metrics_summary(m, what: str) -> str:
@@ -252,26 +267,36 @@ def metrics_summary(m, what: str) -> str:
 def _metrics(args) -> int:
     from dexqp.io.result_files import metrics_of_file
 
-    m, what = metrics_of_file(args.source)
+    _check_outputs(args, [args.source])
+    m, what, notes = metrics_of_file(args.source)
+    for note in notes:
+        warnings.warn(note, stacklevel=1)
     if args.json:
-        _write_json(args.json, m.to_json())
+        block = m.to_json()
+        if notes:
+            block["warnings"] = list(notes)
+        write_json_atomic(args.json, block)
+        args.written.append(args.json)
     print(metrics_summary(m, what))
     return EXIT_OK
-
-
-def _write_json(path: str, data: dict) -> None:
-    try:
-        Path(path).write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
-    except OSError as exc:
-        raise InputError("--json", f"a writable path ({exc.strerror})", path) from None
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
     print(f"dexqp: warning: {message}", file=sys.stderr)
 
 
+def _not_written(args) -> str:
+    """What a failed command adds to its error line when it wrote none of its outputs
+    (an existing OUT is left as it was)."""
+    asked = [o for o in (getattr(args, "json", None), getattr(args, "plot", None)) if o]
+    if not asked or args.written:
+        return ""
+    return " (no file was written)"
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    args.written = []
     try:
         with warnings.catch_warnings():
             warnings.showwarning = _show_warning
@@ -294,10 +319,10 @@ def main(argv=None) -> int:
             if args.command == "metrics":
                 return _metrics(args)
     except InputError as exc:
-        print(f"dexqp: error: {exc}", file=sys.stderr)
+        print(f"dexqp: error: {exc}{_not_written(args)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except DexqpError as exc:
-        print(f"dexqp: {exc}", file=sys.stderr)
+        print(f"dexqp: {exc}{_not_written(args)}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     except BrokenPipeError:  # output piped into a closed reader (e.g. head)
         sys.stderr.close()

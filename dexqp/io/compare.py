@@ -16,7 +16,6 @@ on. The JSON form is docs/definitions.md's ``dexqp.compare/1``.
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
 from dataclasses import dataclass, field
@@ -24,7 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dexqp import limits as L
 from dexqp.errors import InputError, SolverFailure, SolverNotFound
+from dexqp.io.output import check_output, write_atomic, write_json_atomic
 from dexqp.solvers import all_solvers, check_solver, recording
 
 SCHEMA = "dexqp.compare/1"
@@ -221,8 +222,7 @@ def compare(
     names = list(all_solvers() if solvers is None else solvers)
     if not names:
         raise InputError("--solvers", "at least one backend name", "")
-    if repeat < 1:
-        raise InputError("--repeat", "an integer >= 1", repeat)
+    repeat = L.COMPARE_REPEAT.check("--repeat", repeat)
     for name in names:
         check_solver(name)
     if reference is None:
@@ -308,9 +308,7 @@ def plot_compare(result: CompareResult, path) -> None:
     ax.grid(True, axis="y", which="both", alpha=0.3)
     fig.tight_layout()
     try:
-        fig.savefig(path, dpi=120)
-    except OSError as exc:
-        raise InputError("--plot", f"a writable path ({exc.strerror})", str(path)) from None
+        write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=120), "--plot")
     finally:
         plt.close(fig)
 
@@ -328,20 +326,19 @@ def run_cli(args) -> int:
                 check_solver(name)
             except SolverNotFound as exc:
                 raise SolverNotFound("--solvers", exc.expected, exc.got) from None
+    if args.json:
+        check_output(args.json, [args.task])
     if args.plot:
-        from dexqp.io.plotting import require_matplotlib
+        from dexqp.io.plotting import check_plot_output
 
-        require_matplotlib()
+        check_plot_output(args.plot, [args.task, args.json])
     problem = load_task(args.task)
     result = compare(problem, solvers=solvers, repeat=args.repeat)
     if args.json:
-        try:
-            Path(args.json).write_text(
-                json.dumps(result.to_json(), indent=1, allow_nan=False) + "\n"
-            )
-        except OSError as exc:
-            raise InputError("--json", f"a writable path ({exc.strerror})", args.json) from None
+        write_json_atomic(args.json, result.to_json())
+        args.written.append(args.json)
     if args.plot:
         plot_compare(result, args.plot)
+        args.written.append(args.plot)
     print(result.table())
     return 0 if result.all_agree else 1

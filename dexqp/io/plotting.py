@@ -5,9 +5,13 @@ Needs matplotlib (``pip install "dexqp[plot]"``); nothing else in dexqp does.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from dexqp.errors import InputError
+from dexqp.io.output import check_output, write_atomic
+from dexqp.limits import shorten
 
 
 def require_matplotlib():
@@ -20,6 +24,22 @@ def require_matplotlib():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def check_plot_output(path, inputs=()) -> None:
+    """``--plot OUT``: a writable path (:func:`dexqp.io.output.check_output`) whose suffix
+    is a format matplotlib writes (``.png``, ``.pdf``, ``.svg``, ...), checked before
+    planning."""
+    plt = require_matplotlib()
+    check_output(path, inputs, "--plot")
+    fig = plt.figure()
+    try:
+        formats = fig.canvas.get_supported_filetypes()
+    finally:
+        plt.close(fig)
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix not in formats:
+        raise InputError("--plot", f"a file ending in one of {sorted(formats)}", str(path))
 
 
 def _surface_wire(ax, surface, focus: np.ndarray) -> np.ndarray:
@@ -126,7 +146,7 @@ def plot_result(result, path, title: str | None = None):
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
     ax.legend(loc="upper left", fontsize=8)
-    ax.set_title(title or f"{problem.name}: {result.status}")
+    ax.set_title(title or f"{shorten(problem.name)}: {result.status}")
     ax2 = fig.add_subplot(1, 2, 2)
     it = [h.iteration for h in result.history]
     obj = np.array([h.objective for h in result.history])
@@ -141,5 +161,7 @@ def plot_result(result, path, title: str | None = None):
     ax2.grid(True, which="both", alpha=0.3)
     ax2.set_title(f"final objective {result.objective:.3g}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110), "--plot")
+    finally:
+        plt.close(fig)

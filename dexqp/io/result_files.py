@@ -10,77 +10,180 @@ projected onto the surface.
 
 from __future__ import annotations
 
-import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from dexqp import limits as L
 from dexqp.errors import InputError
 from dexqp.grasp.contact import Contacts
+from dexqp.io.files import read_document
 from dexqp.planning.analysis import contact_metrics, site_metrics
 from dexqp.planning.result import SCHEMA
 
 
+def _frame_vector(key: str, value, file) -> np.ndarray:
+    """A unit 3-vector (a normal or a tangent) of a result's site."""
+    v = np.array(L.DIRECTION.vector(key, value, 3))
+    norm = float(np.linalg.norm(v))
+    if abs(norm - 1.0) > L.FRAME_TOLERANCE:
+        raise InputError(key, f"a unit vector (|v| = 1 within {L.fmt(L.FRAME_TOLERANCE)})", v, file)
+    return v
+
+
 def result_contacts(sites, file: str | None = None) -> Contacts:
     """:class:`dexqp.grasp.contact.Contacts` of the ``sites`` list of a result object
-    (each with ``position``, ``normal`` and ``tangents`` ``[t1, t2]``)."""
+    (each with ``position`` [m], a unit outward ``normal`` and ``tangents`` ``[t1, t2]``,
+    the three orthonormal within :data:`dexqp.limits.FRAME_TOLERANCE`)."""
     try:
-        P = np.array([s["position"] for s in sites], dtype=float)
-        N = np.array([s["normal"] for s in sites], dtype=float)
-        T1 = np.array([s["tangents"][0] for s in sites], dtype=float)
-        T2 = np.array([s["tangents"][1] for s in sites], dtype=float)
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise InputError(
-            "sites", f"sites with position, normal and tangents ({exc})", file=file
-        ) from None
-    try:
-        return Contacts(P, N, T1, T2)
+        if not isinstance(sites, list) or not 1 <= len(sites) <= L.SITES_MAX:
+            raise InputError("sites", f"a list of 1 to {L.SITES_MAX} sites", sites)
+        P, N, T1, T2 = [], [], [], []
+        for i, s in enumerate(sites):
+            where = f"sites[{i}]"
+            if not isinstance(s, dict):
+                raise InputError(where, "a site {position, normal, tangents}", s)
+            for key in ("position", "normal", "tangents"):
+                if key not in s:
+                    raise InputError(f"{where}.{key}", "a value", None)
+            t = s["tangents"]
+            if not isinstance(t, list) or len(t) != 2:
+                raise InputError(f"{where}.tangents", "a list [t1, t2] of two 3-vectors", t)
+            P.append(L.COORDINATE.vector(f"{where}.position", s["position"], 3))
+            frame = [
+                _frame_vector(f"{where}.normal", s["normal"], file),
+                _frame_vector(f"{where}.tangents[0]", t[0], file),
+                _frame_vector(f"{where}.tangents[1]", t[1], file),
+            ]
+            F = np.stack(frame)
+            if np.abs(F @ F.T - np.eye(3)).max() > L.FRAME_TOLERANCE:
+                raise InputError(
+                    where, "an orthonormal frame (normal, t1, t2)", F.round(6).tolist(), file
+                )
+            N.append(frame[0])
+            T1.append(frame[1])
+            T2.append(frame[2])
+        return Contacts(np.array(P), np.array(N), np.array(T1), np.array(T2))
     except InputError as exc:
         if file:
             exc.with_file(file)
         raise
 
 
+@dataclass(frozen=True)
+class ResultSites:
+    """What the metrics of a ``dexqp.result/1`` object need, checked.
+
+    Attributes:
+        contacts: the final sites.
+        mu, k, rho [m], center (3,) [m], gamma [m] or None: the ``model`` block.
+        task: (t+ (6,), t- (6,)) [N], the ``task`` block.
+    """
+
+    contacts: Contacts
+    mu: float
+    k: int
+    rho: float
+    center: np.ndarray
+    gamma: float | None
+    task: tuple
+
+    def warnings(self) -> list[str]:
+        """Doubts about the sites that a result file alone cannot settle (it holds no
+        surface): a site farther than :data:`dexqp.limits.SITE_DISTANCE_WARN` rho from
+        the centre of mass (with the default torque scale no surface point is farther
+        than 1 rho), every site within :data:`dexqp.limits.SITE_CENTRE_WARN` rho of it,
+        a normal that points towards it (inward on a convex object)."""
+        c, rho = self.center, self.rho
+        out = []
+        d = np.linalg.norm(self.contacts.positions - c, axis=1)
+        for i in np.flatnonzero(d > L.SITE_DISTANCE_WARN * rho):
+            out.append(
+                f"site {i} is {L.fmt(d[i] / rho)} rho from the centre of mass (more than "
+                f"{L.fmt(L.SITE_DISTANCE_WARN)}): is it on the object?"
+            )
+        if np.all(d < L.SITE_CENTRE_WARN * rho):
+            out.append(
+                f"every site is within {L.fmt(L.SITE_CENTRE_WARN)} rho of the centre of mass:"
+                " are they on the object?"
+            )
+        inward = np.einsum("ij,ij->i", self.contacts.normals, self.contacts.positions - c)
+        for i in np.flatnonzero(inward < 0):
+            out.append(f"site {i}'s normal points towards the centre of mass (inward?)")
+        return out
+
+
+def read_result(data: dict, file: str | None = None) -> ResultSites:
+    """The checked model, task and sites of a ``dexqp.result/1`` object (one
+    :class:`InputError` naming the file and the key otherwise)."""
+    try:
+        return _read_result(data, file)
+    except InputError as exc:
+        if file:
+            exc.with_file(file)
+        raise
+
+
+def _block(data: dict, key: str) -> dict:
+    if key not in data:
+        raise InputError(key, f"the result's {key} block", None)
+    if not isinstance(data[key], dict):
+        raise InputError(key, "a table (JSON object)", type(data[key]).__name__)
+    return data[key]
+
+
+def _read_result(data, file):
+    if not isinstance(data, dict) or "schema" not in data:
+        raise InputError("schema", f'"{SCHEMA}" (not a dexqp result: no `schema` key)', None, file)
+    if data["schema"] != SCHEMA:
+        raise InputError(
+            "schema", f'"{SCHEMA}" (a file written by dexqp solve --json)', data["schema"], file
+        )
+    model, task = _block(data, "model"), _block(data, "task")
+    gamma = model.get("torsional_friction")
+    gamma = None if gamma is None else L.TORSIONAL_FRICTION.check("model.torsional_friction", gamma)
+    if "sites" not in data:
+        raise InputError("sites", "the result's final sites", None)
+    return ResultSites(
+        contacts=result_contacts(data["sites"], file),
+        mu=L.FRICTION.check("model.friction", model.get("friction")),
+        k=L.CONE_EDGES.check("model.cone_edges", model.get("cone_edges")),
+        rho=L.LENGTH.check("model.torque_scale", model.get("torque_scale")),
+        center=np.array(
+            L.COORDINATE.vector("model.center_of_mass", model.get("center_of_mass"), 3)
+        ),
+        gamma=gamma or None,
+        task=(
+            L.THRESHOLD_SUM.vector("task.positive", task.get("positive"), 6),
+            L.THRESHOLD_SUM.vector("task.negative", task.get("negative"), 6),
+        ),
+    )
+
+
 def metrics_of_result_json(data: dict, file: str | None = None):
     """:class:`dexqp.grasp.metrics.GraspMetrics` of the final sites of a ``dexqp.result/1``
     object (its ``model`` block gives mu, k, rho, c and, if present, the torsional
     friction)."""
-    if not isinstance(data, dict) or data.get("schema") != SCHEMA:
-        raise InputError(
-            "schema",
-            f'"{SCHEMA}" (a file written by dexqp solve --json)',
-            None if not isinstance(data, dict) else data.get("schema"),
-            file,
-        )
-    try:
-        model = data["model"]
-        mu, k = float(model["friction"]), int(model["cone_edges"])
-        rho, c = float(model["torque_scale"]), np.asarray(model["center_of_mass"], float)
-        gamma = model.get("torsional_friction") or None
-        task = (data["task"]["positive"], data["task"]["negative"])
-        sites = data["sites"]
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise InputError(
-            "sites", f"the result's model, task and sites blocks ({exc})", file=file
-        ) from None
-    return contact_metrics(result_contacts(sites, file), mu, k, c, rho, gamma, task)
+    r = read_result(data, file)
+    return contact_metrics(r.contacts, r.mu, r.k, r.center, r.rho, r.gamma, r.task)
 
 
 def metrics_of_file(path):
     """Metrics of a result JSON (its final sites) or of a task file (its start sites,
-    projected onto the surface), and which of the two it was."""
-    from dexqp.io.taskfile import load_task
+    projected onto the surface), which of the two it was, and the warnings about the
+    sites (:meth:`ResultSites.warnings`; none for a task file, whose sites are projected).
+
+    A JSON file with an ``object`` table and no ``schema`` is a task file; any other JSON
+    must be a result."""
+    from dexqp.io.taskfile import problem_from_table
     from dexqp.planning.starts import project_starts
 
     path = Path(path)
-    if path.suffix.lower() == ".json" and path.is_file():
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise InputError(
-                "", f"valid JSON ({exc.msg} at line {exc.lineno})", file=str(path)
-            ) from None
-        if isinstance(data, dict) and "schema" in data:
-            return metrics_of_result_json(data, str(path)), "final sites of the result"
-    problem = load_task(path)
-    return site_metrics(problem, project_starts(problem)), "start sites of the task"
+    data = read_document(path, "result or task file")
+    if path.suffix.lower() == ".json" and ("schema" in data or "object" not in data):
+        r = read_result(data, str(path))
+        m = contact_metrics(r.contacts, r.mu, r.k, r.center, r.rho, r.gamma, r.task)
+        return m, "final sites of the result", r.warnings()
+    problem = problem_from_table(data, path.resolve().parent, str(path))
+    return site_metrics(problem, project_starts(problem)), "start sites of the task", []

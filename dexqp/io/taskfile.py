@@ -44,23 +44,16 @@ points lie near the surface is checked when planning starts
 
 from __future__ import annotations
 
-import json
-import math
 import os
-import sys
 from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 
+from dexqp import limits as L
 from dexqp.errors import InputError
 from dexqp.geometry.analytic import CappedCylinder, Ellipsoid, InfiniteCylinder, Sphere
 from dexqp.planning.problem import ContactModel, GraspProblem, Load, PlannerSettings, SiteSpec, Task
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 OBJECT_TYPES = {
     "sphere": {"radius", "center"},
@@ -114,21 +107,16 @@ def _check_keys(table, allowed: set[str], where: str) -> None:
 
 
 def _number(value, key: str, minimum=None, strict=False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(key, "a number", value)
-    if not math.isfinite(value):
-        raise InputError(key, "a finite number", value)
-    if minimum is not None and (value <= minimum if strict else value < minimum):
-        raise InputError(key, f"a number {'>' if strict else '>='} {minimum:g}", value)
-    return float(value)
+    """A number within :data:`dexqp.limits.NUMBER` (a finite float), ``>= minimum`` (or
+    ``> minimum`` when ``strict``)."""
+    v = L.NUMBER.check(key, value)
+    if minimum is not None and (v <= minimum if strict else v < minimum):
+        raise InputError(key, f"a number {'>' if strict else '>='} {L.fmt(minimum)}", v)
+    return v
 
 
 def _integer(value, key: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise InputError(key, f"an integer >= {minimum}", value)
-    if value < minimum:
-        raise InputError(key, f"an integer >= {minimum}", value)
-    return value
+    return L.IntLimit("a count", minimum, L.COUNT_MAX).check(key, value)
 
 
 def _vector(value, key: str, n: int, minimum=None) -> list[float]:
@@ -150,31 +138,11 @@ def _bool(value, key: str) -> bool:
 
 
 def read_table(path: str | os.PathLike) -> dict:
-    """The raw table of a TOML (``.toml``) or JSON (``.json``) task file."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("", "an existing task file", str(path), file=str(path))
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError("", f"a readable UTF-8 file ({exc})", file=str(path)) from None
-    if path.suffix.lower() == ".json":
-        try:
-            data = json.loads(text, parse_constant=lambda c: float(c))
-        except json.JSONDecodeError as exc:
-            raise InputError(
-                "", f"valid JSON ({exc.msg} at line {exc.lineno})", file=str(path)
-            ) from None
-    else:
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise InputError("", f"valid TOML ({exc})", file=str(path)) from None
-    if not isinstance(data, dict):
-        raise InputError(
-            "", "a table (JSON object) at the top level", type(data).__name__, file=str(path)
-        )
-    return data
+    """The raw table of a TOML (``.toml``) or JSON (``.json``) task file
+    (:func:`dexqp.io.files.read_document`: size, encoding, nesting, duplicate keys)."""
+    from dexqp.io.files import read_document
+
+    return read_document(path, "task file")
 
 
 def build_surface(obj: dict, base_dir: Path):
@@ -182,9 +150,7 @@ def build_surface(obj: dict, base_dir: Path):
     _check_keys(obj, OBJECT_COMMON | set().union(*OBJECT_TYPES.values()), "object")
     if "type" not in obj:
         raise InputError("object.type", f"one of {sorted(OBJECT_TYPES)}", None)
-    kind = obj["type"]
-    if kind not in OBJECT_TYPES:
-        raise InputError("object.type", f"one of {sorted(OBJECT_TYPES)}", kind)
+    kind = L.choice("object.type", obj["type"], OBJECT_TYPES)
     _check_keys(obj, OBJECT_COMMON | OBJECT_TYPES[kind], "object")
 
     def need(key):
@@ -192,30 +158,23 @@ def build_surface(obj: dict, base_dir: Path):
             raise InputError(f"object.{key}", f"a value (required for type {kind!r})", None)
         return obj[key]
 
-    def vec(key, default):
-        return _vector(obj[key], f"object.{key}", 3) if key in obj else default
+    def length(key):
+        return L.LENGTH.check(f"object.{key}", need(key))
 
-    origin = [0.0, 0.0, 0.0]
+    def center():
+        return L.COORDINATE.vector("object.center", obj.get("center", [0.0] * 3), 3)
+
+    def axis():
+        return L.DIRECTION.vector("object.axis", obj.get("axis", [0.0, 0.0, 1.0]), 3)
+
     if kind == "sphere":
-        return Sphere(_number(need("radius"), "object.radius", 0, True), vec("center", origin))
+        return Sphere(length("radius"), center())
     if kind == "ellipsoid":
-        radii = _vector(need("radii"), "object.radii", 3)
-        for i, r in enumerate(radii):
-            _number(r, f"object.radii[{i}]", 0, True)
-        return Ellipsoid(radii, vec("center", origin))
+        return Ellipsoid(L.LENGTH.vector("object.radii", need("radii"), 3), center())
     if kind == "infinite_cylinder":
-        return InfiniteCylinder(
-            _number(need("radius"), "object.radius", 0, True),
-            vec("center", origin),
-            vec("axis", [0.0, 0.0, 1.0]),
-        )
+        return InfiniteCylinder(length("radius"), center(), axis())
     if kind == "cylinder":
-        return CappedCylinder(
-            _number(need("radius"), "object.radius", 0, True),
-            _number(need("height"), "object.height", 0, True),
-            vec("center", origin),
-            vec("axis", [0.0, 0.0, 1.0]),
-        )
+        return CappedCylinder(length("radius"), length("height"), center(), axis())
     from dexqp.geometry.mesh import MeshSurface  # only when a mesh is asked for
 
     file = Path(_string(need("file"), "object.file"))
@@ -242,7 +201,7 @@ def plain_sites(raw_sites) -> list[SiteSpec]:
         sites.append(
             SiteSpec(
                 name=_string(s.get("name", f"site{i}"), f"{where}.name"),
-                start=tuple(_vector(s["start"], f"{where}.start", 3)),
+                start=L.COORDINATE.vector(f"{where}.start", s["start"], 3),
                 fixed=_bool(s.get("fixed", False), f"{where}.fixed"),
             )
         )
@@ -380,7 +339,7 @@ def hand_sites(setup, raw_sites, center=(0.0, 0.0, 0.0)) -> list[SiteSpec]:
     sites = []
     for f, tip in zip(setup.fingers, tips):
         s = override.get(f, {})
-        start = tuple(_vector(s["start"], f"sites[{f}].start", 3)) if "start" in s else tuple(tip)
+        start = L.COORDINATE.vector(f"sites[{f}].start", s["start"], 3) if "start" in s else tip
         sites.append(SiteSpec(f, start, _bool(s.get("fixed", False), f"sites[{f}].fixed")))
     return sites
 
@@ -408,30 +367,17 @@ def _problem(data: dict, base: Path, source: str | None) -> GraspProblem:
 
     contact = data.get("contact", {})
     _check_keys(contact, CONTACT_KEYS, "contact")
-    com = obj.get("center_of_mass")
     model = ContactModel(
-        friction=_number(contact.get("friction", 0.5), "contact.friction", 0, True),
-        cone_edges=_integer(contact.get("cone_edges", 4), "contact.cone_edges", 3),
-        torque_scale=(
-            None
-            if "torque_scale" not in obj
-            else _number(obj["torque_scale"], "object.torque_scale", 0, True)
-        ),
-        center_of_mass=None if com is None else tuple(_vector(com, "object.center_of_mass", 3)),
-        torsional_friction=_number(
-            contact.get("torsional_friction", 0.0), "contact.torsional_friction", 0
-        ),
+        friction=contact.get("friction", 0.5),
+        cone_edges=contact.get("cone_edges", 4),
+        torque_scale=obj.get("torque_scale"),
+        center_of_mass=obj.get("center_of_mass"),
+        torsional_friction=contact.get("torsional_friction", 0.0),
     )
 
     task_t = data.get("task", {})
     _check_keys(task_t, TASK_KEYS, "task")
-    kw = {}
-    if "robustness" in task_t:
-        kw["robustness"] = _number(task_t["robustness"], "task.robustness", 0)
-    for key in ("positive", "negative", "weights_positive", "weights_negative"):
-        if key in task_t:
-            kw[key] = tuple(_vector(task_t[key], f"task.{key}", 6, 0))
-    task = Task(**kw)
+    task = Task(**task_t)
 
     setup = None
     if "hand" in data:
@@ -443,40 +389,12 @@ def _problem(data: dict, base: Path, source: str | None) -> GraspProblem:
 
     planner = data.get("planner", {})
     _check_keys(planner, PLANNER_KEYS, "planner")
-    defaults = PlannerSettings()
-    kw = {}
-    for key, value in planner.items():
-        ref = getattr(defaults, key)
-        if isinstance(ref, str):
-            kw[key] = _string(value, f"planner.{key}")
-        elif isinstance(ref, bool):
-            kw[key] = _bool(value, f"planner.{key}")
-        elif isinstance(ref, int):
-            kw[key] = _integer(value, f"planner.{key}", 0)
-        else:
-            kw[key] = _number(value, f"planner.{key}", 0)
-    settings = PlannerSettings(**kw)
+    settings = PlannerSettings(**planner)
 
     load = None
     if "load" in data:
-        lt = data["load"]
-        _check_keys(lt, LOAD_KEYS, "load")
-        kw = {}
-        for key in ("mass", "margin"):
-            if key in lt:
-                kw[key] = _number(lt[key], f"load.{key}", 0)
-        if "gravity_direction" in lt:
-            kw["gravity_direction"] = tuple(
-                _vector(lt["gravity_direction"], "load.gravity_direction", 3)
-            )
-        if "task_wrench" in lt:
-            kw["task_wrench"] = tuple(_vector(lt["task_wrench"], "load.task_wrench", 6))
-        for key in ("cone", "objective"):
-            if key in lt:
-                kw[key] = _string(lt[key], f"load.{key}")
-        if "cone_edges" in lt:
-            kw["cone_edges"] = _integer(lt["cone_edges"], "load.cone_edges", 3)
-        load = Load(**kw)
+        _check_keys(data["load"], LOAD_KEYS, "load")
+        load = Load(**data["load"])
     problem = GraspProblem(
         load=load,
         hand=setup,

@@ -16,34 +16,17 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dexqp import limits as L
 from dexqp.errors import InputError
 from dexqp.geometry.surface import Surface
 from dexqp.grasp.object_model import DEFAULT_COUNT
-from dexqp.grasp.wrench_set import DOF_NAMES
 
 if TYPE_CHECKING:
     from dexqp.hand.setup import HandSetup
 
 
-def _six(key: str, value, minimum: float | None = 0.0) -> tuple[float, ...]:
-    v = np.asarray(value, dtype=float).reshape(-1)
-    if v.shape != (6,) or not np.all(np.isfinite(v)):
-        raise InputError(key, f"6 finite numbers ({', '.join(DOF_NAMES)})", value)
-    if minimum is not None and np.any(v < minimum):
-        raise InputError(key, f"6 numbers >= {minimum:g}", value)
-    return tuple(float(x) for x in v)
-
-
-def _finite(key: str, value, minimum: float | None = None, strict: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(key, "a number", value) from None
-    if isinstance(value, bool) or not np.isfinite(v):
-        raise InputError(key, "a finite number", value)
-    if minimum is not None and (v <= minimum if strict else v < minimum):
-        raise InputError(key, f"a number {'>' if strict else '>='} {minimum:g}", value)
-    return v
+def _set(obj, name: str, value) -> None:
+    object.__setattr__(obj, name, value)
 
 
 @dataclass(frozen=True)
@@ -63,9 +46,11 @@ class Task:
     weights_negative: tuple[float, ...] = (1.0,) * 6
 
     def __post_init__(self):
-        object.__setattr__(self, "robustness", _finite("task.robustness", self.robustness, 0.0))
-        for name in ("positive", "negative", "weights_positive", "weights_negative"):
-            object.__setattr__(self, name, _six(f"task.{name}", getattr(self, name)))
+        _set(self, "robustness", L.THRESHOLD.check("task.robustness", self.robustness))
+        for name in ("positive", "negative"):
+            _set(self, name, L.THRESHOLD.vector(f"task.{name}", getattr(self, name), 6))
+        for name in ("weights_positive", "weights_negative"):
+            _set(self, name, L.WEIGHT.vector(f"task.{name}", getattr(self, name), 6))
 
     @property
     def t_plus(self) -> np.ndarray:
@@ -109,28 +94,21 @@ class ContactModel:
     torsional_friction: float = 0.0
 
     def __post_init__(self):
-        object.__setattr__(
-            self, "friction", _finite("contact.friction", self.friction, 0.0, strict=True)
-        )
-        k = self.cone_edges
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 3:
-            raise InputError("contact.cone_edges", "an integer >= 3", k)
-        object.__setattr__(
+        _set(self, "friction", L.FRICTION.check("contact.friction", self.friction))
+        _set(self, "cone_edges", L.CONE_EDGES.check("contact.cone_edges", self.cone_edges))
+        _set(
             self,
             "torsional_friction",
-            _finite("contact.torsional_friction", self.torsional_friction, 0.0),
+            L.TORSIONAL_FRICTION.check("contact.torsional_friction", self.torsional_friction),
         )
         if self.torque_scale is not None:
-            object.__setattr__(
-                self,
-                "torque_scale",
-                _finite("object.torque_scale", self.torque_scale, 0.0, strict=True),
-            )
+            _set(self, "torque_scale", L.LENGTH.check("object.torque_scale", self.torque_scale))
         if self.center_of_mass is not None:
-            c = np.asarray(self.center_of_mass, dtype=float).reshape(-1)
-            if c.shape != (3,) or not np.all(np.isfinite(c)):
-                raise InputError("object.center_of_mass", "3 finite numbers", self.center_of_mass)
-            object.__setattr__(self, "center_of_mass", tuple(float(x) for x in c))
+            _set(
+                self,
+                "center_of_mass",
+                L.COORDINATE.vector("object.center_of_mass", self.center_of_mass, 3),
+            )
 
 
 @dataclass(frozen=True)
@@ -144,12 +122,9 @@ class SiteSpec:
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
             raise InputError("sites.name", "a non-empty string", self.name)
-        s = np.asarray(self.start, dtype=float).reshape(-1)
-        if s.shape != (3,) or not np.all(np.isfinite(s)):
-            raise InputError(f"sites[{self.name}].start", "3 finite numbers", self.start)
-        object.__setattr__(self, "start", tuple(float(x) for x in s))
-        if not isinstance(self.fixed, (bool, np.bool_)):
-            raise InputError(f"sites[{self.name}].fixed", "true or false", self.fixed)
+        where = f"sites[{L.shorten(self.name)}]"
+        _set(self, "start", L.COORDINATE.vector(f"{where}.start", self.start, 3))
+        _set(self, "fixed", L.flag(f"{where}.fixed", self.fixed))
 
 
 @dataclass(frozen=True)
@@ -176,21 +151,16 @@ class Load:
     cone_edges: int = 8
 
     def __post_init__(self):
-        object.__setattr__(self, "mass", _finite("load.mass", self.mass, 0.0))
-        g = np.asarray(self.gravity_direction, dtype=float).reshape(-1)
-        if g.shape != (3,) or not np.all(np.isfinite(g)) or np.linalg.norm(g) == 0:
-            raise InputError("load.gravity_direction", "a nonzero 3-vector", self.gravity_direction)
-        object.__setattr__(self, "task_wrench", _six("load.task_wrench", self.task_wrench, None))
-        if self.cone not in ("soc", "pyramid"):
-            raise InputError("load.cone", '"soc" or "pyramid"', self.cone)
-        if self.objective not in ("norm", "max_normal"):
-            raise InputError("load.objective", '"norm" or "max_normal"', self.objective)
-        m = _finite("load.margin", self.margin, 0.0)
-        if m >= 1:
-            raise InputError("load.margin", "a number in [0, 1)", self.margin)
-        k = self.cone_edges
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 3:
-            raise InputError("load.cone_edges", "an integer >= 3", k)
+        _set(self, "mass", L.MASS.check("load.mass", self.mass))
+        g = L.DIRECTION.vector("load.gravity_direction", self.gravity_direction, 3)
+        if not np.linalg.norm(g) > 0:
+            raise InputError("load.gravity_direction", "a nonzero 3-vector", g)
+        _set(self, "gravity_direction", g)
+        _set(self, "task_wrench", L.FORCE.vector("load.task_wrench", self.task_wrench, 6))
+        L.choice("load.cone", self.cone, ("soc", "pyramid"))
+        L.choice("load.objective", self.objective, ("norm", "max_normal"))
+        _set(self, "margin", L.LOAD_MARGIN.check("load.margin", self.margin))
+        _set(self, "cone_edges", L.LOAD_CONE_EDGES.check("load.cone_edges", self.cone_edges))
 
     def wrench(self) -> np.ndarray:
         """(6,) external wrench [N, N m] about the centre of mass: gravity plus task wrench."""
@@ -201,6 +171,23 @@ class Load:
 
 FORMULATIONS = ("support", "forces")
 GUIDANCE = ("auto", "off")
+#: the planner's integers and their limits (dexqp.limits, docs/limits.md)
+PLANNER_INTEGERS = {
+    "max_iterations": L.MAX_ITERATIONS,
+    "multistart": L.MULTISTART,
+    "seed": L.SEED,
+    "candidates": L.CANDIDATES,
+    "sample_points": L.SAMPLE_POINTS,
+    "stagnation_window": L.STAGNATION_WINDOW,
+}
+#: the planner's numbers that must be > 0 (lengths in rho)
+PLANNER_POSITIVE = (
+    "trust_region",
+    "trust_region_min",
+    "trust_region_max",
+    "stall_step",
+    "max_start_distance",
+)
 
 
 @dataclass(frozen=True)
@@ -268,52 +255,30 @@ class PlannerSettings:
     stagnation_tol: float = 0.01
 
     def __post_init__(self):
-        for name in (
-            "max_iterations",
-            "multistart",
-            "seed",
-            "candidates",
-            "sample_points",
-            "stagnation_window",
-        ):
-            v = getattr(self, name)
-            lo = 0 if name in ("multistart", "seed") else 1
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                raise InputError(f"planner.{name}", f"an integer >= {lo}", v)
-        for name in (
-            "trust_region",
-            "trust_region_min",
-            "trust_region_max",
-            "stall_step",
-            "max_start_distance",
-        ):
-            object.__setattr__(
-                self, name, _finite(f"planner.{name}", getattr(self, name), 0.0, strict=True)
-            )
+        for name, limit in PLANNER_INTEGERS.items():
+            _set(self, name, limit.check(f"planner.{name}", getattr(self, name)))
+        for name in PLANNER_POSITIVE:
+            v = L.PLANNER_NUMBER.check(f"planner.{name}", getattr(self, name))
+            if not v > 0:
+                raise InputError(f"planner.{name}", "a number > 0", v)
+            _set(self, name, v)
         for name in ("tolerance", "margin", "regularization", "stagnation_tol"):
-            object.__setattr__(self, name, _finite(f"planner.{name}", getattr(self, name), 0.0))
+            _set(self, name, L.PLANNER_NUMBER.check(f"planner.{name}", getattr(self, name)))
+        if not isinstance(self.fallback_solver, str):
+            raise InputError(
+                "planner.fallback_solver", "a backend name (a string)", self.fallback_solver
+            )
         if not self.trust_region_min <= self.trust_region <= self.trust_region_max:
             raise InputError(
                 "planner.trust_region",
                 "trust_region_min <= trust_region <= trust_region_max",
                 (self.trust_region_min, self.trust_region, self.trust_region_max),
             )
-        if not isinstance(self.require_force_closure, (bool, np.bool_)):
-            raise InputError(
-                "planner.require_force_closure", "true or false", self.require_force_closure
-            )
-        if not isinstance(self.warm_start, (bool, np.bool_)):
-            raise InputError("planner.warm_start", "true or false", self.warm_start)
-        if self.metrics_linf not in ("auto", "always", "never"):
-            raise InputError(
-                "planner.metrics_linf", '"auto", "always" or "never"', self.metrics_linf
-            )
-        if self.guidance not in GUIDANCE:
-            raise InputError("planner.guidance", f"one of {list(GUIDANCE)}", self.guidance)
-        if self.formulation not in FORMULATIONS:
-            raise InputError(
-                "planner.formulation", f"one of {list(FORMULATIONS)}", self.formulation
-            )
+        for name in ("require_force_closure", "warm_start"):
+            _set(self, name, L.flag(f"planner.{name}", getattr(self, name)))
+        L.choice("planner.metrics_linf", self.metrics_linf, ("auto", "always", "never"))
+        L.choice("planner.guidance", self.guidance, GUIDANCE)
+        L.choice("planner.formulation", self.formulation, FORMULATIONS)
 
 
 @dataclass(frozen=True)
@@ -340,8 +305,8 @@ class GraspProblem:
         object.__setattr__(self, "sites", sites)
         if not sites:
             raise InputError("sites", "at least one site", [])
-        if len(sites) > 8:
-            raise InputError("sites", "at most 8 sites", len(sites))
+        if len(sites) > L.SITES_MAX:
+            raise InputError("sites", f"at most {L.SITES_MAX} sites", len(sites))
         names = [s.name for s in sites]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:

@@ -8,6 +8,7 @@ import numpy as np
 
 from dexqp.geometry.surface import SurfacePoint
 from dexqp.grasp.wrench_set import direction_names
+from dexqp.limits import finite_json
 from dexqp.planning.problem import GraspProblem
 
 SCHEMA = "dexqp.result/1"
@@ -297,9 +298,11 @@ class PlanResult:
         }
 
     def to_json(self) -> dict:
-        """The JSON object of docs/definitions.md (``dexqp.result/1``), plus extras."""
+        """The JSON object of docs/definitions.md (``dexqp.result/1``), plus extras; a
+        value that is not finite is written as null and listed under ``non_finite``
+        (:func:`dexqp.limits.finite_json`)."""
         p = self.problem
-        return {
+        out = {
             "schema": SCHEMA,
             "status": self.status,
             "converged": self.converged,
@@ -328,6 +331,7 @@ class PlanResult:
             "manipulability": self.manipulability,
             "bounds": None if self.bounds is None else self.bounds.to_json(),
         }
+        return finite_json(out)
 
     def hand_json(self) -> dict | None:
         """The ``hand`` block of the contract, or None without a hand."""
