@@ -38,6 +38,11 @@ def fmt(x: float) -> str:
     return f"{x:g}" if math.isfinite(x) else str(x)
 
 
+def fmt_vector(v) -> str:
+    """A vector as ``[0.1, 0, -1]`` (each component by :func:`fmt`)."""
+    return "[" + ", ".join(fmt(x) for x in np.asarray(v, dtype=float).reshape(-1)) + "]"
+
+
 def _is_number(value) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
 
@@ -211,6 +216,11 @@ NESTING_MAX = 32
 NAME_SHOWN_MAX = 80
 #: a result's normals and tangents must be orthonormal within this
 FRAME_TOLERANCE = 1e-6
+#: a result's site on an analytic object must lie within this fraction of its length
+#: scale of the surface (results are written with full double precision: 1e-9 in practice)
+SITE_SURFACE_TOLERANCE = 1e-6
+#: ... and its normal must be the surface's: n . n_surface >= 1 - this (0.08 degrees)
+NORMAL_TOLERANCE = 1e-6
 #: ``dexqp metrics`` warns about a site farther than this many rho from the centre of mass
 #: (with the default torque scale no surface point is farther than 1 rho)
 SITE_DISTANCE_WARN = 1.5

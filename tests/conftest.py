@@ -126,3 +126,30 @@ def random_points(surface, m, seed=0):
     x = rng.normal(size=(m, 3)) * surface.length_scale
     c = getattr(surface, "center", np.zeros(3))
     return [surface.locate(c + xi) for xi in x]
+
+
+def cli(*args) -> tuple[int, str, str]:
+    """``dexqp ARGS...`` in this process (:func:`dexqp.io.cli.main`, faster than
+    :func:`run_cli`): (status, stdout, stderr); argparse's SystemExit gives the status."""
+    import contextlib
+    import io
+
+    from dexqp.io.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            status = main([str(a) for a in args])
+        except SystemExit as exc:
+            status = exc.code
+    return status, out.getvalue(), err.getvalue()
+
+
+def strict_json(text: str):
+    """``json.loads`` that refuses NaN and infinities (which Python's json accepts)."""
+    import json
+
+    def refuse(constant):
+        raise ValueError(f"not valid JSON: {constant}")
+
+    return json.loads(text, parse_constant=refuse)

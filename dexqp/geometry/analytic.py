@@ -544,3 +544,22 @@ class CappedCylinder(Surface):
             "center": self.center.tolist(),
             "axis": self.axis.tolist(),
         }
+
+
+#: the analytic surfaces by their ``kind`` (the ``object`` block of a result JSON)
+ANALYTIC_KINDS = {cls.kind: cls for cls in (Sphere, Ellipsoid, InfiniteCylinder, CappedCylinder)}
+
+
+def from_description(description: dict) -> Surface:
+    """The analytic surface of a :meth:`Surface.describe` dict (``kind`` and the
+    constructor's arguments), checked like any constructor call."""
+    if not isinstance(description, dict):
+        raise InputError("object", "a table {kind, ...}", description)
+    kind = description.get("kind")
+    if not isinstance(kind, str) or kind not in ANALYTIC_KINDS:
+        raise InputError("object.kind", f"one of {sorted(ANALYTIC_KINDS)}", kind)
+    args = {k: v for k, v in description.items() if k != "kind"}
+    try:
+        return ANALYTIC_KINDS[kind](**args)
+    except TypeError:  # a missing or an unknown argument
+        raise InputError("object", f"the arguments of a {kind}", sorted(args)) from None

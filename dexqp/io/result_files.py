@@ -17,10 +17,14 @@ import numpy as np
 
 from dexqp import limits as L
 from dexqp.errors import InputError
+from dexqp.geometry.analytic import ANALYTIC_KINDS, from_description
 from dexqp.grasp.contact import Contacts
 from dexqp.io.files import read_document
 from dexqp.planning.analysis import contact_metrics, site_metrics
 from dexqp.planning.result import SCHEMA
+
+#: keys of a result object that no task file has: a JSON with one of them is a result
+RESULT_ONLY_KEYS = frozenset({"status", "converged", "model", "deficiency", "history"})
 
 
 def _frame_vector(key: str, value, file) -> np.ndarray:
@@ -79,6 +83,9 @@ class ResultSites:
         contacts: the final sites.
         mu, k, rho [m], center (3,) [m], gamma [m] or None: the ``model`` block.
         task: (t+ (6,), t- (6,)) [N], the ``task`` block.
+        surface_notes: with an analytic ``object`` block, the warnings of
+            :func:`check_on_surface` (the sites were checked against the object); None
+            for a mesh (its file is not read again).
     """
 
     contacts: Contacts
@@ -88,13 +95,17 @@ class ResultSites:
     center: np.ndarray
     gamma: float | None
     task: tuple
+    surface_notes: tuple[str, ...] | None = None
 
     def warnings(self) -> list[str]:
-        """Doubts about the sites that a result file alone cannot settle (it holds no
-        surface): a site farther than :data:`dexqp.limits.SITE_DISTANCE_WARN` rho from
+        """Doubts about the sites that the checks could not settle: with an analytic
+        object the notes of :func:`check_on_surface`; otherwise (no surface to check
+        against) a site farther than :data:`dexqp.limits.SITE_DISTANCE_WARN` rho from
         the centre of mass (with the default torque scale no surface point is farther
         than 1 rho), every site within :data:`dexqp.limits.SITE_CENTRE_WARN` rho of it,
         a normal that points towards it (inward on a convex object)."""
+        if self.surface_notes is not None:  # checked against the object itself
+            return list(self.surface_notes)
         c, rho = self.center, self.rho
         out = []
         d = np.linalg.norm(self.contacts.positions - c, axis=1)
@@ -112,6 +123,40 @@ class ResultSites:
         for i in np.flatnonzero(inward < 0):
             out.append(f"site {i}'s normal points towards the centre of mass (inward?)")
         return out
+
+
+def check_on_surface(contacts: Contacts, surface) -> list[str]:
+    """Check every site against ``surface`` (an analytic object, rebuilt from the
+    result's ``object`` block): its position within
+    :data:`dexqp.limits.SITE_SURFACE_TOLERANCE` of the surface's length scale and its
+    normal outward (``n . n_surface > 0``), else an :class:`InputError`. Returns a
+    warning per normal that is outward but differs from the surface's by more than
+    :data:`dexqp.limits.NORMAL_TOLERANCE` (a site on a capped cylinder's rim, where the
+    normal jumps, may be written with either piece's normal)."""
+    tol = L.SITE_SURFACE_TOLERANCE * surface.length_scale
+    notes = []
+    for i, (p, n) in enumerate(zip(contacts.positions, contacts.normals)):
+        sp = surface.locate(p)
+        d = float(np.linalg.norm(sp.position - p))
+        if d > tol:
+            raise InputError(
+                f"sites[{i}].position",
+                f"a point on the result's {surface.kind} (within {L.fmt(tol)} m; {L.DOC})",
+                f"{L.fmt(d)} m away",
+            )
+        cos = float(n @ sp.normal)
+        if cos <= 0:
+            raise InputError(
+                f"sites[{i}].normal",
+                f"the {surface.kind}'s outward normal {L.fmt_vector(sp.normal)} at the site",
+                L.fmt_vector(n),
+            )
+        if cos < 1.0 - L.NORMAL_TOLERANCE:
+            notes.append(
+                f"site {i}'s normal {L.fmt_vector(n)} is not the {surface.kind}'s "
+                f"{L.fmt_vector(sp.normal)} (an edge of the object?)"
+            )
+    return notes
 
 
 def read_result(data: dict, file: str | None = None) -> ResultSites:
@@ -141,12 +186,18 @@ def _read_result(data, file):
             "schema", f'"{SCHEMA}" (a file written by dexqp solve --json)', data["schema"], file
         )
     model, task = _block(data, "model"), _block(data, "task")
+    surface = None
+    obj = data.get("object")
+    if isinstance(obj, dict) and obj.get("kind") in ANALYTIC_KINDS:
+        surface = from_description(obj)
     gamma = model.get("torsional_friction")
     gamma = None if gamma is None else L.TORSIONAL_FRICTION.check("model.torsional_friction", gamma)
     if "sites" not in data:
         raise InputError("sites", "the result's final sites", None)
+    contacts = result_contacts(data["sites"], file)
+    notes = None if surface is None else check_on_surface(contacts, surface)
     return ResultSites(
-        contacts=result_contacts(data["sites"], file),
+        contacts=contacts,
         mu=L.FRICTION.check("model.friction", model.get("friction")),
         k=L.CONE_EDGES.check("model.cone_edges", model.get("cone_edges")),
         rho=L.LENGTH.check("model.torque_scale", model.get("torque_scale")),
@@ -154,6 +205,7 @@ def _read_result(data, file):
             L.COORDINATE.vector("model.center_of_mass", model.get("center_of_mass"), 3)
         ),
         gamma=gamma or None,
+        surface_notes=None if notes is None else tuple(notes),
         task=(
             L.THRESHOLD_SUM.vector("task.positive", task.get("positive"), 6),
             L.THRESHOLD_SUM.vector("task.negative", task.get("negative"), 6),
@@ -174,14 +226,14 @@ def metrics_of_file(path):
     projected onto the surface), which of the two it was, and the warnings about the
     sites (:meth:`ResultSites.warnings`; none for a task file, whose sites are projected).
 
-    A JSON file with an ``object`` table and no ``schema`` is a task file; any other JSON
-    must be a result."""
+    A JSON file with a ``schema`` or any of :data:`RESULT_ONLY_KEYS` is read as a result
+    (and must have ``"schema": "dexqp.result/1"``); any other JSON is a task file."""
     from dexqp.io.taskfile import problem_from_table
     from dexqp.planning.starts import project_starts
 
     path = Path(path)
     data = read_document(path, "result or task file")
-    if path.suffix.lower() == ".json" and ("schema" in data or "object" not in data):
+    if path.suffix.lower() == ".json" and ("schema" in data or RESULT_ONLY_KEYS & set(data)):
         r = read_result(data, str(path))
         m = contact_metrics(r.contacts, r.mu, r.k, r.center, r.rho, r.gamma, r.task)
         return m, "final sites of the result", r.warnings()
