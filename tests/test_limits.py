@@ -165,12 +165,15 @@ def test_limits_are_documented():
         if not name.isupper() or name == "DOC":
             continue
         assert f"`{name}`" in doc, name
-        if isinstance(value, (L.Limit, L.IntLimit)):
-            assert re.search(rf"`{name}`[^\n]*{re.escape(L.fmt(value.hi))}", doc), name
-        elif isinstance(value, (int, float)):
-            assert re.search(rf"`{name}`[^\n]*{re.escape(L.fmt(value))}", doc) or re.search(
-                rf"`{name}`[^\n]*{value}", doc
-            ), name
+        if isinstance(value, L.Limit):
+            shown = L.fmt(value.hi)
+        elif isinstance(value, L.IntLimit):
+            shown = str(value.hi)
+        elif isinstance(value, float):
+            shown = L.fmt(value)
+        else:
+            shown = str(value)
+        assert re.search(rf"`{name}`[^\n]*{re.escape(shown)}", doc), (name, shown)
 
 
 def test_huge_allowed_values_still_write_finite_json(tmp_path):
