@@ -420,3 +420,32 @@ def test_bad_input_raises_input_error():
         M.grasp_metrics(
             Contacts(P, N, T1, T2), 0.5, 4, np.zeros(3), 1.0, task=(np.ones(5), np.ones(6))
         )
+
+
+def test_closure_margin_of_a_rank_deficient_set():
+    """A 5-D simplex in 6-D, rotated, with rounding noise in the null direction: the
+    margin is 1 (uniform weights), the same on the 5 independent rows of the LP."""
+    rng = np.random.default_rng(7)
+    simplex5 = np.vstack([np.eye(5), -np.ones((1, 5))])
+    Q = np.linalg.qr(rng.normal(size=(6, 6)))[0]
+    V = np.hstack([simplex5, 1e-17 * rng.normal(size=(6, 1))]) @ Q.T
+    assert M.closure_margin(V) == pytest.approx(1.0, abs=1e-9)
+    c = M.force_closure(V)
+    assert not c.force_closure and c.rank == 5
+
+
+def test_closure_margin_of_the_infinite_cylinder_pair_solves():
+    """The fuzzed case: two sites of an infinite cylinder (radius 0.125 m, mu 0.375, k 7)
+    where a 3-step plan stopped; their 14 wrenches have rank 5 and the 6-row LP ended
+    with HiGHS status 4."""
+    from dexqp.geometry.analytic import InfiniteCylinder
+
+    cyl = InfiniteCylinder(0.125)
+    ends = (
+        [0.08910588443747001, -0.08766493802322706, -2.4700070687861326e-11],
+        [-0.0738648364624148, 0.10084138998635789, -2.511367597099863e-11],
+    )
+    pts = [cyl.locate(p) for p in ends]
+    V = Contacts.from_points(pts, derivatives=False).wrenches(0.375, 7, np.zeros(3), 0.125)
+    c = M.force_closure(np.asarray(V).reshape(-1, 6))
+    assert c.rank == 5 and not c.force_closure and 0.0 <= c.margin <= 1.0

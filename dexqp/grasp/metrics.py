@@ -244,14 +244,21 @@ def closure_margin(points, tol: MetricTolerances = TOL) -> float:
     """
     V = np.asarray(points, dtype=float).reshape(-1, 6)
     N = V.shape[0]
+    _, sv, Vt = np.linalg.svd(V, full_matrices=False)
+    r = int(np.count_nonzero(sv > tol.rank_rtol * sv[0])) if sv.size and sv[0] > 0 else 0
+    if r < V.shape[1]:
+        # rank deficient: V^T lam = 0 iff (V Vt_r^T)^T lam = 0, the r independent rows
+        # (the numerically null rows made HiGHS report numerical difficulties, status 4)
+        V = V @ Vt[:r].T
+    d = V.shape[1]
     # variables (lam_1..lam_N, t); minimise -t
     c = np.zeros(N + 1)
     c[-1] = -1.0
-    A_eq = np.zeros((7, N + 1))
-    A_eq[:6, :N] = V.T  # (6, N)
-    A_eq[6, :N] = 1.0
-    b_eq = np.zeros(7)
-    b_eq[6] = 1.0
+    A_eq = np.zeros((d + 1, N + 1))
+    A_eq[:d, :N] = V.T  # (d, N)
+    A_eq[d, :N] = 1.0
+    b_eq = np.zeros(d + 1)
+    b_eq[d] = 1.0
     A_ub = np.concatenate([-np.eye(N), np.ones((N, 1))], axis=1)  # t - lam_l <= 0
     b_ub = np.zeros(N)
     bounds = [(0.0, None)] * N + [(0.0, 1.0 / N)]
