@@ -89,7 +89,8 @@ def valid_tables(draw):
     sites = []
     for i in range(n):
         angle = 2 * math.pi * i / n + draw(st.floats(-0.3, 0.3))
-        sites.append({"name": f"s{i}", "start": [r * math.cos(angle), r * math.sin(angle), 0.0]})
+        a, b = obj["radii"][:2] if kind == "ellipsoid" else (r, r)  # on the surface
+        sites.append({"name": f"s{i}", "start": [a * math.cos(angle), b * math.sin(angle), 0.0]})
     return {
         "name": draw(texts.filter(bool) | st.just("fuzz")),
         "object": obj,

@@ -301,6 +301,7 @@ class GraspProblem:
     load: Load | None = None
 
     def __post_init__(self):
+        self._check_parts()
         sites = tuple(self.sites)
         object.__setattr__(self, "sites", sites)
         if not sites:
@@ -323,6 +324,33 @@ class GraspProblem:
                 "a centre of mass (the surface is not watertight, so none can be computed)",
                 None,
             )
+
+    def _check_parts(self) -> None:
+        """Each part of the value type it must be (a Python caller may pass anything)."""
+        parts = [
+            ("surface", Surface, "a Surface (dexqp.geometry: Sphere, MeshSurface, ...)"),
+            ("task", Task, "a Task"),
+            ("contact", ContactModel, "a ContactModel"),
+            ("settings", PlannerSettings, "a PlannerSettings"),
+        ]
+        for name, kind, what in parts:
+            if not isinstance(getattr(self, name), kind):
+                raise InputError(name, what, type(getattr(self, name)).__name__)
+        if not isinstance(self.sites, (list, tuple)) or not all(
+            isinstance(s, SiteSpec) for s in self.sites
+        ):
+            raise InputError("sites", "a list of SiteSpec", type(self.sites).__name__)
+        if self.load is not None and not isinstance(self.load, Load):
+            raise InputError("load", "a Load or None", type(self.load).__name__)
+        if self.hand is not None:
+            from dexqp.hand.setup import HandSetup  # only with a hand (it loads Pinocchio)
+
+            if not isinstance(self.hand, HandSetup):
+                raise InputError("hand", "a HandSetup or None", type(self.hand).__name__)
+        L.text("solver", self.solver)
+        L.text("name", self.name)
+        if self.source is not None and not isinstance(self.source, str):
+            raise InputError("source", "a file name or None", self.source)
 
     @property
     def center(self) -> np.ndarray:
