@@ -99,3 +99,19 @@ def test_metrics_never_replaces_the_result_it_reads(tmp_path):
     status, _, err = cli("metrics", result, "--json", tmp_path / "m.json")
     assert status == 0, err
     assert "epsilon_l1" in strict_json((tmp_path / "m.json").read_text())
+
+
+def test_an_atomic_write_keeps_the_usual_permissions(tmp_path):
+    """A new OUT gets 0o666 less the umask (not the temporary file's 0o600); a replaced
+    OUT keeps its own mode."""
+    umask = os.umask(0o022)
+    try:
+        new = write_json_atomic(tmp_path / "new.json", {"a": 1})
+        assert new.stat().st_mode & 0o777 == 0o644
+        old = tmp_path / "old.json"
+        old.write_text("{}")
+        old.chmod(0o640)
+        write_json_atomic(old, {"a": 2})
+        assert old.stat().st_mode & 0o777 == 0o640 and json.loads(old.read_text()) == {"a": 2}
+    finally:
+        os.umask(umask)

@@ -147,7 +147,9 @@ class CompareResult:
                 )
             )
         widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
-        lines = [f"{self.task}: {len(self.records)} backends, reference {self.reference} (*)"]
+        lines = [
+            f"{L.shorten(self.task)}: {len(self.records)} backends, reference {self.reference} (*)"
+        ]
         for k, row in enumerate(rows):
             lines.append(
                 "  ".join(

@@ -63,6 +63,17 @@ def check_output(path, inputs: Iterable = (), option: str = "--json") -> Path:
     return out
 
 
+def _mode_of(out: Path) -> int:
+    """The permissions OUT gets: those of the file it replaces, else what a plain
+    ``open(OUT, "w")`` would give (0o666 less the umask; a temporary file is 0o600)."""
+    try:
+        return out.stat().st_mode & 0o7777
+    except OSError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
+
+
 def write_atomic(path, write: Callable[[Path], None], option: str = "--json") -> Path:
     """Run ``write(tmp)`` on a temporary file in ``path``'s folder, then rename it to
     ``path``; on any failure the temporary file is removed and ``path`` is untouched.
@@ -73,7 +84,9 @@ def write_atomic(path, write: Callable[[Path], None], option: str = "--json") ->
     out = Path(path)
     folder = out.parent if str(out.parent) else Path(".")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=f".tmp{out.suffix}", dir=folder)
+        fd, tmp = tempfile.mkstemp(
+            prefix=f".{out.stem[:40]}.", suffix=f".tmp{out.suffix}", dir=folder
+        )
     except OSError as exc:
         raise InputError(option, f"a writable path ({exc.strerror})", str(out)) from None
     os.close(fd)
@@ -81,6 +94,7 @@ def write_atomic(path, write: Callable[[Path], None], option: str = "--json") ->
         write(Path(tmp))
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
+        os.chmod(tmp, _mode_of(out))
         os.replace(tmp, out)
     except OSError as exc:
         raise InputError(

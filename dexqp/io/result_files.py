@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from dexqp import limits as L
-from dexqp.errors import InputError
+from dexqp.errors import InputError, NumericalError
 from dexqp.geometry.analytic import ANALYTIC_KINDS, from_description
 from dexqp.grasp.contact import Contacts
 from dexqp.io.files import read_document
@@ -235,7 +235,10 @@ def metrics_of_file(path):
     data = read_document(path, "result or task file")
     if path.suffix.lower() == ".json" and ("schema" in data or RESULT_ONLY_KEYS & set(data)):
         r = read_result(data, str(path))
-        m = contact_metrics(r.contacts, r.mu, r.k, r.center, r.rho, r.gamma, r.task)
+        try:
+            m = contact_metrics(r.contacts, r.mu, r.k, r.center, r.rho, r.gamma, r.task)
+        except NumericalError as exc:  # the same error, naming the file
+            raise type(exc)(f"{path}: {exc}") from None
         return m, "final sites of the result", r.warnings()
     problem = problem_from_table(data, path.resolve().parent, str(path))
     return site_metrics(problem, project_starts(problem)), "start sites of the task", []
