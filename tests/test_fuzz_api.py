@@ -62,7 +62,7 @@ def _all_finite(obj) -> bool:
     return True
 
 
-@examples(150)
+@examples(300)
 @given(call=calls())
 def test_constructors_raise_only_dexqp_errors(call):
     cls, kwargs = call
@@ -92,7 +92,7 @@ planner_fields = [
 ]
 
 
-@examples(100)
+@examples(200)
 @given(kwargs=st.dictionaries(st.sampled_from(planner_fields), values, max_size=3))
 def test_planner_settings_raise_only_input_errors(kwargs):
     try:
@@ -103,7 +103,7 @@ def test_planner_settings_raise_only_input_errors(kwargs):
     assert s.max_iterations <= L.MAX_ITERATIONS.hi and s.multistart <= L.MULTISTART.hi
 
 
-@examples(60)
+@examples(100)
 @given(surface=values, sites=values, settings=values)
 def test_grasp_problem_checks_its_parts(surface, sites, settings):
     try:

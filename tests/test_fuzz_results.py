@@ -63,7 +63,7 @@ def mutations(draw, data):
     return data
 
 
-@examples(80)
+@examples(200)
 @given(data=st.data())
 def test_mutated_results_give_metrics_or_one_line(tmp_path, result, data):
     mutated = data.draw(mutations(result))

@@ -33,7 +33,7 @@ def check_contract(status, out, err):
         assert status == 0 and "valid" in out, (status, out, err)
 
 
-@examples(60)
+@examples(200)
 @given(table=mutated_tables(), fmt=st.sampled_from(["toml", "json"]))
 def test_mutated_task_files_give_one_line(tmp_path, table, fmt):
     status, out, err = cli("check", write(tmp_path, table, fmt))
@@ -59,7 +59,7 @@ def without_times(data):
     return data
 
 
-@examples(12)
+@examples(16)
 @given(table=valid_tables(), fmt=st.sampled_from(["toml", "json"]))
 def test_a_finished_plan_writes_valid_json_and_repeats_itself(tmp_path, table, fmt):
     task = write(tmp_path, table, fmt)
@@ -73,7 +73,7 @@ def test_a_finished_plan_writes_valid_json_and_repeats_itself(tmp_path, table, f
     assert without_times(results[0]) == without_times(results[1])
 
 
-@examples(25)
+@examples(60)
 @given(table=mutated_tables(), fmt=st.sampled_from(["toml", "json"]))
 def test_mutated_task_files_solve_to_one_line_or_a_valid_json(tmp_path, table, fmt):
     """solve: bad input -> one line and no file; otherwise the plan's JSON is valid."""
