@@ -187,3 +187,19 @@ def test_huge_allowed_values_still_write_finite_json(tmp_path):
     data = strict_json(out.read_text())
     assert data["schema"] == "dexqp.result/1" and "non_finite" not in data
     assert json.dumps(data, allow_nan=False)
+
+
+def test_a_huge_contact_force_is_refused_by_check(tmp_path):
+    """hand.contact_force = 1e300 made the torque checks infinite and the JSON unwritable."""
+    text = (ROOT / "examples" / "tasks" / "utah_mit_sphere.toml").read_text()
+    assert "contact_force = 1.0" in text
+    err = one_error_line(tmp_path, text.replace("contact_force = 1.0", "contact_force = 1e300"))
+    assert "hand.contact_force" in err and L.DOC in err
+
+
+def test_compare_checks_its_outputs_before_planning(tmp_path):
+    task = write_task(tmp_path, LOCAL)
+    status, out, err = cli("compare", task, "--json", task)
+    assert status == 2 and out == "" and "other than the input" in err
+    status, out, err = cli("compare", task, "--repeat", "1000000")
+    assert status == 2 and out == "" and "--repeat" in err

@@ -115,3 +115,29 @@ def test_an_atomic_write_keeps_the_usual_permissions(tmp_path):
         assert old.stat().st_mode & 0o777 == 0o640 and json.loads(old.read_text()) == {"a": 2}
     finally:
         os.umask(umask)
+
+
+def test_a_file_size_limit_leaves_the_old_file(tmp_path):
+    """The issue's case: a file-size limit (RLIMIT_FSIZE) stops the write part-way; the
+    earlier OUT stays whole and the error is one InputError (in a child process, so that
+    the limit binds nothing else)."""
+    from conftest import run_python
+
+    out = tmp_path / "r.json"
+    out.write_text('{"old": 1}\n')
+    script = (
+        "import resource\n"
+        "hard = resource.getrlimit(resource.RLIMIT_FSIZE)[1]\n"
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (4096, hard))\n"
+        "from dexqp.errors import InputError\n"
+        "from dexqp.io.output import write_json_atomic\n"
+        "try:\n"
+        f"    write_json_atomic({str(out)!r}, {{'big': list(range(100000))}})\n"
+        "except InputError as exc:\n"
+        "    print(exc)\n"
+    )
+    proc = run_python("-c", script)
+    assert proc.returncode == 0, proc.stderr
+    assert "--json: expected a writable path" in proc.stdout and "left as it was" in proc.stdout
+    assert json.loads(out.read_text()) == {"old": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.json"]
