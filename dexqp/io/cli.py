@@ -269,8 +269,8 @@ def _metrics(args) -> int:
 
     _check_outputs(args, [args.source])
     m, what, notes = metrics_of_file(args.source)
-    for note in notes:
-        warnings.warn(note, stacklevel=1)
+    for note in notes:  # every time (warnings.warn would show a repeated one once)
+        print(f"dexqp: warning: {note}", file=sys.stderr)
     if args.json:
         block = m.to_json()
         if notes:
