@@ -8,6 +8,7 @@ import numpy as np
 
 from dexqp.geometry.surface import SurfacePoint
 from dexqp.grasp.wrench_set import direction_names
+from dexqp.limits import finite_json
 from dexqp.planning.problem import GraspProblem
 
 SCHEMA = "dexqp.result/1"
@@ -305,9 +306,11 @@ class PlanResult:
         }
 
     def to_json(self) -> dict:
-        """The JSON object of docs/definitions.md (``dexqp.result/1``), plus extras."""
+        """The JSON object of docs/definitions.md (``dexqp.result/1``), plus extras; a
+        value that is not finite is written as null and listed under ``non_finite``
+        (:func:`dexqp.limits.finite_json`)."""
         p = self.problem
-        return {
+        out = {
             "schema": SCHEMA,
             "status": self.status,
             "converged": self.converged,
@@ -338,6 +341,7 @@ class PlanResult:
             "warnings": list(getattr(p.surface, "warnings", ())),
             "backends": self.backends,
         }
+        return finite_json(out)
 
     def hand_json(self) -> dict | None:
         """The ``hand`` block of the contract, or None without a hand."""
