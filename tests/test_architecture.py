@@ -3,7 +3,7 @@ and no tracked file cites a file outside the repository.
 
 Layers, lowest first (docs/architecture.md):
 
-    errors < solvers < geometry < grasp < hand < planning < io
+    errors < solvers < geometry < grasp < hand < planning < validation < io
 
 ``dexqp/__init__.py`` and ``dexqp/__main__.py`` are the facade above them all. Every
 ``import`` statement counts: at module level, inside functions (lazy imports) and
@@ -20,7 +20,7 @@ import pytest
 from conftest import ROOT
 
 PACKAGE = ROOT / "dexqp"
-LAYERS = ("errors", "solvers", "geometry", "grasp", "hand", "planning", "io")
+LAYERS = ("errors", "solvers", "geometry", "grasp", "hand", "planning", "validation", "io")
 FACADE = {"dexqp", "dexqp.__main__"}
 
 #: modules at the bottom of every layer (importable from anywhere)

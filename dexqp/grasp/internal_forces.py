@@ -1,0 +1,342 @@
+"""Internal (squeeze) forces of a grasp: contact forces with zero net wrench, as far inside
+the friction cones as they can be.
+
+Site i has position ``p_i`` [m] and outward unit normal ``n_i``; the force it applies to the
+object is, in the site frame (``t1_i, t2_i`` tangents, ``t1 x t2 = n``),
+
+    f_i = -f_n,i n_i + a_i t1_i + b_i t2_i           [N]
+
+The friction utilisation of contact i is
+
+    u_i = sqrt(a_i^2 + b_i^2) / (mu f_n,i)                         (cone = "soc")
+    u_i = max_j (a_i cos th_j + b_i sin th_j) / (mu cos(pi/k) f_n,i)  (cone = "pyramid")
+
+with ``th_j = 2 pi j / k + pi / k`` the outward normals of the k facets of the contact
+model's pyramid (edges at ``2 pi j / k``, :func:`dexqp.grasp.contact.pyramid_edges`; the
+facets' distance from the axis is ``mu cos(pi/k)`` per newton of normal force). ``u_i <= 1``
+is the cone, ``u_i = 0`` a purely normal push.
+
+The internal forces solve
+
+    minimise   t = max_i u_i
+    subject to G f = 0  (sum f_i = 0, sum (p_i - c) x f_i = 0),   f_n,i >= 1  (i active)
+
+then are scaled by ``grip / max_i f_n,i`` so that the largest normal force is the grip
+force. The constraint ``u_i <= t`` is ``||(a_i, b_i)|| <= t mu f_n,i`` (a second-order
+cone for fixed t) or linear for the pyramid, so for fixed t the problem is a convex
+feasibility problem and feasibility is monotone in t: the smallest t is found by
+bisection on [0, 1] (``BISECTION_STEPS`` halvings, so t is within 2^-14 of its optimum),
+each step one Clarabel solve (the same interior-point solver as
+:mod:`dexqp.grasp.forces`). Among the forces at the final t the one of least squared
+norm (a strictly convex QP) is returned, so that the answer is unique: for an antipodal
+pair it is exactly the pair of normal pushes.
+
+Which contacts can squeeze: the set of contacts that carry a positive normal force in
+some internal force in the cones is found first by one conic LP (maximise ``sum s_i``,
+``0 <= s_i <= 1``, ``s_i <= f_n,i``, ``G f = 0``, ``u_i <= 1``; since the cone
+constraints are homogeneous, the sum of internal forces is one, so every such contact
+reaches ``s_i = 1`` at the optimum). Contacts outside that set are idle (force 0);
+fewer than two active contacts means the grasp has no internal force (a single contact,
+all contacts on one side): status ``"none"``, a finding, not an error.
+
+Soft contacts' torsional moments are not used: a squeeze is made of forces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import clarabel
+import numpy as np
+from scipy import sparse
+
+from dexqp.errors import InputError
+from dexqp.grasp.contact import grasp_matrix
+
+#: bisection halvings of the utilisation interval [0, 1]
+BISECTION_STEPS = 14
+#: s_i above this in the support LP marks contact i as active (s_i is 0 or 1 at the optimum)
+ACTIVE_THRESHOLD = 0.5
+
+
+@dataclass(frozen=True)
+class InternalForces:
+    """Internal forces of a grasp (see the module docstring for the formulas).
+
+    Attributes:
+        forces: (n, 3) force each site applies to the object [N], object frame; zero rows
+            for idle contacts and for status "none".
+        normal_forces: (n,) ``f_n,i = -n_i . f_i`` [N].
+        utilisation: (n,) ``u_i`` (0 for idle contacts).
+        active: (n,) which contacts squeeze.
+        status: "full" (every contact squeezes), "partial" (some are idle) or "none".
+        grip: the largest normal force [N] the forces were scaled to.
+        cone: "soc" or "pyramid".
+        friction: mu.
+        residual: ``|G f|`` of the returned forces [N] (torques about c over rho).
+        message: one line: what was found.
+    """
+
+    forces: np.ndarray
+    normal_forces: np.ndarray
+    utilisation: np.ndarray
+    active: np.ndarray
+    status: str
+    grip: float
+    cone: str
+    friction: float
+    residual: float
+    message: str
+
+    @property
+    def exists(self) -> bool:
+        return self.status != "none"
+
+    @property
+    def max_utilisation(self) -> float:
+        return float(self.utilisation.max()) if self.exists else float("inf")
+
+    def to_json(self) -> dict:
+        return {
+            "status": self.status,
+            "grip": self.grip,
+            "cone": self.cone,
+            "friction": self.friction,
+            "forces": self.forces.tolist(),
+            "normal_forces": self.normal_forces.tolist(),
+            "utilisation": self.utilisation.tolist(),
+            "max_utilisation": self.max_utilisation if self.exists else None,
+            "active": self.active.tolist(),
+            "residual": self.residual,
+            "message": self.message,
+        }
+
+
+def tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit tangents ``t1, t2`` with ``t1 x t2 = n`` for each (n, 3) unit normal: ``t1`` is
+    the normalised component of the world axis least aligned with n, orthogonal to n."""
+    n = normals
+    axes = np.eye(3)[np.argmin(np.abs(n), axis=1)]
+    t1 = axes - (axes * n).sum(axis=1, keepdims=True) * n
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    return t1, np.cross(n, t1)
+
+
+class _Problem:
+    """The sites in frame coordinates ``y_i = (f_n,i, a_i, b_i)``: ``f = T y``."""
+
+    def __init__(self, positions, normals, t1, t2, mu, center, cone, edges):
+        self.n = len(positions)
+        self.mu, self.cone, self.k = mu, cone, edges
+        T = np.zeros((3 * self.n, 3 * self.n))
+        for i in range(self.n):
+            T[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = np.column_stack([-normals[i], t1[i], t2[i]])
+        self.T = T
+        extent = float(np.max(np.linalg.norm(positions - center, axis=1))) or 1.0
+        self.GT = grasp_matrix(positions, center, rho=extent) @ T  # (6, 3n), well scaled
+        th = 2.0 * np.pi * np.arange(edges) / edges + np.pi / edges
+        self.facets = np.column_stack([np.cos(th), np.sin(th)])  # (k, 2)
+        self.apothem = np.cos(np.pi / edges)
+
+    def cone_rows(self, i: int, t: float, nv: int) -> tuple[np.ndarray, object]:
+        """Rows ``A`` (``s = -A x`` in the cone) of ``u_i <= t`` over nv variables."""
+        fn, a, b = 3 * i, 3 * i + 1, 3 * i + 2
+        if self.cone == "soc":
+            A = np.zeros((3, nv))
+            A[0, fn], A[1, a], A[2, b] = -t * self.mu, -1.0, -1.0
+            return A, clarabel.SecondOrderConeT(3)
+        A = np.zeros((self.k, nv))  # t mu cos(pi/k) f_n - m_j . (a, b) >= 0
+        A[:, fn] = -t * self.mu * self.apothem
+        A[:, a], A[:, b] = self.facets[:, 0], self.facets[:, 1]
+        return A, clarabel.NonnegativeConeT(self.k)
+
+    def utilisation(self, y: np.ndarray) -> np.ndarray:
+        Y = y.reshape(-1, 3)
+        fn = np.maximum(Y[:, 0], 1e-300)
+        if self.cone == "soc":
+            tang = np.linalg.norm(Y[:, 1:], axis=1)
+            return tang / (self.mu * fn)
+        return np.maximum((Y[:, 1:] @ self.facets.T).max(axis=1), 0.0) / (
+            self.mu * self.apothem * fn
+        )
+
+
+def _settings():
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    st.tol_feas = 1e-9
+    st.tol_gap_abs = 1e-10
+    st.tol_gap_rel = 1e-10
+    return st
+
+
+def _solve(P, q, blocks, b, cones):
+    A = sparse.csc_matrix(np.vstack(blocks))
+    sol = clarabel.DefaultSolver(P, q, A, np.asarray(b, float), cones, _settings()).solve()
+    ok = sol.status in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
+    return (np.array(sol.x) if ok else None), sol
+
+
+def _support(S: _Problem) -> np.ndarray:
+    """The contacts that carry a positive normal force in some internal force in the
+    cones (the support LP of the module docstring): (n,) bool."""
+    n, nv = S.n, 4 * S.n
+    Ay = np.hstack([S.GT, np.zeros((6, n))])
+    rows, b, cones = [Ay], [0.0] * 6, [clarabel.ZeroConeT(6)]
+    lin = []
+    for i in range(n):  # s_i >= 0, 1 - s_i >= 0, f_n,i - s_i >= 0
+        r = np.zeros((3, nv))
+        r[0, 3 * n + i] = -1.0
+        r[1, 3 * n + i] = 1.0
+        r[2, 3 * i], r[2, 3 * n + i] = -1.0, 1.0
+        lin.append(r)
+        b += [0.0, 1.0, 0.0]
+    rows.append(np.vstack(lin))
+    cones.append(clarabel.NonnegativeConeT(3 * n))
+    for i in range(n):
+        A, cone = S.cone_rows(i, 1.0, nv)
+        rows.append(A)
+        b += [0.0] * A.shape[0]
+        cones.append(cone)
+    q = np.concatenate([np.zeros(3 * n), -np.ones(n)])
+    x, _ = _solve(sparse.csc_matrix((nv, nv)), q, rows, b, cones)
+    if x is None:
+        return np.zeros(n, dtype=bool)
+    return x[3 * n :] > ACTIVE_THRESHOLD
+
+
+def _at_utilisation(S: _Problem, t: float, least_norm: bool) -> np.ndarray | None:
+    """Forces (frame coordinates) with ``G f = 0``, ``f_n,i >= 1``, ``u_i <= t``; the one
+    of least norm when ``least_norm``, else any; None when there is none."""
+    n, nv = S.n, 3 * S.n
+    rows, b, cones = [S.GT], [0.0] * 6, [clarabel.ZeroConeT(6)]
+    lo = np.zeros((n, nv))
+    lo[np.arange(n), 3 * np.arange(n)] = -1.0  # s = f_n - 1 >= 0
+    rows.append(lo)
+    b += [-1.0] * n
+    cones.append(clarabel.NonnegativeConeT(n))
+    for i in range(n):
+        A, cone = S.cone_rows(i, t, nv)
+        rows.append(A)
+        b += [0.0] * A.shape[0]
+        cones.append(cone)
+    P = sparse.identity(nv, format="csc") if least_norm else sparse.csc_matrix((nv, nv))
+    x, _ = _solve(P, np.zeros(nv), rows, b, cones)
+    return x
+
+
+def internal_forces(
+    positions,
+    normals,
+    friction: float,
+    grip: float,
+    center=(0.0, 0.0, 0.0),
+    cone: str = "soc",
+    cone_edges: int = 4,
+    tangents=None,
+) -> InternalForces:
+    """The internal forces of the grasp at ``positions`` (module docstring).
+
+    Args:
+        positions: (n, 3) sites [m], object frame.
+        normals: (n, 3) outward unit normals.
+        friction: mu > 0.
+        grip: the largest normal force [N] (> 0) of the returned forces.
+        center: c [m], the point torques are taken about.
+        cone: "soc" (exact circular cone) or "pyramid" (the contact model's k-edge pyramid).
+        cone_edges: k for the pyramid.
+        tangents: optional ``(t1, t2)``, each (n, 3): the pyramid's orientation (the
+            result's site tangents); default :func:`tangent_frames`.
+    """
+    p = np.asarray(positions, dtype=float).reshape(-1, 3)
+    nrm = np.asarray(normals, dtype=float).reshape(-1, 3)
+    if nrm.shape != p.shape or not np.all(np.isfinite(p)) or not np.all(np.isfinite(nrm)):
+        raise InputError("normals", f"{len(p)} finite 3-vectors beside the positions", nrm.shape)
+    nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    if not np.isfinite(friction) or friction <= 0:
+        raise InputError("friction", "a finite number > 0", friction)
+    if not np.isfinite(grip) or grip <= 0:
+        raise InputError("grip", "a finite force > 0 [N]", grip)
+    if cone not in ("soc", "pyramid"):
+        raise InputError("cone", '"soc" or "pyramid"', cone)
+    if int(cone_edges) != cone_edges or cone_edges < 3:
+        raise InputError("cone_edges", "an integer >= 3", cone_edges)
+    c = np.asarray(center, dtype=float).reshape(3)
+    t1, t2 = tangent_frames(nrm) if tangents is None else (np.asarray(t) for t in tangents)
+    t1 = np.asarray(t1, dtype=float).reshape(-1, 3)
+    t2 = np.asarray(t2, dtype=float).reshape(-1, 3)
+    n = len(p)
+    zeros = np.zeros(n)
+    active = np.zeros(n, dtype=bool)
+    if n >= 2:
+        active = _support(_Problem(p, nrm, t1, t2, float(friction), c, cone, int(cone_edges)))
+    if active.sum() < 2:
+        return InternalForces(
+            np.zeros((n, 3)),
+            zeros,
+            zeros,
+            active,
+            "none",
+            float(grip),
+            cone,
+            float(friction),
+            0.0,
+            f"no internal force: {n} contact(s), none pair of which can squeeze within the "
+            f"friction cones (mu {friction:g})",
+        )
+    idx = np.flatnonzero(active)
+    S = _Problem(p[idx], nrm[idx], t1[idx], t2[idx], float(friction), c, cone, int(cone_edges))
+    lo, hi = 0.0, 1.0
+    if _at_utilisation(S, 0.0, False) is not None:
+        hi = 0.0
+    else:
+        for _ in range(BISECTION_STEPS):
+            mid = 0.5 * (lo + hi)
+            if _at_utilisation(S, mid, False) is None:
+                lo = mid
+            else:
+                hi = mid
+    y = _at_utilisation(S, hi, True)
+    if y is None:  # the solver's tolerance at the boundary: back off one bisection step
+        y = _at_utilisation(S, min(1.0, hi + 2.0**-BISECTION_STEPS), True)
+    if y is None:
+        y = _at_utilisation(S, 1.0, True)
+    if y is None:
+        return InternalForces(
+            np.zeros((n, 3)),
+            zeros,
+            zeros,
+            np.zeros(n, dtype=bool),
+            "none",
+            float(grip),
+            cone,
+            float(friction),
+            0.0,
+            "no internal force: the cone problem has no solution at utilisation 1",
+        )
+    Y = y.reshape(-1, 3)
+    scale = grip / Y[:, 0].max()
+    f_act = (S.T @ y).reshape(-1, 3) * scale
+    forces = np.zeros((n, 3))
+    forces[idx] = f_act
+    util = np.zeros(n)
+    util[idx] = S.utilisation(y)
+    fn = np.zeros(n)
+    fn[idx] = Y[:, 0] * scale
+    G = grasp_matrix(p, c, rho=1.0)
+    residual = float(np.linalg.norm(G @ forces.reshape(-1)))
+    status = "full" if active.all() else "partial"
+    idle = "" if active.all() else f"; idle contacts {np.flatnonzero(~active).tolist()}"
+    return InternalForces(
+        forces,
+        fn,
+        util,
+        active,
+        status,
+        float(grip),
+        cone,
+        float(friction),
+        residual,
+        f"internal forces on {len(idx)} of {n} contacts, largest friction utilisation "
+        f"{util.max():.3g}{idle}",
+    )

@@ -1,0 +1,203 @@
+"""Does the grasp hold? A result's grasp squeezed and pushed in MuJoCo (docs/validation.md).
+
+``validate(result)`` builds the object (:mod:`dexqp.validation.sim_object`), the internal
+forces of the final sites (:mod:`dexqp.grasp.internal_forces`, scaled to the grip force),
+an effector that realises them (:mod:`dexqp.validation.effectors`: fingertips; the hand
+mode in ``dexqp.validation.hand``), and runs the protocol
+(:mod:`dexqp.validation.protocol`). MuJoCo is an optional dependency
+(``pip install "dexqp[sim]"``): without it ``validate`` raises an InputError saying so.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dexqp.errors import InputError
+
+#: the largest normal force of the internal forces [N] (the issue's measured squeeze)
+DEFAULT_GRIP = 3.0
+MODES = ("fingertips", "hand")
+RESULT_SCHEMA = "dexqp.result/1"
+
+
+def require_mujoco():
+    """The mujoco module, or an InputError naming the extra to install."""
+    try:
+        import mujoco
+    except ImportError:
+        raise InputError(
+            "mujoco", 'the simulator installed: pip install "dexqp[sim]"', None
+        ) from None
+    return mujoco
+
+
+def read_result(source) -> tuple[dict, str | None]:
+    """A result JSON (``dexqp.result/1``) from a dict or a path: (data, path or None)."""
+    if isinstance(source, dict):
+        data, file = source, None
+    else:
+        file = str(source)
+        try:
+            data = json.loads(Path(file).read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise InputError("", f"a readable result JSON ({exc.strerror})", None, file) from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise InputError("", f"a JSON file ({exc})", None, file) from None
+    if not isinstance(data, dict) or data.get("schema") != RESULT_SCHEMA:
+        got = data.get("schema") if isinstance(data, dict) else type(data).__name__
+        raise InputError("schema", f'"{RESULT_SCHEMA}" (dexqp solve --json)', got, file)
+    for key in ("sites", "model", "object"):
+        if key not in data:
+            raise InputError(key, "a result key (dexqp.result/1)", None, file)
+    return data, file
+
+
+def _sites(data: dict, file):
+    sites = data["sites"]
+    if not isinstance(sites, list) or not sites:
+        raise InputError("sites", "a nonempty list of sites", sites, file)
+    try:
+        p = np.array([s["position"] for s in sites], dtype=float).reshape(-1, 3)
+        n = np.array([s["normal"] for s in sites], dtype=float).reshape(-1, 3)
+        t = np.array([s["tangents"] for s in sites], dtype=float).reshape(-1, 2, 3)
+    except (KeyError, TypeError, ValueError):
+        raise InputError(
+            "sites", "sites with position [3], normal [3] and tangents [2][3]", None, file
+        ) from None
+    names = [str(s.get("name", i)) for i, s in enumerate(sites)]
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(n)) and np.all(np.isfinite(t))):
+        raise InputError("sites", "finite positions, normals and tangents", None, file)
+    return p, n, t, names
+
+
+def _model_number(data: dict, key: str, file, low: float) -> float:
+    v = data["model"].get(key)
+    if not isinstance(v, (int, float)) or not np.isfinite(v) or v < low:
+        raise InputError(f"model.{key}", f"a finite number >= {low:g}", v, file)
+    return float(v)
+
+
+def make_effector(mode: str, data: dict, positions, normals, forces, settings, distances):
+    """The effector of ``mode`` for a result's sites and internal forces."""
+    from dexqp.validation.effectors import Fingertips
+
+    if mode == "fingertips":
+        return Fingertips(positions, normals, forces, settings, distances)
+    try:
+        from dexqp.validation.hand import Hand
+    except ImportError:
+        raise InputError(
+            "--mode", "fingertips (the hand mode is not part of this build yet)", mode
+        ) from None
+    return Hand.from_result(data, positions, normals, forces, settings, distances)
+
+
+def validate(
+    result,
+    mode: str | None = None,
+    grip: float = DEFAULT_GRIP,
+    protocol=None,
+    contact=None,
+):
+    """Squeeze and push a result's grasp in MuJoCo.
+
+    Args:
+        result: a result JSON (dict) or its path (``dexqp solve --json``).
+        mode: "fingertips" or "hand"; default "hand" when the result has a hand block,
+            else "fingertips".
+        grip: the largest normal force of the internal forces [N].
+        protocol: :class:`dexqp.validation.protocol.ProtocolSettings` (durations and the
+            hold criterion); default the protocol of docs/validation.md.
+        contact: :class:`dexqp.validation.scene.ContactSettings` overrides as a dict
+            (e.g. ``{"solref": (0.004, 1.0)}``); friction always from the result.
+
+    Returns:
+        :class:`dexqp.validation.protocol.Validation`.
+
+    Raises:
+        InputError: not a result, a shape that cannot be simulated, a site too far from
+            the collision shape, an unknown mode, or MuJoCo missing.
+
+    Without internal forces in the friction cones (a single contact, all contacts on one
+    side; :mod:`dexqp.grasp.internal_forces`) the protocol still runs, with every
+    fingertip pushing ``grip`` along its inward normal, and the grasp is reported as not
+    held whatever the simulation shows, with that reason.
+    """
+    from dexqp.grasp.internal_forces import internal_forces
+    from dexqp.validation.protocol import GRAVITY, ProtocolSettings, Validation, run_protocol
+    from dexqp.validation.scene import ContactSettings, build_spec
+    from dexqp.validation.sim_object import check_sites, sim_object
+
+    t0 = time.perf_counter()
+    data, file = read_result(result)
+    mujoco = require_mujoco()
+    has_hand = isinstance(data.get("hand"), dict)
+    mode = mode or ("hand" if has_hand else "fingertips")
+    if mode not in MODES:
+        raise InputError("--mode", "hand or fingertips", mode, file)
+    if mode == "hand" and not has_hand:
+        raise InputError("hand", "a hand block for --mode hand (a hand was planned)", None, file)
+    if not np.isfinite(grip) or grip <= 0:
+        raise InputError("--grip", "a finite force > 0 [N]", grip, file)
+    p, n, t, names = _sites(data, file)
+    mu = _model_number(data, "friction", file, 1e-9)
+    gamma = _model_number(data, "torsional_friction", file, 0.0)
+    k = int(_model_number(data, "cone_edges", file, 3))
+    c = np.asarray(data["model"].get("center_of_mass", (0, 0, 0)), dtype=float)
+    obj = sim_object(data, file)
+    distances = check_sites(obj, p, names, file)
+    squeeze = internal_forces(p, n, mu, grip, c, "soc", k, (t[:, 0], t[:, 1]))
+    forces = squeeze.forces if squeeze.exists else -grip * n
+    settings = ContactSettings(mu, gamma, **(contact or {}))
+    protocol = protocol or ProtocolSettings()
+    spec = build_spec(obj, settings)
+    effector = make_effector(mode, data, p, n, forces, settings, distances)
+    effector.attach(spec)
+    t_prep = time.perf_counter() - t0
+    outcomes, depth, peak, drift, turn, reason, timing = run_protocol(
+        spec, effector, obj.mass, protocol
+    )
+    if not squeeze.exists:
+        reason = f"{squeeze.message}; every fingertip pushed {grip:g} N along its normal"
+    held = not reason and all(o.held for o in outcomes)
+    if not reason and not held:
+        failed = [o.direction for o in outcomes if not o.held]
+        reason = f"slipped under {', '.join(failed)}"
+    timing = {"prepare_s": t_prep, **timing}
+    timing["total_s"] = time.perf_counter() - t0
+    return Validation(
+        result=file,
+        mode=mode,
+        grip_force=float(grip),
+        disturbance=obj.mass * GRAVITY,
+        held=bool(held),
+        directions=outcomes,
+        penetration_m=depth,
+        max_contact_force=peak,
+        settle_drift_m=drift,
+        settle_rotation_deg=turn,
+        reason=reason,
+        internal_forces=squeeze.to_json(),
+        object={
+            "kind": obj.kind,
+            "shape": obj.shape,
+            "parts": len(obj.parts),
+            "mass": obj.mass,
+            "mass_source": obj.mass_source,
+            "center_of_mass": obj.center_of_mass.tolist(),
+            "inertia": obj.inertia.tolist(),
+            "cache_source": obj.cache_source,
+        },
+        site_distances_m=[float(d) for d in distances],
+        contact=settings.to_json(),
+        protocol=protocol.to_json(),
+        timing=timing,
+        engine={"name": "mujoco", "version": mujoco.__version__},
+    )
+
+
+__all__ = ["DEFAULT_GRIP", "validate", "read_result", "require_mujoco", "make_effector"]

@@ -1,0 +1,278 @@
+"""The validation protocol: squeeze, settle, then push the object six ways.
+
+1. Build the scene (:mod:`dexqp.validation.scene`) with the effector attached, compile,
+   bind (the effector at its planned configuration).
+2. Squeeze: ``squeeze`` ramps linearly from 0 to 1 over ``ramp_s`` (0.2 s), then is held
+   for ``hold_s`` (0.3 s). The settle drift is the object's displacement [m] and rotation
+   [deg] from its start (the origin, identity) at the end of the hold; the penetration at
+   rest the largest contact penetration then (``-dist`` over the object's contacts).
+   A grasp that moves more than the hold criterion while settling did not hold.
+3. From the same settled state (``mj_copyData``), for each of +x, -x, +y, -y, +z, -z: a
+   force ``m g`` (g = 9.81 m/s^2, m the object's mass) on the object at its centre of
+   mass (``data.xfrc_applied``) for ``disturb_s`` (1 s), the squeeze kept at 1. The
+   direction holds when the largest displacement of the centre of mass over that
+   second, from where it settled, is under ``max_displacement`` (2 cm) and the largest
+   rotation (the angle of ``R_settled^T R``) under ``max_rotation_deg`` (15 degrees).
+4. The peak contact force is the largest normal force of any contact over the whole run.
+
+A non-finite state (the simulation blew up) ends that phase: the direction (or the
+whole validation, while settling) does not hold, with a reason; no NaN reaches the JSON.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dexqp.validation.scene import OBJECT_BODY
+
+GRAVITY = 9.81  # [m/s^2]
+DIRECTIONS = (
+    ("+x", (1.0, 0.0, 0.0)),
+    ("-x", (-1.0, 0.0, 0.0)),
+    ("+y", (0.0, 1.0, 0.0)),
+    ("-y", (0.0, -1.0, 0.0)),
+    ("+z", (0.0, 0.0, 1.0)),
+    ("-z", (0.0, 0.0, -1.0)),
+)
+SCHEMA = "dexqp.validation/1"
+
+
+@dataclass(frozen=True)
+class ProtocolSettings:
+    """Durations [s] and the hold criterion (module docstring)."""
+
+    ramp_s: float = 0.2
+    hold_s: float = 0.3
+    disturb_s: float = 1.0
+    max_displacement: float = 0.02  # [m]
+    max_rotation_deg: float = 15.0
+    record_every: int = 10  # trajectory samples: every this many steps
+
+    def to_json(self) -> dict:
+        return {
+            "ramp_s": self.ramp_s,
+            "hold_s": self.hold_s,
+            "disturb_s": self.disturb_s,
+            "max_displacement_m": self.max_displacement,
+            "max_rotation_deg": self.max_rotation_deg,
+        }
+
+
+@dataclass(frozen=True)
+class DirectionOutcome:
+    """One disturbance direction: the largest displacement [m] and rotation [deg] of the
+    object over the disturbance, whether it held, and why not (or "")."""
+
+    direction: str
+    held: bool
+    displacement_m: float
+    rotation_deg: float
+    reason: str = ""
+    times: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    displacement: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    rotation: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+
+    def to_json(self) -> dict:
+        return {
+            "direction": self.direction,
+            "held": self.held,
+            "displacement_m": _finite(self.displacement_m),
+            "rotation_deg": _finite(self.rotation_deg),
+            "reason": self.reason,
+        }
+
+
+def _finite(x) -> float | None:
+    """x as a float, or None when not finite (JSON has no NaN)."""
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+@dataclass(frozen=True)
+class Validation:
+    """The outcome of a validation (``to_json``: dexqp.validation/1, docs/definitions.md)."""
+
+    result: str | None
+    mode: str
+    grip_force: float
+    disturbance: float
+    held: bool
+    directions: tuple
+    penetration_m: float
+    max_contact_force: float
+    settle_drift_m: float
+    settle_rotation_deg: float
+    reason: str
+    internal_forces: dict
+    object: dict
+    site_distances_m: list
+    contact: dict
+    protocol: dict
+    timing: dict
+    engine: dict
+
+    @property
+    def held_count(self) -> int:
+        return sum(d.held for d in self.directions)
+
+    def to_json(self) -> dict:
+        return {
+            "schema": SCHEMA,
+            "result": self.result,
+            "mode": self.mode,
+            "grip_force": self.grip_force,
+            "disturbance": self.disturbance,
+            "held": self.held,
+            "held_directions": self.held_count,
+            "directions": [d.to_json() for d in self.directions],
+            "penetration_m": _finite(self.penetration_m),
+            "max_contact_force": _finite(self.max_contact_force),
+            "settle_drift_m": _finite(self.settle_drift_m),
+            "settle_rotation_deg": _finite(self.settle_rotation_deg),
+            "reason": self.reason,
+            "internal_forces": self.internal_forces,
+            "object": self.object,
+            "site_distances_m": self.site_distances_m,
+            "contact": self.contact,
+            "protocol": self.protocol,
+            "timing": self.timing,
+            "engine": self.engine,
+        }
+
+
+def _angle_deg(R0: np.ndarray, R: np.ndarray) -> float:
+    """The rotation angle [deg] of ``R0^T R``."""
+    c = 0.5 * (np.trace(R0.T @ R) - 1.0)
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+class _Run:
+    """The compiled scene and the bookkeeping of one validation."""
+
+    def __init__(self, spec, effector, settings: ProtocolSettings):
+        import mujoco
+
+        self.mj = mujoco
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.effector = effector
+        self.settings = settings
+        effector.bind(self.model, self.data)
+        mujoco.mj_forward(self.model, self.data)
+        self.body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+        self.object_geoms = set(np.flatnonzero(self.model.geom_bodyid == self.body).tolist())
+        self.peak_force = 0.0
+        self._force = np.zeros(6)
+
+    def com(self, data) -> np.ndarray:
+        return data.xipos[self.body].copy()
+
+    def rotation(self, data) -> np.ndarray:
+        return data.xmat[self.body].reshape(3, 3).copy()
+
+    def finite(self, data) -> bool:
+        return bool(np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel)))
+
+    def contacts(self, data) -> tuple[float, float]:
+        """(largest penetration [m], largest normal force [N]) over the object's contacts."""
+        depth, force = 0.0, 0.0
+        for i in range(data.ncon):
+            c = data.contact[i]
+            if c.geom1 not in self.object_geoms and c.geom2 not in self.object_geoms:
+                continue
+            depth = max(depth, -float(c.dist))
+            self.mj.mj_contactForce(self.model, data, i, self._force)
+            force = max(force, float(self._force[0]))
+        return depth, force
+
+    def step(self, data, squeeze: float) -> bool:
+        self.effector.control(self.model, data, squeeze)
+        self.mj.mj_step(self.model, data)
+        _, f = self.contacts(data)
+        self.peak_force = max(self.peak_force, f)
+        return self.finite(data)
+
+
+def run_protocol(spec, effector, mass: float, settings: ProtocolSettings = ProtocolSettings()):
+    """Squeeze, settle, push six ways (module docstring).
+
+    Returns:
+        (directions, penetration [m], peak contact force [N], settle drift [m], settle
+        rotation [deg], reason ("" or why it did not hold), timing {build_s, settle_s,
+        directions_s}).
+    """
+    t0 = time.perf_counter()
+    run = _Run(spec, effector, settings)
+    model, data = run.model, run.data
+    dt = model.opt.timestep
+    t1 = time.perf_counter()
+    com0, R0 = run.com(data), run.rotation(data)
+    n_ramp, n_hold = int(round(settings.ramp_s / dt)), int(round(settings.hold_s / dt))
+    ok = True
+    for k in range(n_ramp + n_hold):
+        if not run.step(data, min(1.0, (k + 1) / max(n_ramp, 1))):
+            ok = False
+            break
+    t2 = time.perf_counter()
+    disturbance = mass * GRAVITY
+    if not ok:
+        nan = float("nan")
+        outcomes = tuple(
+            DirectionOutcome(name, False, nan, nan, "the simulation diverged while settling")
+            for name, _ in DIRECTIONS
+        )
+        timing = {"build_s": t1 - t0, "settle_s": t2 - t1, "directions_s": 0.0}
+        return outcomes, nan, nan, nan, nan, "the simulation diverged while settling", timing
+    drift = float(np.linalg.norm(run.com(data) - com0))
+    turn = _angle_deg(R0, run.rotation(data))
+    penetration, _ = run.contacts(data)
+    settled_com, settled_R = run.com(data), run.rotation(data)
+    reason = ""
+    if drift >= settings.max_displacement or turn >= settings.max_rotation_deg:
+        reason = (
+            f"the object moved {drift * 1e3:.1f} mm and turned {turn:.1f} deg while "
+            "the grip settled"
+        )
+    work = run.mj.MjData(model)
+    n_dist = int(round(settings.disturb_s / dt))
+    outcomes = []
+    for name, d in DIRECTIONS:
+        run.mj.mj_copyData(work, model, data)
+        work.xfrc_applied[run.body, :3] = disturbance * np.asarray(d)
+        times, disp, rot = [], [], []
+        worst_d, worst_r, why = 0.0, 0.0, ""
+        for k in range(n_dist):
+            if not run.step(work, 1.0):
+                worst_d = worst_r = float("nan")
+                why = "the simulation diverged"
+                break
+            x = float(np.linalg.norm(run.com(work) - settled_com))
+            a = _angle_deg(settled_R, run.rotation(work))
+            worst_d, worst_r = max(worst_d, x), max(worst_r, a)
+            if (k + 1) % settings.record_every == 0:
+                times.append((k + 1) * dt)
+                disp.append(x)
+                rot.append(a)
+        held = (
+            not why and worst_d < settings.max_displacement and worst_r < settings.max_rotation_deg
+        )
+        if not held and not why:
+            why = f"moved {worst_d * 1e3:.1f} mm, turned {worst_r:.1f} deg"
+        outcomes.append(
+            DirectionOutcome(
+                name,
+                bool(held),
+                worst_d,
+                worst_r,
+                why,
+                np.array(times),
+                np.array(disp),
+                np.array(rot),
+            )
+        )
+    t3 = time.perf_counter()
+    timing = {"build_s": t1 - t0, "settle_s": t2 - t1, "directions_s": t3 - t2}
+    return tuple(outcomes), penetration, run.peak_force, drift, turn, reason, timing
