@@ -6,38 +6,45 @@ object is, in the site frame (``t1_i, t2_i`` tangents, ``t1 x t2 = n``),
 
     f_i = -f_n,i n_i + a_i t1_i + b_i t2_i           [N]
 
-The friction utilisation of contact i is
+Its friction reserve is the tangential force [N] it can still take before it slips,
 
-    u_i = sqrt(a_i^2 + b_i^2) / (mu f_n,i)                         (cone = "soc")
-    u_i = max_j (a_i cos th_j + b_i sin th_j) / (mu cos(pi/k) f_n,i)  (cone = "pyramid")
+    r_i = mu f_n,i - sqrt(a_i^2 + b_i^2)                                (cone = "soc")
+    r_i = min_j (mu cos(pi/k) f_n,i - (a_i cos th_j + b_i sin th_j))   (cone = "pyramid")
 
 with ``th_j = 2 pi j / k + pi / k`` the outward normals of the k facets of the contact
 model's pyramid (edges at ``2 pi j / k``, :func:`dexqp.grasp.contact.pyramid_edges`; the
-facets' distance from the axis is ``mu cos(pi/k)`` per newton of normal force). ``u_i <= 1``
-is the cone, ``u_i = 0`` a purely normal push.
+facets lie ``mu cos(pi/k)`` from the axis per newton of normal force). Its friction
+utilisation is ``u_i = 1 - r_i / (mu f_n,i)`` (``mu cos(pi/k)`` for the pyramid): 0 for a
+purely normal push, 1 on the cone.
 
-The internal forces solve
+The internal forces solve one second-order cone program (Clarabel, the interior-point
+solver of :mod:`dexqp.grasp.forces`):
 
-    minimise   t = max_i u_i
-    subject to G f = 0  (sum f_i = 0, sum (p_i - c) x f_i = 0),   f_n,i >= 1  (i active)
+    maximise   r + REGULARISATION * mean_i r_i
+    subject to G f = 0  (sum f_i = 0, sum (p_i - c) x f_i = 0),
+               r_i >= r,   0 <= f_n,i <= 1      (i active)
 
 then are scaled by ``grip / max_i f_n,i`` so that the largest normal force is the grip
-force. The constraint ``u_i <= t`` is ``||(a_i, b_i)|| <= t mu f_n,i`` (a second-order
-cone for fixed t) or linear for the pyramid, so for fixed t the problem is a convex
-feasibility problem and feasibility is monotone in t: the smallest t is found by
-bisection on [0, 1] (``BISECTION_STEPS`` halvings, so t is within 2^-14 of its optimum),
-each step one Clarabel solve (the same interior-point solver as
-:mod:`dexqp.grasp.forces`). Among the forces at the final t the one of least squared
-norm (a strictly convex QP) is returned, so that the answer is unique: for an antipodal
-pair it is exactly the pair of normal pushes.
+force. That is: the squeeze whose weakest contact has the largest friction reserve for a
+given largest normal force. The small second term (weight 1e-3) picks, among the squeezes
+of (nearly) the best smallest reserve, the one with more reserve everywhere, so that the
+answer is unique in practice. For an antipodal pair the answer is the pair of normal
+pushes ``+-grip n``; for three contacts 120 degrees apart on an equator, three normal
+pushes of ``grip``.
+
+Why not the smallest largest utilisation ``min max_i u_i`` (a bisection on SOCP
+feasibility problems)? Utilisation is a ratio, blind to the size of each normal force:
+its optimum can make one contact's normal force vanish (measured on the Utah/MIT sphere
+example: 0.0002 N beside 3 N, utilisation 0.04 everywhere), and such a contact resists
+nothing. The reserve is in newtons, the unit of the disturbance it must resist.
 
 Which contacts can squeeze: the set of contacts that carry a positive normal force in
 some internal force in the cones is found first by one conic LP (maximise ``sum s_i``,
-``0 <= s_i <= 1``, ``s_i <= f_n,i``, ``G f = 0``, ``u_i <= 1``; since the cone
-constraints are homogeneous, the sum of internal forces is one, so every such contact
-reaches ``s_i = 1`` at the optimum). Contacts outside that set are idle (force 0);
-fewer than two active contacts means the grasp has no internal force (a single contact,
-all contacts on one side): status ``"none"``, a finding, not an error.
+``0 <= s_i <= 1``, ``s_i <= f_n,i``, ``G f = 0``, ``u_i <= 1``; the cone constraints
+being homogeneous, a sum of internal forces is one, so every such contact reaches
+``s_i = 1`` at the optimum). Contacts outside that set are idle (force 0); fewer than
+two active contacts means the grasp has no internal force (a single contact, all
+contacts on one side): status ``"none"``, a finding, not an error.
 
 Soft contacts' torsional moments are not used: a squeeze is made of forces.
 """
@@ -53,8 +60,8 @@ from scipy import sparse
 from dexqp.errors import InputError
 from dexqp.grasp.contact import grasp_matrix
 
-#: bisection halvings of the utilisation interval [0, 1]
-BISECTION_STEPS = 14
+#: weight of the mean reserve beside the smallest one in the objective
+REGULARISATION = 1e-3
 #: s_i above this in the support LP marks contact i as active (s_i is 0 or 1 at the optimum)
 ACTIVE_THRESHOLD = 0.5
 
@@ -73,8 +80,10 @@ class InternalForces:
         grip: the largest normal force [N] the forces were scaled to.
         cone: "soc" or "pyramid".
         friction: mu.
-        residual: ``|G f|`` of the returned forces [N] (torques about c over rho).
+        residual: ``|G f|`` of the returned forces [N, N m] (torques about c).
         message: one line: what was found.
+        reserve: the smallest friction reserve ``min_i r_i`` [N] over the active contacts
+            (0 for status "none").
     """
 
     forces: np.ndarray
@@ -87,6 +96,7 @@ class InternalForces:
     friction: float
     residual: float
     message: str
+    reserve: float = 0.0
 
     @property
     def exists(self) -> bool:
@@ -107,6 +117,7 @@ class InternalForces:
             "utilisation": self.utilisation.tolist(),
             "max_utilisation": self.max_utilisation if self.exists else None,
             "active": self.active.tolist(),
+            "reserve": self.reserve,
             "residual": self.residual,
             "message": self.message,
         }
@@ -149,6 +160,26 @@ class _Problem:
         A[:, fn] = -t * self.mu * self.apothem
         A[:, a], A[:, b] = self.facets[:, 0], self.facets[:, 1]
         return A, clarabel.NonnegativeConeT(self.k)
+
+    def reserve_rows(self, i: int, e: int, nv: int) -> tuple[np.ndarray, object]:
+        """Rows ``A`` (``s = -A x`` in the cone) of ``r_i >= x_e`` over nv variables."""
+        fn, a, b = 3 * i, 3 * i + 1, 3 * i + 2
+        if self.cone == "soc":  # (mu f_n - x_e, a, b) in the second-order cone
+            A = np.zeros((3, nv))
+            A[0, fn], A[0, e], A[1, a], A[2, b] = -self.mu, 1.0, -1.0, -1.0
+            return A, clarabel.SecondOrderConeT(3)
+        A = np.zeros((self.k, nv))  # mu cos(pi/k) f_n - m_j . (a, b) - x_e >= 0
+        A[:, fn] = -self.mu * self.apothem
+        A[:, a], A[:, b] = self.facets[:, 0], self.facets[:, 1]
+        A[:, e] = 1.0
+        return A, clarabel.NonnegativeConeT(self.k)
+
+    def reserve(self, y: np.ndarray) -> np.ndarray:
+        """r_i [N per unit of y] of frame coordinates y."""
+        Y = y.reshape(-1, 3)
+        if self.cone == "soc":
+            return self.mu * Y[:, 0] - np.linalg.norm(Y[:, 1:], axis=1)
+        return self.mu * self.apothem * Y[:, 0] - (Y[:, 1:] @ self.facets.T).max(axis=1)
 
     def utilisation(self, y: np.ndarray) -> np.ndarray:
         Y = y.reshape(-1, 3)
@@ -205,24 +236,32 @@ def _support(S: _Problem) -> np.ndarray:
     return x[3 * n :] > ACTIVE_THRESHOLD
 
 
-def _at_utilisation(S: _Problem, t: float, least_norm: bool) -> np.ndarray | None:
-    """Forces (frame coordinates) with ``G f = 0``, ``f_n,i >= 1``, ``u_i <= t``; the one
-    of least norm when ``least_norm``, else any; None when there is none."""
-    n, nv = S.n, 3 * S.n
-    rows, b, cones = [S.GT], [0.0] * 6, [clarabel.ZeroConeT(6)]
-    lo = np.zeros((n, nv))
-    lo[np.arange(n), 3 * np.arange(n)] = -1.0  # s = f_n - 1 >= 0
-    rows.append(lo)
-    b += [-1.0] * n
-    cones.append(clarabel.NonnegativeConeT(n))
+def _max_reserve(S: _Problem) -> np.ndarray | None:
+    """Frame coordinates y (3n,) of the squeeze of largest smallest reserve (module
+    docstring) with ``0 <= f_n,i <= 1``; None when the solver finds none."""
+    n = S.n
+    nv = 4 * n + 1  # y (3n), the reserves' lower bounds e_i (n), r
+    ir = nv - 1
+    lin = np.zeros((3 * n, nv))
+    b_lin = np.zeros(3 * n)
     for i in range(n):
-        A, cone = S.cone_rows(i, t, nv)
+        fn, e = 3 * i, 3 * n + i
+        lin[3 * i, fn] = -1.0  # f_n >= 0
+        lin[3 * i + 1, fn], b_lin[3 * i + 1] = 1.0, 1.0  # 1 - f_n >= 0
+        lin[3 * i + 2, e], lin[3 * i + 2, ir] = -1.0, 1.0  # e_i - r >= 0
+    rows = [np.hstack([S.GT, np.zeros((6, n + 1))]), lin]
+    b = [np.zeros(6), b_lin]
+    cones = [clarabel.ZeroConeT(6), clarabel.NonnegativeConeT(3 * n)]
+    for i in range(n):
+        A, cone = S.reserve_rows(i, 3 * n + i, nv)
         rows.append(A)
-        b += [0.0] * A.shape[0]
+        b.append(np.zeros(A.shape[0]))
         cones.append(cone)
-    P = sparse.identity(nv, format="csc") if least_norm else sparse.csc_matrix((nv, nv))
-    x, _ = _solve(P, np.zeros(nv), rows, b, cones)
-    return x
+    q = np.zeros(nv)
+    q[ir] = -1.0
+    q[3 * n : 4 * n] = -REGULARISATION / n
+    x, _ = _solve(sparse.csc_matrix((nv, nv)), q, rows, np.concatenate(b), cones)
+    return None if x is None else x[: 3 * n]
 
 
 def internal_forces(
@@ -281,27 +320,13 @@ def internal_forces(
             cone,
             float(friction),
             0.0,
-            f"no internal force: {n} contact(s), none pair of which can squeeze within the "
+            f"no internal force: {n} contact(s), no two of which can squeeze each other within the "
             f"friction cones (mu {friction:g})",
         )
     idx = np.flatnonzero(active)
     S = _Problem(p[idx], nrm[idx], t1[idx], t2[idx], float(friction), c, cone, int(cone_edges))
-    lo, hi = 0.0, 1.0
-    if _at_utilisation(S, 0.0, False) is not None:
-        hi = 0.0
-    else:
-        for _ in range(BISECTION_STEPS):
-            mid = 0.5 * (lo + hi)
-            if _at_utilisation(S, mid, False) is None:
-                lo = mid
-            else:
-                hi = mid
-    y = _at_utilisation(S, hi, True)
-    if y is None:  # the solver's tolerance at the boundary: back off one bisection step
-        y = _at_utilisation(S, min(1.0, hi + 2.0**-BISECTION_STEPS), True)
-    if y is None:
-        y = _at_utilisation(S, 1.0, True)
-    if y is None:
+    y = _max_reserve(S)
+    if y is None or y.reshape(-1, 3)[:, 0].max() <= 0:
         return InternalForces(
             np.zeros((n, 3)),
             zeros,
@@ -312,17 +337,17 @@ def internal_forces(
             cone,
             float(friction),
             0.0,
-            "no internal force: the cone problem has no solution at utilisation 1",
+            "no internal force: the reserve program has no solution",
         )
     Y = y.reshape(-1, 3)
     scale = grip / Y[:, 0].max()
-    f_act = (S.T @ y).reshape(-1, 3) * scale
     forces = np.zeros((n, 3))
-    forces[idx] = f_act
+    forces[idx] = (S.T @ y).reshape(-1, 3) * scale
     util = np.zeros(n)
-    util[idx] = S.utilisation(y)
+    util[idx] = np.clip(S.utilisation(y), 0.0, None)
     fn = np.zeros(n)
     fn[idx] = Y[:, 0] * scale
+    reserve = float(S.reserve(y).min() * scale)
     G = grasp_matrix(p, c, rho=1.0)
     residual = float(np.linalg.norm(G @ forces.reshape(-1)))
     status = "full" if active.all() else "partial"
@@ -337,6 +362,7 @@ def internal_forces(
         cone,
         float(friction),
         residual,
-        f"internal forces on {len(idx)} of {n} contacts, largest friction utilisation "
-        f"{util.max():.3g}{idle}",
+        f"internal forces on {len(idx)} of {n} contacts, smallest friction reserve "
+        f"{reserve:.3g} N, largest utilisation {util.max():.3g}{idle}",
+        reserve,
     )

@@ -1,4 +1,4 @@
-"""Command line: ``dexqp solve``, ``dexqp check``, ``dexqp solvers``.
+"""Command line: ``dexqp solve``, ``check``, ``solvers``, ``compare``, ``metrics``, ``validate``.
 
 The CLI only parses and prints; everything it does is callable from Python.
 Exit status (docs/definitions.md): 0 success (solve: converged); 1 ran but did not
@@ -63,6 +63,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     g.add_argument("source", help="a result JSON (dexqp solve --json) or a task file")
     g.add_argument("--json", metavar="OUT", help="write the metrics block here")
+    v = sub.add_parser("validate", help="squeeze and push results' grasps in MuJoCo: do they hold?")
+    v.add_argument("results", nargs="+", metavar="RESULT", help="result JSONs or folders of them")
+    v.add_argument("--mode", choices=("hand", "fingertips"), help="default: hand if planned")
+    v.add_argument(
+        "--grip", type=float, default=3.0, metavar="N", help="largest squeeze force [N] (3)"
+    )
+    v.add_argument("--json", metavar="OUT", help="write dexqp.validation/1 (or _batch/1) here")
+    v.add_argument("--plot", metavar="OUT.png", help="draw the object's trajectory (one result)")
     return p
 
 
@@ -293,6 +301,10 @@ def main(argv=None) -> int:
                 return run_cli(args)
             if args.command == "metrics":
                 return _metrics(args)
+            if args.command == "validate":
+                from dexqp.io.validate import run_cli as validate_cli
+
+                return validate_cli(args, _write_json)
     except InputError as exc:
         print(f"dexqp: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -143,3 +143,32 @@ def plot_result(result, path, title: str | None = None):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_validation(validation, path: str) -> None:
+    """The object's displacement [mm] and rotation [deg] against time, one line per
+    disturbance direction (a :class:`dexqp.validation.protocol.Validation`), with the
+    hold criterion dashed."""
+    plt = require_matplotlib()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for d in validation.directions:
+        style = "-" if d.held else "--"
+        a.plot(d.times, d.displacement * 1e3, style, label=f"{d.direction}")
+        b.plot(d.times, d.rotation, style, label=f"{d.direction}")
+    proto = validation.protocol
+    a.axhline(proto["max_displacement_m"] * 1e3, color="k", ls=":", lw=1)
+    b.axhline(proto["max_rotation_deg"], color="k", ls=":", lw=1)
+    a.set(xlabel="time under the disturbance [s]", ylabel="displacement [mm]", yscale="symlog")
+    b.set(xlabel="time under the disturbance [s]", ylabel="rotation [deg]", yscale="symlog")
+    a.legend(title="direction", fontsize=8)
+    fig.suptitle(
+        f"{validation.result or 'result'}: {validation.held_count}/6 held "
+        f"({validation.mode}, grip {validation.grip_force:g} N)"
+    )
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise InputError("--plot", f"a writable path ({exc.strerror})", path) from None
+    finally:
+        plt.close(fig)

@@ -327,7 +327,16 @@ class PlanResult:
             "candidates_tried": int(self.candidates_tried),
             "manipulability": self.manipulability,
             "bounds": None if self.bounds is None else self.bounds.to_json(),
+            "load": self.load_json(),
         }
+
+    def load_json(self) -> dict | None:
+        """The ``load`` block: the task's ``[load]`` mass and gravity, or None without one."""
+        load = self.problem.load
+        if load is None:
+            return None
+        g = np.asarray(load.gravity_direction, dtype=float)
+        return {"mass": float(load.mass), "gravity_direction": (g / np.linalg.norm(g)).tolist()}
 
     def hand_json(self) -> dict | None:
         """The ``hand`` block of the contract, or None without a hand."""

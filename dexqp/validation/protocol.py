@@ -177,16 +177,18 @@ class _Run:
         return bool(np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel)))
 
     def contacts(self, data) -> tuple[float, float]:
-        """(largest penetration [m], largest normal force [N]) over the object's contacts."""
-        depth, force = 0.0, 0.0
-        for i in range(data.ncon):
-            c = data.contact[i]
-            if c.geom1 not in self.object_geoms and c.geom2 not in self.object_geoms:
-                continue
-            depth = max(depth, -float(c.dist))
-            self.mj.mj_contactForce(self.model, data, i, self._force)
-            force = max(force, float(self._force[0]))
-        return depth, force
+        """(largest penetration [m], largest normal force [N]) over the contacts. Every
+        contact of the scene involves the object (the collision filter of
+        :mod:`dexqp.validation.scene`: effector geoms touch only the object's). With
+        elliptic cones a contact's normal force is its first constraint row's force,
+        ``efc_force[efc_address]`` (the first entry of ``mj_contactForce``)."""
+        if data.ncon == 0:
+            return 0.0, 0.0
+        con = data.contact
+        addr = con.efc_address
+        addr = addr[addr >= 0]  # -1: a contact that is no constraint (not active)
+        force = float(data.efc_force[addr].max()) if len(addr) else 0.0
+        return max(0.0, -float(con.dist.min())), force
 
     def step(self, data, squeeze: float) -> bool:
         self.effector.control(self.model, data, squeeze)

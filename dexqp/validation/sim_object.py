@@ -3,7 +3,12 @@
 Collision shape (docs/validation.md):
 
 - ``sphere``, ``ellipsoid``, ``cylinder``: the MuJoCo primitive of the same parameters
-  (exact). ``infinite_cylinder`` cannot be simulated (no finite mass): InputError.
+  (exact).
+- ``infinite_cylinder``: a finite MuJoCo cylinder of the same radius and axis, reaching
+  ``CYLINDER_EXTENSION`` = 3 cm beyond the outermost site each way along the axis. The
+  protocol fails any motion over 2 cm, so within every motion that can still count as
+  held the 6 mm fingertips stay 4 mm or more from the ends: they touch the same surface
+  as on the infinite cylinder. Its inertia is the finite piece's at the mass below.
 - ``mesh``: the mesh file (absolute ``file``, multiplied by ``scale``). It is convex when
   ``volume / hull volume > CONVEX_RATIO`` (a watertight mesh; 0.99: a dent of 1% of the
   volume is below what a 6 mm fingertip resolves on a 3-12 cm object), and then its convex
@@ -44,6 +49,7 @@ DEFAULT_MASS = 0.15  # [kg]
 CONVEX_RATIO = 0.99
 COACD_THRESHOLD = 0.05
 SITE_TOLERANCE = 2e-3  # [m]
+CYLINDER_EXTENSION = 0.03  # [m] beyond the outermost site, each way
 CACHE_KIND = "coacd"
 CACHE_VERSION = 1
 
@@ -69,7 +75,8 @@ class SimObject:
     Attributes:
         kind: the result's object kind.
         parts: the collision geoms.
-        shape: "primitive", "hull" or "decomposition".
+        shape: "primitive", "finite cylinder" (of an infinite one), "hull" or
+            "decomposition".
         mass: m [kg]; mass_source: "load" or "default".
         center_of_mass: c [m], object frame.
         inertia: (3, 3) about c [kg m^2].
@@ -214,15 +221,27 @@ def sim_object(result: dict, file: str | None = None) -> SimObject:
         inertia = _shift(R @ local @ R.T, mass, c - g)
         return SimObject(kind, parts, "primitive", mass, source, c, inertia, "", block)
     if kind == "infinite_cylinder":
-        raise InputError(
-            "object.kind",
-            "a finite object (an infinite cylinder has no mass and cannot be simulated)",
-            kind,
-            file,
-        )
+        r, g = _number(block, "radius", file), _number(block, "center", file, (3,))
+        axis = _number(block, "axis", file, (3,))
+        R = _axis_rotation(axis)
+        h = 2.0 * (_axial_extent(result, g, R[:, 2]) + CYLINDER_EXTENSION)
+        across = mass * (3 * r**2 + h**2) / 12.0
+        local = np.diag([across, across, 0.5 * mass * r**2])
+        parts = (Part("cylinder", (r, 0.5 * h), g, R),)
+        inertia = _shift(R @ local @ R.T, mass, c - g)
+        return SimObject(kind, parts, "finite cylinder", mass, source, c, inertia, "", block)
     if kind == "mesh":
         return _mesh_object(block, mass, source, c, file)
     raise InputError("object.kind", "sphere, ellipsoid, cylinder or mesh", kind, file)
+
+
+def _axial_extent(result: dict, center: np.ndarray, axis: np.ndarray) -> float:
+    """The largest |(p_i - center) . axis| [m] over the result's sites (0 without any)."""
+    try:
+        p = np.array([s["position"] for s in result.get("sites", [])], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        return 0.0
+    return float(np.abs((p.reshape(-1, 3) - center) @ axis).max()) if p.size else 0.0
 
 
 def _load_mesh(block: dict, file):
