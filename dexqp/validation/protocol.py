@@ -174,6 +174,13 @@ class _Run:
         return data.xmat[self.body].reshape(3, 3).copy()
 
     def finite(self, data) -> bool:
+        """False once the state is not finite, or MuJoCo met a bad qpos, qvel, qacc (it
+        then resets the state to the model's rest, which must not read as a hold) or ctrl
+        (it then zeroes the controls)."""
+        bad = self.mj.mjtWarning
+        for w in (bad.mjWARN_BADQPOS, bad.mjWARN_BADQVEL, bad.mjWARN_BADQACC, bad.mjWARN_BADCTRL):
+            if data.warning[int(w)].number > 0:
+                return False
         return bool(np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel)))
 
     def contacts(self, data) -> tuple[float, float]:
