@@ -12,7 +12,8 @@ nothing improves. Quick use::
 The package is layered (docs/architecture.md): :mod:`dexqp.solvers` (the QP
 gateway), :mod:`dexqp.geometry` (surfaces), :mod:`dexqp.grasp` (contacts, wrench
 set, metrics, forces), :mod:`dexqp.hand` (the manipulator), :mod:`dexqp.planning`
-(problem, state, step, planner) and :mod:`dexqp.io` (task files, CLI). The names
+(problem, state, step, planner), :mod:`dexqp.validation` (does a grasp hold? MuJoCo,
+optional) and :mod:`dexqp.io` (task files, CLI). The names
 below are loaded on first use, so ``import dexqp`` costs little more than numpy.
 """
 
@@ -51,6 +52,8 @@ _LAZY = {
     "deficiency": "dexqp.grasp.wrench_set",
     "paper_residual": "dexqp.grasp.wrench_set",
     "support": "dexqp.grasp.wrench_set",
+    "internal_forces": "dexqp.grasp.internal_forces",
+    "validate": "dexqp.validation",
 }
 
 __all__ = sorted(

@@ -63,15 +63,14 @@ def _sites(data: dict, file):
     try:
         p = np.array([s["position"] for s in sites], dtype=float).reshape(-1, 3)
         n = np.array([s["normal"] for s in sites], dtype=float).reshape(-1, 3)
-        t = np.array([s["tangents"] for s in sites], dtype=float).reshape(-1, 2, 3)
     except (KeyError, TypeError, ValueError):
-        raise InputError(
-            "sites", "sites with position [3], normal [3] and tangents [2][3]", None, file
-        ) from None
+        raise InputError("sites", "sites with position [3] and normal [3]", None, file) from None
     names = [str(s.get("name", i)) for i, s in enumerate(sites)]
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(n)) and np.all(np.isfinite(t))):
-        raise InputError("sites", "finite positions, normals and tangents", None, file)
-    return p, n, t, names
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(n))) or p.shape != n.shape:
+        raise InputError("sites", "finite positions and normals, one each per site", None, file)
+    if np.any(np.linalg.norm(n, axis=1) < 1e-9):
+        raise InputError("sites", "nonzero normals", None, file)
+    return p, n, names
 
 
 def _model_number(data: dict, key: str, file, low: float) -> float:
@@ -102,6 +101,7 @@ def validate(
     grip: float = DEFAULT_GRIP,
     protocol=None,
     contact=None,
+    normals: str = "surface",
 ):
     """Squeeze and push a result's grasp in MuJoCo.
 
@@ -114,6 +114,11 @@ def validate(
             hold criterion); default the protocol of docs/validation.md.
         contact: :class:`dexqp.validation.scene.ContactSettings` overrides as a dict
             (e.g. ``{"solref": (0.004, 1.0)}``); friction always from the result.
+        normals: "surface" (default): squeeze along the simulated surface's normals at
+            the sites (a mesh's face normals, :meth:`SimObject.contact_normals`) and place
+            the fingertips along them; "planned": along the result's normals (the
+            planner's interpolated normals; on a mesh the contact the simulator makes
+            then has the face's normal all the same).
 
     Returns:
         :class:`dexqp.validation.protocol.Validation`.
@@ -143,14 +148,21 @@ def validate(
         raise InputError("hand", "a hand block for --mode hand (a hand was planned)", None, file)
     if not np.isfinite(grip) or grip <= 0:
         raise InputError("--grip", "a finite force > 0 [N]", grip, file)
-    p, n, t, names = _sites(data, file)
+    p, n, names = _sites(data, file)
     mu = _model_number(data, "friction", file, 1e-9)
     gamma = _model_number(data, "torsional_friction", file, 0.0)
     k = int(_model_number(data, "cone_edges", file, 3))
     c = np.asarray(data["model"].get("center_of_mass", (0, 0, 0)), dtype=float)
     obj = sim_object(data, file)
     distances = check_sites(obj, p, names, file)
-    squeeze = internal_forces(p, n, mu, grip, c, "soc", k, (t[:, 0], t[:, 1]))
+    n_planned = n / np.linalg.norm(n, axis=1, keepdims=True)
+    if normals not in ("surface", "planned"):
+        raise InputError("normals", '"surface" or "planned"', normals, file)
+    n_surface = obj.contact_normals(p, n_planned)
+    cos = np.clip((n_surface * n_planned).sum(axis=1), -1.0, 1.0)
+    deviation = np.degrees(np.arccos(cos))  # simulated surface vs planned normal
+    n = n_surface if normals == "surface" else n_planned
+    squeeze = internal_forces(p, n, mu, grip, c, "soc", k)
     forces = squeeze.forces if squeeze.exists else -grip * n
     settings = ContactSettings(mu, gamma, **(contact or {}))
     protocol = protocol or ProtocolSettings()
@@ -193,6 +205,8 @@ def validate(
             "cache_source": obj.cache_source,
         },
         site_distances_m=[float(d) for d in distances],
+        normal_deviation_deg=[float(a) for a in deviation],
+        normals=normals,
         contact=settings.to_json(),
         protocol=protocol.to_json(),
         timing=timing,

@@ -131,10 +131,11 @@ class Fingertips:
                 jnt = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
                 data.qpos[model.jnt_qposadr[jnt]] = 0.0  # the rest position
         self._actuators = np.asarray(ids, dtype=int)
+        self._per_squeeze = self.forces.reshape(-1) / self.kp  # targets at squeeze 1 [m]
 
     def control(self, model, data, squeeze: float) -> None:
-        s = float(np.clip(squeeze, 0.0, 1.0))
-        data.ctrl[self._actuators] = (s / self.kp) * self.forces.reshape(-1)
+        s = min(1.0, max(0.0, float(squeeze)))
+        data.ctrl[self._actuators] = self._per_squeeze * s
 
     def contact_geoms(self) -> set[str]:
         return {self._name(i, "_tip") for i in range(len(self.rest))}

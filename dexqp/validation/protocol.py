@@ -21,6 +21,7 @@ whole validation, while settling) does not hold, with a reason; no NaN reaches t
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -109,6 +110,8 @@ class Validation:
     internal_forces: dict
     object: dict
     site_distances_m: list
+    normal_deviation_deg: list
+    normals: str
     contact: dict
     protocol: dict
     timing: dict
@@ -136,6 +139,8 @@ class Validation:
             "internal_forces": self.internal_forces,
             "object": self.object,
             "site_distances_m": self.site_distances_m,
+            "normal_deviation_deg": self.normal_deviation_deg,
+            "normals": self.normals,
             "contact": self.contact,
             "protocol": self.protocol,
             "timing": self.timing,
@@ -143,10 +148,10 @@ class Validation:
         }
 
 
-def _angle_deg(R0: np.ndarray, R: np.ndarray) -> float:
-    """The rotation angle [deg] of ``R0^T R``."""
-    c = 0.5 * (np.trace(R0.T @ R) - 1.0)
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+def _angle_deg(q0, q) -> float:
+    """The rotation angle [deg] between unit quaternions q0 and q: 2 acos |q0 . q|."""
+    dot = abs(q0[0] * q[0] + q0[1] * q[1] + q0[2] * q[2] + q0[3] * q[3])
+    return math.degrees(2.0 * math.acos(min(1.0, dot)))
 
 
 class _Run:
@@ -163,24 +168,31 @@ class _Run:
         effector.bind(self.model, self.data)
         mujoco.mj_forward(self.model, self.data)
         self.body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
-        self.object_geoms = set(np.flatnonzero(self.model.geom_bodyid == self.body).tolist())
+        bad = mujoco.mjtWarning
+        self._bad = [
+            int(w)
+            for w in (
+                bad.mjWARN_BADQPOS,
+                bad.mjWARN_BADQVEL,
+                bad.mjWARN_BADQACC,
+                bad.mjWARN_BADCTRL,
+            )
+        ]
         self.peak_force = 0.0
-        self._force = np.zeros(6)
 
     def com(self, data) -> np.ndarray:
         return data.xipos[self.body].copy()
 
-    def rotation(self, data) -> np.ndarray:
-        return data.xmat[self.body].reshape(3, 3).copy()
+    def quat(self, data) -> np.ndarray:
+        return data.xquat[self.body].copy()
 
     def finite(self, data) -> bool:
-        """False once the state is not finite, or MuJoCo met a bad qpos, qvel, qacc (it
+        """False when the state is not finite, or MuJoCo met a bad qpos, qvel, qacc (it
         then resets the state to the model's rest, which must not read as a hold) or ctrl
-        (it then zeroes the controls)."""
-        bad = self.mj.mjtWarning
-        for w in (bad.mjWARN_BADQPOS, bad.mjWARN_BADQVEL, bad.mjWARN_BADQACC, bad.mjWARN_BADCTRL):
-            if data.warning[int(w)].number > 0:
-                return False
+        (it then zeroes the controls) at any step so far: its warning counters keep
+        count, so one check at the end of a phase covers every step of it."""
+        if any(data.warning[w].number > 0 for w in self._bad):
+            return False
         return bool(np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel)))
 
     def contacts(self, data) -> tuple[float, float]:
@@ -197,12 +209,13 @@ class _Run:
         force = float(data.efc_force[addr].max()) if len(addr) else 0.0
         return max(0.0, -float(con.dist.min())), force
 
-    def step(self, data, squeeze: float) -> bool:
+    def step(self, data, squeeze: float) -> None:
         self.effector.control(self.model, data, squeeze)
         self.mj.mj_step(self.model, data)
-        _, f = self.contacts(data)
-        self.peak_force = max(self.peak_force, f)
-        return self.finite(data)
+        if data.ncon:
+            _, f = self.contacts(data)
+            if f > self.peak_force:
+                self.peak_force = f
 
 
 def run_protocol(spec, effector, mass: float, settings: ProtocolSettings = ProtocolSettings()):
@@ -218,27 +231,22 @@ def run_protocol(spec, effector, mass: float, settings: ProtocolSettings = Proto
     model, data = run.model, run.data
     dt = model.opt.timestep
     t1 = time.perf_counter()
-    com0, R0 = run.com(data), run.rotation(data)
+    com0, q0 = run.com(data), run.quat(data)
     n_ramp, n_hold = int(round(settings.ramp_s / dt)), int(round(settings.hold_s / dt))
-    ok = True
     for k in range(n_ramp + n_hold):
-        if not run.step(data, min(1.0, (k + 1) / max(n_ramp, 1))):
-            ok = False
-            break
+        run.step(data, min(1.0, (k + 1) / max(n_ramp, 1)))
     t2 = time.perf_counter()
     disturbance = mass * GRAVITY
-    if not ok:
+    if not run.finite(data):
         nan = float("nan")
-        outcomes = tuple(
-            DirectionOutcome(name, False, nan, nan, "the simulation diverged while settling")
-            for name, _ in DIRECTIONS
-        )
+        why = "the simulation diverged while settling"
+        outcomes = tuple(DirectionOutcome(name, False, nan, nan, why) for name, _ in DIRECTIONS)
         timing = {"build_s": t1 - t0, "settle_s": t2 - t1, "directions_s": 0.0}
-        return outcomes, nan, nan, nan, nan, "the simulation diverged while settling", timing
-    drift = float(np.linalg.norm(run.com(data) - com0))
-    turn = _angle_deg(R0, run.rotation(data))
+        return outcomes, nan, nan, nan, nan, why, timing
+    settled_com, settled_q = run.com(data), run.quat(data)
+    drift = float(np.linalg.norm(settled_com - com0))
+    turn = _angle_deg(q0, settled_q)
     penetration, _ = run.contacts(data)
-    settled_com, settled_R = run.com(data), run.rotation(data)
     reason = ""
     if drift >= settings.max_displacement or turn >= settings.max_rotation_deg:
         reason = (
@@ -247,24 +255,32 @@ def run_protocol(spec, effector, mass: float, settings: ProtocolSettings = Proto
         )
     work = run.mj.MjData(model)
     n_dist = int(round(settings.disturb_s / dt))
+    every = max(1, settings.record_every)
+    xipos, xquat, body = work.xipos, work.xquat, run.body
+    cx, cy, cz = (float(v) for v in settled_com)
     outcomes = []
     for name, d in DIRECTIONS:
         run.mj.mj_copyData(work, model, data)
-        work.xfrc_applied[run.body, :3] = disturbance * np.asarray(d)
+        work.xfrc_applied[body, :3] = disturbance * np.asarray(d)
         times, disp, rot = [], [], []
-        worst_d, worst_r, why = 0.0, 0.0, ""
+        worst_d = worst_r = 0.0
         for k in range(n_dist):
-            if not run.step(work, 1.0):
-                worst_d = worst_r = float("nan")
-                why = "the simulation diverged"
-                break
-            x = float(np.linalg.norm(run.com(work) - settled_com))
-            a = _angle_deg(settled_R, run.rotation(work))
-            worst_d, worst_r = max(worst_d, x), max(worst_r, a)
-            if (k + 1) % settings.record_every == 0:
+            run.step(work, 1.0)
+            p, q = xipos[body], xquat[body]
+            x = math.sqrt((p[0] - cx) ** 2 + (p[1] - cy) ** 2 + (p[2] - cz) ** 2)
+            a = _angle_deg(settled_q, q)
+            if x > worst_d:
+                worst_d = x
+            if a > worst_r:
+                worst_r = a
+            if (k + 1) % every == 0:
                 times.append((k + 1) * dt)
                 disp.append(x)
                 rot.append(a)
+        why = ""
+        if not run.finite(work):
+            worst_d = worst_r = float("nan")
+            why = "the simulation diverged"
         held = (
             not why and worst_d < settings.max_displacement and worst_r < settings.max_rotation_deg
         )

@@ -27,6 +27,13 @@ moved to the planner's centre of mass c (``model.center_of_mass``) by the parall
 theorem ``I_c = I_g + m (|d|^2 I - d d^T)``, ``d = c - g`` (g the solid's centroid): the
 free body's centre of mass is the point the planner took torques about.
 
+Normals: the simulator's contact normal on a mesh is the normal of the face it touches,
+which on a coarse mesh can differ much from the planner's interpolated (smooth) normal at
+the same point (measured: up to 52 degrees on a 470-face benchmark mesh).
+:meth:`SimObject.contact_normals` gives the faces' normals; the validation squeezes
+along them (the grasp at the planned points, on the polyhedron that is simulated) and
+reports each site's deviation from the planned normal.
+
 Sites: :meth:`SimObject.site_distances` is each site's signed distance to the collision
 shape (positive outside; for the parts' union the smallest over the parts, exact outside
 and the depth inside the deepest part). A site farther than ``SITE_TOLERANCE`` = 2 mm
@@ -93,6 +100,20 @@ class SimObject:
     inertia: np.ndarray
     cache_source: str
     describe: dict
+    surface: object = None  # trimesh.Trimesh of a mesh object (its faces), else None
+
+    def contact_normals(self, points, planned) -> np.ndarray:
+        """The outward normals (m, 3) the simulated surface has at the points: for a mesh
+        the normal of its face nearest each point (the polyhedron the simulator collides
+        with), for the exact primitives the planned normals ``planned`` (m, 3)."""
+        planned = np.atleast_2d(np.asarray(planned, dtype=float))
+        if self.surface is None:
+            return planned / np.linalg.norm(planned, axis=1, keepdims=True)
+        import trimesh
+
+        x = np.atleast_2d(np.asarray(points, dtype=float))
+        _, _, face = trimesh.proximity.closest_point(self.surface, x)
+        return np.asarray(self.surface.face_normals[face], dtype=float)
 
     def site_distances(self, points) -> np.ndarray:
         """Signed distance [m] of each point (m, 3) to the collision shape (+ outside)."""
@@ -140,14 +161,18 @@ def _part_distance(part: Part, block: dict, x: np.ndarray) -> np.ndarray:
 
 
 def _convex_distance(vertices, faces, x: np.ndarray) -> np.ndarray:
-    """Signed distance to a convex polytope: exact outside (closest point on its
-    triangles), ``max_f (n_f . (x - v_f))`` inside (the depth below the nearest facet)."""
-    import trimesh
+    """Signed distance to a convex polytope: exact outside (the closest point on its
+    triangles, all of them, vectorised), ``max_f (n_f . (x - v_f))`` inside (the depth
+    below the nearest facet's plane)."""
+    from trimesh.triangles import closest_point, normals
 
-    tm = trimesh.Trimesh(vertices, faces, process=False)
-    _, dist, _ = trimesh.proximity.closest_point(tm, x)
-    planes = (x[:, None, :] - vertices[faces[:, 0]][None]) * tm.face_normals[None]
-    depth = planes.sum(axis=2).max(axis=1)
+    tri = vertices[faces]  # (F, 3, 3)
+    nrm, ok = normals(tri)
+    tri = tri[ok]
+    m, f = len(x), len(tri)
+    q = closest_point(np.tile(tri, (m, 1, 1)), np.repeat(x, f, axis=0))
+    dist = np.linalg.norm(q - np.repeat(x, f, axis=0), axis=1).reshape(m, f).min(axis=1)
+    depth = ((x[:, None, :] - tri[None, :, 0]) * nrm[None]).sum(axis=2).max(axis=1)
     return np.where(depth <= 0.0, depth, dist)
 
 
@@ -260,8 +285,8 @@ def _load_mesh(block: dict, file):
 
 
 def decompose(vertices: np.ndarray, faces: np.ndarray) -> tuple[list[tuple], str]:
-    """CoACD's convex parts [(V_k, F_k)] of a mesh, cached by content; and where they came
-    from ("disk" or "built")."""
+    """CoACD's convex parts [(V_k, F_k)] of a mesh (each stored as its convex hull, wound
+    outward), cached by content; and where they came from ("disk" or "built")."""
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(vertices, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
@@ -283,7 +308,7 @@ def decompose(vertices: np.ndarray, faces: np.ndarray) -> tuple[list[tuple], str
     coacd.set_log_level("error")
     mesh = coacd.Mesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64))
     raw = coacd.run_coacd(mesh, threshold=COACD_THRESHOLD, seed=0)
-    parts = [(np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)) for v, f in raw]
+    parts = [_hull_arrays(v, f) for v, f in raw]
     vo = np.cumsum([0] + [len(v) for v, _ in parts])
     fo = np.cumsum([0] + [len(f) for _, f in parts])
     save_arrays(
@@ -300,11 +325,13 @@ def decompose(vertices: np.ndarray, faces: np.ndarray) -> tuple[list[tuple], str
     return parts, "built"
 
 
-def _hull_part(vertices, faces) -> Part:
+def _hull_arrays(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    """The convex hull's (vertices, faces) of a mesh: consistently wound outward."""
     import trimesh
 
-    hull = trimesh.Trimesh(vertices, faces, process=True).convex_hull
-    return Part("mesh", vertices=np.asarray(hull.vertices), faces=np.asarray(hull.faces))
+    hull = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces), process=True)
+    hull = hull.convex_hull
+    return np.asarray(hull.vertices, dtype=np.float64), np.asarray(hull.faces, dtype=np.int64)
 
 
 def _mesh_object(block: dict, mass: float, source: str, c: np.ndarray, file) -> SimObject:
@@ -312,14 +339,16 @@ def _mesh_object(block: dict, mass: float, source: str, c: np.ndarray, file) -> 
     hull = tm.convex_hull
     convex = tm.is_watertight and tm.volume > CONVEX_RATIO * hull.volume
     if convex:
-        parts, shape, cache = (_hull_part(tm.vertices, tm.faces),), "hull", ""
+        v, f = _hull_arrays(tm.vertices, tm.faces)
+        parts, shape, cache = (Part("mesh", vertices=v, faces=f),), "hull", ""
     else:
         raw, cache = decompose(np.asarray(tm.vertices), np.asarray(tm.faces))
-        parts, shape = tuple(_hull_part(v, f) for v, f in raw), "decomposition"
+        parts = tuple(Part("mesh", vertices=v, faces=f) for v, f in raw)
+        shape = "decomposition"
     solid = tm if tm.is_watertight else hull
     props = solid.mass_properties  # at density 1: mass = volume
     g = np.asarray(props["center_mass"], dtype=float)
     inertia = np.asarray(props["inertia"], dtype=float) * (mass / float(props["mass"]))
     return SimObject(
-        "mesh", parts, shape, mass, source, c, _shift(inertia, mass, c - g), cache, block
+        "mesh", parts, shape, mass, source, c, _shift(inertia, mass, c - g), cache, block, tm
     )
