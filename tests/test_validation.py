@@ -298,3 +298,20 @@ def test_cli_one_result_many_results_and_the_exit_statuses(tmp_path):
     status, out, err = run_cli("validate", tmp_path / "runs" / "other.json")
     assert status == 2 and "Traceback" not in err
     assert err.count("\n") == 1 and "other.json: schema" in err
+
+
+def test_the_squeeze_follows_the_mesh_faces_and_the_deviation_is_reported(tmp_path):
+    """Planned normals tilted 30 degrees off the box's faces: the squeeze is along the
+    faces' normals (an antipodal pair: pure normal pushes), the deviation is 30 degrees."""
+    tilt = np.radians(30.0)
+    p = np.array([[0.02, 0.0, 0.0], [-0.02, 0.0, 0.0]])
+    n = np.array([[np.cos(tilt), 0.0, np.sin(tilt)], [-np.cos(tilt), 0.0, np.sin(tilt)]])
+    data = result_dict(p, n, 0.5, mesh_block(box_mesh(tmp_path)))
+    v = validate(data)
+    np.testing.assert_allclose(v.normal_deviation_deg, 30.0, atol=1e-6)
+    np.testing.assert_allclose(v.internal_forces["forces"], [[-3, 0, 0], [3, 0, 0]], atol=1e-6)
+    assert v.held and v.normals == "surface"
+    # along the planned normals -n_i points 30 deg below the line of the pair, beyond the
+    # 26.6 deg cone of mu 0.5: no internal force, and the normal pushes do not hold
+    planned = validate(data, normals="planned")
+    assert planned.internal_forces["status"] == "none" and not planned.held
