@@ -6,8 +6,10 @@ internal forces (n, 3) [N] they should apply to the object (object frame,
 :mod:`dexqp.grasp.internal_forces`), plus its own data, and implements:
 
 - ``attach(spec)``: add its bodies, joints, geoms and actuators to ``spec.worldbody``
-  (names prefixed by its mode; the geoms that may touch the object through
-  :func:`dexqp.validation.scene.effector_geom`);
+  (names prefixed by its mode). Every collision geom goes through
+  :func:`dexqp.validation.scene.effector_geom` (contact parameters, and the filter by
+  which effector geoms touch the object and never one another: the protocol counts
+  every contact of the scene as one with the object);
 - ``bind(model, data)``: after compiling, look up its ids and put its joints at the
   planned configuration;
 - ``control(model, data, squeeze)``: write ``data.ctrl``; ``squeeze`` in [0, 1] ramps the
