@@ -277,8 +277,10 @@ def test_cli_one_result_many_results_and_the_exit_statuses(tmp_path):
     bad.write_text(json.dumps(sphere_result([0.0, 180.0], 0.1)))
     (tmp_path / "runs" / "other.json").write_text('{"schema": "dexqp.compare/1"}')
 
-    status, out, err = run_cli("validate", good, "--json", tmp_path / "one.json")
+    plot = tmp_path / "one.png"
+    status, out, err = run_cli("validate", good, "--json", tmp_path / "one.json", "--plot", plot)
     assert status == 0, err
+    assert plot.stat().st_size > 10_000  # the trajectories were drawn
     assert "HELD 6/6" in out and "+x" in out
     one = json.loads((tmp_path / "one.json").read_text())
     assert one["schema"] == "dexqp.validation/1" and one["result"] == str(good)

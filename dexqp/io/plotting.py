@@ -153,13 +153,15 @@ def plot_validation(validation, path: str) -> None:
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
     for d in validation.directions:
         style = "-" if d.held else "--"
-        a.plot(d.times, d.displacement * 1e3, style, label=f"{d.direction}")
-        b.plot(d.times, d.rotation, style, label=f"{d.direction}")
+        a.plot(d.times, np.maximum(d.displacement * 1e3, 1e-3), style, label=d.direction)
+        b.plot(d.times, np.maximum(d.rotation, 1e-3), style, label=d.direction)
     proto = validation.protocol
     a.axhline(proto["max_displacement_m"] * 1e3, color="k", ls=":", lw=1)
     b.axhline(proto["max_rotation_deg"], color="k", ls=":", lw=1)
-    a.set(xlabel="time under the disturbance [s]", ylabel="displacement [mm]", yscale="symlog")
-    b.set(xlabel="time under the disturbance [s]", ylabel="rotation [deg]", yscale="symlog")
+    a.set(xlabel="time under the disturbance [s]", ylabel="displacement [mm]", yscale="log")
+    b.set(xlabel="time under the disturbance [s]", ylabel="rotation [deg]", yscale="log")
+    a.set_ylim(bottom=1e-2)  # [mm]; smaller values are drawn at the floor
+    b.set_ylim(bottom=1e-2)  # [deg]
     a.legend(title="direction", fontsize=8)
     fig.suptitle(
         f"{validation.result or 'result'}: {validation.held_count}/6 held "
