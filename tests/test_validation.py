@@ -233,6 +233,8 @@ def test_a_site_a_centimetre_off_the_mesh_is_refused(tmp_path):
         (lambda d: d.pop("sites"), "sites"),
         (lambda d: d["model"].update(friction="a lot"), "model.friction"),
         (lambda d: d["object"].update(kind="cube"), "object.kind"),
+        (lambda d: d["model"].update(center_of_mass=[0, 0]), "model.center_of_mass"),
+        (lambda d: d["object"].update(radius=None), "object.radius"),
     ],
 )
 def test_bad_results_are_input_errors_naming_the_key(change, key):

@@ -152,8 +152,8 @@ def validate(
     mu = _model_number(data, "friction", file, 1e-9)
     gamma = _model_number(data, "torsional_friction", file, 0.0)
     k = int(_model_number(data, "cone_edges", file, 3))
-    c = np.asarray(data["model"].get("center_of_mass", (0, 0, 0)), dtype=float)
     obj = sim_object(data, file)
+    c = obj.center_of_mass
     distances = check_sites(obj, p, names, file)
     n_planned = n / np.linalg.norm(n, axis=1, keepdims=True)
     if normals not in ("surface", "planned"):

@@ -220,7 +220,13 @@ def sim_object(result: dict, file: str | None = None) -> SimObject:
         raise InputError("object", "an object block with a kind", block, file)
     kind = block["kind"]
     mass, source = _mass(result)
-    c = np.asarray(result.get("model", {}).get("center_of_mass", (0, 0, 0)), dtype=float)
+    try:
+        c = np.asarray(result.get("model", {}).get("center_of_mass", (0, 0, 0)), dtype=float)
+    except (TypeError, ValueError):
+        c = np.full(1, np.nan)
+    if c.shape != (3,) or not np.all(np.isfinite(c)):
+        got = result.get("model", {}).get("center_of_mass")
+        raise InputError("model.center_of_mass", "3 finite numbers [m]", got, file)
     if kind == "sphere":
         r, g = _number(block, "radius", file), _number(block, "center", file, (3,))
         parts = (Part("sphere", (r,), g),)
