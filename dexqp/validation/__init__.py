@@ -167,7 +167,10 @@ def validate(
     settings = ContactSettings(mu, gamma, **(contact or {}))
     protocol = protocol or ProtocolSettings()
     spec = build_spec(obj, settings)
-    effector = make_effector(mode, data, p, n, forces, settings, distances)
+    try:
+        effector = make_effector(mode, data, p, n, forces, settings, distances)
+    except InputError as exc:
+        raise exc.with_file(file) if file else exc from None
     effector.attach(spec)
     t_prep = time.perf_counter() - t0
     outcomes, depth, peak, drift, turn, reason, timing = run_protocol(
