@@ -133,6 +133,7 @@ def test_an_unstable_simulation_is_not_held_and_writes_no_nan(monkeypatch):
     monkeypatch.setattr(effectors.Fingertips, "control", wild)
     v = validate(sphere_result([0.0, 180.0], 0.5))
     assert not v.held and "diverged" in v.reason
+    assert "MuJoCo: Nan, Inf or huge value in CTRL" in v.reason  # its warning, caught
     out = json.loads(json.dumps(v.to_json(), allow_nan=False))
     assert out["directions"][0]["displacement_m"] is None
     assert DirectionOutcome("+x", False, float("nan"), 1.0).to_json()["displacement_m"] is None

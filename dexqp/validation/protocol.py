@@ -226,6 +226,22 @@ def run_protocol(spec, effector, mass: float, settings: ProtocolSettings = Proto
         rotation [deg], reason ("" or why it did not hold), timing {build_s, settle_s,
         directions_s}).
     """
+    import mujoco
+
+    warnings: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(warnings.append)  # not to stdout and MUJOCO_LOG.TXT
+    try:
+        out = _run_protocol(spec, effector, mass, settings)
+    finally:
+        mujoco.set_mju_user_warning(previous)
+    outcomes, penetration, peak, drift, turn, reason, timing = out
+    if warnings and reason:
+        reason += f" (MuJoCo: {warnings[0].strip()})"
+    return outcomes, penetration, peak, drift, turn, reason, timing
+
+
+def _run_protocol(spec, effector, mass: float, settings: ProtocolSettings):
     t0 = time.perf_counter()
     run = _Run(spec, effector, settings)
     model, data = run.model, run.data
