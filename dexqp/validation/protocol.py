@@ -15,8 +15,10 @@
    rotation (the angle of ``R_settled^T R``) under ``max_rotation_deg`` (15 degrees).
 4. The peak contact force is the largest normal force of any contact over the whole run.
 
-A non-finite state (the simulation blew up) ends that phase: the direction (or the
-whole validation, while settling) does not hold, with a reason; no NaN reaches the JSON.
+A non-finite state (the simulation blew up), or one MuJoCo flags as unstable, ends that
+phase: the direction (or the whole validation, while settling) does not hold, with a
+reason; MuJoCo's warnings are caught during the run (``set_mju_user_warning``) and the
+first is added to the reason; no NaN reaches the JSON.
 """
 
 from __future__ import annotations
