@@ -1,5 +1,5 @@
-"""Command line: ``dexqp solve``, ``dexqp check``, ``dexqp solvers``, ``dexqp batch``,
-``dexqp cache``, ...
+"""Command line: ``dexqp solve``, ``check``, ``solvers``, ``compare``, ``metrics``, ``validate``,
+``batch``, ``cache``.
 
 The CLI only parses and prints; everything it does is callable from Python.
 Exit status (docs/definitions.md): 0 success (solve: converged); 1 ran but did not
@@ -85,6 +85,14 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="with --report: print it as JSON")
     k = sub.add_parser("cache", help="the model cache: its folder and size, or empty it")
     k.add_argument("action", choices=("info", "clear"), help="info: folder, entries, size")
+    v = sub.add_parser("validate", help="squeeze and push results' grasps in MuJoCo: do they hold?")
+    v.add_argument("results", nargs="+", metavar="RESULT", help="result JSONs or folders of them")
+    v.add_argument("--mode", choices=("hand", "fingertips"), help="default: hand if planned")
+    v.add_argument(
+        "--grip", type=float, default=3.0, metavar="N", help="largest squeeze force [N] (3)"
+    )
+    v.add_argument("--json", metavar="OUT", help="write dexqp.validation/1 (or _batch/1) here")
+    v.add_argument("--plot", metavar="OUT.png", help="draw the object's trajectory (one result)")
     return p
 
 
@@ -354,6 +362,10 @@ def main(argv=None) -> int:
                 return batch_cli(args)
             if args.command == "cache":
                 return _cache(args)
+            if args.command == "validate":
+                from dexqp.io.validate import run_cli as validate_cli
+
+                return validate_cli(args, _check_outputs)
     except InputError as exc:
         print(f"dexqp: error: {exc}{_not_written(args)}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -165,3 +165,32 @@ def plot_result(result, path, title: str | None = None):
         write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110), "--plot")
     finally:
         plt.close(fig)
+
+
+def plot_validation(validation, path: str) -> None:
+    """The object's displacement [mm] and rotation [deg] against time, one line per
+    disturbance direction (a :class:`dexqp.validation.protocol.Validation`), with the
+    hold criterion dashed."""
+    plt = require_matplotlib()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for d in validation.directions:
+        style = "-" if d.held else "--"
+        a.plot(d.times, np.maximum(d.displacement * 1e3, 1e-3), style, label=d.direction)
+        b.plot(d.times, np.maximum(d.rotation, 1e-3), style, label=d.direction)
+    proto = validation.protocol
+    a.axhline(proto["max_displacement_m"] * 1e3, color="k", ls=":", lw=1)
+    b.axhline(proto["max_rotation_deg"], color="k", ls=":", lw=1)
+    a.set(xlabel="time under the disturbance [s]", ylabel="displacement [mm]", yscale="log")
+    b.set(xlabel="time under the disturbance [s]", ylabel="rotation [deg]", yscale="log")
+    a.set_ylim(bottom=1e-2)  # [mm]; smaller values are drawn at the floor
+    b.set_ylim(bottom=1e-2)  # [deg]
+    a.legend(title="direction", fontsize=8)
+    fig.suptitle(
+        f"{validation.result or 'result'}: {validation.held_count}/6 held "
+        f"({validation.mode}, grip {validation.grip_force:g} N)"
+    )
+    fig.tight_layout()
+    try:
+        write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110), "--plot")
+    finally:
+        plt.close(fig)

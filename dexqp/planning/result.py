@@ -340,8 +340,17 @@ class PlanResult:
             "bounds": None if self.bounds is None else self.bounds.to_json(),
             "warnings": list(getattr(p.surface, "warnings", ())),
             "backends": self.backends,
+            "load": self.load_json(),
         }
         return finite_json(out)
+
+    def load_json(self) -> dict | None:
+        """The ``load`` block: the task's ``[load]`` mass and gravity, or None without one."""
+        load = self.problem.load
+        if load is None:
+            return None
+        g = np.asarray(load.gravity_direction, dtype=float)
+        return {"mass": float(load.mass), "gravity_direction": (g / np.linalg.norm(g)).tolist()}
 
     def hand_json(self) -> dict | None:
         """The ``hand`` block of the contract, or None without a hand."""

@@ -215,7 +215,9 @@ class Hand:
         kp: float = DEFAULT_KP,
         dampratio: float = DEFAULT_DAMPRATIO,
         file: str | None = None,
+        contact=None,
     ):
+        self.contact = contact  # dexqp.validation.scene.ContactSettings, or None
         self.plan = hand if isinstance(hand, HandPlan) else HandPlan.from_json(hand, sites, file)
         forces = np.asarray(forces, dtype=float)
         if forces.shape != (len(self.plan.fingertips), 3) or not np.all(np.isfinite(forces)):
@@ -274,6 +276,10 @@ class Hand:
                 geom.priority = -1
                 geom.friction = [self.friction, 0.0, 0.0]
                 geom.condim = 3
+                if self.contact is not None:
+                    from dexqp.validation.scene import hand_geom
+
+                    hand_geom(geom, self.contact)
                 self._geoms.append(PREFIX + geom.name)
         known = {j.name for j in child.joints}
         missing = [n for n in self.plan.joint_names if n not in known]
