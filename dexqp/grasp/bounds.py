@@ -1,7 +1,8 @@
 """A true upper bound of what one contact anywhere on a surface can transmit along each task axis.
 
-Contribution of a contact. With the twelve task directions ``D_j = (d_f, d_m)``
-(:data:`dexqp.grasp.wrench_set.DIRECTIONS`) and a primitive wrench ``w = [f ; r x f / rho]``
+Contribution of a contact. With the task directions ``D_j = (d_f, d_m)`` (unit 6-vectors:
+the twelve axes of :data:`dexqp.grasp.wrench_set.DIRECTIONS` unless a larger set is asked
+for) and a primitive wrench ``w = [f ; r x f / rho]``
 (``r = p - c``), ``D_j . w = f . g_j(p)`` with
 
     g_j(p) = d_f + (d_m x r) / rho                                             (3,)
@@ -31,6 +32,11 @@ s``; the support of ``S(n)`` is s-Lipschitz in g; ``|g_j(p) - g_j(q)| <= |p - q|
     c*_j(p) <= c*_j(q) + e_Zj,
     e_Zj = s (2 sin(theta_Z / 2) G_Zj + d_Z / rho [moment axes]) + gamma 2 sin(theta_Z / 2) / rho
                                                                    [soft fingers, moment axes]
+
+For a general unit direction (both halves nonzero) the same argument gives
+``|g_j(p) - g_j(q)| <= |d_m| |p - q| / rho``, ``G_Zj = |d_f| + (|d_m x r_q| + |d_m| d_Z) /
+rho`` and ``e_Zj = s (2 sin(theta_Z / 2) G_Zj + |d_m| d_Z / rho) + gamma |d_m| 2 sin(theta_Z /
+2) / rho``, which is the formula above on the axes (``|d_f|, |d_m|`` in {0, 1}).
 
 and ``best_j = max_Z (c*_j(q_Z) + e_Zj)`` is an upper bound of ``c_j`` over the surface
 (the "resolution term" is ``e``). The cells, per surface (:func:`surface_cells`):
@@ -118,14 +124,18 @@ class Cells:
         return self.position.shape[0]
 
 
-def rotation_max_contributions(position, normal, mu: float, center, rho: float, gamma=0.0):
-    """``c*_j(p)`` (M, 12) [N] (module docstring): each point's contribution to the twelve
-    directions, maximised over the pyramid's rotation about the normal (any k)."""
+def rotation_max_contributions(
+    position, normal, mu: float, center, rho: float, gamma=0.0, directions=None
+):
+    """``c*_j(p)`` (M, D) [N] (module docstring): each point's contribution to the
+    ``directions`` (D, 6) (default the twelve of DIRECTIONS), maximised over the pyramid's
+    rotation about the normal (any k)."""
     p = np.asarray(position, dtype=float).reshape(-1, 3)
     n = np.asarray(normal, dtype=float).reshape(-1, 3)
     r = p - np.asarray(center, dtype=float)
-    df, dm = DIRECTIONS[:, :3], DIRECTIONS[:, 3:]
-    g = df[None, :, :] + np.cross(dm[None, :, :], r[:, None, :]) / rho  # (M, 12, 3)
+    D = DIRECTIONS if directions is None else np.asarray(directions, dtype=float)
+    df, dm = D[:, :3], D[:, 3:]
+    g = df[None, :, :] + np.cross(dm[None, :, :], r[:, None, :]) / rho  # (M, D, 3)
     ng = np.einsum("mi,mji->mj", n, g)
     gt = np.linalg.norm(g - ng[..., None] * n[:, None, :], axis=2)
     phi = -ng + mu * gt
@@ -134,19 +144,29 @@ def rotation_max_contributions(position, normal, mu: float, center, rho: float, 
     return np.maximum(phi, 0.0)
 
 
-def cell_excess(cells: Cells, mu: float, center, rho: float, gamma=0.0) -> np.ndarray:
-    """The resolution term ``e_Zj`` (M, 12) [N] of every cell (module docstring)."""
+def cell_excess(cells: Cells, mu: float, center, rho: float, gamma=0.0, directions=None):
+    """The resolution term ``e_Zj`` (M, D) [N] of every cell (module docstring) for the
+    ``directions`` (D, 6) (default the twelve of DIRECTIONS)."""
     s = np.sqrt(1.0 + mu * mu)
     chord = 2.0 * np.sin(0.5 * np.minimum(cells.angle, np.pi))[:, None]  # (M, 1)
     d = cells.radius[:, None]
     r = cells.position - np.asarray(center, dtype=float)
-    dm = DIRECTIONS[:, 3:]
-    lever = np.linalg.norm(np.cross(dm[None, :, :], r[:, None, :]), axis=2)  # |d_m x r|
-    moment = np.any(dm != 0, axis=1)[None, :]
-    G = np.where(moment, (lever + d) / rho, 1.0)
-    e = s * (chord * G + np.where(moment, d / rho, 0.0))
+    if directions is None:  # the axes: |d_f|, |d_m| in {0, 1}
+        dm = DIRECTIONS[:, 3:]
+        lever = np.linalg.norm(np.cross(dm[None, :, :], r[:, None, :]), axis=2)  # |d_m x r|
+        moment = np.any(dm != 0, axis=1)[None, :]
+        G = np.where(moment, (lever + d) / rho, 1.0)
+        e = s * (chord * G + np.where(moment, d / rho, 0.0))
+        if gamma:
+            e = e + np.where(moment, float(gamma) * chord / rho, 0.0)
+        return e
+    D = np.asarray(directions, dtype=float)
+    nf, nm = np.linalg.norm(D[:, :3], axis=1)[None, :], np.linalg.norm(D[:, 3:], axis=1)[None, :]
+    lever = np.linalg.norm(np.cross(D[None, :, 3:], r[:, None, :]), axis=2)  # |d_m x r|
+    G = nf + (lever + nm * d) / rho
+    e = s * (chord * G + nm * d / rho)
     if gamma:
-        e = e + np.where(moment, float(gamma) * chord / rho, 0.0)
+        e = e + float(gamma) * nm * chord / rho
     return e
 
 
@@ -261,21 +281,22 @@ def _split(A: np.ndarray) -> np.ndarray:
 MESH_TOL, MESH_LEVELS, MESH_MAX_CELLS = 5e-3, 10, 150_000
 
 
-def _mesh_bound(surface, mu, center, rho, gamma):
+def _mesh_bound(surface, mu, center, rho, gamma, directions=None):
     """(best, sampled, cells) on a mesh by branch and bound over its faces (module
     docstring): a triangle whose bound ``c* + e`` exceeds the best reference value of
     some direction is split in four; the others are settled."""
     V = np.asarray(surface.vertices, dtype=float)
     F = np.asarray(surface.faces)
     P, Nt = V[F], np.asarray(surface.vertex_normals, dtype=float)[F]
-    settled = np.zeros(12)
-    lb = np.zeros(12)
+    m = 12 if directions is None else len(directions)
+    settled = np.zeros(m)
+    lb = np.zeros(m)
     used = 0
     for level in range(MESH_LEVELS + 1):
         ref, nref, theta, d = _triangle_cells(P, Nt)
         cells = Cells(ref, nref, theta, d, "mesh-refinement")
-        c = rotation_max_contributions(ref, nref, mu, center, rho, gamma)
-        ub = c + cell_excess(cells, mu, center, rho, gamma)
+        c = rotation_max_contributions(ref, nref, mu, center, rho, gamma, directions)
+        ub = c + cell_excess(cells, mu, center, rho, gamma, directions)
         used += len(ref)
         lb = np.maximum(lb, c.max(axis=0))
         open_ = np.any(ub > lb + MESH_TOL, axis=1)
@@ -307,11 +328,12 @@ class SingleContactBound:
     """The best single contact of a surface, per task direction (module docstring).
 
     Attributes:
-        best: (12,) upper bound of ``c_j`` over the whole surface [N]
+        best: (D,) upper bound of ``c_j`` over the whole surface [N], per direction (the
+            twelve axes unless other directions were asked for)
             (``max_Z c*_j(q_Z) + e_Zj``; ``+inf`` without cells).
-        sampled: (12,) ``max_Z c*_j(q_Z)`` [N], the best reference point (a lower bound of
+        sampled: (D,) ``max_Z c*_j(q_Z)`` [N], the best reference point (a lower bound of
             the rotation-maximised contribution, no resolution term).
-        resolution: (12,) ``best - sampled`` [N], what the resolution term adds.
+        resolution: (D,) ``best - sampled`` [N], what the resolution term adds.
         cells: number of cells; method: how they were built ("none" without cells).
         time_s: time to build the cells and the bound [s].
     """
@@ -332,17 +354,21 @@ def single_contact_bound(
     gamma: float = 0.0,
     count: int = DEFAULT_CELLS,
     seed: int = 0,
+    directions=None,
 ) -> SingleContactBound:
     """The upper bound of one contact's contribution anywhere on ``surface`` (module
     docstring), for friction ``mu``, centre ``c`` [m], torque scale ``rho`` [m] and
-    torsional friction ``gamma`` [m] (0: hard contacts); valid for every pyramid size k
-    and tangent frame.
+    torsional friction ``gamma`` [m] (0: hard contacts), along ``directions`` (D, 6) unit
+    vectors (default: the twelve of DIRECTIONS); valid for every pyramid size k and
+    tangent frame.
 
     A property of the object and the contact model, like the augmented object model: it
-    is computed once per (surface content, mu, c, rho, gamma, count, seed) and kept in
+    is computed once per (surface content, mu, c, rho, gamma, count, seed, directions) and kept in
     memory, and for a mesh also on disk (:mod:`dexqp.cache`, ``contact-bound-<key>.npz``);
     ``time_s`` is the time of the computation it came from."""
-    key = _bound_key(surface, mu, center, rho, gamma, count, seed)
+    if directions is not None:
+        directions = np.asarray(directions, dtype=float).reshape(-1, 6)
+    key = _bound_key(surface, mu, center, rho, gamma, count, seed, directions)
     hit = _MEMORY.get(key)
     if hit is not None:
         _MEMORY.move_to_end(key)
@@ -359,7 +385,7 @@ def single_contact_bound(
             float(data["time_s"]),
         )
     else:
-        found = _single_contact_bound(surface, mu, center, rho, gamma, count, seed)
+        found = _single_contact_bound(surface, mu, center, rho, gamma, count, seed, directions)
         if mesh:
             save_arrays(
                 CACHE_KIND,
@@ -380,32 +406,34 @@ def single_contact_bound(
     return found
 
 
-def _bound_key(surface, mu, center, rho, gamma, count, seed) -> str:
+def _bound_key(surface, mu, center, rho, gamma, count, seed, directions=None) -> str:
     """SHA-256 of the surface's content (a mesh's content key, else its parameters), the
-    contact parameters and :data:`BOUND_VERSION`."""
+    contact parameters, the directions (when not the default twelve) and
+    :data:`BOUND_VERSION`."""
     ident = surface.cache_key if getattr(surface, "kind", None) == "mesh" else surface.describe()
     c = [float(x) for x in np.asarray(center, dtype=float).reshape(3)]
-    text = json.dumps(
-        [BOUND_VERSION, ident, float(mu), c, float(rho), float(gamma), int(count), int(seed)],
-        sort_keys=True,
-        default=str,
-    )
+    parts = [BOUND_VERSION, ident, float(mu), c, float(rho), float(gamma), int(count), int(seed)]
+    if directions is not None:
+        parts.append(np.asarray(directions, dtype=float).tolist())
+    text = json.dumps(parts, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _single_contact_bound(surface, mu, center, rho, gamma, count, seed) -> SingleContactBound:
+def _single_contact_bound(
+    surface, mu, center, rho, gamma, count, seed, directions=None
+) -> SingleContactBound:
     t0 = time.perf_counter()
     if getattr(surface, "kind", None) == "mesh":
-        best, sampled, used = _mesh_bound(surface, mu, center, rho, gamma)
+        best, sampled, used = _mesh_bound(surface, mu, center, rho, gamma, directions)
         return SingleContactBound(
             best, sampled, best - sampled, used, "mesh-refinement", time.perf_counter() - t0
         )
     cells = surface_cells(surface, count, seed)
     if cells is None:
-        inf = np.full(12, np.inf)
+        inf = np.full(12 if directions is None else len(directions), np.inf)
         return SingleContactBound(inf, inf, inf, 0, "none", time.perf_counter() - t0)
-    c = rotation_max_contributions(cells.position, cells.normal, mu, center, rho, gamma)
-    e = cell_excess(cells, mu, center, rho, gamma)
+    c = rotation_max_contributions(cells.position, cells.normal, mu, center, rho, gamma, directions)
+    e = cell_excess(cells, mu, center, rho, gamma, directions)
     best = (c + e).max(axis=0)
     sampled = c.max(axis=0)
     return SingleContactBound(

@@ -7,9 +7,10 @@ parameters (``mu``, ``k``, centre ``c``, ``rho``, torsional friction ``gamma``) 
 primitive wrenches ``w_ie`` of every sample point i (:meth:`Contacts.wrenches`: the ``k``
 pyramid edges for hard contacts, the ``2k`` soft-finger wrenches of
 :mod:`dexqp.grasp.soft_contact` for ``gamma > 0``) and its contribution to the support of
-each of the twelve task directions ``D_j`` (:data:`dexqp.grasp.wrench_set.DIRECTIONS`),
+each of the task's directions ``D_j`` (the twelve of
+:data:`dexqp.grasp.wrench_set.DIRECTIONS`, or the task's larger set),
 
-    C[i, j] = max(0, max_e D_j . w_ie)                                       (N, 12) [N]
+    C[i, j] = max(0, max_e D_j . w_ie)                                       (N, D) [N]
 
 so that the support of a set S of sites is ``h_S(D_j) = sum_{i in S} C[i, j]``
 (:func:`dexqp.grasp.wrench_set.site_supports`): a start set is scored by summing rows.
@@ -212,17 +213,18 @@ class ObjectModel:
         return W
 
     def contributions(
-        self, mu: float, k: int, center, rho: float, gamma: float = 0.0
+        self, mu: float, k: int, center, rho: float, gamma: float = 0.0, directions=None
     ) -> np.ndarray:
-        """``C[i, j] = max(0, max_e D_j . w_ie)`` (N, 12) [N] (module docstring), columns in
-        the order of :data:`dexqp.grasp.wrench_set.DIRECTIONS` (``Fx+ .. Mz+, Fx- .. Mz-``);
-        read-only, memoised per parameters."""
+        """``C[i, j] = max(0, max_e D_j . w_ie)`` (N, D) [N] (module docstring), columns in
+        the order of ``directions`` (D, 6) (default :data:`dexqp.grasp.wrench_set.DIRECTIONS`,
+        ``Fx+ .. Mz+, Fx- .. Mz-``); read-only, memoised per parameters and directions."""
+        D = DIRECTIONS if directions is None else np.asarray(directions, dtype=float)
         key = ("contributions",) + _parameters(mu, k, center, rho, gamma)
+        if directions is not None and not np.array_equal(D, DIRECTIONS):
+            key = key + (D.tobytes(),)
         C = self._memo.get(key)
         if C is None:
-            C = np.ascontiguousarray(
-                site_supports(self.wrenches(mu, k, center, rho, gamma), DIRECTIONS).T
-            )
+            C = np.ascontiguousarray(site_supports(self.wrenches(mu, k, center, rho, gamma), D).T)
             C.setflags(write=False)
             self._memo[key] = C
         return C

@@ -26,9 +26,43 @@ DOF_NAMES = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
 DIRECTIONS = np.concatenate([np.eye(6), -np.eye(6)])
 
 
-def direction_names() -> list[str]:
-    """Names of the twelve directions of :data:`DIRECTIONS`: ``Fx+ .. Mz+, Fx- .. Mz-``."""
-    return [f"{d}+" for d in DOF_NAMES] + [f"{d}-" for d in DOF_NAMES]
+def sphere_directions() -> np.ndarray:
+    """The task's ``"sphere"`` direction set (72, 6): the twelve axes of :data:`DIRECTIONS`,
+    then the 60 unit directions ``(s_a e_a + s_b e_b) / sqrt(2)`` for each pair ``a < b``
+    of DOF (in the order (0, 1), (0, 2), .., (4, 5)) and signs ``(s_a, s_b)`` in the order
+    (+, +), (+, -), (-, +), (-, -).
+
+    Deterministic and symmetric: d in the set implies -d in it. Every unit vector u of the
+    normalised wrench space is within arccos(1 / sqrt(3)) = 54.7 degrees of one of them
+    (``max_d u . d >= (|u|_(1) + |u|_(2)) / sqrt(2)``, the two largest components, least
+    at ``|u_i| = 1 / sqrt(6)``); the twelve axes alone leave arccos(1 / sqrt(6)) = 65.9
+    degrees.
+    """
+    rows = []
+    c = 1.0 / np.sqrt(2.0)
+    for a in range(6):
+        for b in range(a + 1, 6):
+            for sa, sb in ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)):
+                d = np.zeros(6)
+                d[a], d[b] = sa * c, sb * c
+                rows.append(d)
+    return np.concatenate([DIRECTIONS, np.array(rows)])
+
+
+def direction_label(d) -> str:
+    """The name of a direction from its nonzero components in the order of
+    :data:`DOF_NAMES`, each with its sign: ``Fx+`` (an axis), ``Fx+My-`` (the direction
+    ``(e_Fx - e_My) / sqrt(2)``)."""
+    d = np.asarray(d, dtype=float)
+    return "".join(f"{n}{'+' if v > 0 else '-'}" for n, v in zip(DOF_NAMES, d) if v != 0)
+
+
+def direction_names(directions=None) -> list[str]:
+    """Names of the directions (default: the twelve of :data:`DIRECTIONS`, ``Fx+ .. Mz+,
+    Fx- .. Mz-``); other directions are named by :func:`direction_label`."""
+    if directions is None:
+        return [f"{d}+" for d in DOF_NAMES] + [f"{d}-" for d in DOF_NAMES]
+    return [direction_label(d) for d in np.asarray(directions, dtype=float)]
 
 
 def site_supports(W: np.ndarray, D: np.ndarray) -> np.ndarray:

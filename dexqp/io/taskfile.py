@@ -99,7 +99,17 @@ HAND_KEYS = {
     "approach_candidates",
 }
 CONTACT_KEYS = {"friction", "cone_edges", "torsional_friction"}
-TASK_KEYS = {"robustness", "positive", "negative", "weights_positive", "weights_negative"}
+TASK_KEYS = {
+    "robustness",
+    "positive",
+    "negative",
+    "weights_positive",
+    "weights_negative",
+    "directions",
+    "direction_robustness",
+    "direction_weight",
+    "ellipsoid",
+}
 SITE_KEYS = {"name", "start", "fixed"}
 PLANNER_KEYS = {f.name for f in fields(PlannerSettings)}
 
@@ -431,6 +441,18 @@ def _problem(data: dict, base: Path, source: str | None) -> GraspProblem:
     for key in ("positive", "negative", "weights_positive", "weights_negative"):
         if key in task_t:
             kw[key] = tuple(_vector(task_t[key], f"task.{key}", 6, 0))
+    if "directions" in task_t:
+        kw["directions"] = _string(task_t["directions"], "task.directions")
+    for key in ("direction_robustness", "direction_weight"):
+        if key in task_t:
+            kw[key] = _number(task_t[key], f"task.{key}", 0)
+    if "ellipsoid" in task_t:
+        rows = task_t["ellipsoid"]
+        if not isinstance(rows, list) or len(rows) != 6:
+            raise InputError("task.ellipsoid", "6 rows of 6 numbers", rows)
+        kw["ellipsoid"] = tuple(
+            tuple(_vector(r, f"task.ellipsoid[{i}]", 6)) for i, r in enumerate(rows)
+        )
     task = Task(**kw)
 
     setup = None

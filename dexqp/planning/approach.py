@@ -65,7 +65,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dexqp.errors import InputError
-from dexqp.grasp.wrench_set import DIRECTIONS, site_supports
+from dexqp.grasp.wrench_set import site_supports
 from dexqp.planning.problem import GraspProblem, SiteSpec
 from dexqp.planning.state import PlanContext
 
@@ -309,8 +309,9 @@ def approach_search(
     sites = np.stack([sp.position for sp in points]).reshape(tips.shape)  # (P, n, 3)
     reach = np.linalg.norm(tips - sites, axis=2)  # (P, n) [m]
     W = ctx.wrenches(points)[0]  # (P n, k, 6): every site of every pose in one batch
-    h = site_supports(W, DIRECTIONS).reshape(len(DIRECTIONS), len(poses), n).sum(axis=2)
-    delta = np.maximum(0.0, ctx.thresholds[:, None] - h)  # (12, P) [N]
+    D = ctx.directions
+    h = site_supports(W, D).reshape(len(D), len(poses), n).sum(axis=2)
+    delta = np.maximum(0.0, ctx.thresholds[:, None] - h)  # (D, P) [N]
     phi = ctx.weights @ delta**2  # (P,) [N^2]
     score = phi + settings.reach_weight * phi0 * (reach.mean(axis=1) / ell) ** 2
     scored = []  # (score, order, ray index, candidate, site points)

@@ -1,4 +1,4 @@
-"""The task's bounds: whether n contacts could meet the twelve thresholds at all.
+"""The task's bounds: whether n contacts could meet the task's thresholds at all.
 
 The support of n sites along D_j is a sum of per-site contributions (docs/definitions.md),
 so with the fixed sites F (their actual contributions ``c_j(p_i)``, pyramid and frame as
@@ -10,8 +10,11 @@ where ``best_j`` is the upper bound of one contact's contribution anywhere on th
 (:func:`dexqp.grasp.bounds.single_contact_bound`, resolution term included). No placement
 of the sites has a support above B_j, so a threshold ``t_j > B_j + tolerance`` cannot be
 met (a converged plan has ``h_j >= t_j - tolerance``): the task is "infeasible" and must be
-relaxed. With a hand the same bound holds (fingertips only restrict where sites go); it
-is not narrowed to the reachable part of the surface (docs/planner.md).
+relaxed. The same holds along every direction of a larger task set (``task.directions``):
+its one-contact bound comes from the same cover with the general-direction resolution
+term (:mod:`dexqp.grasp.bounds`), computed apart from the twelve axes' (which stay the
+cached values they were). With a hand the same bound holds (fingertips only restrict
+where sites go); it is not narrowed to the reachable part of the surface (docs/planner.md).
 """
 
 from __future__ import annotations
@@ -23,20 +26,23 @@ import numpy as np
 
 from dexqp.grasp.bounds import SingleContactBound, single_contact_bound
 from dexqp.grasp.contact import Contacts
-from dexqp.grasp.wrench_set import DIRECTIONS, direction_names, site_supports
+from dexqp.grasp.wrench_set import direction_names, site_supports
 from dexqp.planning.problem import GraspProblem
 
 
 @dataclass(frozen=True)
 class TaskBounds:
-    """The bounds B_j of a problem's twelve thresholds (module docstring).
+    """The bounds B_j of a problem's thresholds (module docstring).
 
     Attributes:
-        upper: (12,) B_j [N], in the order of DIRECTIONS (``Fx+ .. Mz+, Fx- .. Mz-``).
-        thresholds: (12,) t_j [N]; tolerance: the plan's tolerance [N].
+        upper: (D,) B_j [N], in the order of the task's directions (the twelve axes
+            ``Fx+ .. Mz+, Fx- .. Mz-`` first).
+        thresholds: (D,) t_j [N]; tolerance: the plan's tolerance [N].
         contacts: n, the number of sites; free: how many are free.
-        single: the one-contact bound it is built from.
+        single: the one-contact bound of the twelve axes it is built from.
         time_s: time to compute it [s].
+        directions: (D, 6) the task's directions (None: the twelve axes).
+        extra: the one-contact bound of the directions beyond the axes, or None.
     """
 
     upper: np.ndarray
@@ -46,6 +52,13 @@ class TaskBounds:
     free: int
     single: SingleContactBound
     time_s: float
+    directions: np.ndarray | None = None
+    extra: SingleContactBound | None = None
+
+    @property
+    def names(self) -> list[str]:
+        """The directions' names (:func:`dexqp.grasp.wrench_set.direction_names`)."""
+        return direction_names(self.directions)
 
     @property
     def exceeded(self) -> list[int]:
@@ -59,7 +72,7 @@ class TaskBounds:
     def message(self) -> str:
         """ "the task must be relaxed: with 4 contacts My- is at most 0.94 on this object;
         asked 1" (one clause per exceeded DOF)."""
-        names = direction_names()
+        names = self.names
         t, b = self.thresholds, self.upper
         parts = [
             f"{names[j]} is at most {b[j]:.3g} on this object; asked {t[j]:g}"
@@ -70,11 +83,14 @@ class TaskBounds:
     def to_json(self) -> dict:
         """The ``bounds`` block of dexqp.result/1 (docs/definitions.md)."""
 
-        def pair(v):
-            v = [None if not np.isfinite(x) else float(x) for x in v]
-            return {"positive": v[:6], "negative": v[6:]}
+        def finite(v):
+            return [None if not np.isfinite(x) else float(x) for x in v]
 
-        return {
+        def pair(v):
+            v = finite(v)
+            return {"positive": v[:6], "negative": v[6:12]}
+
+        out = {
             **pair(self.upper),
             "contacts": self.contacts,
             "free": self.free,
@@ -82,9 +98,16 @@ class TaskBounds:
             "resolution": pair(self.single.resolution),
             "cells": self.single.cells,
             "method": self.single.method,
-            "exceeded": [direction_names()[j] for j in self.exceeded],
+            "exceeded": [self.names[j] for j in self.exceeded],
             "time_s": self.time_s,
         }
+        if self.extra is not None:
+            out["directions"] = {
+                "upper": finite(self.upper[12:]),
+                "single_contact": finite(self.extra.best),
+                "resolution": finite(self.extra.resolution),
+            }
+        return out
 
 
 def task_bounds(problem: GraspProblem, fixed_points=None) -> TaskBounds:
@@ -98,9 +121,18 @@ def task_bounds(problem: GraspProblem, fixed_points=None) -> TaskBounds:
         problem.surface, c.friction, problem.center, problem.rho, gamma,
         seed=problem.settings.seed,
     )  # fmt: skip
+    D = problem.task.direction_vectors
+    extra = None
+    best = single.best
+    if D.shape[0] > 12:
+        extra = single_contact_bound(
+            problem.surface, c.friction, problem.center, problem.rho, gamma,
+            seed=problem.settings.seed, directions=D[12:],
+        )  # fmt: skip
+        best = np.concatenate([best, extra.best])
     fixed = [i for i, s in enumerate(problem.sites) if s.fixed]
     n_free = len(problem.sites) - len(fixed)
-    upper = n_free * single.best
+    upper = n_free * best
     if fixed:
         if fixed_points:
             pts = [fixed_points[i] for i in fixed]
@@ -109,7 +141,7 @@ def task_bounds(problem: GraspProblem, fixed_points=None) -> TaskBounds:
         W = Contacts.from_points(pts, derivatives=False).wrenches(
             c.friction, c.cone_edges, problem.center, problem.rho, gamma or None
         )
-        upper = upper + site_supports(W, DIRECTIONS).sum(axis=1)
+        upper = upper + site_supports(W, D).sum(axis=1)
     return TaskBounds(
         upper,
         problem.task.thresholds,
@@ -118,4 +150,6 @@ def task_bounds(problem: GraspProblem, fixed_points=None) -> TaskBounds:
         n_free,
         single,
         time.perf_counter() - t0,
+        None if extra is None else D,
+        extra,
     )

@@ -78,7 +78,12 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
     problem = context.problem
     c = problem.contact
     C = model.contributions(
-        c.friction, c.cone_edges, problem.center, problem.rho, c.torsional_friction
+        c.friction,
+        c.cone_edges,
+        problem.center,
+        problem.rho,
+        c.torsional_friction,
+        context.directions,
     )
     fixed = [p for p, free in zip(starts, context.free) if not free]
     base = context.supports(fixed) if fixed else np.zeros(C.shape[1])

@@ -59,7 +59,7 @@ class SiteSet:
 
     Attributes:
         indices: the chosen rows of C (sample points), in the order chosen.
-        supports: (12,) h_j [N], the fixed sites' b included.
+        supports: (D,) h_j [N] (one per task direction), the fixed sites' b included.
         score: min_j h_j / t_j over the directions with t_j > 0 (inf if there is none).
         objective: Phi = sum_j w_j max(0, t_j - h_j)^2 [N^2].
     """
@@ -81,7 +81,7 @@ def order_key(score: float, objective: float) -> tuple[float, float]:
 
 
 def scores(H: np.ndarray, thresholds: np.ndarray, weights: np.ndarray):
-    """(score, Phi) of the supports H (m, 12) [N]: each (m,) (module docstring)."""
+    """(score, Phi) of the supports H (m, D) [N]: each (m,) (module docstring)."""
     H = np.atleast_2d(H)
     t = np.asarray(thresholds, dtype=float)
     pos = t > 0
@@ -238,11 +238,11 @@ def select_sets(
     """The ``count`` best distinct start sets of ``n_free`` points (module docstring).
 
     Args:
-        C: (N, 12) contributions [N] of the sample points.
-        thresholds, weights: (12,) t_j [N] and w_j of the task.
+        C: (N, D) contributions [N] of the sample points to the D task directions.
+        thresholds, weights: (D,) t_j [N] and w_j of the task.
         n_free: points per set (the free sites).
         count: how many sets to return (fewer if fewer distinct sets exist).
-        base: (12,) supports of the fixed sites [N] (zeros if None).
+        base: (D,) supports of the fixed sites [N] (zeros if None).
         positions: (N, 3) sample positions [m], for the diversity rule.
         fixed_positions: (m, 3) fixed sites [m]: chosen points keep min_distance from them.
         min_distance: smallest distance between two points of a set [m].

@@ -152,7 +152,7 @@ class Planner:
 
     # -- the true objective ----------------------------------------------------------
     def deficiencies(self, points) -> np.ndarray:
-        """(12,) [delta+ ; delta-] [N] at the sites."""
+        """(D,) [delta+ ; delta- ; the other directions'] [N] at the sites."""
         return np.maximum(0.0, self.context.thresholds - self.context.supports(points))
 
     def objective(self, points) -> float:
@@ -393,7 +393,8 @@ class Planner:
             iterations=iterations,
             sites=tuple(state.sites),
             deficiency_plus=delta[:6],
-            deficiency_minus=delta[6:],
+            deficiency_minus=delta[6:12],
+            direction_deficiency=delta[12:],
             objective=state.objective,
             paper_residual_plus=paper_residual(W, tp),
             paper_residual_minus=paper_residual(W, -tm),
@@ -410,9 +411,11 @@ class Planner:
     def _message(self, status: str, note: str, iterations: int, delta: np.ndarray) -> str:
         """The result's one-line message: the status, its note, the deficient terms."""
         st = self.settings
-        names = [f"{n} ({d:.3g})" for n, d in zip(direction_names(), delta) if d > st.tolerance]
+        labels = direction_names(None if delta.size == 12 else self.context.directions)
+        names = [f"{n} ({d:.3g})" for n, d in zip(labels, delta) if d > st.tolerance]
         if status == "converged":
-            msg = f"task met: all twelve deficiencies <= {st.tolerance:g} after {iterations} steps"
+            count = "twelve" if delta.size == 12 else str(delta.size)
+            msg = f"task met: all {count} deficiencies <= {st.tolerance:g} after {iterations} steps"
             return msg + f" ({note})" if note else msg
         if status == "stalled":
             if note and names:
@@ -498,7 +501,8 @@ def infeasible_result(problem: GraspProblem, bounds) -> PlanResult:
         iterations=0,
         sites=tuple(sites),
         deficiency_plus=delta[:6],
-        deficiency_minus=delta[6:],
+        deficiency_minus=delta[6:12],
+        direction_deficiency=delta[12:],
         objective=objective,
         paper_residual_plus=paper_residual(W, tp),
         paper_residual_minus=paper_residual(W, -tm),

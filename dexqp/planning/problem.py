@@ -7,6 +7,12 @@ Task thresholds (docs/definitions.md), for each DOF j of (Fx, Fy, Fz, Mx, My, Mz
 (moments are divided by the torque scale rho, so every threshold is in newtons
 per newton of normal force). The objective is ``sum_j w+_j (delta+_j)^2 +
 w-_j (delta-_j)^2``.
+
+The task's direction set (``Task.directions``, docs/definitions.md "Task"): the twelve
+axes (the paper's task vector) and, with ``"sphere"``, 60 directions between them, each
+with threshold ``direction_robustness``; an ``ellipsoid`` A raises every threshold to
+``sqrt(u^T A u)`` along its direction u. The thresholds and weights are stacked in the
+order of :attr:`Task.direction_vectors`: the twelve axes first.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ import numpy as np
 from dexqp.errors import InputError
 from dexqp.geometry.surface import Surface
 from dexqp.grasp.object_model import DEFAULT_COUNT
-from dexqp.grasp.wrench_set import DOF_NAMES
+from dexqp.grasp.wrench_set import DIRECTIONS, DOF_NAMES, sphere_directions
 
 if TYPE_CHECKING:
     from dexqp.hand.setup import HandSetup
@@ -46,14 +52,47 @@ def _finite(key: str, value, minimum: float | None = None, strict: bool = False)
     return v
 
 
+#: the task's direction sets (docs/definitions.md, "Task")
+DIRECTION_SETS = ("axes", "sphere")
+
+
+def _ellipsoid(value) -> tuple[tuple[float, ...], ...]:
+    """A 6x6 symmetric positive semi-definite matrix (symmetric and eigenvalues >= 0 to
+    1e-9 of its largest entry), as nested tuples."""
+    try:
+        A = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        A = None
+    if A is None or A.shape != (6, 6) or not np.all(np.isfinite(A)):
+        raise InputError("task.ellipsoid", "a 6x6 matrix of finite numbers (6 rows of 6)", value)
+    scale = max(1.0, float(np.abs(A).max()))
+    if np.abs(A - A.T).max() > 1e-9 * scale:
+        raise InputError("task.ellipsoid", "a symmetric 6x6 matrix", value)
+    A = 0.5 * (A + A.T)
+    if np.linalg.eigvalsh(A).min() < -1e-9 * scale:
+        raise InputError("task.ellipsoid", "a positive semi-definite 6x6 matrix", value)
+    return tuple(tuple(float(x) for x in row) for row in A)
+
+
 @dataclass(frozen=True)
 class Task:
-    """Twelve thresholds and their weights.
+    """The thresholds of the task's directions and their weights (module docstring).
 
     Attributes:
         robustness: Omega_R [N], the uniform robustness threshold (>= 0).
         positive, negative: Omega_T+- (6 each) [N], task terms per DOF and sense (>= 0).
         weights_positive, weights_negative: weights w+-_j of the squared deficiencies (>= 0).
+        directions: the direction set: ``"axes"`` (the twelve +-e_j, the paper's task) or
+            ``"sphere"`` (the axes and the 60 ``(+-e_a +-e_b) / sqrt(2)``,
+            :func:`dexqp.grasp.wrench_set.sphere_directions`).
+        direction_robustness: the threshold [N] along every direction beyond the axes
+            (>= 0); None: ``robustness``.
+        ellipsoid: a 6x6 symmetric positive semi-definite A [N^2] or None: the threshold
+            along every direction u of the set is at least ``sqrt(u^T A u)`` (the task
+            wrench ellipsoid ``{A^(1/2) v : |v| <= 1}`` inside the wrench set, sampled
+            along the set's directions).
+        direction_weight: the weight of the squared deficiency of every direction beyond
+            the axes (>= 0).
     """
 
     robustness: float = 0.5
@@ -61,31 +100,89 @@ class Task:
     negative: tuple[float, ...] = (0.0,) * 6
     weights_positive: tuple[float, ...] = (1.0,) * 6
     weights_negative: tuple[float, ...] = (1.0,) * 6
+    directions: str = "axes"
+    direction_robustness: float | None = None
+    ellipsoid: tuple[tuple[float, ...], ...] | None = None
+    direction_weight: float = 1.0
 
     def __post_init__(self):
         object.__setattr__(self, "robustness", _finite("task.robustness", self.robustness, 0.0))
         for name in ("positive", "negative", "weights_positive", "weights_negative"):
             object.__setattr__(self, name, _six(f"task.{name}", getattr(self, name)))
+        if self.directions not in DIRECTION_SETS:
+            raise InputError("task.directions", " or ".join(f'"{d}"' for d in DIRECTION_SETS),
+                             self.directions)  # fmt: skip
+        if self.direction_robustness is not None:
+            object.__setattr__(
+                self,
+                "direction_robustness",
+                _finite("task.direction_robustness", self.direction_robustness, 0.0),
+            )
+        if self.ellipsoid is not None:
+            object.__setattr__(self, "ellipsoid", _ellipsoid(self.ellipsoid))
+        object.__setattr__(
+            self, "direction_weight", _finite("task.direction_weight", self.direction_weight, 0.0)
+        )
+
+    @property
+    def direction_vectors(self) -> np.ndarray:
+        """(D, 6) the task's unit directions: the twelve of
+        :data:`dexqp.grasp.wrench_set.DIRECTIONS` first, then the set's others."""
+        return DIRECTIONS if self.directions == "axes" else sphere_directions()
+
+    def ellipsoid_thresholds(self, directions) -> np.ndarray:
+        """``sqrt(u^T A u)`` [N] along each row u of ``directions`` (m, 6); zeros without
+        an ellipsoid."""
+        U = np.atleast_2d(np.asarray(directions, dtype=float))
+        if self.ellipsoid is None:
+            return np.zeros(U.shape[0])
+        A = np.asarray(self.ellipsoid)
+        return np.sqrt(np.maximum(np.einsum("md,de,me->m", U, A, U), 0.0))
+
+    def _raised(self, t: np.ndarray, directions) -> np.ndarray:
+        return t if self.ellipsoid is None else np.maximum(t, self.ellipsoid_thresholds(directions))
 
     @property
     def t_plus(self) -> np.ndarray:
-        """(6,) t+ = Omega_R + Omega_T+ [N]."""
-        return self.robustness + np.asarray(self.positive)
+        """(6,) t+ = Omega_R + Omega_T+ [N] (at least ``sqrt(A_jj)`` with an ellipsoid)."""
+        return self._raised(self.robustness + np.asarray(self.positive), DIRECTIONS[:6])
 
     @property
     def t_minus(self) -> np.ndarray:
-        """(6,) t- = Omega_R + Omega_T- [N]."""
-        return self.robustness + np.asarray(self.negative)
+        """(6,) t- = Omega_R + Omega_T- [N] (at least ``sqrt(A_jj)`` with an ellipsoid)."""
+        return self._raised(self.robustness + np.asarray(self.negative), DIRECTIONS[6:])
+
+    @property
+    def extra_thresholds(self) -> np.ndarray:
+        """(D - 12,) the thresholds [N] of the directions beyond the axes:
+        ``max(direction_robustness, sqrt(u^T A u))``."""
+        U = self.direction_vectors[12:]
+        base = self.robustness if self.direction_robustness is None else self.direction_robustness
+        return self._raised(np.full(U.shape[0], float(base)), U)
 
     @property
     def thresholds(self) -> np.ndarray:
-        """(12,) [t+ ; t-], in the order of :data:`dexqp.grasp.wrench_set.DIRECTIONS`."""
-        return np.concatenate([self.t_plus, self.t_minus])
+        """(D,) [t+ ; t- ; extra], in the order of :attr:`direction_vectors`."""
+        if self.directions == "axes":
+            return np.concatenate([self.t_plus, self.t_minus])
+        return np.concatenate([self.t_plus, self.t_minus, self.extra_thresholds])
 
     @property
     def weights(self) -> np.ndarray:
-        """(12,) [w+ ; w-]."""
-        return np.concatenate([self.weights_positive, self.weights_negative])
+        """(D,) [w+ ; w- ; direction_weight ...]."""
+        w = np.concatenate([self.weights_positive, self.weights_negative])
+        extra = self.direction_vectors.shape[0] - 12
+        return np.concatenate([w, np.full(extra, self.direction_weight)]) if extra else w
+
+    def to_json(self) -> dict:
+        """The direction keys of the result's ``task`` block (docs/definitions.md)."""
+        extra = self.extra_thresholds
+        return {
+            "directions": self.directions,
+            "direction_count": int(self.direction_vectors.shape[0]),
+            "direction_thresholds": extra.tolist(),
+            "ellipsoid": None if self.ellipsoid is None else [list(r) for r in self.ellipsoid],
+        }
 
 
 @dataclass(frozen=True)

@@ -189,6 +189,7 @@ class PlanResult:
     candidates: tuple[dict, ...] = field(default_factory=tuple)
     candidates_tried: int = 1
     bounds: object | None = None  # dexqp.planning.bounds.TaskBounds
+    direction_deficiency: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def converged(self) -> bool:
@@ -196,13 +197,38 @@ class PlanResult:
 
     @property
     def deficiency(self) -> np.ndarray:
-        """(12,) [delta+ ; delta-] [N]."""
+        """(12,) [delta+ ; delta-] [N] along the twelve axes."""
         return np.concatenate([self.deficiency_plus, self.deficiency_minus])
 
+    @property
+    def all_deficiencies(self) -> np.ndarray:
+        """(D,) the deficiencies of every task direction: the twelve axes', then
+        :attr:`direction_deficiency`."""
+        return np.concatenate([self.deficiency, self.direction_deficiency])
+
     def deficient(self, tol: float | None = None) -> list[str]:
-        """Names (``Fy+``, ``My-``, ...) of the terms whose deficiency exceeds ``tol``."""
+        """Names (``Fy+``, ``My-``, ``Fx+Mz-``, ...) of the task directions whose
+        deficiency exceeds ``tol``."""
         tol = self.problem.settings.tolerance if tol is None else tol
-        return [n for n, d in zip(direction_names(), self.deficiency) if d > tol]
+        delta = self.all_deficiencies
+        names = direction_names(None if delta.size == 12 else self.problem.task.direction_vectors)
+        return [n for n, d in zip(names, delta) if d > tol]
+
+    def worst_direction(self) -> dict | None:
+        """The direction beyond the axes with the largest deficiency: ``{name, direction
+        (6), threshold [N], deficiency [N]}``; None for the twelve axes alone."""
+        extra = self.direction_deficiency
+        if extra.size == 0:
+            return None
+        j = int(np.argmax(extra))
+        task = self.problem.task
+        d = task.direction_vectors[12 + j]
+        return {
+            "name": direction_names([d])[0],
+            "direction": d.tolist(),
+            "threshold": float(task.extra_thresholds[j]),
+            "deficiency": float(extra[j]),
+        }
 
     def positions(self) -> np.ndarray:
         """(n, 3) final site positions [m]."""
@@ -306,8 +332,10 @@ class PlanResult:
             "iterations": int(self.iterations),
             "solver": p.solver,
             "model": self.model_json(),
-            "task": signed_pair(p.task.t_plus, p.task.t_minus),
+            "task": {**signed_pair(p.task.t_plus, p.task.t_minus), **p.task.to_json()},
             "deficiency": signed_pair(self.deficiency_plus, self.deficiency_minus),
+            "direction_deficiency": [float(x) for x in self.direction_deficiency],
+            "worst_direction": self.worst_direction(),
             "objective": float(self.objective),
             "manipulability_error": self.manipulability_error,
             "sites": self.sites_json(),

@@ -29,7 +29,7 @@ import numpy as np
 from dexqp.errors import SingularJacobian
 from dexqp.geometry.surface import SurfacePoint
 from dexqp.grasp.contact import wrenches_at
-from dexqp.grasp.wrench_set import DIRECTIONS, support
+from dexqp.grasp.wrench_set import support
 from dexqp.planning.problem import GraspProblem
 from dexqp.planning.result import HistoryEntry
 
@@ -44,7 +44,9 @@ class PlanContext:
     Attributes:
         problem: the grasp problem.
         free: (n,) bool, the sites that may move.
-        thresholds, weights: (12,) t_j [N] and w_j of the task.
+        thresholds, weights: (D,) t_j [N] and w_j of the task, one per direction.
+        directions: (D, 6) the task's unit directions d_j (the twelve axes first,
+            :attr:`dexqp.planning.problem.Task.direction_vectors`).
         kappa: task priority of the exact penalty (0 without a hand).
         rho: torque scale [m]; mu: friction coefficient (the problem's, resolved once).
     """
@@ -56,6 +58,7 @@ class PlanContext:
     kappa: float
     rho: float
     mu: float
+    directions: np.ndarray
 
     @classmethod
     def from_problem(cls, problem: GraspProblem) -> PlanContext:
@@ -68,6 +71,7 @@ class PlanContext:
             kappa=0.0 if hand is None else hand.task_priority,
             rho=problem.rho,
             mu=problem.contact.friction,
+            directions=problem.task.direction_vectors,
         )
 
     @property
@@ -99,9 +103,9 @@ class PlanContext:
         return self.problem.center
 
     def supports(self, sites) -> np.ndarray:
-        """(12,) supports h(d_j) [N] of the grasp wrench set along the twelve directions."""
+        """(D,) supports h(d_j) [N] of the grasp wrench set along the task's directions."""
         W, _ = self.wrenches(sites)
-        return support(W, DIRECTIONS)
+        return support(W, self.directions)
 
     def penalty(self, delta: np.ndarray) -> float:
         """kappa sum_j w_j delta_j [N]: the exact penalty that gives the task priority over
@@ -139,9 +143,9 @@ class PlanState:
     Attributes:
         sites: the sites' SurfacePoints.
         q: the hand's configuration (7 + m,), or None without a hand.
-        supports: (12,) h_j [N].
-        targets: (12,) the targets t'_j [N] the deficiencies are measured against.
-        deficiency: (12,) delta_j = max(0, t'_j - h_j) [N].
+        supports: (D,) h_j [N], one per task direction (the twelve axes first).
+        targets: (D,) the targets t'_j [N] the deficiencies are measured against.
+        deficiency: (D,) delta_j = max(0, t'_j - h_j) [N].
         objective: Phi against the true thresholds [N^2].
         manipulability_error: lambda_m |r|^2 (0 without a hand; inf when it was not
             computed because the task part alone does not beat the bound, or at a
@@ -243,7 +247,7 @@ def evaluate(
     W = None
     if supports is None:
         W, _ = context.wrenches(sites)
-        supports = support(W, DIRECTIONS)
+        supports = support(W, context.directions)
     weights, tol = context.weights, context.settings.tolerance
     delta = np.maximum(0.0, targets - supports)
     task_merit = float(weights @ delta**2) + context.penalty(delta)

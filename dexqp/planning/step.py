@@ -2,7 +2,8 @@
 
 Variables (``support`` formulation): ``y = ds / rho`` (2 per free site,
 dimensionless; ``ds = (du, dv)`` [m] along (t1, t2)) and slacks ``sigma`` (12)
-for the twelve deficiencies. For direction ``d_j`` (+-e of each DOF) and site i
+for the twelve deficiencies (D for a task of D directions, ``task.directions``). For
+direction ``d_j`` (+-e of each DOF, or another unit direction of the task) and site i
 let ``a_ij`` be the edge that attains ``h_ij = max(0, max_k d_j . w_ik)``; the
 linearised support is
 
@@ -78,9 +79,9 @@ class StepProblem:
         n_free: number of free sites (y has 2 n_free entries).
         n_lambda: number of force variables (0 for the ``support`` formulation).
         rho: torque scale [m] (``ds = rho y``).
-        base: (12,) current supports h_j [N].
-        slope: (12, 2 n_free) d h_j / d y (active pieces).
-        thresholds, weights: (12,) the targets t_j [N] and w_j.
+        base: (D,) current supports h_j [N] (D task directions, 12 for the axes).
+        slope: (D, 2 n_free) d h_j / d y (active pieces).
+        thresholds, weights: (D,) the targets t_j [N] and w_j.
         margin: the QP aims at t_j + margin [N].
         formulation: "support" or "forces".
         nv: number of hand tangent variables u (after y in x; 0 without a hand).

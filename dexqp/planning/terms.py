@@ -5,8 +5,9 @@ The step's variable is ``x = [y ; u ; lambda ; sigma]`` (:class:`StepLayout`):
     y      (2 n_free)   y = ds / rho, the free sites' tangent displacements (dimensionless)
     u      (nv)         u = dq / scale, the hand's tangent displacement (palm twist and
                         joint steps; scale = rho [m] for the palm translation, 1 elsewhere)
-    lambda (12 n k)     pyramid edge weights (``forces`` formulation only)
-    sigma  (12)         slacks of the twelve deficiencies [N]
+    lambda (D n k)      pyramid edge weights (``forces`` formulation only)
+    sigma  (D)          slacks of the deficiencies of the task's D directions [N]
+                        (D = 12, the axes, unless the task asks for more directions)
 
 and ``z = [y ; u]`` the motion variables. A term's :class:`Contribution` may hold
 
@@ -32,7 +33,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dexqp.grasp.wrench_set import (
-    DIRECTIONS,
     best_edges,
     nearest_edge_weights,
     smoothed_site_supports,
@@ -64,6 +64,7 @@ class StepLayout:
 
     Attributes:
         n_free, nv, n_lambda: numbers of free sites, hand variables, pyramid weights.
+        directions: D, the number of task directions (of slacks sigma).
         nz, nx: sizes of z = [y ; u] and of x.
         y, u, lam, sigma: the slices of each block in x.
     """
@@ -71,6 +72,7 @@ class StepLayout:
     n_free: int
     nv: int = 0
     n_lambda: int = 0
+    directions: int = 12
     nz: int = field(init=False)
     nx: int = field(init=False)
     y: slice = field(init=False)
@@ -80,14 +82,15 @@ class StepLayout:
 
     def __post_init__(self):
         nz = 2 * self.n_free + self.nv
-        nx = nz + self.n_lambda + 12
+        m = self.directions
+        nx = nz + self.n_lambda + m
         for name, value in (
             ("nz", nz),
             ("nx", nx),
             ("y", slice(0, 2 * self.n_free)),
             ("u", slice(2 * self.n_free, nz)),
             ("lam", slice(nz, nz + self.n_lambda)),
-            ("sigma", slice(nx - 12, nx)),
+            ("sigma", slice(nx - m, nx)),
         ):
             object.__setattr__(self, name, value)
 
@@ -102,12 +105,12 @@ class StepPoint:
         layout: the variables' :class:`StepLayout`.
         rho: torque scale [m].
         free_index: indices of the free sites; y_column: site index -> its first y column.
-        projections: (12, n, k) d_j . w_ik [N].
-        support_model: ``(base (12,), slope (12, 2 n_free))``, the linearised support
+        projections: (D, n, k) d_j . w_ik [N] (D task directions d_j).
+        support_model: ``(base (D,), slope (D, 2 n_free))``, the linearised support
             ``h_j(y) = base_j + slope_j . y``: ``base_j = sum_i h_ij`` [N] with
             ``h_ij = max(0, max_k d_j . w_ik)``, and ``slope = rho d_j . dW_{i a_ij}`` on the
             active edges a_ij (0 where h_ij = 0).
-        plateau_model: ``(mask (12,), base (12,), slope (12, 2 n_free))``: the directions
+        plateau_model: ``(mask (D,), base (D,), slope (D, 2 n_free), eps (D,))``: the directions
             on a plateau (deficient, no site supports them: ``h_j = 0 < t'_j``) and their
             surrogate linearisation (:func:`plateau_model`); mask all False when off.
         hand_scale: (nv,) ``dq = scale * u`` (rho [m] for the palm translation, 1 elsewhere).
@@ -146,13 +149,15 @@ class StepPoint:
         setup = ctx.hand
         nv = 0 if setup is None else setup.hand.nv
         idx = np.flatnonzero(np.asarray(ctx.free, dtype=bool))
-        layout = StepLayout(int(idx.size), nv, 12 * n * k if forces else 0)
-        proj = np.einsum("jd,nkd->jnk", DIRECTIONS, state.W)  # (12, n, k)
-        active = proj.argmax(axis=2)  # (12, n)
+        D = ctx.directions
+        m = D.shape[0]
+        layout = StepLayout(int(idx.size), nv, m * n * k if forces else 0, m)
+        proj = np.einsum("jd,nkd->jnk", D, state.W)  # (m, n, k)
+        active = proj.argmax(axis=2)  # (m, n)
         hij = np.maximum(np.take_along_axis(proj, active[..., None], axis=2)[..., 0], 0.0)
         base = hij.sum(axis=1)
-        dWa = state.dW[idx[None, :], active[:, idx]]  # (12, nf, 6, 2)
-        grad = rho * np.einsum("jd,jida->jia", DIRECTIONS, dWa)
+        dWa = state.dW[idx[None, :], active[:, idx]]  # (m, nf, 6, 2)
+        grad = rho * np.einsum("jd,jida->jia", D, dWa)
         grad[hij[:, idx] <= 0.0] = 0.0
         scale = np.ones(nv)
         scale[:3] = rho
@@ -169,7 +174,7 @@ class StepPoint:
             free_index=idx,
             y_column={int(i): 2 * c for c, i in enumerate(idx)},
             projections=proj,
-            support_model=(base, grad.reshape(12, 2 * idx.size)),
+            support_model=(base, grad.reshape(m, 2 * idx.size)),
             plateau_model=plateau_model(state, idx, base),
             hand_scale=scale,
             z_scale=np.concatenate([np.ones(2 * idx.size), scale]),
@@ -211,8 +216,9 @@ def plateau_model(state: PlanState, free_index: np.ndarray, base: np.ndarray, mo
     pulls (on Figure 3-1's plateaus the two nearest directions point to the top, the two
     farthest away from it: equal weights cancel them).
 
-    Returns ``(mask (12,), base (12,), slope (12, 2 n_free), eps (12,))``: base [N] and
-    slope [N] are the surrogate's on the masked rows and 0 elsewhere, eps 1 elsewhere.
+    Returns ``(mask (D,), base (D,), slope (D, 2 n_free), eps (D,))`` over the task's D
+    directions: base [N] and slope [N] are the surrogate's on the masked rows and 0
+    elsewhere, eps 1 elsewhere.
     """
     mode = PLATEAU_SURROGATE if mode is None else mode
     if mode not in ("nearest", "smoothed", "off"):
@@ -221,11 +227,12 @@ def plateau_model(state: PlanState, free_index: np.ndarray, base: np.ndarray, mo
     t = np.asarray(state.targets, dtype=float)
     tol = state.context.settings.tolerance
     mask = (base <= 0.0) & (t > tol) & (nf > 0) & (mode != "off")
-    pbase, pslope, eps = np.zeros(12), np.zeros((12, nf, 2)), np.ones(12)
+    m = base.shape[0]
+    pbase, pslope, eps = np.zeros(m), np.zeros((m, nf, 2)), np.ones(m)
     if not mask.any():
-        return mask, pbase, pslope.reshape(12, 2 * nf), eps
+        return mask, pbase, pslope.reshape(m, 2 * nf), eps
     rho = state.context.rho
-    D = DIRECTIONS[mask]
+    D = state.context.directions[mask]
     tau = PLATEAU_TEMPERATURE * t[mask]
     W, dW = state.W[free_index], state.dW[free_index]
     p, a = best_edges(W, D)  # (m, nf)
@@ -240,7 +247,7 @@ def plateau_model(state: PlanState, free_index: np.ndarray, base: np.ndarray, mo
         g, dg = smoothed_site_supports(W, D, tau, dW)
         pbase[mask] = g.sum(axis=1)
         pslope[mask] = rho * dg
-    return mask, pbase, pslope.reshape(12, 2 * nf), eps
+    return mask, pbase, pslope.reshape(m, 2 * nf), eps
 
 
 @dataclass(frozen=True, eq=False)
@@ -275,11 +282,14 @@ def _full(layout: StepLayout, part: slice, values, fill: float = 0.0) -> np.ndar
 # -- the task ------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class TaskDeficiency:
-    """The twelve deficiency slacks sigma [N] with their costs and rows.
+    """The deficiency slacks sigma [N] of the task's D directions with their costs and rows.
 
     ``support`` formulation::
 
-        sigma_j >= t'_j + margin - (base_j + slope_j . y)            (12 rows)
+        sigma_j >= t'_j + margin - (base_j + slope_j . y)            (D rows)
+
+    (D = 12, the axes, or the task's larger set: every direction's row is the same
+    active-piece model of its support, :attr:`StepPoint.support_model`.)
 
     ``forces`` formulation (the pyramid weights lambda of :class:`FrictionPyramid`)::
 
@@ -318,22 +328,23 @@ class TaskDeficiency:
         base, slope = point.support_model
         w = np.asarray(self.weights, dtype=float)
         t = np.asarray(point.state.targets, dtype=float)
-        G = np.zeros((12, lay.nx))
+        m = lay.directions
+        G = np.zeros((m, lay.nx))
         G[:, lay.y] = -slope
-        G[:, lay.sigma] = -np.eye(12)
+        G[:, lay.sigma] = -np.eye(m)
         plateau, p_base, p_slope, p_eps = point.plateau_model
         G[plateau, lay.y] = -p_slope[plateau]
         if self.forces:
             proj = point.projections
             n, k = proj.shape[1:]
-            for j in range(12):  # lambda index (j, i, kk) -> nz + (j n + i) k + kk
+            for j in range(m):  # lambda index (j, i, kk) -> nz + (j n + i) k + kk
                 cols = lay.nz + (j * n + np.arange(n)[:, None]) * k + np.arange(k)[None, :]
                 if not plateau[j]:
                     G[j, cols.ravel()] = -proj[j].ravel()
             h = -(t + self.margin - np.where(plateau, p_base, 0.0))
         else:
             h = -(t + self.margin - np.where(plateau, p_base, base))
-        sigma_ub = _filled(12, np.inf)
+        sigma_ub = _filled(m, np.inf)
         if self.keep_met:
             sigma_ub = np.maximum(t + self.margin - np.minimum(base, t + 10.0 * self.margin), 0.0)
             sigma_ub[plateau] = np.inf
@@ -359,7 +370,7 @@ class FrictionPyramid:
     """The ``forces`` formulation's pyramid weights: for every direction j and site i a
     contact force in the friction pyramid with normal force <= 1::
 
-        lambda_ijk >= 0,   sum_k lambda_ijk <= 1                      (12 n rows)
+        lambda_ijk >= 0,   sum_k lambda_ijk <= 1                      (D n rows)
     """
 
     def contribute(self, point: StepPoint) -> Contribution:
