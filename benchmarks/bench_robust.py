@@ -123,9 +123,7 @@ def main():
     print("|---|---|---|---|---|---|---|---|---|")
     for variant in variants:
         for rob in [*robustness, None]:
-            sel = [
-                r for r in records if r["variant"] == variant and rob in (None, r["robustness"])
-            ]
+            sel = [r for r in records if r["variant"] == variant and rob in (None, r["robustness"])]
             s = summary(sel)
             pct = 100 * s["converged"] / s["planned"]
             print(

@@ -247,6 +247,7 @@ def test_result_json_keys():
     assert out["task"]["directions"] == "axes" and out["task"]["direction_count"] == 12
     assert out["task"]["direction_thresholds"] == [] and out["task"]["ellipsoid"] is None
     assert out["direction_deficiency"] == [] and out["worst_direction"] is None
+    assert out["direction_support"] == []
     assert "directions" not in out["bounds"]
     A = np.diag([0.25] * 3 + [0.09] * 3)
     task = Task(0.5, directions="sphere", direction_robustness=0.4, ellipsoid=A.tolist())
@@ -256,6 +257,17 @@ def test_result_json_keys():
     np.testing.assert_allclose(out["task"]["direction_thresholds"], task.extra_thresholds)
     assert out["task"]["ellipsoid"] == A.tolist()
     assert len(out["direction_deficiency"]) == 60 and len(out["deficiency"]["positive"]) == 6
-    assert set(out["worst_direction"]) == {"name", "direction", "threshold", "deficiency"}
+    assert set(out["worst_direction"]) == {
+        "name",
+        "direction",
+        "threshold",
+        "support",
+        "deficiency",
+    }
+    h = np.asarray(out["direction_support"])
+    W = Contacts.from_points(list(r.sites), derivatives=False).wrenches(MU, K, np.zeros(3), RHO)
+    np.testing.assert_allclose(h, support(W, sphere_directions()[12:]), rtol=1e-12)
+    j = int(np.argmin(h - task.extra_thresholds))
+    assert out["worst_direction"]["support"] == h[j]
     assert len(out["bounds"]["directions"]["upper"]) == 60
     assert set(itertools.chain(out["deficient"])) <= set(direction_names(sphere_directions()))

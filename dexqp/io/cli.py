@@ -86,6 +86,12 @@ def summary(result) -> str:
             f"  {name:<4}{_fmt(p.task.t_plus[j])}{_fmt(result.deficiency_plus[j])}"
             f"{_fmt(p.task.t_minus[j])}{_fmt(result.deficiency_minus[j])}"
         )
+    worst = result.worst_direction()
+    if worst is not None:
+        lines.append(
+            f"  {result.direction_deficiency.size} further directions ({p.task.directions}): "
+            f"worst {worst['name']}, t {worst['threshold']:.4g}, delta {worst['deficiency']:.4g}"
+        )
     lines.append("  sites:")
     for spec, s in zip(p.sites, result.sites):
         pos = ", ".join(f"{v:+.5f}" for v in s.position)
@@ -196,6 +202,13 @@ def bounds_lines(problem, pts) -> list[str]:
         lines.append(
             f"  {name:<4}{_fmt(b.thresholds[j])}{_fmt(b.upper[j])}"
             f"{_fmt(b.thresholds[6 + j])}{_fmt(b.upper[6 + j])}"
+        )
+    if b.upper.size > 12:
+        margin = b.upper[12:] - b.thresholds[12:]
+        j = 12 + int(np.argmin(margin))
+        lines.append(
+            f"  {b.upper.size - 12} further directions: tightest {b.names[j]}, "
+            f"t {b.thresholds[j]:.4g}, bound {b.upper[j]:.4g}"
         )
     lines.append(f"  {b.message()}" if b.infeasible else "  every threshold is within its bound")
     return lines

@@ -395,6 +395,7 @@ class Planner:
             deficiency_plus=delta[:6],
             deficiency_minus=delta[6:12],
             direction_deficiency=delta[12:],
+            direction_support=state.supports[12:],
             objective=state.objective,
             paper_residual_plus=paper_residual(W, tp),
             paper_residual_minus=paper_residual(W, -tm),
@@ -492,7 +493,8 @@ def infeasible_result(problem: GraspProblem, bounds) -> PlanResult:
         sites = prepare(problem)
     ctx = PlanContext.from_problem(problem)
     W = ctx.wrenches(sites)[0]
-    delta = np.maximum(0.0, ctx.thresholds - ctx.supports(sites))
+    supports = ctx.supports(sites)
+    delta = np.maximum(0.0, ctx.thresholds - supports)
     objective = float(ctx.weights @ delta**2)
     tp, tm = problem.task.t_plus, problem.task.t_minus
     return PlanResult(
@@ -503,6 +505,7 @@ def infeasible_result(problem: GraspProblem, bounds) -> PlanResult:
         deficiency_plus=delta[:6],
         deficiency_minus=delta[6:12],
         direction_deficiency=delta[12:],
+        direction_support=supports[12:],
         objective=objective,
         paper_residual_plus=paper_residual(W, tp),
         paper_residual_minus=paper_residual(W, -tm),

@@ -190,6 +190,7 @@ class PlanResult:
     candidates_tried: int = 1
     bounds: object | None = None  # dexqp.planning.bounds.TaskBounds
     direction_deficiency: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    direction_support: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def converged(self) -> bool:
@@ -215,18 +216,22 @@ class PlanResult:
         return [n for n, d in zip(names, delta) if d > tol]
 
     def worst_direction(self) -> dict | None:
-        """The direction beyond the axes with the largest deficiency: ``{name, direction
-        (6), threshold [N], deficiency [N]}``; None for the twelve axes alone."""
+        """The direction beyond the axes whose support is least above (or most below) its
+        threshold, ``argmin h(u) - t(u)``: ``{name, direction (6), threshold [N], support
+        [N], deficiency [N]}``; None for the twelve axes alone."""
         extra = self.direction_deficiency
         if extra.size == 0:
             return None
-        j = int(np.argmax(extra))
         task = self.problem.task
+        t = task.extra_thresholds
+        h = self.direction_support if self.direction_support.size else t - extra
+        j = int(np.argmin(h - t))
         d = task.direction_vectors[12 + j]
         return {
             "name": direction_names([d])[0],
             "direction": d.tolist(),
-            "threshold": float(task.extra_thresholds[j]),
+            "threshold": float(t[j]),
+            "support": float(h[j]),
             "deficiency": float(extra[j]),
         }
 
@@ -335,6 +340,7 @@ class PlanResult:
             "task": {**signed_pair(p.task.t_plus, p.task.t_minus), **p.task.to_json()},
             "deficiency": signed_pair(self.deficiency_plus, self.deficiency_minus),
             "direction_deficiency": [float(x) for x in self.direction_deficiency],
+            "direction_support": [float(x) for x in self.direction_support],
             "worst_direction": self.worst_direction(),
             "objective": float(self.objective),
             "manipulability_error": self.manipulability_error,
