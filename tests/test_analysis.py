@@ -242,7 +242,13 @@ def test_result_constructors_build_the_same_values():
     assert (t.total_s, t.qp_solve_s, t.qp_build_s) == (2.0, 0.375, 0.5625)
     out = r.to_json()
     assert out["model"] == r.model_json() and out["sites"] == r.sites_json()
-    assert out["task"] == signed_pair(problem.task.t_plus, problem.task.t_minus)
+    assert out["task"] == {
+        **signed_pair(problem.task.t_plus, problem.task.t_minus),
+        "directions": "axes",
+        "direction_count": 12,
+        "direction_thresholds": [],
+        "ellipsoid": None,
+    }
     assert out["model"]["friction"] == problem.contact.friction
     rec = r.start_record(2, True)
     assert rec["start"] == 2 and rec["chosen"] and rec["final_sites"] == r.positions().tolist()
