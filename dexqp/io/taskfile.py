@@ -109,6 +109,8 @@ TASK_KEYS = {
     "direction_robustness",
     "direction_weight",
     "ellipsoid",
+    "min_epsilon",
+    "epsilon_weight",
 }
 SITE_KEYS = {"name", "start", "fixed"}
 PLANNER_KEYS = {f.name for f in fields(PlannerSettings)}
@@ -443,7 +445,7 @@ def _problem(data: dict, base: Path, source: str | None) -> GraspProblem:
             kw[key] = tuple(_vector(task_t[key], f"task.{key}", 6, 0))
     if "directions" in task_t:
         kw["directions"] = _string(task_t["directions"], "task.directions")
-    for key in ("direction_robustness", "direction_weight"):
+    for key in ("direction_robustness", "direction_weight", "min_epsilon", "epsilon_weight"):
         if key in task_t:
             kw[key] = _number(task_t[key], f"task.{key}", 0)
     if "ellipsoid" in task_t:

@@ -377,7 +377,7 @@ class Planner:
         delta = np.maximum(0.0, ctx.thresholds - state.supports)
         tp, tm = self.problem.task.t_plus, self.problem.task.t_minus
         status, iterations = progress.status, progress.iterations
-        msg = self._message(status, progress.note, iterations, delta)
+        msg = self._message(status, progress.note, iterations, delta, state.epsilon_deficiency)
         q = state.q
         manipulability = None
         if q is not None:
@@ -396,6 +396,8 @@ class Planner:
             deficiency_minus=delta[6:12],
             direction_deficiency=delta[12:],
             direction_support=state.supports[12:],
+            epsilon=state.epsilon if ctx.min_epsilon > 0 else None,
+            epsilon_deficiency=state.epsilon_deficiency,
             objective=state.objective,
             paper_residual_plus=paper_residual(W, tp),
             paper_residual_minus=paper_residual(W, -tm),
@@ -409,14 +411,21 @@ class Planner:
             stagnated=progress.stagnated and status != "converged",
         )
 
-    def _message(self, status: str, note: str, iterations: int, delta: np.ndarray) -> str:
-        """The result's one-line message: the status, its note, the deficient terms."""
+    def _message(
+        self, status: str, note: str, iterations: int, delta: np.ndarray, epsilon: float = 0.0
+    ) -> str:
+        """The result's one-line message: the status, its note, the deficient terms
+        (``epsilon`` the epsilon deficiency [N])."""
         st = self.settings
         labels = direction_names(None if delta.size == 12 else self.context.directions)
         names = [f"{n} ({d:.3g})" for n, d in zip(labels, delta) if d > st.tolerance]
+        if epsilon > st.tolerance:
+            names.append(f"epsilon ({epsilon:.3g})")
         if status == "converged":
             count = "twelve" if delta.size == 12 else str(delta.size)
             msg = f"task met: all {count} deficiencies <= {st.tolerance:g} after {iterations} steps"
+            if self.context.min_epsilon > 0:
+                msg += f", epsilon >= {self.context.min_epsilon:g}"
             return msg + f" ({note})" if note else msg
         if status == "stalled":
             if note and names:
@@ -652,7 +661,9 @@ def certify(planner: Planner, best: PlanResult) -> tuple[PlanResult, float, list
         certificate_s += time.perf_counter() - t0
         if found is None:
             delta = np.maximum(0.0, ctx.thresholds - state.supports)
-            msg = planner._message("stalled", "", result.iterations, delta)
+            msg = planner._message(
+                "stalled", "", result.iterations, delta, state.epsilon_deficiency
+            )
             return (
                 replace(result, status="stalled", message=msg, stagnated=False),
                 (certificate_s),

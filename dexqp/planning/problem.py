@@ -93,6 +93,9 @@ class Task:
             along the set's directions).
         direction_weight: the weight of the squared deficiency of every direction beyond
             the axes (>= 0).
+        min_epsilon: the least signed L1 epsilon [N] a converged grasp must have
+            (:mod:`dexqp.grasp.epsilon`; 0: not asked, nothing computed).
+        epsilon_weight: the weight of its squared deficiency ``max(0, min_epsilon - e)^2``.
     """
 
     robustness: float = 0.5
@@ -104,6 +107,8 @@ class Task:
     direction_robustness: float | None = None
     ellipsoid: tuple[tuple[float, ...], ...] | None = None
     direction_weight: float = 1.0
+    min_epsilon: float = 0.0
+    epsilon_weight: float = 1.0
 
     def __post_init__(self):
         object.__setattr__(self, "robustness", _finite("task.robustness", self.robustness, 0.0))
@@ -120,9 +125,8 @@ class Task:
             )
         if self.ellipsoid is not None:
             object.__setattr__(self, "ellipsoid", _ellipsoid(self.ellipsoid))
-        object.__setattr__(
-            self, "direction_weight", _finite("task.direction_weight", self.direction_weight, 0.0)
-        )
+        for name in ("direction_weight", "min_epsilon", "epsilon_weight"):
+            object.__setattr__(self, name, _finite(f"task.{name}", getattr(self, name), 0.0))
 
     @property
     def direction_vectors(self) -> np.ndarray:
@@ -182,6 +186,7 @@ class Task:
             "direction_count": int(self.direction_vectors.shape[0]),
             "direction_thresholds": extra.tolist(),
             "ellipsoid": None if self.ellipsoid is None else [list(r) for r in self.ellipsoid],
+            "min_epsilon": self.min_epsilon,
         }
 
 

@@ -191,6 +191,8 @@ class PlanResult:
     bounds: object | None = None  # dexqp.planning.bounds.TaskBounds
     direction_deficiency: np.ndarray = field(default_factory=lambda: np.zeros(0))
     direction_support: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    epsilon: float | None = None
+    epsilon_deficiency: float = 0.0
 
     @property
     def converged(self) -> bool:
@@ -213,7 +215,19 @@ class PlanResult:
         tol = self.problem.settings.tolerance if tol is None else tol
         delta = self.all_deficiencies
         names = direction_names(None if delta.size == 12 else self.problem.task.direction_vectors)
-        return [n for n, d in zip(names, delta) if d > tol]
+        out = [n for n, d in zip(names, delta) if d > tol]
+        return out + ["epsilon"] if self.epsilon_deficiency > tol else out
+
+    def epsilon_json(self) -> dict | None:
+        """The ``epsilon`` block: ``{value (the signed L1 epsilon e), target (min_epsilon),
+        deficiency}`` [N]; None when the task asks no epsilon."""
+        if self.epsilon is None:
+            return None
+        return {
+            "value": float(self.epsilon),
+            "target": self.problem.task.min_epsilon,
+            "deficiency": float(self.epsilon_deficiency),
+        }
 
     def worst_direction(self) -> dict | None:
         """The direction beyond the axes whose support is least above (or most below) its
@@ -342,6 +356,7 @@ class PlanResult:
             "direction_deficiency": [float(x) for x in self.direction_deficiency],
             "direction_support": [float(x) for x in self.direction_support],
             "worst_direction": self.worst_direction(),
+            "epsilon": self.epsilon_json(),
             "objective": float(self.objective),
             "manipulability_error": self.manipulability_error,
             "sites": self.sites_json(),

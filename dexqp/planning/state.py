@@ -7,6 +7,10 @@ wrenches and their supports, and what the planner decides on:
     Phi     = sum_j w_j max(0, t_j - h_j(s))^2            true objective (thresholds t) [N^2]
     merit   = sum_j w_j delta_j^2 + kappa sum_j w_j delta_j + lambda_m |r|^2
 
+With ``task.min_epsilon = t_e > 0`` the signed L1 epsilon e(s) (:mod:`dexqp.grasp.epsilon`)
+is one more term of both: ``w_e max(0, t_e - e)^2`` (and ``kappa w_e max(0, t_e - e)``),
+and "met" needs ``e >= t_e - tol`` too.
+
 (``kappa`` and ``lambda_m |r|^2``, the task penalty and the hand's manipulability error,
 only with a hand; the targets t' are the thresholds, raised by the closure phase of
 :mod:`dexqp.planning.strategies`). :func:`evaluate` is the one place that computes
@@ -29,6 +33,7 @@ import numpy as np
 from dexqp.errors import SingularJacobian
 from dexqp.geometry.surface import SurfacePoint
 from dexqp.grasp.contact import wrenches_at
+from dexqp.grasp.epsilon import signed_epsilon
 from dexqp.grasp.wrench_set import support
 from dexqp.planning.problem import GraspProblem
 from dexqp.planning.result import HistoryEntry
@@ -49,6 +54,8 @@ class PlanContext:
             :attr:`dexqp.planning.problem.Task.direction_vectors`).
         kappa: task priority of the exact penalty (0 without a hand).
         rho: torque scale [m]; mu: friction coefficient (the problem's, resolved once).
+        min_epsilon, epsilon_weight: t_e [N] and w_e of the task's epsilon term (t_e = 0:
+            none).
     """
 
     problem: GraspProblem
@@ -59,6 +66,8 @@ class PlanContext:
     rho: float
     mu: float
     directions: np.ndarray
+    min_epsilon: float = 0.0
+    epsilon_weight: float = 0.0
 
     @classmethod
     def from_problem(cls, problem: GraspProblem) -> PlanContext:
@@ -72,6 +81,8 @@ class PlanContext:
             rho=problem.rho,
             mu=problem.contact.friction,
             directions=problem.task.direction_vectors,
+            min_epsilon=problem.task.min_epsilon,
+            epsilon_weight=problem.task.epsilon_weight,
         )
 
     @property
@@ -106,6 +117,16 @@ class PlanContext:
         """(D,) supports h(d_j) [N] of the grasp wrench set along the task's directions."""
         W, _ = self.wrenches(sites)
         return support(W, self.directions)
+
+    def epsilon_term(self, sites=None, W=None) -> tuple[float, float]:
+        """(e, its deficiency ``max(0, t_e - e)``) [N] at the sites (or of their wrenches
+        W); (0, 0) when the task asks no epsilon."""
+        if self.min_epsilon <= 0:
+            return 0.0, 0.0
+        if W is None:
+            W, _ = self.wrenches(sites)
+        e = signed_epsilon(W)
+        return e, max(0.0, self.min_epsilon - e)
 
     def penalty(self, delta: np.ndarray) -> float:
         """kappa sum_j w_j delta_j [N]: the exact penalty that gives the task priority over
@@ -153,6 +174,8 @@ class PlanState:
         merit: what a step must lower (module docstring).
         thresholds_met, targets_met: every h_j >= t_j - tol; every delta_j <= tol.
         radius: the trust-region radius [m] of the next step from this state.
+        epsilon: the signed L1 epsilon e [N] (0 when the task asks none).
+        epsilon_deficiency: ``max(0, t_e - e)`` [N] (0 when the task asks none).
         origin: what produced the state: "start", "qp" or "search".
         W: (n, k, 6) primitive wrenches at the sites, or None (not computed).
         dW: (n, k, 6, 2) their derivatives [N/m], or None (see :meth:`with_derivatives`).
@@ -174,6 +197,8 @@ class PlanState:
     context: PlanContext = field(repr=False)
     W: np.ndarray | None = field(default=None, repr=False)
     dW: np.ndarray | None = field(default=None, repr=False)
+    epsilon: float = 0.0
+    epsilon_deficiency: float = 0.0
 
     @property
     def positions(self) -> np.ndarray:
@@ -201,6 +226,7 @@ class PlanState:
             self.origin,
             supports=self.supports,
             manipulability_error=self.manipulability_error,
+            epsilon=self.epsilon,
         )
 
     def history_entry(self, iteration: int, step_norm: float, solve_time_s: float):
@@ -229,6 +255,7 @@ def evaluate(
     manipulability_error: float | None = None,
     bound: float = np.inf,
     strict: bool = False,
+    epsilon: float | None = None,
 ) -> PlanState:
     """The state at ``sites`` (and q) against ``targets``: supports, deficiencies, Phi,
     the hand's error and the merit (module docstring).
@@ -236,6 +263,7 @@ def evaluate(
     Args:
         supports: the supports if already known (the search computes them), else computed.
         manipulability_error: lambda_m |r|^2 if already known, else computed.
+        epsilon: the signed epsilon e if already known, else computed (when asked).
         bound: a merit to beat: when the task part of the merit is already >= bound the
             hand's error (>= 0) is not computed and the merit is inf. A singular posture
             also gives inf (never move there), unless ``strict``: then
@@ -251,6 +279,16 @@ def evaluate(
     weights, tol = context.weights, context.settings.tolerance
     delta = np.maximum(0.0, targets - supports)
     task_merit = float(weights @ delta**2) + context.penalty(delta)
+    e, de, eps_objective = 0.0, 0.0, 0.0
+    if context.min_epsilon > 0:
+        if epsilon is None:
+            e, de = context.epsilon_term(sites, W)
+        else:
+            e, de = epsilon, max(0.0, context.min_epsilon - epsilon)
+        eps_objective = context.epsilon_weight * de**2
+        task_merit += eps_objective
+        if context.hand is not None:
+            task_merit += context.kappa * context.epsilon_weight * de
     manip = manipulability_error
     if manip is None:
         if task_merit >= bound:
@@ -268,13 +306,16 @@ def evaluate(
         supports=supports,
         targets=targets,
         deficiency=delta,
-        objective=float(weights @ np.maximum(0.0, context.thresholds - supports) ** 2),
+        objective=float(weights @ np.maximum(0.0, context.thresholds - supports) ** 2)
+        + eps_objective,
         manipulability_error=manip,
         merit=task_merit + manip,
-        thresholds_met=bool(np.all(supports >= context.thresholds - tol)),
-        targets_met=bool(np.all(delta <= tol)),
+        thresholds_met=bool(np.all(supports >= context.thresholds - tol)) and de <= tol,
+        targets_met=bool(np.all(delta <= tol)) and de <= tol,
         radius=radius,
         origin=origin,
         context=context,
         W=W,
+        epsilon=e,
+        epsilon_deficiency=de,
     )

@@ -89,6 +89,9 @@ class StepProblem:
         hand_scale: (nv,) ``dq = hand_scale * u``, or None.
         linear_weight: kappa of the linear slack cost ``kappa sum_j w_j sigma_j``.
         terms: the names of the terms, in the order they were stacked.
+        epsilon_offsets, epsilon_slope: (F,) and (F, 2 n_free): the epsilon facets'
+            linearised offsets ``b_f + slope_f . y`` [N] (``task.min_epsilon > 0``), or None.
+        epsilon_target, epsilon_weight: t_e [N] and w_e (0 without an epsilon term).
     """
 
     P: np.ndarray
@@ -113,6 +116,10 @@ class StepProblem:
     hand_scale: np.ndarray | None = None
     linear_weight: float = 0.0
     terms: tuple[str, ...] = ()
+    epsilon_offsets: np.ndarray | None = None
+    epsilon_slope: np.ndarray | None = None
+    epsilon_target: float = 0.0
+    epsilon_weight: float = 0.0
 
     def displacements(self, x: np.ndarray) -> np.ndarray:
         """(n_free, 2) tangent displacements ds [m] from a QP solution x."""
@@ -125,10 +132,16 @@ class StepProblem:
     def predicted_objective(self, ds: np.ndarray, dq: np.ndarray | None = None) -> float:
         """The model of the merit at ds (n_free, 2) [m] (and dq):
         ``sum_j w_j max(0, t_j - h_j(ds / rho))^2 + kappa sum_j w_j max(0, .)
-        + |A [y ; u] - b|^2`` (no margin, no regularisation)."""
+        + |A [y ; u] - b|^2`` (no margin, no regularisation), with an epsilon term also
+        ``w_e max(0, t_e - min_f (b_f + slope_f . y))^2`` (and its linear part)."""
         y = np.asarray(ds, dtype=float).reshape(-1) / self.rho
         delta = np.maximum(0.0, self.thresholds - self.base - self.slope @ y)
         value = float(self.weights @ delta**2) + self.linear_weight * float(self.weights @ delta)
+        if self.epsilon_weight > 0 and self.epsilon_offsets is not None:
+            pieces = self.epsilon_offsets + self.epsilon_slope @ y
+            e = float(pieces.min()) if pieces.size else 0.0
+            de = max(0.0, self.epsilon_target - e)
+            value += self.epsilon_weight * (de**2 + self.linear_weight * de)
         if self.hand_A is not None:
             u = np.zeros(self.nv) if dq is None else np.asarray(dq) / self.hand_scale
             z = np.concatenate([y, u])
@@ -159,7 +172,13 @@ class StepProblem:
                 v = data[f.name]
                 if f.name in ("n_free", "n_lambda", "nv"):
                     v = int(v)
-                elif f.name in ("rho", "margin", "linear_weight"):
+                elif f.name in (
+                    "rho",
+                    "margin",
+                    "linear_weight",
+                    "epsilon_target",
+                    "epsilon_weight",
+                ):
                     v = float(v)
                 elif f.name == "formulation":
                     v = str(v)
@@ -240,6 +259,10 @@ def build_step(state: PlanState, terms=None) -> StepProblem:
         hand_scale=None if lay.nv == 0 else point.hand_scale,
         linear_weight=model.get("linear_weight", 0.0),
         terms=tuple(type(t).__name__ for t in terms),
+        epsilon_offsets=model.get("epsilon_offsets"),
+        epsilon_slope=model.get("epsilon_slope"),
+        epsilon_target=model.get("epsilon_target", 0.0),
+        epsilon_weight=model.get("epsilon_weight", 0.0),
     )
 
 

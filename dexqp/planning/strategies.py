@@ -208,11 +208,14 @@ class PatternSearch:
         ang = 2 * np.pi * np.arange(SEARCH_DIRECTIONS) / SEARCH_DIRECTIONS
         self.directions = np.stack([np.cos(ang), np.sin(ang)], axis=1)
 
-    def candidates(self, state: PlanState) -> list[tuple[float, tuple, float, np.ndarray]]:
-        """Moves that lower ``sum_j w_j max(0, t'_j - h_j)^2`` below its value at the
-        state, best first: list of (value [N^2], sites, length [m], supports)."""
+    def candidates(self, state: PlanState) -> list[tuple]:
+        """Moves that lower ``sum_j w_j max(0, t'_j - h_j)^2`` (plus ``w_e max(0, t_e -
+        e)^2`` with an epsilon term) below its value at the state, best first: list of
+        (value [N^2], sites, length [m], supports, e or None)."""
         ctx = self.context
         phi = float(ctx.weights @ state.deficiency**2)
+        w_e = ctx.epsilon_weight if ctx.min_epsilon > 0 else 0.0
+        phi += w_e * state.epsilon_deficiency**2
         step = ctx.settings.stall_step * ctx.rho
         nf = int(ctx.free.sum())
         found = []
@@ -224,8 +227,12 @@ class PatternSearch:
                     cand = ctx.move(state.sites, ds)
                     h_c = ctx.supports(cand)
                     val = float(ctx.weights @ np.maximum(0.0, state.targets - h_c) ** 2)
+                    e_c = None
+                    if w_e:
+                        e_c, de = ctx.epsilon_term(cand)
+                        val += w_e * de**2
                     if val < phi * (1 - 1e-12) - 1e-300:
-                        found.append((val, cand, length, h_c))
+                        found.append((val, cand, length, h_c, e_c))
         found.sort(key=lambda c: c[0])
         return found
 
@@ -236,7 +243,7 @@ class PatternSearch:
         ctx = self.context
         tol = ctx.settings.tolerance
         r_min = ctx.settings.trust_region_min * ctx.rho
-        for _, cand, length, h_c in self.candidates(state)[:SEARCH_TRIES]:
+        for _, cand, length, h_c, e_c in self.candidates(state)[:SEARCH_TRIES]:
             if state.thresholds_met and not np.all(h_c >= ctx.thresholds - tol):
                 continue
             q_c = None if ctx.hand is None else ctx.relax(state.q, cand)
@@ -251,6 +258,7 @@ class PatternSearch:
                 "search",
                 supports=h_c,
                 bound=state.merit,
+                epsilon=e_c,
             )
             if new.merit < state.merit:
                 return new, length

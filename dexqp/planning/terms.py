@@ -8,6 +8,7 @@ The step's variable is ``x = [y ; u ; lambda ; sigma]`` (:class:`StepLayout`):
     lambda (D n k)      pyramid edge weights (``forces`` formulation only)
     sigma  (D)          slacks of the deficiencies of the task's D directions [N]
                         (D = 12, the axes, unless the task asks for more directions)
+    sigma_e (0 or 1)    the slack of the epsilon deficiency (``task.min_epsilon > 0``) [N]
 
 and ``z = [y ; u]`` the motion variables. A term's :class:`Contribution` may hold
 
@@ -32,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dexqp.grasp.epsilon import epsilon_model
 from dexqp.grasp.wrench_set import (
     best_edges,
     nearest_edge_weights,
@@ -53,6 +55,10 @@ PLATEAU_WEIGHT = 1e-4
 #: T, the surrogates' temperature as a fraction of the direction's target, tau_j = T t'_j
 #: [N]: a site within tau of pushing leads. 0.05-0.5 measured the same within one plan.
 PLATEAU_TEMPERATURE = 0.1
+#: the epsilon rows: every facet of conv{w_ij} with offset b_f <= max(t_e, e) + B t_e
+#: (B this band) is a row, so that a step cannot push a facet just above the target
+#: through it unseen; the true merit decides acceptance.
+EPSILON_BAND = 0.5
 TRACK_WEIGHT = 1e2  # w_track of the fingertip coupling
 DAMPING = 1e-4  # weight of |u|^2 (u = dq / scale): keeps the redundant hand's QP well posed
 JOINT_STEP = 0.3  # [rad] trust box on joint steps and palm rotation in one QP
@@ -65,6 +71,7 @@ class StepLayout:
     Attributes:
         n_free, nv, n_lambda: numbers of free sites, hand variables, pyramid weights.
         directions: D, the number of task directions (of slacks sigma).
+        epsilon: 1 with the epsilon slack sigma_e (after sigma), else 0.
         nz, nx: sizes of z = [y ; u] and of x.
         y, u, lam, sigma: the slices of each block in x.
     """
@@ -73,24 +80,28 @@ class StepLayout:
     nv: int = 0
     n_lambda: int = 0
     directions: int = 12
+    epsilon: int = 0
     nz: int = field(init=False)
     nx: int = field(init=False)
     y: slice = field(init=False)
     u: slice = field(init=False)
     lam: slice = field(init=False)
     sigma: slice = field(init=False)
+    eps: slice = field(init=False)
 
     def __post_init__(self):
         nz = 2 * self.n_free + self.nv
         m = self.directions
-        nx = nz + self.n_lambda + m
+        ne = self.epsilon
+        nx = nz + self.n_lambda + m + ne
         for name, value in (
             ("nz", nz),
             ("nx", nx),
             ("y", slice(0, 2 * self.n_free)),
             ("u", slice(2 * self.n_free, nz)),
             ("lam", slice(nz, nz + self.n_lambda)),
-            ("sigma", slice(nx - m, nx)),
+            ("sigma", slice(nx - ne - m, nx - ne)),
+            ("eps", slice(nx - ne, nx)),
         ):
             object.__setattr__(self, name, value)
 
@@ -119,6 +130,10 @@ class StepPoint:
         finger_terms: per site ``(J_f, dJ_f, residual or None)`` at q
             (:meth:`dexqp.hand.setup.HandSetup.finger_terms`, residuals when lambda_m > 0),
             or None without a hand.
+        epsilon_model: ``(offsets (F,), slope (F, 2 n_free))``, the facets of
+            conv{w_ij} below :data:`EPSILON_BAND` above the target and their linearised
+            offsets ``b_f(y) = b_f + slope_f . y`` [N] (:mod:`dexqp.grasp.epsilon`), or
+            None when the task asks no epsilon.
     """
 
     state: PlanState
@@ -133,6 +148,7 @@ class StepPoint:
     z_scale: np.ndarray
     kinematics: object = None
     finger_terms: list | None = None
+    epsilon_model: tuple | None = None
 
     @classmethod
     def at(cls, state: PlanState) -> StepPoint:
@@ -151,7 +167,8 @@ class StepPoint:
         idx = np.flatnonzero(np.asarray(ctx.free, dtype=bool))
         D = ctx.directions
         m = D.shape[0]
-        layout = StepLayout(int(idx.size), nv, m * n * k if forces else 0, m)
+        t_e = ctx.min_epsilon
+        layout = StepLayout(int(idx.size), nv, m * n * k if forces else 0, m, int(t_e > 0))
         proj = np.einsum("jd,nkd->jnk", D, state.W)  # (m, n, k)
         active = proj.argmax(axis=2)  # (m, n)
         hij = np.maximum(np.take_along_axis(proj, active[..., None], axis=2)[..., 0], 0.0)
@@ -167,6 +184,11 @@ class StepPoint:
             terms = setup.finger_terms(
                 state.q, state.sites, ctx.mu, setup.manipulability_weight > 0
             )
+        eps = None
+        if t_e > 0:
+            level = max(t_e, state.epsilon) + EPSILON_BAND * t_e
+            em = epsilon_model(state.W, state.dW, level)
+            eps = (em.offsets, rho * em.slopes[:, idx].reshape(em.offsets.size, 2 * idx.size))
         return cls(
             state=state,
             layout=layout,
@@ -180,6 +202,7 @@ class StepPoint:
             z_scale=np.concatenate([np.ones(2 * idx.size), scale]),
             kinematics=kin,
             finger_terms=terms,
+            epsilon_model=eps,
         )
 
     @property
@@ -361,6 +384,58 @@ class TaskDeficiency:
                 "weights": w,
                 "margin": self.margin,
                 "linear_weight": self.kappa,
+            },
+        )
+
+
+@dataclass(frozen=True)
+class EpsilonDeficiency:
+    """The slack sigma_e [N] of the epsilon deficiency (``task.min_epsilon = t_e > 0``),
+    one row per facet of :attr:`StepPoint.epsilon_model`::
+
+        sigma_e >= t_e + margin - (b_f + slope_f . y)                  (F rows)
+
+    so that in the model ``e(y) = min_f b_f(y)``, the smallest offset of the kept facets,
+    is raised to the target (:mod:`dexqp.grasp.epsilon`: each facet's offset is linear in
+    its vertices, the active primitive wrenches). Cost ``w_e sigma_e^2 + kappa w_e
+    sigma_e``, ``sigma_e >= 0`` and with ``keep_met`` ``sigma_e <= max(0, t_e + margin -
+    min(e, t_e + 10 margin))`` (as :class:`TaskDeficiency`). Without facets (the wrenches
+    do not span R^6) the slack is the deficiency and nothing steers it."""
+
+    weight: float
+    target: float
+    margin: float
+    kappa: float = 0.0
+    keep_met: bool = False
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        lay = point.layout
+        offsets, slope = point.epsilon_model
+        G = np.zeros((offsets.size, lay.nx))
+        G[:, lay.y] = -slope
+        G[:, lay.eps] = -1.0
+        h = -(self.target + self.margin - offsets)
+        ub = np.inf
+        if self.keep_met:
+            e = point.state.epsilon
+            ub = max(self.target + self.margin - min(e, self.target + 10.0 * self.margin), 0.0)
+        lb = _filled(lay.nx, -np.inf)
+        lb[lay.eps] = 0.0
+        if offsets.size == 0:  # no facet: the slack is the whole deficiency
+            lb[lay.eps] = point.state.epsilon_deficiency + self.margin
+            ub = np.inf
+        return Contribution(
+            diagonal=_full(lay, lay.eps, 2.0 * self.weight),
+            linear=_full(lay, lay.eps, self.kappa * self.weight),
+            G=G,
+            h=h,
+            lb=lb,
+            ub=_full(lay, lay.eps, ub, np.inf),
+            model={
+                "epsilon_offsets": offsets,
+                "epsilon_slope": slope,
+                "epsilon_target": self.target,
+                "epsilon_weight": self.weight,
             },
         )
 
@@ -560,6 +635,12 @@ def default_terms(state: PlanState) -> list:
     terms = [
         TaskDeficiency(ctx.weights, st.margin, ctx.kappa, state.thresholds_met, forces),
     ]
+    if ctx.min_epsilon > 0:
+        terms.append(
+            EpsilonDeficiency(
+                ctx.epsilon_weight, ctx.min_epsilon, st.margin, ctx.kappa, state.thresholds_met
+            )
+        )
     if forces:
         terms.append(FrictionPyramid())
     terms += [Regularisation(st.regularization), TrustRegion()]
