@@ -120,7 +120,7 @@ def check_slopes(state, rho):
         hp = ctx.supports(ctx.move(state.sites, eps * ds))
         hm = ctx.supports(ctx.move(state.sites, -eps * ds))
         assert hp.shape == (72,)
-        np.testing.assert_allclose((hp - hm) / (2 * eps), slope @ y, atol=1e-5)
+        np.testing.assert_allclose((hp - hm) / (2 * eps), slope @ y, rtol=1e-5, atol=1e-7)
     # the rows of TaskDeficiency are these slopes, one per direction
     c = TaskDeficiency(ctx.weights, 1e-4).contribute(point)
     lay = point.layout
@@ -141,9 +141,9 @@ def test_extra_rows_slopes_against_finite_differences_on_a_mesh():
     from dexqp.geometry.mesh import MeshSurface
 
     mesh = MeshSurface(trimesh.creation.icosphere(subdivisions=3, radius=0.04))
-    rng = np.random.default_rng(2)
-    u = rng.normal(size=(4, 3))
-    pts = [mesh.locate(0.04 * x / np.linalg.norm(x)) for x in u]
+    rng = np.random.default_rng(2)  # face interiors: a move across an edge has no derivative
+    faces = rng.choice(len(mesh.faces), 4, replace=False)
+    pts = [mesh.point_at(int(f), rng.dirichlet([4.0, 4.0, 4.0])) for f in faces]
     c = mesh.default_center_of_mass()
     rho = mesh.default_torque_scale(c)
     check_slopes(state_on(mesh, pts, Task(0.5, directions="sphere"), center=c, rho=rho), rho)

@@ -15,6 +15,14 @@ its one-contact bound comes from the same cover with the general-direction resol
 term (:mod:`dexqp.grasp.bounds`), computed apart from the twelve axes' (which stay the
 cached values they were). With a hand the same bound holds (fingertips only restrict
 where sites go); it is not narrowed to the reachable part of the surface (docs/planner.md).
+
+The signed L1 epsilon (``task.min_epsilon``, :mod:`dexqp.grasp.epsilon`) is the least
+support of ``conv{w_ij}`` over unit directions, and that support along D_j is the best
+single wrench, ``max_ij D_j . w_ij <= max(best_j [a free site], c_j(p_i) [fixed i])``; so
+
+    e <= E = min_j max(best_j, max_{i in F} c_j(p_i))                              [N]
+
+over the task's directions, and ``min_epsilon > E + tolerance`` cannot be met either.
 """
 
 from __future__ import annotations
@@ -43,6 +51,8 @@ class TaskBounds:
         time_s: time to compute it [s].
         directions: (D, 6) the task's directions (None: the twelve axes).
         extra: the one-contact bound of the directions beyond the axes, or None.
+        epsilon_upper: E [N], the bound of the signed L1 epsilon (module docstring).
+        min_epsilon: the task's min_epsilon [N] (0: not asked).
     """
 
     upper: np.ndarray
@@ -54,6 +64,13 @@ class TaskBounds:
     time_s: float
     directions: np.ndarray | None = None
     extra: SingleContactBound | None = None
+    epsilon_upper: float = np.inf
+    min_epsilon: float = 0.0
+
+    @property
+    def epsilon_exceeded(self) -> bool:
+        """``min_epsilon > E + tolerance`` (never when no epsilon is asked)."""
+        return self.min_epsilon > 0 and self.min_epsilon > self.epsilon_upper + self.tolerance
 
     @property
     def names(self) -> list[str]:
@@ -67,7 +84,7 @@ class TaskBounds:
 
     @property
     def infeasible(self) -> bool:
-        return bool(self.exceeded)
+        return bool(self.exceeded) or self.epsilon_exceeded
 
     def message(self) -> str:
         """ "the task must be relaxed: with 4 contacts My- is at most 0.94 on this object;
@@ -78,6 +95,11 @@ class TaskBounds:
             f"{names[j]} is at most {b[j]:.3g} on this object; asked {t[j]:g}"
             for j in self.exceeded
         ]
+        if self.epsilon_exceeded:
+            parts.append(
+                f"epsilon is at most {self.epsilon_upper:.3g} on this object; "
+                f"asked {self.min_epsilon:g}"
+            )
         return f"the task must be relaxed: with {self.contacts} contacts " + ", ".join(parts)
 
     def to_json(self) -> dict:
@@ -107,6 +129,11 @@ class TaskBounds:
                 "single_contact": finite(self.extra.best),
                 "resolution": finite(self.extra.resolution),
             }
+        if self.min_epsilon > 0:
+            out["epsilon"] = {
+                "upper": finite([self.epsilon_upper])[0],
+                "exceeded": self.epsilon_exceeded,
+            }
         return out
 
 
@@ -133,6 +160,7 @@ def task_bounds(problem: GraspProblem, fixed_points=None) -> TaskBounds:
     fixed = [i for i, s in enumerate(problem.sites) if s.fixed]
     n_free = len(problem.sites) - len(fixed)
     upper = n_free * best
+    single_best = best if n_free else np.zeros_like(best)  # E: the best single wrench
     if fixed:
         if fixed_points:
             pts = [fixed_points[i] for i in fixed]
@@ -141,7 +169,9 @@ def task_bounds(problem: GraspProblem, fixed_points=None) -> TaskBounds:
         W = Contacts.from_points(pts, derivatives=False).wrenches(
             c.friction, c.cone_edges, problem.center, problem.rho, gamma or None
         )
-        upper = upper + site_supports(W, D).sum(axis=1)
+        per_site = site_supports(W, D)  # (D, n_fixed)
+        upper = upper + per_site.sum(axis=1)
+        single_best = np.maximum(single_best, per_site.max(axis=1))
     return TaskBounds(
         upper,
         problem.task.thresholds,
@@ -152,4 +182,6 @@ def task_bounds(problem: GraspProblem, fixed_points=None) -> TaskBounds:
         time.perf_counter() - t0,
         None if extra is None else D,
         extra,
+        float(single_best.min()),
+        problem.task.min_epsilon,
     )

@@ -503,8 +503,11 @@ def infeasible_result(problem: GraspProblem, bounds) -> PlanResult:
     ctx = PlanContext.from_problem(problem)
     W = ctx.wrenches(sites)[0]
     supports = ctx.supports(sites)
+    eps, eps_deficiency = ctx.epsilon_term(W=W)
     delta = np.maximum(0.0, ctx.thresholds - supports)
     objective = float(ctx.weights @ delta**2)
+    if ctx.min_epsilon > 0:
+        objective += ctx.epsilon_weight * eps_deficiency**2
     tp, tm = problem.task.t_plus, problem.task.t_minus
     return PlanResult(
         problem=problem,
@@ -515,6 +518,8 @@ def infeasible_result(problem: GraspProblem, bounds) -> PlanResult:
         deficiency_minus=delta[6:12],
         direction_deficiency=delta[12:],
         direction_support=supports[12:],
+        epsilon=eps if ctx.min_epsilon > 0 else None,
+        epsilon_deficiency=eps_deficiency,
         objective=objective,
         paper_residual_plus=paper_residual(W, tp),
         paper_residual_minus=paper_residual(W, -tm),
