@@ -1,25 +1,29 @@
 """Robustness of converged grasps under each task direction set (issue 10, part 2).
 
     python benchmarks/bench_robust.py --objects DIR [--starts N] [--robustness 0.5,1.0]
-        [--variants axes,sphere:0.5,sphere:1.0] [--seed K] [--sites 4]
+        [--variants axes,sphere:0.5,sphere:1.0,eps:0.1] [--seed K] [--sites 4]
 
 For every mesh in the objects folder (``--objects`` or $DEXQP_BENCH_OBJECTS), every
 robustness r and every variant, ``--starts`` seeded start sets (those of
 benchmarks/bench_success.py: each site ``c + a u``, u uniform on the sphere, projected),
 each a separate :func:`dexqp.plan` (mu 0.5, k 4, clarabel, guidance auto). A variant is
-``axes`` (the twelve thresholds r) or ``sphere:F`` (``task.directions = "sphere"`` with
-``direction_robustness = F r``). Reported per variant and r over all meshes: converged /
-planned, time per converged grasp (sum of ``timing.total_s`` over all plans / converged),
-and the Ferrari-Canny epsilon (L1, :func:`dexqp.grasp.metrics.epsilon_l1`) of the
-converged grasps: median, 10th percentile, fraction >= 0.10 and >= 0.12. Also the smallest
-support over the 72 sphere directions (the worst in-between direction) of the converged
-grasps, median. Prints markdown; ``--json OUT`` writes every plan's record.
+``axes`` (the twelve thresholds r), ``sphere:F`` (``task.directions = "sphere"`` with
+``direction_robustness = F r``) or ``eps:E`` (the axes and ``task.min_epsilon = E`` [N]).
+Reported per variant and r over all meshes: converged / planned, the distinct converged
+grasps (guidance picks the same best set from most starts), time per converged grasp
+(sum of ``timing.total_s`` over all plans / converged), and the Ferrari-Canny epsilon
+(L1, :func:`dexqp.grasp.metrics.epsilon_l1`) of the converged grasps: median, 10th
+percentile, fraction >= 0.10 and >= 0.12. Also the smallest support over the 72 sphere
+directions (the worst in-between direction) of the converged grasps, median. Prints
+markdown; ``--json OUT`` writes every plan's record, ``--table OUT`` prints a written
+file's table again.
 """
 
 from __future__ import annotations
 
 import json
 import statistics
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -38,10 +42,12 @@ def task_for(variant: str, robustness: float) -> Task:
     """The task of a variant name (module docstring) at robustness r."""
     if variant == "axes":
         return Task(robustness)
-    kind, _, factor = variant.partition(":")
-    if kind != "sphere" or not factor:
-        raise SystemExit(f"bench_robust: unknown variant {variant!r} (axes or sphere:F)")
-    return Task(robustness, directions="sphere", direction_robustness=float(factor) * robustness)
+    kind, _, value = variant.partition(":")
+    if kind == "sphere" and value:
+        return Task(robustness, directions="sphere", direction_robustness=float(value) * robustness)
+    if kind == "eps" and value:
+        return Task(robustness, min_epsilon=float(value))
+    raise SystemExit(f"bench_robust: unknown variant {variant!r} (axes, sphere:F or eps:E)")
 
 
 def run_case(surface, variant: str, robustness: float, starts) -> dict:
@@ -58,6 +64,7 @@ def run_case(surface, variant: str, robustness: float, starts) -> dict:
     eps = epsilon_l1(W)[0] if r.converged else None
     worst = float(support(W, sphere_directions()).min())
     return {
+        "sites": np.round(r.positions(), 6).tolist(),
         "status": r.status,
         "total_s": r.timing.total_s,
         "epsilon_l1": eps,
@@ -67,9 +74,11 @@ def run_case(surface, variant: str, robustness: float, starts) -> dict:
 
 def summary(records: list[dict]) -> dict:
     conv = [r for r in records if r["status"] == "converged"]
+    r0 = records[0] if records else {}
     eps = np.array([r["epsilon_l1"] for r in conv])
     total = sum(r["total_s"] for r in records)
     return {
+        "distinct": len({json.dumps(r["sites"]) for r in conv}) if "sites" in r0 else None,
         "converged": len(conv),
         "planned": len(records),
         "per_grasp_s": total / len(conv) if conv else None,
@@ -81,6 +90,27 @@ def summary(records: list[dict]) -> dict:
             statistics.median(r["min_sphere_support"] for r in conv) if conv else None
         ),
     }
+
+
+def table(records: list[dict], robustness, variants) -> None:
+    print(
+        "| variant | robustness | converged | distinct | time per converged grasp | "
+        "eps_l1 median | eps_l1 p10 | eps_l1 >= 0.10 | eps_l1 >= 0.12 | "
+        "worst sphere support (median) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for variant in variants:
+        for rob in [*robustness, None]:
+            sel = [r for r in records if r["variant"] == variant and rob in (None, r["robustness"])]
+            s = summary(sel)
+            pct = 100 * s["converged"] / s["planned"]
+            print(
+                f"| {variant} | {'all' if rob is None else f'{rob:g}'} | "
+                f"{s['converged']}/{s['planned']} ({pct:.0f} %) | {fmt(s['distinct'], '{}')} | "
+                f"{fmt(s['per_grasp_s'], '{:.2f} s')} | {fmt(s['eps_median'])} | "
+                f"{fmt(s['eps_p10'])} | {fmt(s['eps_ge_010'], '{:.0%}')} | "
+                f"{fmt(s['eps_ge_012'], '{:.0%}')} | {fmt(s['min_sphere_median'])} |"
+            )
 
 
 def fmt(x, spec="{:.3f}"):
@@ -95,11 +125,19 @@ def main():
     ap.add_argument("--variants", default="axes,sphere:0.5,sphere:1.0")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None, help="write every plan's record")
+    ap.add_argument(
+        "--table", type=Path, default=None, help="only print the table of a --json file"
+    )
     args = ap.parse_args()
-    if args.objects is None:
-        raise SystemExit("bench_robust: needs --objects DIR or $DEXQP_BENCH_OBJECTS")
     robustness = [float(s) for s in args.robustness.split(",")]
     variants = args.variants.split(",")
+    if args.table is not None:
+        print(machine())
+        print()
+        table(json.loads(args.table.read_text()), robustness, variants)
+        return
+    if args.objects is None:
+        raise SystemExit("bench_robust: needs --objects DIR or $DEXQP_BENCH_OBJECTS")
     print(machine())
     print()
     files = sorted(p for p in Path(args.objects).iterdir() if p.suffix.lower() in MESH_SUFFIXES)
@@ -114,25 +152,15 @@ def main():
                     rec = run_case(surface, variant, rob, starts)
                     rec.update(mesh=path.name, robustness=rob, variant=variant, start=k)
                     records.append(rec)
+                    print(
+                        f"{path.name} r={rob:g} {variant} #{k}: {rec['status']} "
+                        f"{rec['total_s']:.2f} s eps {rec['epsilon_l1']}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
     if args.json is not None:
         args.json.write_text(json.dumps(records, indent=1))
-    print(
-        "| variant | robustness | converged | time per converged grasp | eps_l1 median | "
-        "eps_l1 p10 | eps_l1 >= 0.10 | eps_l1 >= 0.12 | worst sphere support (median) |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|")
-    for variant in variants:
-        for rob in [*robustness, None]:
-            sel = [r for r in records if r["variant"] == variant and rob in (None, r["robustness"])]
-            s = summary(sel)
-            pct = 100 * s["converged"] / s["planned"]
-            print(
-                f"| {variant} | {'all' if rob is None else f'{rob:g}'} | "
-                f"{s['converged']}/{s['planned']} ({pct:.0f} %) | "
-                f"{fmt(s['per_grasp_s'], '{:.2f} s')} | {fmt(s['eps_median'])} | "
-                f"{fmt(s['eps_p10'])} | {fmt(s['eps_ge_010'], '{:.0%}')} | "
-                f"{fmt(s['eps_ge_012'], '{:.0%}')} | {fmt(s['min_sphere_median'])} |"
-            )
+    table(records, robustness, variants)
 
 
 if __name__ == "__main__":
