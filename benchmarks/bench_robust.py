@@ -15,8 +15,8 @@ grasps (guidance picks the same best set from most starts), time per converged g
 (L1, :func:`dexqp.grasp.metrics.epsilon_l1`) of the converged grasps: median, 10th
 percentile, fraction >= 0.10 and >= 0.12. Also the smallest support over the 72 sphere
 directions (the worst in-between direction) of the converged grasps, median. Prints
-markdown; ``--json OUT`` writes every plan's record, ``--table OUT`` prints a written
-file's table again.
+markdown; ``--json OUT`` appends every plan's record as it finishes (JSON lines),
+``--table OUT`` prints the table of such a file (also of a partial run).
 """
 
 from __future__ import annotations
@@ -124,7 +124,9 @@ def main():
     ap.add_argument("--robustness", default="0.5,1.0")
     ap.add_argument("--variants", default="axes,sphere:0.5,sphere:1.0")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--json", type=Path, default=None, help="write every plan's record")
+    ap.add_argument(
+        "--json", type=Path, default=None, help="append every plan's record (JSON lines)"
+    )
     ap.add_argument(
         "--table", type=Path, default=None, help="only print the table of a --json file"
     )
@@ -134,7 +136,8 @@ def main():
     if args.table is not None:
         print(machine())
         print()
-        table(json.loads(args.table.read_text()), robustness, variants)
+        lines = args.table.read_text().splitlines()
+        table([json.loads(x) for x in lines if x.strip()], robustness, variants)
         return
     if args.objects is None:
         raise SystemExit("bench_robust: needs --objects DIR or $DEXQP_BENCH_OBJECTS")
@@ -152,14 +155,15 @@ def main():
                     rec = run_case(surface, variant, rob, starts)
                     rec.update(mesh=path.name, robustness=rob, variant=variant, start=k)
                     records.append(rec)
+                    if args.json is not None:  # one line per plan, as it finishes
+                        with args.json.open("a") as out:
+                            out.write(json.dumps(rec) + "\n")
                     print(
                         f"{path.name} r={rob:g} {variant} #{k}: {rec['status']} "
                         f"{rec['total_s']:.2f} s eps {rec['epsilon_l1']}",
                         file=sys.stderr,
                         flush=True,
                     )
-    if args.json is not None:
-        args.json.write_text(json.dumps(records, indent=1))
     table(records, robustness, variants)
 
 

@@ -248,6 +248,7 @@ def test_result_constructors_build_the_same_values():
         "direction_count": 12,
         "direction_thresholds": [],
         "ellipsoid": None,
+        "min_epsilon": 0.0,
     }
     assert out["model"]["friction"] == problem.contact.friction
     rec = r.start_record(2, True)
