@@ -118,9 +118,9 @@ def test_object_model_and_bound_entries_are_checked():
         "method": np.str_("x"),
         "time_s": np.float64(0.1),
     }
-    assert boundsmod._bound_is_sound(good_bound)
-    assert not boundsmod._bound_is_sound(dict(good_bound, best=np.ones(11)))
-    assert not boundsmod._bound_is_sound(dict(good_bound, sampled=np.full(12, np.nan)))
+    assert boundsmod._bound_is_sound(good_bound, 12)
+    assert not boundsmod._bound_is_sound(dict(good_bound, best=np.ones(11)), 12)
+    assert not boundsmod._bound_is_sound(dict(good_bound, sampled=np.full(12, np.nan)), 12)
 
 
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs on this system")

@@ -71,6 +71,7 @@ BAD = [
     ("no schema", lambda d: d.pop("schema"), "no `schema` key"),
     ("wrong schema", lambda d: d.update(schema="dexqp.result/0"), "schema"),
     ("no model", lambda d: d.pop("model"), "model"),
+    ("kind a list", lambda d: d["object"].update(kind=["sphere"]), "object.kind"),
 ]
 
 

@@ -188,6 +188,8 @@ def _read_result(data, file):
     model, task = _block(data, "model"), _block(data, "task")
     surface = None
     obj = data.get("object")
+    if isinstance(obj, dict) and not isinstance(obj.get("kind", ""), str):
+        raise InputError("object.kind", "a string (the surface's kind)", obj["kind"], file)
     if isinstance(obj, dict) and obj.get("kind") in ANALYTIC_KINDS:
         surface = from_description(obj)
     gamma = model.get("torsional_friction")

@@ -93,7 +93,19 @@ HAND_KEYS = {
     "approach_candidates",
 }
 CONTACT_KEYS = {"friction", "cone_edges", "torsional_friction"}
-TASK_KEYS = {"robustness", "positive", "negative", "weights_positive", "weights_negative"}
+TASK_KEYS = {
+    "robustness",
+    "positive",
+    "negative",
+    "weights_positive",
+    "weights_negative",
+    "directions",
+    "direction_robustness",
+    "direction_weight",
+    "ellipsoid",
+    "min_epsilon",
+    "epsilon_weight",
+}
 SITE_KEYS = {"name", "start", "fixed"}
 PLANNER_KEYS = {f.name for f in fields(PlannerSettings)}
 

@@ -152,7 +152,7 @@ class Planner:
 
     # -- the true objective ----------------------------------------------------------
     def deficiencies(self, points) -> np.ndarray:
-        """(12,) [delta+ ; delta-] [N] at the sites."""
+        """(D,) [delta+ ; delta- ; the other directions'] [N] at the sites."""
         return np.maximum(0.0, self.context.thresholds - self.context.supports(points))
 
     def objective(self, points) -> float:
@@ -377,7 +377,7 @@ class Planner:
         delta = np.maximum(0.0, ctx.thresholds - state.supports)
         tp, tm = self.problem.task.t_plus, self.problem.task.t_minus
         status, iterations = progress.status, progress.iterations
-        msg = self._message(status, progress.note, iterations, delta)
+        msg = self._message(status, progress.note, iterations, delta, state.epsilon_deficiency)
         q = state.q
         manipulability = None
         if q is not None:
@@ -393,7 +393,11 @@ class Planner:
             iterations=iterations,
             sites=tuple(state.sites),
             deficiency_plus=delta[:6],
-            deficiency_minus=delta[6:],
+            deficiency_minus=delta[6:12],
+            direction_deficiency=delta[12:],
+            direction_support=state.supports[12:],
+            epsilon=state.epsilon if ctx.min_epsilon > 0 else None,
+            epsilon_deficiency=state.epsilon_deficiency,
             objective=state.objective,
             paper_residual_plus=paper_residual(W, tp),
             paper_residual_minus=paper_residual(W, -tm),
@@ -407,12 +411,21 @@ class Planner:
             stagnated=progress.stagnated and status != "converged",
         )
 
-    def _message(self, status: str, note: str, iterations: int, delta: np.ndarray) -> str:
-        """The result's one-line message: the status, its note, the deficient terms."""
+    def _message(
+        self, status: str, note: str, iterations: int, delta: np.ndarray, epsilon: float = 0.0
+    ) -> str:
+        """The result's one-line message: the status, its note, the deficient terms
+        (``epsilon`` the epsilon deficiency [N])."""
         st = self.settings
-        names = [f"{n} ({d:.3g})" for n, d in zip(direction_names(), delta) if d > st.tolerance]
+        labels = direction_names(None if delta.size == 12 else self.context.directions)
+        names = [f"{n} ({d:.3g})" for n, d in zip(labels, delta) if d > st.tolerance]
+        if epsilon > st.tolerance:
+            names.append(f"epsilon ({epsilon:.3g})")
         if status == "converged":
-            msg = f"task met: all twelve deficiencies <= {st.tolerance:g} after {iterations} steps"
+            count = "twelve" if delta.size == 12 else str(delta.size)
+            msg = f"task met: all {count} deficiencies <= {st.tolerance:g} after {iterations} steps"
+            if self.context.min_epsilon > 0:
+                msg += f", epsilon >= {self.context.min_epsilon:g}"
             return msg + f" ({note})" if note else msg
         if status == "stalled":
             if note and names:
@@ -521,8 +534,12 @@ def infeasible_result(problem: GraspProblem, bounds) -> PlanResult:
         sites = prepare(problem)
     ctx = PlanContext.from_problem(problem)
     W = ctx.wrenches(sites)[0]
-    delta = np.maximum(0.0, ctx.thresholds - ctx.supports(sites))
+    supports = ctx.supports(sites)
+    eps, eps_deficiency = ctx.epsilon_term(W=W)
+    delta = np.maximum(0.0, ctx.thresholds - supports)
     objective = float(ctx.weights @ delta**2)
+    if ctx.min_epsilon > 0:
+        objective += ctx.epsilon_weight * eps_deficiency**2
     tp, tm = problem.task.t_plus, problem.task.t_minus
     return PlanResult(
         problem=problem,
@@ -530,7 +547,11 @@ def infeasible_result(problem: GraspProblem, bounds) -> PlanResult:
         iterations=0,
         sites=tuple(sites),
         deficiency_plus=delta[:6],
-        deficiency_minus=delta[6:],
+        deficiency_minus=delta[6:12],
+        direction_deficiency=delta[12:],
+        direction_support=supports[12:],
+        epsilon=eps if ctx.min_epsilon > 0 else None,
+        epsilon_deficiency=eps_deficiency,
         objective=objective,
         paper_residual_plus=paper_residual(W, tp),
         paper_residual_minus=paper_residual(W, -tm),
@@ -677,7 +698,9 @@ def certify(planner: Planner, best: PlanResult) -> tuple[PlanResult, float, list
         certificate_s += time.perf_counter() - t0
         if found is None:
             delta = np.maximum(0.0, ctx.thresholds - state.supports)
-            msg = planner._message("stalled", "", result.iterations, delta)
+            msg = planner._message(
+                "stalled", "", result.iterations, delta, state.epsilon_deficiency
+            )
             return (
                 replace(result, status="stalled", message=msg, stagnated=False),
                 (certificate_s),

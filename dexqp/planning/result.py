@@ -193,6 +193,10 @@ class PlanResult:
     candidates_tried: int = 1
     bounds: object | None = None  # dexqp.planning.bounds.TaskBounds
     backends: dict | None = None  # {step, ik, forces}: the backends that ran (planner.plan)
+    direction_deficiency: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    direction_support: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    epsilon: float | None = None
+    epsilon_deficiency: float = 0.0
 
     @property
     def converged(self) -> bool:
@@ -200,13 +204,54 @@ class PlanResult:
 
     @property
     def deficiency(self) -> np.ndarray:
-        """(12,) [delta+ ; delta-] [N]."""
+        """(12,) [delta+ ; delta-] [N] along the twelve axes."""
         return np.concatenate([self.deficiency_plus, self.deficiency_minus])
 
+    @property
+    def all_deficiencies(self) -> np.ndarray:
+        """(D,) the deficiencies of every task direction: the twelve axes', then
+        :attr:`direction_deficiency`."""
+        return np.concatenate([self.deficiency, self.direction_deficiency])
+
     def deficient(self, tol: float | None = None) -> list[str]:
-        """Names (``Fy+``, ``My-``, ...) of the terms whose deficiency exceeds ``tol``."""
+        """Names (``Fy+``, ``My-``, ``Fx+Mz-``, ...) of the task directions whose
+        deficiency exceeds ``tol``."""
         tol = self.problem.settings.tolerance if tol is None else tol
-        return [n for n, d in zip(direction_names(), self.deficiency) if d > tol]
+        delta = self.all_deficiencies
+        names = direction_names(None if delta.size == 12 else self.problem.task.direction_vectors)
+        out = [n for n, d in zip(names, delta) if d > tol]
+        return out + ["epsilon"] if self.epsilon_deficiency > tol else out
+
+    def epsilon_json(self) -> dict | None:
+        """The ``epsilon`` block: ``{value (the signed L1 epsilon e), target (min_epsilon),
+        deficiency}`` [N]; None when the task asks no epsilon."""
+        if self.epsilon is None:
+            return None
+        return {
+            "value": float(self.epsilon),
+            "target": self.problem.task.min_epsilon,
+            "deficiency": float(self.epsilon_deficiency),
+        }
+
+    def worst_direction(self) -> dict | None:
+        """The direction beyond the axes whose support is least above (or most below) its
+        threshold, ``argmin h(u) - t(u)``: ``{name, direction (6), threshold [N], support
+        [N], deficiency [N]}``; None for the twelve axes alone."""
+        extra = self.direction_deficiency
+        if extra.size == 0:
+            return None
+        task = self.problem.task
+        t = task.extra_thresholds
+        h = self.direction_support if self.direction_support.size else t - extra
+        j = int(np.argmin(h - t))
+        d = task.direction_vectors[12 + j]
+        return {
+            "name": direction_names([d])[0],
+            "direction": d.tolist(),
+            "threshold": float(t[j]),
+            "support": float(h[j]),
+            "deficiency": float(extra[j]),
+        }
 
     def positions(self) -> np.ndarray:
         """(n, 3) final site positions [m]."""
@@ -317,8 +362,12 @@ class PlanResult:
             "iterations": int(self.iterations),
             "solver": p.solver,
             "model": self.model_json(),
-            "task": signed_pair(p.task.t_plus, p.task.t_minus),
+            "task": {**signed_pair(p.task.t_plus, p.task.t_minus), **p.task.to_json()},
             "deficiency": signed_pair(self.deficiency_plus, self.deficiency_minus),
+            "direction_deficiency": [float(x) for x in self.direction_deficiency],
+            "direction_support": [float(x) for x in self.direction_support],
+            "worst_direction": self.worst_direction(),
+            "epsilon": self.epsilon_json(),
             "objective": float(self.objective),
             "manipulability_error": self.manipulability_error,
             "sites": self.sites_json(),
