@@ -20,6 +20,18 @@ joints, ``palm_weight`` for the palm's six tangent entries), ``delta`` [rad] and
 A target the fingertip cannot reach is reported in the result (``unreachable``,
 ``residuals`` [m]); :meth:`IKResult.raise_if_unreachable` turns that into
 :class:`dexqp.errors.UnreachableSite`.
+
+Constraints (``constraints=``, e.g. :class:`dexqp.hand.clearance.HandClearance`: pads
+facing the object, links outside it). Their linearised rows ``g + G dq >= 0`` [m] enter
+each QP elastically, with slacks ``s >= 0`` on the rows and the cost ``w_c |s|^2``::
+
+    minimise_{dq, s}  sum_f |p_f(q) - x_f + J_f dq|^2 + lambda dq^T W dq + w_c |s|^2
+    subject to        -G dq - s <= g,  s >= 0,  and the bounds above
+
+so that every QP is feasible, and a step is accepted when it lowers the merit
+``sum_f |p_f - x_f|^2 + w_c sum min(g, 0)^2`` over all the constraints. The iterations go
+on until the fingertips are on their sites and the largest violation ``max(0, -g)`` is
+within ``tolerance`` too (``IKResult.violation``).
 """
 
 from __future__ import annotations
@@ -74,6 +86,8 @@ class IKResult:
         iterations: QP iterations done.
         tolerance: [m] the distance under which a fingertip counts as on its site.
         sites: ``{finger: site name}`` for messages (may be empty).
+        violation: [m] the largest constraint violation ``max(0, -g)`` left (0 without
+            constraints).
     """
 
     q: np.ndarray
@@ -83,6 +97,7 @@ class IKResult:
     iterations: int
     tolerance: float
     sites: Mapping[str, str]
+    violation: float = 0.0
 
     @property
     def unreachable(self) -> tuple[str, ...]:
@@ -165,12 +180,16 @@ def _targets(hand: Hand, targets) -> tuple[tuple[str, ...], np.ndarray]:
     return names, X
 
 
-def _solve(P, c, lb, ub, solver: str, x0) -> np.ndarray:
-    """The IK step: ``min 1/2 dq^T P dq + c^T dq  s.t.  lb <= dq <= ub`` through the gateway
-    (SolverNotFound for an unknown backend, SolverFailure for a failed or inaccurate one)."""
-    return solve_qp(
-        P, c, None, None, lb, ub, solver, tol=TOLERANCES["ik"], purpose="ik", initvals=x0
-    ).x
+def _solve(P, c, lb, ub, solver: str, x0, G=None, h=None) -> np.ndarray:
+    """The IK step: ``min 1/2 dq^T P dq + c^T dq  s.t.  G dq <= h, lb <= dq <= ub`` through
+    the gateway (SolverNotFound for an unknown backend, SolverFailure for a failed or
+    inaccurate one)."""
+    return solve_qp(P, c, G, h, lb, ub, solver, tol=TOLERANCES["ik"], purpose="ik", initvals=x0).x
+
+
+#: w_c, the weight of the constraint slacks and violations relative to the fingertip
+#: errors (both [m^2]): a violation costs ten times a fingertip error of the same length.
+CONSTRAINT_WEIGHT = 10.0
 
 
 def solve_ik(
@@ -186,6 +205,7 @@ def solve_ik(
     max_step: float = 0.3,
     max_palm_step: float = 0.05,
     sites: Mapping[str, str] | None = None,
+    constraints=None,
 ) -> IKResult:
     """Put each fingertip on its target site (module docstring for the QP).
 
@@ -202,6 +222,9 @@ def solve_ik(
         max_step: trust region delta [rad] for joints and palm rotation.
         max_palm_step: trust region delta_p [m] for palm translation.
         sites: ``{finger: site name}`` used in UnreachableSite messages.
+        constraints: None, or an object with ``rows(q)`` (values g (r,) [m], jacobian
+            (r, nv): ``g + G dq >= 0``), ``penalty(q)`` (``sum min(g, 0)^2`` [m^2]) and
+            ``violation(q)`` [m] (:class:`dexqp.hand.clearance.HandClearance`).
 
     Returns:
         IKResult; unreachable targets are flagged there, never raised.
@@ -229,11 +252,21 @@ def solve_ik(
     def errors(qc):
         return hand.fingertip_positions(qc)[rows] - X  # (n, 3) [m]
 
+    def merit(qc, ec):
+        extra = 0.0 if constraints is None else CONSTRAINT_WEIGHT * constraints.penalty(qc)
+        return float(np.sum(ec * ec)) + extra
+
+    def violation(qc):
+        return 0.0 if constraints is None else float(constraints.violation(qc))
+
     e = errors(q)
-    cost = float(np.sum(e * e))
+    cost = merit(q, e)
+    viol = violation(q)
     radius = 1.0  # trust-region scale in (0, 1]
     it = 0
-    while it < max_iterations and np.max(np.linalg.norm(e, axis=1)) > tolerance:
+    while it < max_iterations and (
+        np.max(np.linalg.norm(e, axis=1)) > tolerance or viol > tolerance
+    ):
         it += 1
         kin = hand.kinematics(q)
         J = kin.jacobians[rows][:, :, cols].reshape(-1, cols.size)  # (3n, k)
@@ -242,16 +275,27 @@ def solve_ik(
         lo, hi = hand.tangent_bounds(q)
         lb = np.maximum(lo, -radius * step_box)[cols]
         ub = np.minimum(hi, radius * step_box)[cols]
-        x = _solve(P, c, lb, ub, solver, None)
+        G = h = None
+        cr = None if constraints is None else constraints.rows(q)
+        if cr is not None and cr.values.size:
+            r, k = cr.values.size, cols.size
+            P = np.block([[P, np.zeros((k, r))], [np.zeros((r, k)), CONSTRAINT_WEIGHT * np.eye(r)]])
+            c = np.concatenate([c, np.zeros(r)])
+            G = np.hstack([-cr.jacobian[:, cols], -np.eye(r)])
+            h = cr.values
+            lb = np.concatenate([lb, np.zeros(r)])
+            ub = np.concatenate([ub, np.full(r, np.inf)])
+        x = _solve(P, c, lb, ub, solver, None, G, h)[: cols.size]
         dq = np.zeros(hand.nv)
-        dq[cols] = np.clip(x, lb, ub)
+        dq[cols] = np.clip(x, lb[: cols.size], ub[: cols.size])
         q_new = hand.integrate(q, dq)
         q_new[7:] = np.clip(q_new[7:], hand.lower, hand.upper)
         e_new = errors(q_new)
-        cost_new = float(np.sum(e_new * e_new))
+        cost_new = merit(q_new, e_new)
         if cost_new < cost:
             progress = cost - cost_new
             q, e, cost = q_new, e_new, cost_new
+            viol = violation(q)
             radius = min(1.0, 2.0 * radius)
             if progress <= 1e-14 * max(cost, 1e-12) or np.linalg.norm(dq) < 1e-12:
                 break  # stalled: the nearest reachable point
@@ -268,4 +312,5 @@ def solve_ik(
         iterations=it,
         tolerance=float(tolerance),
         sites=dict(sites or {}),
+        violation=viol,
     )

@@ -62,7 +62,7 @@ __all__ = [
 UTAH_MIT_DESCRIPTION = Path(__file__).resolve().parents[1] / "data" / "hands" / "utah_mit.toml"
 
 _TOP_KEYS = ("name", "urdf", "palm_frame", "fingers")
-_FINGER_KEYS = ("tip_frame", "joints")
+_FINGER_KEYS = ("tip_frame", "joints", "pad_normal")
 
 
 # ------------------------------------------------------------------ description
@@ -77,15 +77,22 @@ class FingerDescription:
         tip_frame: the URDF frame (link or joint name) at the fingertip pad centre.
         joints: the finger's joints (URDF names), or ``None`` for every 1-DOF joint
             on the chain from the root link to ``tip_frame``.
+        pad_normal: (3,) unit axis of ``tip_frame`` that points out of the pad (into
+            the object when the pad presses on it); default +z (dexqp.hand.clearance).
     """
 
     name: str
     tip_frame: str
     joints: tuple[str, ...] | None = None
+    pad_normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
     def __post_init__(self):
         if self.joints is not None:
             object.__setattr__(self, "joints", tuple(self.joints))
+        a = np.asarray(self.pad_normal, dtype=float).reshape(-1)
+        if a.shape != (3,) or not np.all(np.isfinite(a)) or not np.linalg.norm(a) > 0:
+            raise InputError(f"fingers.{self.name}.pad_normal", "a nonzero 3-vector", a.tolist())
+        object.__setattr__(self, "pad_normal", tuple(float(x) for x in a / np.linalg.norm(a)))
 
 
 @dataclass(frozen=True)
@@ -175,7 +182,15 @@ class HandDescription:
                 if not ok:
                     raise bad(f"{key}.joints", "a non-empty list of joint names", joints)
                 joints = tuple(joints)
-            fingers.append(FingerDescription(str(fname), tip, joints))
+            pad = entry.get("pad_normal", (0.0, 0.0, 1.0))
+            ok = isinstance(pad, (list, tuple)) and len(pad) == 3
+            if not ok or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in pad
+            ):
+                raise bad(f"{key}.pad_normal", "3 numbers (a tip-frame axis)", pad)
+            if not np.linalg.norm(np.asarray(pad, dtype=float)) > 0:
+                raise bad(f"{key}.pad_normal", "a nonzero 3-vector", pad)
+            fingers.append(FingerDescription(str(fname), tip, joints, tuple(pad)))
         return cls(urdf=urdf, fingers=tuple(fingers), palm_frame=palm, name=name, file=file)
 
 

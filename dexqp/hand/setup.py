@@ -37,6 +37,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from dexqp.errors import InputError, SingularJacobian
+from dexqp.hand.clearance import ClearanceSettings, HandClearance, Seating, seat_hand
 from dexqp.hand.ik import IKResult, solve_ik
 from dexqp.hand.manipulability import (
     FingerDemand,
@@ -82,6 +83,9 @@ class HandSetup:
             for the direction to the mean preshaped fingertip (:meth:`axis`).
         approach_candidates: with ``"auto"``, how many palm poses (best score first)
             planning tries at most before it reports the best failure (>= 1).
+        clearance: what a valid configuration keeps (pads facing the object, links
+            outside it: :mod:`dexqp.hand.clearance`), or None to plan with the fingertip
+            frames only.
     """
 
     hand: Hand
@@ -101,6 +105,7 @@ class HandSetup:
     approach: str = "given"
     approach_axis: tuple[float, float, float] | None = None
     approach_candidates: int = 4
+    clearance: ClearanceSettings | None = field(default_factory=ClearanceSettings)
 
     def __post_init__(self):
         fingers = self.hand.finger_names if self.fingers is None else tuple(self.fingers)
@@ -223,9 +228,27 @@ class HandSetup:
         """(n, 3) [m] positions of the site-making fingertips at q."""
         return self.hand.fingertip_positions(q)[self.rows]
 
-    def relax(self, q: np.ndarray, sites: np.ndarray, max_iterations: int = 100) -> IKResult:
-        """Inverse kinematics from q that puts each fingertip on its site (n, 3) [m]."""
+    def constraints(self, surface, normals) -> HandClearance | None:
+        """The clearance constraints on ``surface`` for sites with outward ``normals``
+        (n, 3), or None (``clearance`` off, or no surface given)."""
+        if self.clearance is None or surface is None:
+            return None
+        return HandClearance(self.hand, surface, self.fingers, normals, self.clearance)
+
+    def relax(
+        self,
+        q: np.ndarray,
+        sites: np.ndarray,
+        max_iterations: int = 100,
+        surface=None,
+        normals: np.ndarray | None = None,
+    ) -> IKResult:
+        """Inverse kinematics from q that puts each fingertip on its site (n, 3) [m]; with
+        the object's ``surface`` and the sites' outward ``normals`` (n, 3) (located on the
+        surface when None) under the :meth:`constraints` as well."""
         targets = {f: sites[i] for i, f in enumerate(self.fingers)}
+        if surface is not None and normals is None and self.clearance is not None:
+            normals = np.array([surface.locate(p).normal for p in np.asarray(sites)])
         return solve_ik(
             self.hand,
             q,
@@ -234,6 +257,28 @@ class HandSetup:
             solver=self.ik_solver,
             tolerance=0.1 * self.reach_tolerance,
             max_iterations=max_iterations,
+            constraints=self.constraints(surface, normals),
+        )
+
+    def seat(self, q: np.ndarray, points, surface, free=None, max_iterations: int = 300) -> Seating:
+        """The hand on the sites ``points`` (SurfacePoints) from q: with ``clearance``, in a
+        valid configuration with the ``free`` sites sliding along ``surface``
+        (:func:`dexqp.hand.clearance.seat_hand`); without, the plain :meth:`relax`."""
+        if self.clearance is None:
+            ik = self.relax(q, np.stack([p.position for p in points]), max_iterations)
+            return Seating(ik.q, tuple(points), ik.residuals, 0.0, ik.iterations, ik.converged)
+        return seat_hand(
+            self.hand,
+            q,
+            points,
+            surface,
+            self.fingers,
+            free=free,
+            settings=self.clearance,
+            solver=self.ik_solver,
+            tolerance=0.1 * self.reach_tolerance,
+            max_iterations=max_iterations,
+            palm=self.palm,
         )
 
     def demands(self, points, mu: float) -> dict[str, FingerDemand]:

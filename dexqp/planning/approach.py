@@ -35,10 +35,12 @@ are the initial sites. With ``[hand] approach = "auto"`` that pose is searched f
    :func:`dexqp.grasp.metrics.force_closure`, run in score order on those poses only):
    a pose whose projected sites already meet the task in closure comes first.
 4. **Reach.** In score order, inverse kinematics from the pose (palm free, as the planner
-   starts, :meth:`dexqp.hand.setup.HandSetup.relax`) must put every fingertip on its site
-   within ``0.1 reach_tolerance``; at most one pose per ray is kept (poses on one ray
-   differ only by roll and stand-off, and tend to fail together), until ``count`` poses
-   are reached or ``ik_checks`` inverse kinematics have been tried.
+   starts, :meth:`dexqp.hand.setup.HandSetup.seat`) must put every fingertip on its site
+   within ``0.1 reach_tolerance``, and with the hand's ``clearance`` on, in a valid
+   configuration (pads facing the object, links outside it, the sites sliding:
+   :mod:`dexqp.hand.clearance`; a pose whose links must penetrate is not kept); at most
+   one pose per ray is kept (poses on one ray differ only by roll and stand-off, and tend
+   to fail together), until ``count`` poses are reached or ``ik_checks`` inverse kinematics have been tried.
 
 :func:`approach_candidates` returns copies of the problem placed at the chosen poses
 (``approach = "given"``, start sites = the projected fingertips), best first;
@@ -346,9 +348,16 @@ def approach_search(
             continue
         checked += 1
         placed = setup.at_pose(cand.palm_position, cand.palm_quaternion_xyzw)
-        ik = placed.relax(placed.approach_configuration(), cand.sites, max_iterations=300)
-        cand = replace(cand, reached=bool(ik.converged), ik_residual=float(np.max(ik.residuals)))
-        if ik.converged:
+        seat = placed.seat(
+            placed.approach_configuration(),
+            [problem.surface.locate(x) for x in cand.sites],
+            problem.surface,
+            ctx.free,
+        )
+        cand = replace(
+            cand, reached=bool(seat.converged), ik_residual=float(np.max(seat.residuals))
+        )
+        if seat.converged:
             chosen.append(cand)
             rays_used.add(ray_index)
     if not chosen:  # nothing reached: the best poses, so that planning names the site

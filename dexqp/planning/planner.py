@@ -173,9 +173,23 @@ class Planner:
         ik.raise_if_unreachable()
         return ik.q
 
+    def seated(self, points):
+        """The hand on the start sites in a valid configuration (the free sites slide,
+        :meth:`dexqp.hand.setup.HandSetup.seat`): ``(q, sites)``, or ``(None, points)``
+        without a hand; raises :class:`dexqp.errors.UnreachableSite` naming the site."""
+        setup = self.hand
+        if setup is None or setup.clearance is None:
+            return self.initial_configuration(points), points
+        seat = setup.seat(
+            setup.approach_configuration(), points, self.problem.surface, self.context.free
+        )
+        if np.max(seat.residuals) > setup.reach_tolerance:
+            return self.initial_configuration(points), points  # names the site
+        return seat.q, list(seat.sites)
+
     def start(self, points) -> PlanState:
         """The start state: the sites, the hand on them, the initial trust radius."""
-        q = self.initial_configuration(points)
+        q, points = self.seated(points)
         st = self.settings
         radius = st.trust_region * self.rho
         ctx = self.context

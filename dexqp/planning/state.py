@@ -126,10 +126,20 @@ class PlanContext:
         return tuple(out)
 
     def relax(self, q, sites) -> np.ndarray | None:
-        """The hand frame relaxed onto the sites (inverse kinematics from q): the new q,
-        or None if a site is out of reach."""
-        ik = self.hand.relax(q, np.stack([p.position for p in sites]))
-        return None if ik.unreachable else ik.q
+        """The hand frame relaxed onto the sites (inverse kinematics from q, under the
+        hand's clearance constraints at the sites' normals): the new q, or None if a site
+        is out of reach or the constraints stay violated by more than the reach
+        tolerance."""
+        setup = self.hand
+        ik = setup.relax(
+            q,
+            np.stack([p.position for p in sites]),
+            surface=self.problem.surface,
+            normals=np.stack([p.normal for p in sites]),
+        )
+        if ik.unreachable or ik.violation > setup.reach_tolerance:
+            return None
+        return ik.q
 
 
 @dataclass(frozen=True, eq=False)

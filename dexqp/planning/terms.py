@@ -37,6 +37,7 @@ from dexqp.grasp.wrench_set import (
     nearest_edge_weights,
     smoothed_site_supports,
 )
+from dexqp.hand.clearance import PAD_LENGTH
 from dexqp.planning.state import PlanState
 
 #: how the step QP models a deficient direction that no site supports (a plateau):
@@ -538,6 +539,72 @@ class TorqueLimits:
         return Contribution(G=G, h=np.concatenate(d_rows))
 
 
+def _clearance_rows(point: StepPoint):
+    """The hand's clearance constraints at the point (:mod:`dexqp.hand.clearance`, at the
+    sites' normals) and their rows at q, computed once per point (None when off)."""
+    memo = point.__dict__.get("_clearance_memo")
+    if memo is None:
+        setup = point.context.hand
+        normals = np.stack([p.normal for p in point.state.sites])
+        cons = setup.constraints(point.context.problem.surface, normals)
+        memo = (cons, None if cons is None else cons.rows(point.state.q))
+        object.__setattr__(point, "_clearance_memo", memo)
+    return memo
+
+
+def _clearance_contribution(point: StepPoint, pad: bool) -> Contribution:
+    """Rows ``-(G_q dq + G_y y) <= max(g, 0)`` of the pad rows (``pad``) or of the link
+    rows: the linearised ``g + G dq >= 0`` where it holds now, "no worse" where it does
+    not (so that the QP is feasible at x = 0; the relaxation restores the rest)."""
+    cons, rows = _clearance_rows(point)
+    if rows is None or not rows.values.size:
+        return Contribution()
+    kinds = np.array(rows.kinds)
+    sel = np.flatnonzero((kinds == "pad") if pad else (kinds != "pad"))
+    if not sel.size:
+        return Contribution()
+    lay, col, rho = point.layout, point.y_column, point.rho
+    C = np.zeros((sel.size, lay.nz))
+    C[:, lay.u] = rows.jacobian[sel]
+    if pad:
+        axes = cons.pad_axes(point.state.q)
+        for r, i in enumerate(rows.index[sel]):
+            if int(i) in col:
+                p = point.state.sites[int(i)]
+                c0 = col[int(i)]
+                C[r, c0 : c0 + 2] = -PAD_LENGTH * rho * (axes[int(i)] @ p.dn)
+    G = np.zeros((sel.size, lay.nx))
+    G[:, : lay.nz] = -_scaled_rows(point, [C])
+    return Contribution(G=G, h=np.maximum(rows.values[sel], 0.0))
+
+
+@dataclass(frozen=True)
+class PadOrientation:
+    """Each pad faces the object within the cone theta_max (dexqp.hand.clearance),
+    linearised in the hand's step and in the site's move through its normal::
+
+        L (-n_i . a_f - cos theta_max) + L ((n_i x a_f)^T J_w dq - a_f . Dn_i rho y_i) >= 0
+
+    (a_f the pad normal, J_w its fingertip's angular Jacobian, L = PAD_LENGTH [m]), as
+    ``G x <= max(g, 0)`` so that a violated row only forbids getting worse."""
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        return _clearance_contribution(point, pad=True)
+
+
+@dataclass(frozen=True)
+class LinkClearance:
+    """The hand's links stay outside the object, and its digits apart (dexqp.hand.clearance:
+    the sphere cover of the collision shapes within the activation distance)::
+
+        g_k + grad d(c_k)^T J_c,k dq >= 0,     g_kl + u^T (J_c,k - J_c,l) dq >= 0
+
+    as ``G x <= max(g, 0)`` (feasible at x = 0, like :class:`TorqueLimits`)."""
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        return _clearance_contribution(point, pad=False)
+
+
 def default_terms(state: PlanState) -> list:
     """The planner's terms at a state, in the order the step stacks them: the task, the
     pyramid (``forces``), regularisation, trust region, and with a hand the fingertip
@@ -558,4 +625,6 @@ def default_terms(state: PlanState) -> list:
         if hand.manipulability_weight > 0:
             terms.append(ManipulabilityResidual(hand.manipulability_weight))
         terms += [HandDamping(), JointLimits(), TorqueLimits(hand.contact_force)]
+        if hand.clearance is not None:
+            terms += [PadOrientation(), LinkClearance()]
     return terms

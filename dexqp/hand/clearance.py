@@ -1,0 +1,819 @@
+"""A physically valid hand: pads that face the object, links that stay out of it.
+
+Two kinds of constraint, each a value ``g(q) >= 0`` [m] (satisfied when non-negative)
+with its linearisation ``g(q) + dg/dq dq >= 0`` (``dq`` the hand's tangent step, the
+convention of :mod:`dexqp.hand.model`), the rows of the inverse kinematics
+(:func:`dexqp.hand.ik.solve_ik`, ``constraints=``) and of the step QP
+(:mod:`dexqp.planning.terms`, ``PadOrientation`` and ``LinkClearance``).
+
+**Pad orientation.** Each fingertip has a pad normal ``a_f``: a fixed unit axis of its
+fingertip frame (``pad_normal`` of the hand description, default the frame's +z, the
+Utah/MIT URDF's palmar side), ``a_f = R_f(q) a_local`` in the object frame. The pad
+faces the object within the cone ``theta_max`` when ``-n_i . a_f >= cos theta_max`` (n_i
+the object's outward normal at the finger's site). With the fingertip's angular
+Jacobian ``J_w`` (``d a = omega x a``, ``omega = J_w dq``)::
+
+    g_pad = L (-n_i . a_f - cos theta_max),      dg_pad/dq = L (n_i x a_f)^T J_w
+
+``L`` = :data:`PAD_LENGTH` [m] turns the cosine into a length (a turn of 1 rad moves a
+point of the pad at L from its centre by L), so that all rows share one unit.
+
+**Link clearance.** The URDF's collision shapes are covered by spheres (:func:`spheres`:
+a sphere is itself; a cylinder or capsule of radius r, spheres of radius r along its
+axis; a box, spheres of its smallest half-size on a grid over its mid-plane), spaced so
+that the union's surface dips at most ``max_dip`` [m] between two neighbours. Sphere k
+(centre ``c_k(q)``, radius ``r_k``) stays outside the object by its margin ``m_k``::
+
+    g_k = d(c_k) - r_k - m_k,                     dg_k/dq = grad d(c_k)^T J_c,k
+
+with ``d`` the object's signed distance (:func:`signed_distance`, positive outside) and
+``J_c,k`` the Jacobian of the sphere's centre (the point Jacobian of its link). The
+margin is ``margin`` for every link except the link that carries a site-making fingertip
+(the distal phalanx, whose surface holds the pad): ``-pad_allowance`` there, the depth by
+which that link may dip into the object around the pad when the pad tilts within the
+cone (a cylinder of radius r rolled by theta about its axis dips ``r (1 - cos theta)``:
+1.3 mm at r = 1 cm and 30 degrees). Two spheres of different digits, or of the palm and a
+digit's third or later link (:data:`PALM_EXCLUDED_LINKS`), keep apart as well::
+
+    g_kl = |c_k - c_l| - r_k - r_l - margin,   dg_kl/dq = u^T (J_c,k - J_c,l)
+
+with u = unit(c_k - c_l).
+
+Rows are built only for values below ``activation`` [m] (the classic velocity damper's
+activation distance); :meth:`HandClearance.violation` measures every sphere.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dexqp.errors import InputError
+from dexqp.hand.model import Hand
+
+__all__ = [
+    "ClearanceRows",
+    "ClearanceSettings",
+    "HandClearance",
+    "HandSpheres",
+    "PAD_LENGTH",
+    "pad_normals",
+    "signed_distance",
+    "spheres",
+]
+
+#: [m] L of the pad rows: the cosine's unit turned into a length (module docstring).
+PAD_LENGTH = 0.01
+#: links of each digit, counted from the palm, that are not checked against the palm:
+#: the digit's first link (the palm's child) and the next, which sit at the palm's edge
+#: (the Utah/MIT thumb's proximal cylinder overlaps the palm box by about 2 mm at its
+#: mount); the same rule as the MuJoCo validation (dexqp.validation.hand).
+PALM_EXCLUDED_LINKS = 2
+
+
+@dataclass(frozen=True)
+class ClearanceSettings:
+    """What a valid hand configuration keeps (module docstring for the formulas).
+
+    Attributes:
+        pad_cone: theta_max [deg], the largest angle between a pad normal and the
+            object's inward normal at its site. 30 degrees: the pad's centre stays the
+            contact (a 1 cm pad radius rolled by 30 degrees moves the contact 5 mm).
+        margin: [m] clearance of every link (and between digits). 1 mm: twice the
+            sphere cover's dip, so that the URDF's shapes themselves stay clear.
+        pad_allowance: [m] the depth the pad-carrying link may reach into the object, or
+            None for ``r (1 - cos pad_cone)``: what a link of radius r (the pad link's
+            sphere nearest the pad) dips when rolled to the cone's edge about its axis
+            (1.3 mm for the Utah/MIT 1 cm links at 30 degrees).
+        activation: [m] a row is built when its value is below this (1 cm: one
+            link radius; the trust region of one IK iteration moves a link by up to a
+            few cm, and the merit check rejects a step that dives deeper).
+        max_dip: [m] largest dip of the sphere cover's surface between two spheres.
+        self_collision: also keep different digits (and palm and digits) apart.
+    """
+
+    pad_cone: float = 45.0
+    margin: float = 1e-3
+    pad_allowance: float | None = None
+    activation: float = 1e-2
+    max_dip: float = 5e-4
+    self_collision: bool = True
+
+    def __post_init__(self):
+        if not 0.0 < self.pad_cone <= 180.0:
+            raise InputError("hand.pad_cone", "an angle in (0, 180] [deg]", self.pad_cone)
+        for key in ("margin", "pad_allowance", "activation", "max_dip"):
+            v = getattr(self, key)
+            if v is None and key == "pad_allowance":
+                continue
+            if not (math.isfinite(v) and v >= 0.0):
+                raise InputError(f"hand.{key}", "a finite number >= 0 [m]", v)
+        if not self.max_dip > 0.0:
+            raise InputError("hand.max_dip", "a number > 0 [m]", self.max_dip)
+
+
+@dataclass(frozen=True)
+class HandSpheres:
+    """The sphere cover of a hand's collision shapes (:func:`spheres`).
+
+    Attributes:
+        joint: (N,) the Pinocchio joint each sphere moves with.
+        centre: (N, 3) [m] its centre in that joint's frame.
+        radius: (N,) [m].
+        digit: (N,) index of the finger in ``hand.fingers``, or -1 for a sphere on no
+            finger's chain (the palm).
+        depth: (N,) the link's place on its finger's chain (0: the palm's child), -1 for
+            the palm.
+        link: (N,) the URDF link (collision geometry) name, for reports.
+    """
+
+    joint: np.ndarray
+    centre: np.ndarray
+    radius: np.ndarray
+    digit: np.ndarray
+    depth: np.ndarray
+    link: tuple[str, ...]
+
+    @property
+    def count(self) -> int:
+        return int(self.radius.size)
+
+
+def _axis_offsets(half: float, radius: float, max_dip: float) -> np.ndarray:
+    """Offsets along an axis in [-half, half] spaced so that spheres of ``radius`` dip at
+    most ``max_dip`` between neighbours: spacing ``2 sqrt(r^2 - (r - dip)^2)``."""
+    dip = min(max_dip, radius)
+    spacing = 2.0 * math.sqrt(max(radius**2 - (radius - dip) ** 2, 0.0))
+    if half <= 0.0 or spacing <= 0.0:
+        return np.zeros(1)
+    count = int(math.ceil(2.0 * half / spacing)) + 1
+    return np.linspace(-half, half, count)
+
+
+_MEMO: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def spheres(hand: Hand, max_dip: float = 5e-4) -> HandSpheres:
+    """The sphere cover of ``hand.collision_model`` (module docstring), memoised per hand.
+
+    Shapes: sphere (itself), cylinder and capsule (radius r, spheres along the axis, the
+    cylinder's flat ends rounded to a capsule's); boxes are left to :func:`boxes`.
+    Raises :class:`InputError` (key ``urdf``) for other shapes (meshes).
+    """
+    key = round(float(max_dip), 12)
+    memo = _MEMO.setdefault(hand, {})
+    if key in memo:
+        return memo[key]
+    model = hand.model
+    owner = {}
+    for i, f in enumerate(hand.fingers):
+        for d, name in enumerate(f.joints):
+            owner[int(model.getJointId(name))] = (i, d)
+    joints, centres, radii, digits, depths, links = [], [], [], [], [], []
+    for g in hand.collision_model.geometryObjects:
+        shape = g.geometry
+        kind = type(shape).__name__
+        R, t = np.array(g.placement.rotation), np.array(g.placement.translation)
+        if kind == "Sphere":
+            local = np.zeros((1, 3))
+            r = float(shape.radius)
+        elif kind in ("Cylinder", "Capsule"):
+            r = float(shape.radius)
+            s = _axis_offsets(float(shape.halfLength), r, max_dip)
+            local = np.outer(s, [0.0, 0.0, 1.0])
+        elif kind == "Box":
+            continue  # boxes are kept whole: :func:`boxes`
+        else:
+            raise InputError(
+                "urdf",
+                "collision shapes that are spheres, cylinders, capsules or boxes",
+                f"{g.name}: {kind}",
+            )
+        joint = int(g.parentJoint)
+        digit, depth = owner.get(joint, (-1, -1))
+        n = local.shape[0]
+        joints.append(np.full(n, joint))
+        centres.append(local @ R.T + t)
+        radii.append(np.full(n, r))
+        digits.append(np.full(n, digit))
+        depths.append(np.full(n, depth))
+        links += [g.name] * n
+    out = HandSpheres(
+        joint=np.concatenate(joints),
+        centre=np.concatenate(centres),
+        radius=np.concatenate(radii),
+        digit=np.concatenate(digits),
+        depth=np.concatenate(depths),
+        link=tuple(links),
+    )
+    memo[key] = out
+    return out
+
+
+@dataclass(frozen=True)
+class HandBox:
+    """A box collision shape: its joint, its placement in the joint frame (rotation
+    (3, 3), translation (3,) [m]), half sizes (3,) [m], digit and depth as in
+    :class:`HandSpheres`, and its name."""
+
+    joint: int
+    rotation: np.ndarray
+    translation: np.ndarray
+    half: np.ndarray
+    digit: int
+    depth: int
+    link: str
+
+
+def boxes(hand: Hand) -> tuple[HandBox, ...]:
+    """The box collision shapes of ``hand.collision_model`` (the Utah/MIT palm)."""
+    model = hand.model
+    owner = {}
+    for i, f in enumerate(hand.fingers):
+        for d, name in enumerate(f.joints):
+            owner[int(model.getJointId(name))] = (i, d)
+    out = []
+    for g in hand.collision_model.geometryObjects:
+        if type(g.geometry).__name__ != "Box":
+            continue
+        digit, depth = owner.get(int(g.parentJoint), (-1, -1))
+        out.append(
+            HandBox(
+                joint=int(g.parentJoint),
+                rotation=np.array(g.placement.rotation),
+                translation=np.array(g.placement.translation),
+                half=np.array(g.geometry.halfSide, dtype=float),
+                digit=digit,
+                depth=depth,
+                link=g.name,
+            )
+        )
+    return tuple(out)
+
+
+def box_signed_distance(half: np.ndarray, points: np.ndarray):
+    """Signed distance [m] of points (N, 3), in the box's frame, to the box of half sizes
+    ``half`` (positive outside) and its gradient (N, 3) in that frame: with
+    ``e = |p| - half``, ``d = |max(e, 0)| + min(max_a e_a, 0)``."""
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    e = np.abs(p) - half
+    out = np.maximum(e, 0.0)
+    norm = np.linalg.norm(out, axis=1)
+    inside = np.minimum(e.max(axis=1), 0.0)
+    grad = np.where(norm[:, None] > 0, out * np.sign(p) / np.maximum(norm, 1e-300)[:, None], 0.0)
+    face = e.argmax(axis=1)
+    inner = np.zeros_like(p)
+    inner[np.arange(len(p)), face] = np.where(p[np.arange(len(p)), face] < 0, -1.0, 1.0)
+    grad = np.where(norm[:, None] > 0, grad, inner)
+    return norm + inside, grad
+
+
+def sphere_kinematics(hand: Hand, cover: HandSpheres, q: np.ndarray, jacobians: bool = True):
+    """Centres (N, 3) [m] in the object frame and, with ``jacobians``, their Jacobians
+    (N, 3, nv): ``J_c = J_v - [c - o_j]x J_w`` from the parent joint's
+    LOCAL_WORLD_ALIGNED Jacobian ``[J_v; J_w]`` (o_j the joint's origin)."""
+    import pinocchio as pin
+
+    hand._forward(np.asarray(q, dtype=float), jacobians=jacobians)
+    data = hand.data
+    C = np.empty((cover.count, 3))
+    J = np.empty((cover.count, 3, hand.nv)) if jacobians else None
+    for j in np.unique(cover.joint):
+        rows = np.flatnonzero(cover.joint == j)
+        M = data.oMi[int(j)]
+        o = np.array(M.translation)
+        c = cover.centre[rows] @ np.array(M.rotation).T + o
+        C[rows] = c
+        if jacobians:
+            J6 = np.array(pin.getJointJacobian(hand.model, data, int(j), pin.LOCAL_WORLD_ALIGNED))
+            r = c - o  # (k, 3)
+            Jw = J6[3:]
+            # J_c = J_v - [r]x J_w = J_v + [J_w columns] x r, per row
+            J[rows] = J6[:3][None] - np.cross(r[:, None, :], Jw.T[None, :, :]).transpose(0, 2, 1)
+    return C, J
+
+
+def signed_distance(surface, points) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance [m] of points (N, 3) to the surface (positive outside) and its
+    gradient (N, 3), the unit vector from the closest point, signed by the outward
+    normal there (the normal itself for a point on the surface).
+
+    A mesh uses its closest points and the interpolated vertex normal of the closest
+    face; a quadric its projection and gradient normal; other surfaces ``locate``.
+    """
+    x = np.atleast_2d(np.asarray(points, dtype=float)).reshape(-1, 3)
+    if hasattr(surface, "closest") and hasattr(surface, "vertex_normals"):
+        p, face, bary = surface.closest(x)
+        n = np.einsum("nk,nkx->nx", bary, surface.vertex_normals[surface.faces[face]])
+    elif hasattr(surface, "_normals_and_curvatures"):
+        p = surface.project(x)
+        n = surface._normals_and_curvatures(p)[0]
+    else:
+        located = [surface.locate(xi) for xi in x]
+        p = np.array([s.position for s in located])
+        n = np.array([s.normal for s in located])
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    v = x - p
+    dist = np.linalg.norm(v, axis=1)
+    sign = np.where(np.einsum("nx,nx->n", v, n) < 0.0, -1.0, 1.0)
+    unit = v / np.maximum(dist, 1e-300)[:, None]
+    grad = np.where(dist[:, None] > 1e-12, sign[:, None] * unit, n)
+    return sign * dist, grad
+
+
+def pad_normals(hand: Hand, q: np.ndarray, fingers: Sequence[str] | None = None):
+    """(n, 3) pad normals ``a_f`` (object frame) and (n, 3, nv) their fingertips' angular
+    Jacobians ``J_w`` (LOCAL_WORLD_ALIGNED), for ``fingers`` (default all)."""
+    import pinocchio as pin
+
+    names = hand.finger_names if fingers is None else tuple(fingers)
+    hand._forward(np.asarray(q, dtype=float), jacobians=True)
+    local = {f.name: f.pad_normal for f in hand.description.fingers}
+    A, Jw = [], []
+    for name in names:
+        f = hand.finger(name)
+        R = np.array(hand.data.oMf[f.frame_id].rotation)
+        A.append(R @ np.asarray(local.get(name) or (0.0, 0.0, 1.0), dtype=float))
+        J = pin.getFrameJacobian(hand.model, hand.data, f.frame_id, pin.LOCAL_WORLD_ALIGNED)
+        Jw.append(np.array(J[3:]))
+    return np.array(A).reshape(-1, 3), np.array(Jw).reshape(-1, 3, hand.nv)
+
+
+@dataclass(frozen=True)
+class ClearanceRows:
+    """Linearised constraints ``values + jacobian dq >= 0``.
+
+    Attributes:
+        values: (r,) g [m] at q.
+        jacobian: (r, nv) dg/dq [m per unit dq].
+        kinds: (r,) "pad", "object" or "self" per row.
+        index: (r,) each row's constraint within its kind (for "pad": the finger's
+            place in ``fingers``).
+    """
+
+    values: np.ndarray
+    jacobian: np.ndarray
+    kinds: tuple[str, ...]
+    index: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+
+
+#: [m] spacing of the object's surface sample that the boxes are checked against: the
+#: object's surface can bulge into a flat box face between two samples by ``s^2 / (8 R)``
+#: (R its radius of curvature): 0.04 mm at R = 2 cm.
+SAMPLE_SPACING = 2.5e-3
+#: rows per box and object: its deepest sample points (a flat face against a convex
+#: object touches near one point; the neighbours keep the rows from switching).
+BOX_ROWS = 4
+
+_SAMPLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def object_sample(surface) -> np.ndarray:
+    """(N, 3) [m] area-uniform points of the surface at :data:`SAMPLE_SPACING` (between
+    500 and 20000 of them), memoised per surface."""
+    try:
+        hit = _SAMPLES.get(surface)
+    except TypeError:  # an unhashable surface: no memo
+        hit = None
+    if hit is not None:
+        return hit
+    area = float(surface.sample(256).area)
+    count = int(np.clip(area / SAMPLE_SPACING**2, 500, 20000))
+    pts = np.asarray(surface.sample(count).position, dtype=float)
+    try:
+        _SAMPLES[surface] = pts
+    except TypeError:
+        pass
+    return pts
+
+
+def _point_jacobians(hand: Hand, joint: int, points: np.ndarray) -> np.ndarray:
+    """(k, 3, nv) Jacobians of world points (k, 3) moving with ``joint`` (kinematics of
+    ``hand.data`` current): ``J_v - [x - o_j]x J_w``."""
+    import pinocchio as pin
+
+    J6 = np.array(pin.getJointJacobian(hand.model, hand.data, int(joint), pin.LOCAL_WORLD_ALIGNED))
+    r = np.asarray(points, dtype=float).reshape(-1, 3) - np.array(
+        hand.data.oMi[int(joint)].translation
+    )
+    return J6[:3][None] - np.cross(r[:, None, :], J6[3:].T[None, :, :]).transpose(0, 2, 1)
+
+
+@dataclass(frozen=True)
+class _Part:
+    """Values g (r,) [m] of one kind of constraint, ``jac(rows) -> (k, nv)`` and a group
+    per value (a link, a pair of links): :meth:`HandClearance.rows` keeps the lowest
+    value of each group (None: every value its own group)."""
+
+    kind: str
+    values: np.ndarray
+    jac: object
+    groups: np.ndarray | None = None
+
+
+class HandClearance:
+    """The constraints of a hand on an object for the site-making ``fingers`` whose sites
+    have outward normals ``normals`` (n, 3) (module docstring).
+
+    Box shapes (the palm) are checked exactly against a sample of the object's surface
+    (:func:`object_sample`): ``g = d_box(o) - margin`` at the :data:`BOX_ROWS` deepest
+    samples o, ``dg/dq = -grad d_box(o)^T J_box(o)`` (J_box the Jacobian of the box's point
+    at o), and against the other digits' spheres (``d_box(c_k) - r_k - margin``).
+
+    Args:
+        hand: the hand.
+        surface: the object (a :class:`dexqp.geometry.surface.Surface`).
+        fingers: the fingers that carry sites (their distal links get ``-pad_allowance``).
+        normals: (n, 3) outward object normals at their sites (pad rows), or None
+            (no pad rows).
+        settings: :class:`ClearanceSettings`.
+    """
+
+    def __init__(
+        self,
+        hand: Hand,
+        surface,
+        fingers: Sequence[str],
+        normals: np.ndarray | None = None,
+        settings: ClearanceSettings | None = None,
+    ):
+        self.hand = hand
+        self.surface = surface
+        self.fingers = tuple(fingers)
+        self.settings = settings or ClearanceSettings()
+        self.normals = None if normals is None else np.asarray(normals, float).reshape(-1, 3)
+        if self.normals is not None and self.normals.shape[0] != len(self.fingers):
+            raise InputError("normals", f"({len(self.fingers)}, 3) normals", self.normals.shape)
+        st = self.settings
+        self.cover = spheres(hand, st.max_dip)
+        self.boxes = boxes(hand)
+        self.samples = object_sample(surface) if self.boxes else np.zeros((0, 3))
+        cover = self.cover
+        _, self.link_id = np.unique(np.array(cover.link), return_inverse=True)
+        self.cos_cone = math.cos(math.radians(st.pad_cone))
+        self.sphere_margin = np.full(cover.count, st.margin)
+        for f in fingers:
+            frame = hand.model.frames[hand.finger(f).frame_id]
+            on_pad = np.flatnonzero(cover.joint == int(frame.parentJoint))
+            if not on_pad.size:
+                continue
+            allowance = st.pad_allowance
+            if allowance is None:
+                tip = np.array(frame.placement.translation)  # in the joint's frame
+                near = on_pad[np.argmin(np.linalg.norm(cover.centre[on_pad] - tip, axis=1))]
+                allowance = float(cover.radius[near]) * (1.0 - self.cos_cone)
+            self.sphere_margin[on_pad] = -allowance
+        empty = (np.zeros(0, int), np.zeros(0, int))
+        self.pairs = empty
+        self.box_pairs = [np.zeros(0, int) for _ in self.boxes]
+        if st.self_collision:
+            a, b = np.triu_indices(cover.count, k=1)
+            keep = self._apart(cover.digit[a], cover.depth[a], cover.digit[b], cover.depth[b])
+            self.pairs = (a[keep], b[keep])
+            self.box_pairs = [
+                np.flatnonzero(self._apart(bx.digit, bx.depth, cover.digit, cover.depth))
+                for bx in self.boxes
+            ]
+        self._memo = None
+
+    @staticmethod
+    def _apart(da, ea, db, eb):
+        """Whether shapes (digit, depth) a and b are checked against each other: two
+        digits, or the palm and a digit's link at depth >= PALM_EXCLUDED_LINKS."""
+        da, ea, db, eb = (np.asarray(v) for v in (da, ea, db, eb))
+        other = (da != db) & (da >= 0) & (db >= 0)
+        palm = ((da < 0) & (eb >= PALM_EXCLUDED_LINKS)) | ((db < 0) & (ea >= PALM_EXCLUDED_LINKS))
+        return other | palm
+
+    # -- values ----------------------------------------------------------------------
+    def pad_cosines(self, q) -> np.ndarray:
+        """(n,) ``-n_i . a_f`` per site-making finger (1: the pad faces the object)."""
+        A, _ = pad_normals(self.hand, q, self.fingers)
+        return -np.einsum("nx,nx->n", self.normals, A)
+
+    def _box_frame(self, box: HandBox):
+        M = self.hand.data.oMi[box.joint]
+        R = np.array(M.rotation) @ box.rotation
+        t = np.array(M.rotation) @ box.translation + np.array(M.translation)
+        return R, t
+
+    def _parts(self, q) -> tuple[list[_Part], np.ndarray, np.ndarray]:
+        """Every constraint's values at q (memoised for the last q), the sphere centres
+        and their clearances ``d - r``."""
+        q = np.asarray(q, dtype=float)
+        if self._memo is not None and np.array_equal(self._memo[0], q):
+            return self._memo[1]
+        st, cover, hand = self.settings, self.cover, self.hand
+        C, _ = sphere_kinematics(hand, cover, q, jacobians=False)
+        d, grad = signed_distance(self.surface, C)
+        clear = d - cover.radius
+        jac_c = {}
+
+        def centre_jac(k):
+            out = np.empty((len(k), 3, hand.nv))
+            for j in np.unique(cover.joint[k]):
+                sel = cover.joint[k] == j
+                miss = [kk for kk in k[sel] if kk not in jac_c]
+                if miss:
+                    for kk, J in zip(miss, _point_jacobians(hand, j, C[miss])):
+                        jac_c[kk] = J
+                out[sel] = np.array([jac_c[kk] for kk in k[sel]])
+            return out
+
+        parts = [
+            _Part(
+                "object",
+                clear - self.sphere_margin,
+                lambda k: np.einsum("kx,kxv->kv", grad[k], centre_jac(k)),
+                self.link_id,
+            )
+        ]
+        if self.normals is not None:
+            A, Jw = pad_normals(hand, q, self.fingers)
+            cos = -np.einsum("nx,nx->n", self.normals, A)
+            axes = np.cross(self.normals, A)
+            parts.append(
+                _Part(
+                    "pad",
+                    PAD_LENGTH * (cos - self.cos_cone),
+                    lambda k: PAD_LENGTH * np.einsum("kx,kxv->kv", axes[k], Jw[k]),
+                )
+            )
+        a, b = self.pairs
+        if a.size:
+            v = C[a] - C[b]
+            dist = np.linalg.norm(v, axis=1)
+            u = v / np.maximum(dist, 1e-12)[:, None]
+            parts.append(
+                _Part(
+                    "self",
+                    dist - cover.radius[a] - cover.radius[b] - st.margin,
+                    lambda k: np.einsum("kx,kxv->kv", u[k], centre_jac(a[k]) - centre_jac(b[k])),
+                    self.link_id[a] * (self.link_id.max() + 1) + self.link_id[b],
+                )
+            )
+        for box, others in zip(self.boxes, self.box_pairs):
+            R, t = self._box_frame(box)
+            db, gb = box_signed_distance(box.half, (self.samples - t) @ R)
+            deep = np.argsort(db)[:BOX_ROWS]
+            pts, gw = self.samples[deep], gb[deep] @ R.T
+
+            def box_jac(k, box=box, pts=pts, gw=gw):
+                J = _point_jacobians(hand, box.joint, pts[k])
+                return -np.einsum("kx,kxv->kv", gw[k], J)
+
+            parts.append(_Part("object", db[deep] - st.margin, box_jac))
+            if others.size:
+                ds, gs = box_signed_distance(box.half, (C[others] - t) @ R)
+                gsw = gs @ R.T
+
+                def pair_jac(k, box=box, others=others, gsw=gsw):
+                    Jb = _point_jacobians(hand, box.joint, C[others[k]])
+                    return np.einsum("kx,kxv->kv", gsw[k], centre_jac(others[k]) - Jb)
+
+                parts.append(
+                    _Part(
+                        "self",
+                        ds - cover.radius[others] - st.margin,
+                        pair_jac,
+                        self.link_id[others],
+                    )
+                )
+        hand._forward(q, jacobians=True)
+        out = (parts, C, clear)
+        self._memo = (q.copy(), out)
+        return out
+
+    def violation(self, q) -> float:
+        """Largest ``max(0, -g)`` [m] over every constraint at q (0: valid)."""
+        parts, _, _ = self._parts(q)
+        return max([float(np.max(-p.values, initial=0.0)) for p in parts] + [0.0])
+
+    def penalty(self, q) -> float:
+        """``sum min(g, 0)^2`` [m^2] over every constraint at q: the IK merit's part."""
+        parts, _, _ = self._parts(q)
+        return float(sum(np.sum(np.minimum(p.values, 0.0) ** 2) for p in parts))
+
+    def rows(self, q) -> ClearanceRows:
+        """The linearised rows at q of the constraints whose value is below
+        ``activation``."""
+        act = self.settings.activation
+        parts, _, _ = self._parts(q)
+        self.hand._forward(np.asarray(q, dtype=float), jacobians=True)
+        values, jac, kinds, index = [], [], [], []
+        for p in parts:
+            on = np.flatnonzero(p.values < act)
+            if on.size and p.groups is not None:
+                order = on[np.lexsort((p.values[on], p.groups[on]))]
+                first = np.r_[True, p.groups[order][1:] != p.groups[order][:-1]]
+                on = np.sort(order[first])
+            if not on.size:
+                continue
+            values.append(p.values[on])
+            jac.append(p.jac(on))
+            kinds += [p.kind] * on.size
+            index.append(on)
+        if not values:
+            return ClearanceRows(np.zeros(0), np.zeros((0, self.hand.nv)), (), np.zeros(0, int))
+        return ClearanceRows(
+            np.concatenate(values), np.concatenate(jac), tuple(kinds), np.concatenate(index)
+        )
+
+    def pad_axes(self, q) -> np.ndarray:
+        """(n, 3) the pad normals ``a_f`` at q, object frame."""
+        return pad_normals(self.hand, q, self.fingers)[0]
+
+    def report(self, q) -> dict:
+        """Per site-making finger: ``pad_angle_deg`` (angle between the pad normal and the
+        inward normal, None without normals) and ``clearance_m`` (the smallest
+        ``d(c_k) - r_k`` over the finger's spheres, the pad link included); and
+        ``palm_clearance_m`` (the boxes' smallest distance to the object sample, negative
+        inside) and ``self_clearance_m`` (smallest distance between two digits, or palm
+        and digit; None without such pairs)."""
+        parts, C, clear = self._parts(q)
+        cover, st = self.cover, self.settings
+        angles = None
+        if self.normals is not None:
+            angles = np.degrees(np.arccos(np.clip(self.pad_cosines(q), -1.0, 1.0)))
+        fingers = {}
+        for i, f in enumerate(self.fingers):
+            mask = cover.digit == self.hand.finger_names.index(f)
+            fingers[f] = {
+                "pad_angle_deg": None if angles is None else float(angles[i]),
+                "clearance_m": float(np.min(clear[mask])) if mask.any() else None,
+            }
+        palm = [float(np.min(p.values)) + st.margin for p in parts[1:] if p.kind == "object"]
+        sphere_palm = cover.digit < 0
+        if sphere_palm.any():
+            palm.append(float(np.min(clear[sphere_palm])))
+        selfs = [
+            float(np.min(p.values)) + st.margin for p in parts if p.kind == "self" and p.values.size
+        ]
+        return {
+            "pad_cone_deg": st.pad_cone,
+            "fingers": fingers,
+            "palm_clearance_m": min(palm) if palm else None,
+            "self_clearance_m": min(selfs) if selfs else None,
+        }
+
+
+@dataclass(frozen=True)
+class Seating:
+    """Outcome of :func:`seat_hand`.
+
+    Attributes:
+        q: (7 + m,) the configuration.
+        sites: the sites (SurfacePoints) the fingertips are on (the free ones moved).
+        residuals: (n,) [m] ``|p_f - x_f|`` per finger.
+        violation: [m] the largest constraint violation left.
+        iterations: QPs solved.
+        converged: residuals and violation within the tolerance.
+    """
+
+    q: np.ndarray
+    sites: tuple
+    residuals: np.ndarray
+    violation: float
+    iterations: int
+    converged: bool
+
+
+#: [m] trust box of a site's tangent move in one :func:`seat_hand` QP.
+SEAT_SITE_STEP = 5e-3
+#: weight of ``|ds|^2`` [m^2] relative to the fingertip errors: keeps the sites' moves
+#: unique where neither the fingertip nor a constraint asks for one.
+SEAT_SITE_DAMPING = 1e-4
+
+
+def seat_hand(
+    hand: Hand,
+    q0: np.ndarray,
+    sites: Sequence,
+    surface,
+    fingers: Sequence[str],
+    free: Sequence[bool] | None = None,
+    settings: ClearanceSettings | None = None,
+    solver: str = "daqp",
+    tolerance: float = 1e-5,
+    max_iterations: int = 300,
+    palm: str = "free",
+    damping: float = 1e-6,
+    max_step: float = 0.3,
+    max_palm_step: float = 0.05,
+) -> Seating:
+    """Put the fingertips on the surface in a valid configuration, the free sites sliding
+    along it: the start of a plan with a hand.
+
+    Gauss-Newton over the hand's step dq and each free site's tangent move ds [m] (the
+    site's retraction ``Surface.move``, derivative ``Dp``, normal derivative ``Dn``)::
+
+        minimise   sum_f |p_f - x_f + J_f dq - Dp_f ds_f|^2 + lambda |dq|^2
+                   + eps |ds|^2 + w_c |s|^2
+        subject to g + G dq + s >= 0 (object and self rows), s >= 0
+                   L (c_f - a_f . Dn_f ds_f + (n_f x a_f)^T J_w dq - cos theta) + s >= 0
+                   the joint limits, ``|dq| <= (max_palm_step, max_step)``,
+                   ``|ds| <= SEAT_SITE_STEP``
+
+    (:class:`HandClearance` for g, G and the pad rows, c_f = -n_f . a_f; eps =
+    :data:`SEAT_SITE_DAMPING`, w_c :data:`dexqp.hand.ik.CONSTRAINT_WEIGHT`). A step is
+    accepted when the merit ``sum_f |p_f - x_f|^2 + w_c sum min(g, 0)^2`` falls, else the
+    trust region shrinks by 4; it stops when the fingertips are on their sites within
+    ``tolerance`` [m] and the constraints hold within it.
+    """
+    from dexqp.hand.ik import CONSTRAINT_WEIGHT, _solve
+
+    pts = list(sites)
+    n = len(pts)
+    movable = np.ones(n, bool) if free is None else np.asarray(free, dtype=bool)
+    mv = np.flatnonzero(movable)
+    rows = [hand.finger_names.index(f) for f in fingers]
+    q = np.array(q0, dtype=float)
+    q[7:] = np.clip(q[7:], hand.lower, hand.upper)
+    cols = np.arange(hand.nv) if palm == "free" else np.arange(6, hand.nv)
+    k = cols.size
+    step_box = np.full(hand.nv, max_step)
+    step_box[:3] = max_palm_step
+
+    def evaluate(qc, pc):
+        cons = HandClearance(hand, surface, fingers, np.array([p.normal for p in pc]), settings)
+        e = hand.fingertip_positions(qc)[rows] - np.array([p.position for p in pc])
+        return cons, e, float(np.sum(e * e)) + CONSTRAINT_WEIGHT * cons.penalty(qc)
+
+    cons, e, cost = evaluate(q, pts)
+    viol = cons.violation(q)
+    radius, it = 1.0, 0
+    while it < max_iterations and (
+        np.max(np.linalg.norm(e, axis=1)) > tolerance or viol > tolerance
+    ):
+        it += 1
+        kin = hand.kinematics(q)
+        nz = k + 2 * mv.size
+        A = np.zeros((3 * n, nz))
+        for i in range(n):
+            A[3 * i : 3 * i + 3, :k] = kin.jacobians[rows[i]][:, cols]
+        for c, i in enumerate(mv):
+            A[3 * i : 3 * i + 3, k + 2 * c : k + 2 * c + 2] = -pts[i].dp
+        reg = np.r_[np.full(k, damping), np.full(2 * mv.size, SEAT_SITE_DAMPING)]
+        cr = cons.rows(q)
+        r = cr.values.size
+        Gz = np.zeros((r, nz))
+        Gz[:, :k] = cr.jacobian[:, cols]
+        axes = cons.pad_axes(q)
+        for row in np.flatnonzero(np.array(cr.kinds) == "pad"):
+            i = int(cr.index[row])
+            if movable[i]:
+                c = int(np.flatnonzero(mv == i)[0])
+                Gz[row, k + 2 * c : k + 2 * c + 2] = -PAD_LENGTH * (axes[i] @ pts[i].dn)
+        P = np.zeros((nz + r, nz + r))
+        P[:nz, :nz] = A.T @ A + np.diag(reg)
+        P[nz:, nz:] = CONSTRAINT_WEIGHT * np.eye(r)
+        c_vec = np.concatenate([A.T @ e.reshape(-1), np.zeros(r)])
+        lo, hi = hand.tangent_bounds(q)
+        lb = np.r_[
+            np.maximum(lo, -radius * step_box)[cols],
+            np.full(2 * mv.size, -radius * SEAT_SITE_STEP),
+            np.zeros(r),
+        ]
+        ub = np.r_[
+            np.minimum(hi, radius * step_box)[cols],
+            np.full(2 * mv.size, radius * SEAT_SITE_STEP),
+            np.full(r, np.inf),
+        ]
+        G = np.hstack([-Gz, -np.eye(r)]) if r else None
+        h = cr.values if r else None
+        x = _solve(P, c_vec, lb, ub, solver, None, G, h)
+        x = np.clip(x, lb, ub)
+        dq = np.zeros(hand.nv)
+        dq[cols] = x[:k]
+        q_new = hand.integrate(q, dq)
+        q_new[7:] = np.clip(q_new[7:], hand.lower, hand.upper)
+        pts_new = list(pts)
+        for c, i in enumerate(mv):
+            ds = x[k + 2 * c : k + 2 * c + 2]
+            if np.any(ds != 0.0):
+                pts_new[i] = surface.move(pts[i], ds)
+        cons_new, e_new, cost_new = evaluate(q_new, pts_new)
+        if cost_new < cost:
+            progress = cost - cost_new
+            q, pts, cons, e, cost = q_new, pts_new, cons_new, e_new, cost_new
+            viol = cons.violation(q)
+            radius = min(1.0, 2.0 * radius)
+            if progress <= 1e-14 * max(cost, 1e-12):
+                break
+        else:
+            radius *= 0.25
+            if radius < 1e-6:
+                break
+    res = np.linalg.norm(e, axis=1)
+    return Seating(
+        q=q,
+        sites=tuple(pts),
+        residuals=res,
+        violation=float(viol),
+        iterations=it,
+        converged=bool(np.all(res <= tolerance) and viol <= tolerance),
+    )
