@@ -336,7 +336,8 @@ def test_auto_is_the_default_without_a_palm_position(tmp_path):
     problem = load_task(write_task(tmp_path, AUTO_TASK.format(extra="approach_candidates = 2")))
     assert problem.hand.approach == "auto" and problem.hand.approach_candidates == 2
     example = load_task(TASKS / "utah_mit_sphere.toml")
-    assert example.hand.approach == "given" and example.hand.approach_axis is None
+    # the Utah/MIT examples search from their given pose (the pads kept facing the object)
+    assert example.hand.approach == "auto" and example.hand.approach_axis is None
 
 
 @pytest.mark.parametrize(

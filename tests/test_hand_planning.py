@@ -94,9 +94,13 @@ def test_joint_limits_along_the_whole_history(solved):
 
 
 def test_manipulability_weight_lowers_the_error():
-    problem = example_task("utah_mit_sphere.toml")
-    on = plan(problem)
     from dataclasses import replace
+
+    # the clearance constraints off and the example's given palm pose: the weight alone
+    # decides (with the constraints on, the pads' cone binds the polished fingers)
+    problem = example_task("utah_mit_sphere.toml")
+    problem = replace(problem, hand=replace(problem.hand, clearance=None, approach="given"))
+    on = plan(problem)
 
     off = plan(replace(problem, hand=replace(problem.hand, manipulability_weight=0.0)))
     assert on.converged and off.converged
@@ -156,6 +160,7 @@ robustness = 0.3
 [hand]
 description = "{desc}"
 palm_position = [0.0, 0.0, -0.1]
+clearance = false  # the description's kinematics are under test, not its pads' geometry
 [hand.preshape]
 a_flex_inner = 0.5
 a_flex_outer = 0.5
@@ -260,6 +265,7 @@ def test_unreachable_start_is_reported_not_crashed(tmp_path, capsys):
         "palm_position = [-0.09, 0.01, -0.07]", "palm_position = [-0.4, 0.0, -0.07]"
     )
     text = text.replace("max_start_distance = 1.0", "max_start_distance = 20.0")
+    text = text.replace('approach = "auto"', 'approach = "given"')
     task.write_text(text)
     assert main(["solve", str(task)]) == 1
     err = capsys.readouterr().err.strip().splitlines()

@@ -308,6 +308,8 @@ def test_default_terms_follow_the_settings(hand_point):
         "HandDamping",
         "JointLimits",
         "TorqueLimits",
+        "PadOrientation",
+        "LinkClearance",
     ]
     forces = default_terms(sphere_state(formulation="forces"))
     assert [type(t).__name__ for t in forces] == [

@@ -202,6 +202,9 @@ def spheres(hand: Hand, max_dip: float = 5e-4) -> HandSpheres:
         digits.append(np.full(n, digit))
         depths.append(np.full(n, depth))
         links += [g.name] * n
+    if not joints:  # no sphere-covered shapes (a URDF without collision geometry)
+        joints, centres, radii = [np.zeros(0, int)], [np.zeros((0, 3))], [np.zeros(0)]
+        digits, depths = [np.zeros(0, int)], [np.zeros(0, int)]
     out = HandSpheres(
         joint=np.concatenate(joints),
         centre=np.concatenate(centres),
@@ -351,14 +354,17 @@ class ClearanceRows:
         values: (r,) g [m] at q.
         jacobian: (r, nv) dg/dq [m per unit dq].
         kinds: (r,) "pad", "object" or "self" per row.
-        index: (r,) each row's constraint within its kind (for "pad": the finger's
-            place in ``fingers``).
+        index: (r,) each row's constraint within its part (for "pad": the finger's
+            place in ``fingers``; for a box: the object sample's index).
+        part: (r,) the part (one kind of constraint of one shape family) each row is of,
+            in the order of :meth:`HandClearance.values`.
     """
 
     values: np.ndarray
     jacobian: np.ndarray
     kinds: tuple[str, ...]
     index: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    part: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
 
 
 #: [m] spacing of the object's surface sample that the boxes are checked against: the
@@ -413,6 +419,7 @@ class _Part:
     values: np.ndarray
     jac: object
     groups: np.ndarray | None = None
+    ids: np.ndarray | None = None
 
 
 class HandClearance:
@@ -506,6 +513,7 @@ class HandClearance:
         and their clearances ``d - r``."""
         q = np.asarray(q, dtype=float)
         if self._memo is not None and np.array_equal(self._memo[0], q):
+            self.hand._forward(q, jacobians=True)  # the parts' Jacobians read hand.data
             return self._memo[1]
         st, cover, hand = self.settings, self.cover, self.hand
         C, _ = sphere_kinematics(hand, cover, q, jacobians=False)
@@ -566,7 +574,7 @@ class HandClearance:
                 J = _point_jacobians(hand, box.joint, pts[k])
                 return -np.einsum("kx,kxv->kv", gw[k], J)
 
-            parts.append(_Part("object", db[deep] - st.margin, box_jac))
+            parts.append(_Part("object", db[deep] - st.margin, box_jac, ids=deep))
             if others.size:
                 ds, gs = box_signed_distance(box.half, (C[others] - t) @ R)
                 gsw = gs @ R.T
@@ -604,8 +612,8 @@ class HandClearance:
         act = self.settings.activation
         parts, _, _ = self._parts(q)
         self.hand._forward(np.asarray(q, dtype=float), jacobians=True)
-        values, jac, kinds, index = [], [], [], []
-        for p in parts:
+        values, jac, kinds, index, part = [], [], [], [], []
+        for n_part, p in enumerate(parts):
             on = np.flatnonzero(p.values < act)
             if on.size and p.groups is not None:
                 order = on[np.lexsort((p.values[on], p.groups[on]))]
@@ -616,12 +624,38 @@ class HandClearance:
             values.append(p.values[on])
             jac.append(p.jac(on))
             kinds += [p.kind] * on.size
-            index.append(on)
+            index.append(on if p.ids is None else p.ids[on])
+            part.append(np.full(on.size, n_part))
         if not values:
-            return ClearanceRows(np.zeros(0), np.zeros((0, self.hand.nv)), (), np.zeros(0, int))
+            empty = np.zeros(0, int)
+            return ClearanceRows(np.zeros(0), np.zeros((0, self.hand.nv)), (), empty, empty)
         return ClearanceRows(
-            np.concatenate(values), np.concatenate(jac), tuple(kinds), np.concatenate(index)
+            np.concatenate(values),
+            np.concatenate(jac),
+            tuple(kinds),
+            np.concatenate(index),
+            np.concatenate(part),
         )
+
+    def values(self, q) -> list[tuple[str, np.ndarray]]:
+        """``(kind, g)`` of every part at q (a box part's g over the whole object sample,
+        indexed as :attr:`ClearanceRows.index`)."""
+        parts, _, _ = self._parts(q)
+        out = []
+        box_parts = iter(self.boxes)
+        for p in parts:
+            if p.ids is None:
+                out.append((p.kind, p.values))
+                continue
+            box = next(box_parts)
+            R, t = self._box_frame(box)
+            out.append(
+                (
+                    p.kind,
+                    box_signed_distance(box.half, (self.samples - t) @ R)[0] - self.settings.margin,
+                )
+            )
+        return out
 
     def pad_axes(self, q) -> np.ndarray:
         """(n, 3) the pad normals ``a_f`` at q, object frame."""

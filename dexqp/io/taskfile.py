@@ -97,6 +97,9 @@ HAND_KEYS = {
     "approach",
     "approach_axis",
     "approach_candidates",
+    "clearance",
+    "pad_cone",
+    "clearance_margin",
 }
 CONTACT_KEYS = {"friction", "cone_edges", "torsional_friction"}
 TASK_KEYS = {"robustness", "positive", "negative", "weights_positive", "weights_negative"}
@@ -327,6 +330,7 @@ def build_hand(table: dict, base: Path, solver: str):
         fingers = tuple(_string(f, f"hand.fingers[{i}]") for i, f in enumerate(fingers))
     velocity = _finger_vectors(table, "task_velocities", "[vx, vy, vz]", "velocities", "m/s")
     task_forces = _finger_vectors(table, "task_forces", "[fx, fy, fz]", "forces", "N")
+    clearance = _clearance(table)
     ik = table.get("ik_solver")
     if ik is None:
         ik = "daqp" if "daqp" in available_solvers() else solver
@@ -352,7 +356,25 @@ def build_hand(table: dict, base: Path, solver: str):
         approach=approach,
         approach_axis=axis,
         approach_candidates=count,
+        clearance=clearance,
     )
+
+
+def _clearance(table):
+    """``clearance`` (bool, default true), ``pad_cone`` [deg] and ``clearance_margin`` [m]
+    of ``[hand]`` -> :class:`dexqp.hand.clearance.ClearanceSettings` or None (off)."""
+    from dexqp.hand.clearance import ClearanceSettings
+
+    if not _bool(table.get("clearance", True), "hand.clearance"):
+        return None
+    kw = {}
+    if "pad_cone" in table:
+        kw["pad_cone"] = _number(table["pad_cone"], "hand.pad_cone", 0, True)
+        if kw["pad_cone"] > 180:
+            raise InputError("hand.pad_cone", "an angle in (0, 180] [deg]", kw["pad_cone"])
+    if "clearance_margin" in table:
+        kw["margin"] = _number(table["clearance_margin"], "hand.clearance_margin", 0)
+    return ClearanceSettings(**kw)
 
 
 def hand_sites(setup, raw_sites, center=(0.0, 0.0, 0.0)) -> list[SiteSpec]:

@@ -40,7 +40,8 @@ are the initial sites. With ``[hand] approach = "auto"`` that pose is searched f
    configuration (pads facing the object, links outside it, the sites sliding:
    :mod:`dexqp.hand.clearance`; a pose whose links must penetrate is not kept); at most
    one pose per ray is kept (poses on one ray differ only by roll and stand-off, and tend
-   to fail together), until ``count`` poses are reached or ``ik_checks`` inverse kinematics have been tried.
+   to fail together), until ``count`` poses are reached or ``ik_checks`` inverse
+   kinematics have been tried.
 
 :func:`approach_candidates` returns copies of the problem placed at the chosen poses
 (``approach = "given"``, start sites = the projected fingertips), best first;
@@ -353,6 +354,7 @@ def approach_search(
             [problem.surface.locate(x) for x in cand.sites],
             problem.surface,
             ctx.free,
+            max_iterations=100,
         )
         cand = replace(
             cand, reached=bool(seat.converged), ik_residual=float(np.max(seat.residuals))

@@ -60,7 +60,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from dexqp.errors import SingularJacobian, SolverFailure
+from dexqp.errors import SingularJacobian, SolverFailure, UnreachableSite
 from dexqp.grasp.wrench_set import direction_names, paper_residual
 from dexqp.planning.problem import GraspProblem
 from dexqp.planning.result import HistoryEntry, PlanResult, Timing
@@ -184,7 +184,16 @@ class Planner:
             setup.approach_configuration(), points, self.problem.surface, self.context.free
         )
         if np.max(seat.residuals) > setup.reach_tolerance:
-            return self.initial_configuration(points), points  # names the site
+            self.initial_configuration(points)  # raises, naming the site, if unreachable
+            worst = int(np.argmax(seat.residuals))
+            raise UnreachableSite(
+                f"site {self.problem.sites[worst].name} (finger {setup.fingers[worst]}): no"
+                " configuration puts every fingertip on its site with the pads facing the"
+                f" object and the links outside it (the fingertip stays"
+                f" {seat.residuals[worst]:.3g} m away, the constraints violated by"
+                f" {seat.violation:.3g} m after {seat.iterations} iterations); try"
+                ' hand.approach = "auto", a larger hand.pad_cone or hand.clearance = false'
+            )
         return seat.q, list(seat.sites)
 
     def start(self, points) -> PlanState:

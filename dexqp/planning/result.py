@@ -338,4 +338,22 @@ class PlanResult:
         if setup.urdf is not None:
             out["urdf"] = setup.urdf
         out["fingertips"] = {k: v for k, v in out["fingertips"].items() if k in setup.fingers}
+        out["clearance"] = clearance_report(setup, self.problem.surface, self.q, self.sites)
         return out
+
+
+def clearance_report(setup, surface, q, sites) -> dict:
+    """The ``hand.clearance`` block (docs/definitions.md): per finger the pad angle [deg]
+    and the smallest clearance of its links [m], the palm's and between digits
+    (:meth:`dexqp.hand.clearance.HandClearance.report`), and whether the constraints were
+    on (``enforced``) with their cone, margin and largest violation [m]."""
+    from dexqp.hand.clearance import ClearanceSettings, HandClearance
+
+    settings = setup.clearance or ClearanceSettings()
+    normals = np.stack([p.normal for p in sites])
+    cons = HandClearance(setup.hand, surface, setup.fingers, normals, settings)
+    out = cons.report(q)
+    out["enforced"] = setup.clearance is not None
+    out["margin_m"] = settings.margin
+    out["violation_m"] = cons.violation(q)
+    return out

@@ -1,0 +1,232 @@
+"""dexqp.hand.clearance: pad orientation and link clearance, their rows against finite
+differences, the constrained IK, the seating, the step terms and the result block."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dexqp.errors import InputError
+from dexqp.geometry.analytic import Sphere
+from dexqp.hand.clearance import (
+    PAD_LENGTH,
+    ClearanceSettings,
+    HandClearance,
+    box_signed_distance,
+    pad_normals,
+    seat_hand,
+    signed_distance,
+    sphere_kinematics,
+    spheres,
+)
+from dexqp.hand.ik import solve_ik
+from dexqp.hand.model import HandDescription, utah_mit_hand
+
+#: the sphere the Utah/MIT hand reaches with its palm at the origin (the URDF README)
+CENTRE = np.array([0.09, -0.01, 0.07])
+RADIUS = 0.035
+FLEX = {f"{d}_flex{k}": 0.6 for d in ("index", "middle", "ring") for k in (1, 2, 3)}
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return utah_mit_hand()
+
+
+def _q(hand, joints=None):
+    return hand.configuration((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), joints or FLEX)
+
+
+def test_sphere_cover_contains_the_collision_shapes(hand):
+    cover = spheres(hand, 5e-4)
+    # every cylinder's axis is covered end to end, spacing <= 2 sqrt(r^2 - (r - dip)^2)
+    for name in ("index_proximal_0", "thumb_medial_0"):
+        rows = [i for i, n in enumerate(cover.link) if n == name]
+        c = cover.centre[rows]
+        step = np.linalg.norm(np.diff(c, axis=0), axis=1)
+        assert step.max() <= 2 * math.sqrt(0.01**2 - (0.01 - 5e-4) ** 2) + 1e-12
+    prox = [i for i, n in enumerate(cover.link) if n == "index_proximal_0"]
+    span = cover.centre[prox][:, 0]
+    assert span.min() == pytest.approx(0.0, abs=1e-9) and span.max() == pytest.approx(0.05)
+    assert set(cover.digit[prox]) == {0} and set(cover.depth[prox]) == {1}
+    assert "palm_0" not in cover.link  # boxes are kept whole
+
+
+def test_box_signed_distance_is_exact():
+    half = np.array([0.05, 0.045, 0.015])
+    pts = np.array([[0.0, 0.0, 0.02], [0.0, 0.0, 0.01], [0.06, 0.05, 0.0], [0.0, 0.0, 0.0]])
+    d, g = box_signed_distance(half, pts)
+    np.testing.assert_allclose(d, [0.005, -0.005, math.hypot(0.01, 0.005), -0.015])
+    np.testing.assert_allclose(g[0], [0, 0, 1])
+    np.testing.assert_allclose(g[2], np.array([0.01, 0.005, 0]) / math.hypot(0.01, 0.005))
+
+
+def test_signed_distance_of_a_sphere():
+    s = Sphere(RADIUS, CENTRE)
+    x = CENTRE + np.array([[0.05, 0, 0], [0, 0.01, 0], [0, 0, -0.035]])
+    d, g = signed_distance(s, x)
+    np.testing.assert_allclose(d, [0.015, -0.025, 0.0], atol=1e-12)
+    np.testing.assert_allclose(g, [[1, 0, 0], [0, 1, 0], [0, 0, -1]], atol=1e-12)
+
+
+def _fd_check(hand, cons, q, atol=1e-7):
+    """Every row's Jacobian against central differences of its part's values."""
+    rows = cons.rows(q)
+    assert rows.values.size
+    rng = np.random.default_rng(3)
+    dq = rng.normal(size=hand.nv) * np.r_[np.full(3, 0.01), np.ones(hand.nv - 3)]
+    eps = 1e-6
+    plus = cons.values(hand.integrate(q, eps * dq))
+    minus = cons.values(hand.integrate(q, -eps * dq))
+    fd = np.array(
+        [
+            (plus[p][1][i] - minus[p][1][i]) / (2 * eps)
+            for p, i in zip(rows.part, rows.index, strict=True)
+        ]
+    )
+    np.testing.assert_allclose(rows.jacobian @ dq, fd, atol=atol, rtol=1e-4)
+    return rows
+
+
+def test_rows_match_finite_differences(hand):
+    q = _q(hand)
+    # a sphere the fingers pass through, and one under the palm: every kind of row
+    for surface in (Sphere(RADIUS, CENTRE), Sphere(0.03, [0.0, 0.0, 0.035])):
+        normals = np.tile([0.0, 0.0, 1.0], (4, 1))
+        cons = HandClearance(
+            hand, surface, hand.finger_names, normals, ClearanceSettings(activation=1.0)
+        )
+        rows = _fd_check(hand, cons, q)
+        assert {"pad", "object", "self"} <= set(rows.kinds)
+
+
+def test_pad_normal_and_its_rows(hand):
+    q = _q(hand)
+    A, Jw = pad_normals(hand, q)
+    # the Utah/MIT pad normal is the tip frame's +z: at zero abduction it lies in the
+    # finger's flexion plane (palm x-z), turned by the flexion sum
+    assert A[0][1] == pytest.approx(0.0, abs=1e-12)
+    theta = 3 * 0.6
+    np.testing.assert_allclose(A[0], [-math.sin(theta), 0.0, math.cos(theta)], atol=1e-12)
+    n = np.tile([1.0, 0.0, 0.0], (4, 1))
+    cons = HandClearance(hand, Sphere(RADIUS, CENTRE), hand.finger_names, n)
+    cos = cons.pad_cosines(q)
+    np.testing.assert_allclose(cos, -A @ [1.0, 0.0, 0.0])
+    g = [v for k, v in cons.values(q) if k == "pad"][0]
+    np.testing.assert_allclose(g, PAD_LENGTH * (cos - math.cos(math.radians(45.0))))
+
+
+def test_ik_with_the_constraints_seats_the_pads_within_the_cone(hand):
+    surface = Sphere(RADIUS, CENTRE)
+    q0 = _q(hand)
+    fingers = ("index", "middle", "thumb")
+    tips = hand.fingertip_positions(q0)[[0, 1, 3]]
+    sites = [surface.locate(p) for p in surface.project(tips)]
+    settings = ClearanceSettings()
+    plain = HandClearance(hand, surface, fingers, np.array([p.normal for p in sites]), settings)
+    assert plain.violation(q0) > 1e-3  # the preshape's pads do not face the sphere
+    seat = seat_hand(hand, q0, sites, surface, fingers, settings=settings)
+    assert seat.converged, (seat.residuals, seat.violation)
+    normals = np.array([p.normal for p in seat.sites])
+    cons = HandClearance(hand, surface, fingers, normals, settings)
+    report = cons.report(seat.q)
+    for f in fingers:
+        assert report["fingers"][f]["pad_angle_deg"] <= settings.pad_cone + 0.01
+    tips = hand.fingertip_positions(seat.q)[[0, 1, 3]]
+    np.testing.assert_allclose(tips, [p.position for p in seat.sites], atol=2e-5)
+    np.testing.assert_allclose(np.linalg.norm(tips - CENTRE, axis=1), RADIUS, atol=2e-5)
+    assert cons.violation(seat.q) <= 2e-5
+
+
+def test_clearance_rows_push_a_link_out_of_a_sphere(hand):
+    q = _q(hand, {"index_flex1": 0.3})
+    C, _ = sphere_kinematics(hand, spheres(hand), q, jacobians=False)
+    cover = spheres(hand)
+    k = [i for i, n in enumerate(cover.link) if n == "index_proximal_0"][5]
+    # a 1 cm ball centred 4 mm off the proximal link's axis: 16 mm inside the link
+    centre = C[k] + np.array([0.0, 0.0, 0.004])
+    surface = Sphere(0.01, centre)
+    settings = ClearanceSettings(self_collision=False)
+    cons = HandClearance(hand, surface, (), None, settings)
+    assert cons.violation(q) > 0.015
+    ik = solve_ik(hand, q, hand.fingertip_positions(q), constraints=cons, max_iterations=200)
+    assert ik.violation <= ik.tolerance
+    clear = cons._parts(ik.q)[2]
+    assert clear.min() >= settings.margin - 2 * ik.tolerance
+    # the palm box stays out too
+    assert min(g.min() for kind, g in cons.values(ik.q) if kind == "object") >= -ik.tolerance
+
+
+def test_settings_and_description_checks(tmp_path):
+    with pytest.raises(InputError, match="pad_cone"):
+        ClearanceSettings(pad_cone=0.0)
+    with pytest.raises(InputError, match="margin"):
+        ClearanceSettings(margin=-1.0)
+    urdf = Path(utah_mit_hand().description.urdf)
+    data = {"urdf": str(urdf), "fingers": {"a": {"tip_frame": "index_tip", "pad_normal": [0, 0]}}}
+    with pytest.raises(InputError, match="fingers.a.pad_normal"):
+        HandDescription.from_dict(data)
+    data["fingers"]["a"]["pad_normal"] = [0, 0, 2]
+    assert HandDescription.from_dict(data).fingers[0].pad_normal == (0.0, 0.0, 1.0)
+
+
+def test_step_terms_rows_match_finite_differences():
+    from dexqp.io.taskfile import load_task
+    from dexqp.planning.planner import Planner
+    from dexqp.planning.starts import project_starts
+    from dexqp.planning.state import PlanContext, evaluate
+    from dexqp.planning.terms import LinkClearance, PadOrientation, StepPoint, _clearance_rows
+
+    tasks = Path(__file__).resolve().parents[1] / "examples" / "tasks"
+    problem = load_task(tasks / "utah_mit_sphere.toml")
+    wide = replace(problem.hand.clearance, activation=1.0)
+    problem = replace(problem, hand=replace(problem.hand, clearance=wide))
+    pts = project_starts(problem)
+    q = Planner(problem).initial_configuration(pts)
+    ctx = PlanContext.from_problem(problem)
+    point = StepPoint.at(evaluate(ctx, pts, q, ctx.thresholds, 0.004, "start"))
+    lay = point.layout
+    cons, rows = _clearance_rows(point)
+    z = np.random.default_rng(5).normal(size=lay.nz)
+    x = np.zeros(lay.nx)
+    x[: lay.nz] = z
+    eps = 1e-6
+
+    def values(sign):
+        y, u = z[lay.y], z[lay.u]
+        q1 = ctx.hand.hand.integrate(point.state.q, sign * eps * point.hand_scale * u)
+        pts1 = ctx.move(point.state.sites, sign * eps * point.rho * y.reshape(-1, 2))
+        c1 = ctx.hand.constraints(problem.surface, np.stack([p.normal for p in pts1]))
+        return c1.values(q1)
+
+    plus, minus = values(1), values(-1)
+    fd = np.array(
+        [(plus[p][1][i] - minus[p][1][i]) / (2 * eps) for p, i in zip(rows.part, rows.index)]
+    )
+    kinds = np.array(rows.kinds)
+    for term, sel in ((PadOrientation(), kinds == "pad"), (LinkClearance(), kinds != "pad")):
+        c = term.contribute(point)
+        assert sel.any()
+        np.testing.assert_allclose(c.h, np.maximum(rows.values[sel], 0.0))
+        np.testing.assert_allclose(-(c.G @ x), fd[sel], rtol=1e-4, atol=1e-8)
+
+
+def test_result_json_records_pad_angles_and_clearances():
+    from dexqp.io.taskfile import load_task
+    from dexqp.planning.planner import plan
+
+    tasks = Path(__file__).resolve().parents[1] / "examples" / "tasks"
+    problem = load_task(tasks / "utah_mit_sphere.toml")
+    problem = problem.with_settings(max_iterations=2)
+    block = plan(problem).to_json()["hand"]["clearance"]
+    assert block["enforced"] is True
+    assert set(block["fingers"]) == set(problem.hand.fingers)
+    for entry in block["fingers"].values():
+        assert 0.0 <= entry["pad_angle_deg"] <= 180.0
+        assert entry["clearance_m"] > -0.01
+    assert block["pad_cone_deg"] == problem.hand.clearance.pad_cone
+    assert block["violation_m"] <= problem.hand.reach_tolerance
