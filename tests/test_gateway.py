@@ -203,3 +203,18 @@ def test_ik_routes_every_step_through_the_gateway(solver):
     assert res.converged
     assert len(log) == res.iterations and all(isinstance(r, QPResult) for r in log)
     assert {r.solver for r in log} == {solver} and not steps
+
+
+def test_nested_recorders_of_the_same_purposes_end_in_any_order_of_equal_logs():
+    """Two recorders whose logs are equal (both empty) are told apart by identity: the
+    inner one's exit removes the inner one, and the outer one still records after it."""
+    from dexqp.solvers.gateway import _RECORDERS, recording
+
+    before = len(_RECORDERS)
+    with recording("step", "ik") as outer:
+        with recording("ik") as inner:
+            with recording("step", "ik") as twin:
+                pass
+            assert inner == [] and twin == []
+        assert len(_RECORDERS) == before + 1 and _RECORDERS[-1][0] is outer
+    assert len(_RECORDERS) == before

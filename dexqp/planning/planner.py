@@ -60,7 +60,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from dexqp.errors import SingularJacobian, SolverFailure
+from dexqp.errors import SingularJacobian, SolverFailure, UnreachableSite
 from dexqp.grasp.wrench_set import direction_names, paper_residual
 from dexqp.planning.problem import GraspProblem
 from dexqp.planning.result import HistoryEntry, PlanResult, Timing
@@ -173,9 +173,32 @@ class Planner:
         ik.raise_if_unreachable()
         return ik.q
 
+    def seated(self, points):
+        """The hand on the start sites in a valid configuration (the free sites slide,
+        :meth:`dexqp.hand.setup.HandSetup.seat`): ``(q, sites)``, or ``(None, points)``
+        without a hand; raises :class:`dexqp.errors.UnreachableSite` naming the site."""
+        setup = self.hand
+        if setup is None or setup.clearance is None:
+            return self.initial_configuration(points), points
+        seat = setup.seat(
+            setup.approach_configuration(), points, self.problem.surface, self.context.free
+        )
+        if np.max(seat.residuals) > setup.reach_tolerance:
+            self.initial_configuration(points)  # raises, naming the site, if unreachable
+            worst = int(np.argmax(seat.residuals))
+            raise UnreachableSite(
+                f"site {self.problem.sites[worst].name} (finger {setup.fingers[worst]}): no"
+                " configuration puts every fingertip on its site with the pads facing the"
+                f" object and the links outside it (the fingertip stays"
+                f" {seat.residuals[worst]:.3g} m away, the constraints violated by"
+                f" {seat.violation:.3g} m after {seat.iterations} iterations); try"
+                ' hand.approach = "auto", a larger hand.pad_cone or hand.clearance = false'
+            )
+        return seat.q, list(seat.sites)
+
     def start(self, points) -> PlanState:
         """The start state: the sites, the hand on them, the initial trust radius."""
-        q = self.initial_configuration(points)
+        q, points = self.seated(points)
         st = self.settings
         radius = st.trust_region * self.rho
         ctx = self.context

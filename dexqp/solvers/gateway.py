@@ -105,7 +105,12 @@ def recording(*purposes: str):
     try:
         yield log
     finally:
-        _RECORDERS.remove(entry)
+        # by identity: two recorders of the same purposes with equal logs compare equal
+        # (nested plans), and list.remove would take the wrong one
+        for i in range(len(_RECORDERS) - 1, -1, -1):
+            if _RECORDERS[i] is entry:
+                del _RECORDERS[i]
+                break
 
 
 def _record(item, purpose: str) -> None:
