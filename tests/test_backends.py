@@ -293,15 +293,11 @@ HIGHS = (
 EXPECTED_DISAGREEMENT = {
     ("fig3_1_single_site", "highs"): HIGHS,
     ("fig3_2_two_sites", "highs"): HIGHS,
-    ("utah_mit_sphere", "osqp"): "OSQP fails two of the hand's ill-conditioned step QPs "
-    "(ADMM at the 1e-9 tolerance within 20000 iterations) and the plan converges to "
-    "another met grasp, 1.8 cm away",
     **{
         (e, b): f"with the hand's clearance rows (dexqp.hand.clearance) {b} converges on"
         " another met grasp a few millimetres from clarabel's (the pad cone and the links'"
         " rows are active at the answer, so the backends' tolerances pick different corners)"
         for e, b in (
-            ("utah_mit_sphere", "ecos"),
             ("utah_mit_sphere", "proxqp"),
             ("utah_mit_mesh", "osqp"),
             ("utah_mit_mesh", "proxqp"),
