@@ -183,7 +183,7 @@ def test_closure_phase_reaches_closure(kind):
     )
     problem = GraspProblem(
         surface,
-        Task(0.5),
+        Task(0.5, min_epsilon=0.0),  # the closure phase alone
         ContactModel(0.5, 4),
         sites,
         PlannerSettings(max_start_distance=1.0, guidance="off"),  # the local closure phase

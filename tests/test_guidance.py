@@ -138,7 +138,7 @@ def clustered_sphere_problem(guidance: str) -> GraspProblem:
     starts = [(0.004 * np.cos(a), 0.004 * np.sin(a), 0.05) for a in (0.0, 1.6, 3.2, 4.8)]
     return GraspProblem(
         Sphere(0.05),
-        Task(0.5),
+        Task(0.5, min_epsilon=0.0),
         ContactModel(0.5, 4),
         tuple(SiteSpec(f"s{i}", s) for i, s in enumerate(starts)),
         PlannerSettings(guidance=guidance),

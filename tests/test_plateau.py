@@ -144,7 +144,7 @@ def clustered_problem(seed):
     )
     return GraspProblem(
         surface=surface,
-        task=Task(robustness=0.5),
+        task=Task(robustness=0.5, min_epsilon=0.0),  # the plateau alone
         contact=ContactModel(friction=MU, cone_edges=K),
         sites=sites,
         settings=PlannerSettings(guidance="off"),  # the local migration from these starts

@@ -39,7 +39,12 @@ def sphere_state(
     w = np.ones(12) if weights is None else np.asarray(weights, float)
     problem = GraspProblem(
         surface,
-        Task(robustness, weights_positive=tuple(w[:6]), weights_negative=tuple(w[6:])),
+        Task(
+            robustness,
+            weights_positive=tuple(w[:6]),
+            weights_negative=tuple(w[6:]),
+            min_epsilon=0.0,  # the twelve axes alone (the epsilon term: test_epsilon.py)
+        ),
         ContactModel(MU, K, torque_scale=RHO, center_of_mass=(0.0, 0.0, 0.0)),
         tuple(SiteSpec(f"s{i}", p.position, not f) for i, (p, f) in enumerate(zip(pts, free))),
         PlannerSettings(margin=margin, regularization=regularization, formulation=formulation),

@@ -58,6 +58,27 @@ def _ellipsoid(value) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple(float(x) for x in row) for row in A)
 
 
+#: the least signed L1 epsilon [N per N of total normal force] that "auto" asks of a grasp
+#: of free sites: in MuJoCo (docs/validation.md; 4 free sites on 7 meshes and 3 analytic
+#: objects, 3 seeds each, robustness 0.5, fingertips at 3 N against m g = 1.47 N), grasps
+#: planned with it held 6/6 in 18 of 29 cases (9 of 9 on the analytic objects) against 9 of
+#: 30 without it, for 1.7x the planning time (benchmarks/RESULTS.md, "Which grasps hold").
+#: The independent measurement behind the choice: of grasps with epsilon_l1 >= 0.10, 11 of
+#: 17 held; the failures' median was 0.061.
+AUTO_MIN_EPSILON = 0.1
+
+
+def auto_min_epsilon(problem) -> float:
+    """``task.min_epsilon = "auto"``: :data:`AUTO_MIN_EPSILON` when the problem has no hand,
+    requires force closure and has at least three sites; else 0. With a hand the sites are
+    limited by the fingers (measured: the Utah/MIT egg example took 214 s instead of 1.7 s
+    at 0.1, and its fingertip grasp held no more directions); one or two hard contacts
+    cannot reach it (Figures 3-1 and 3-2 stall), two soft ones rarely do."""
+    if problem.hand is not None or not problem.settings.require_force_closure:
+        return 0.0
+    return AUTO_MIN_EPSILON if len(problem.sites) >= 3 else 0.0
+
+
 @dataclass(frozen=True)
 class Task:
     """The thresholds of the task's directions and their weights (module docstring).
@@ -78,7 +99,10 @@ class Task:
         direction_weight: the weight of the squared deficiency of every direction beyond
             the axes (>= 0).
         min_epsilon: the least signed L1 epsilon [N] a converged grasp must have
-            (:mod:`dexqp.grasp.epsilon`; 0: not asked, nothing computed).
+            (:mod:`dexqp.grasp.epsilon`; 0: not asked, nothing computed). None (the
+            default, "auto" in a task file): :data:`AUTO_MIN_EPSILON` for a problem
+            without a hand that requires force closure with at least three sites, else 0;
+            :class:`GraspProblem` resolves it (:func:`auto_min_epsilon`).
         epsilon_weight: the weight of its squared deficiency ``max(0, min_epsilon - e)^2``.
     """
 
@@ -91,7 +115,7 @@ class Task:
     direction_robustness: float | None = None
     ellipsoid: tuple[tuple[float, ...], ...] | None = None
     direction_weight: float = 1.0
-    min_epsilon: float = 0.0
+    min_epsilon: float | None = None
     epsilon_weight: float = 1.0
 
     def __post_init__(self):
@@ -113,7 +137,10 @@ class Task:
             _set(self, "ellipsoid", _ellipsoid(self.ellipsoid))
         for name in ("direction_weight", "epsilon_weight"):
             _set(self, name, L.WEIGHT.check(f"task.{name}", getattr(self, name)))
-        _set(self, "min_epsilon", L.THRESHOLD.check("task.min_epsilon", self.min_epsilon))
+        if isinstance(self.min_epsilon, str) and self.min_epsilon == "auto":
+            _set(self, "min_epsilon", None)
+        if self.min_epsilon is not None:
+            _set(self, "min_epsilon", L.THRESHOLD.check("task.min_epsilon", self.min_epsilon))
 
     @property
     def direction_vectors(self) -> np.ndarray:
@@ -422,6 +449,8 @@ class GraspProblem:
             raise InputError(
                 "sites.name", f"one site per hand finger, named {list(self.hand.fingers)}", names
             )
+        if self.task.min_epsilon is None:
+            _set(self, "task", replace(self.task, min_epsilon=auto_min_epsilon(self)))
         if self.contact.center_of_mass is None and self.surface.default_center_of_mass() is None:
             raise InputError(
                 "object.center_of_mass",

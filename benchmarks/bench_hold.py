@@ -1,0 +1,117 @@
+"""Which robustness criterion makes converged grasps hold? Plan, then validate in MuJoCo.
+
+For every object (the meshes of ``--objects`` and three analytic objects: an ellipsoid
+of semi-axes 4, 3, 2.5 cm, a capped cylinder of radius 2.5 cm and height 8 cm, a sphere
+of radius 3 cm) and every seed s, four free sites start at the closest surface points of
+``a u_i`` (u_i ~ N(0, I) normalised, numpy's default_rng(s); a = half the mesh's largest
+extent, 4 cm for the ellipsoid and the cylinder, 3 cm for the sphere), mu 0.5, k 4, with
+``planner.seed = s``; the task is ``[task] robustness = R`` plus the variant's keys.
+Every converged grasp is validated in fingertips mode (``dexqp.validation.validate``,
+grip 3 N, the object 0.15 kg). Printed: one JSON line per plan and a summary line per
+variant (converged, held 6/6, distinct grasps, plan time).
+
+    python benchmarks/bench_hold.py --objects DIR --seeds 3 \\
+        --variant 'axes:{"min_epsilon": 0}' --variant 'auto:{}' \\
+        --variant 'sphere:{"directions": "sphere", "min_epsilon": 0}'
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from common import machine, parser
+
+from dexqp import plan
+from dexqp.io.taskfile import problem_from_table
+
+ANALYTIC = {
+    "ellipsoid": ({"type": "ellipsoid", "radii": [0.04, 0.03, 0.025]}, 0.04),
+    "cylinder": ({"type": "cylinder", "radius": 0.025, "height": 0.08}, 0.04),
+    "sphere": ({"type": "sphere", "radius": 0.03}, 0.03),
+}
+
+
+def objects(folder: Path | None) -> dict:
+    """{name: (object table, start radius a [m])}: the folder's meshes, then ANALYTIC."""
+    import trimesh
+
+    found = {}
+    for f in sorted(Path(folder).glob("*.obj")) if folder else []:
+        extent = trimesh.load(f, force="mesh").extents.max()
+        found[f.stem] = ({"type": "mesh", "file": str(f)}, 0.5 * float(extent))
+    found.update(ANALYTIC)
+    return found
+
+
+def starts(a: float, seed: int, n: int = 4) -> list[list[float]]:
+    u = np.random.default_rng(seed).normal(size=(n, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return (a * u).tolist()
+
+
+def run_variant(label, task_keys, cases, seeds, robustness, grip):
+    from dexqp.validation import validate
+
+    rows = []
+    for name, (obj, a) in cases.items():
+        for s in range(seeds):
+            table = {
+                "name": name,
+                "object": obj,
+                "task": {"robustness": robustness, **task_keys},
+                "planner": {"metrics_linf": "never", "max_start_distance": 3.0, "seed": s},
+                "sites": [{"name": f"s{i}", "start": p} for i, p in enumerate(starts(a, s))],
+            }
+            t0 = time.perf_counter()
+            r = plan(problem_from_table(table, "."))
+            row = {
+                "variant": label,
+                "object": name,
+                "seed": s,
+                "status": r.status,
+                "epsilon_l1": r.metrics.epsilon_l1 if r.metrics else None,
+                "plan_s": time.perf_counter() - t0,
+                "sites_mm": sorted(np.round(r.positions() * 1e3).astype(int).tolist()),
+            }
+            if r.converged:
+                v = validate(r.to_json(), mode="fingertips", grip=grip)
+                row.update(held=v.held, directions="".join("H."[not d.held] for d in v.directions))
+                row["reason"] = v.reason
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    conv = [x for x in rows if x["status"] == "converged"]
+    held = [x for x in conv if x["held"]]
+    distinct = {(x["object"], str(x["sites_mm"])) for x in conv}
+    times = [x["plan_s"] for x in rows]
+    print(
+        f"SUMMARY {label} (robustness {robustness}): converged {len(conv)}/{len(rows)}, "
+        f"held 6/6 {len(held)}/{len(conv)}, distinct converged {len(distinct)}; plan time "
+        f"median {np.median(times):.2f} s, total {np.sum(times):.1f} s",
+        flush=True,
+    )
+
+
+def main():
+    ap = parser(__doc__, 1, objects=True)
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--robustness", type=float, default=0.5)
+    ap.add_argument("--grip", type=float, default=3.0)
+    ap.add_argument(
+        "--variant",
+        action="append",
+        metavar="LABEL:JSON",
+        help="a label and the [task] keys it adds, e.g. 'eps:{\"min_epsilon\": 0.1}'",
+    )
+    args = ap.parse_args()
+    print(f"# {machine()}")
+    cases = objects(args.objects)
+    for v in args.variant or ["default:{}"]:
+        label, _, keys = v.partition(":")
+        run_variant(label, json.loads(keys or "{}"), cases, args.seeds, args.robustness, args.grip)
+
+
+if __name__ == "__main__":
+    main()
