@@ -171,16 +171,24 @@ def test_a_hand_spec_seeds_each_grasp_s_approach(tmp_path):
         assert [s.name for s in problem.sites] == list(problem.hand.fingers)
 
 
-def test_validate_is_refused_until_dexqp_validation_exists(tmp_path, capsys):
-    import importlib.util
-
-    if importlib.util.find_spec("dexqp.validation") is not None:
-        pytest.skip("dexqp.validation exists: batch.validate is accepted")
-    spec = make_batch(tmp_path, text=SPEC.replace("sites = 4", "sites = 4\nvalidate = true"))
-    assert main(["batch", str(spec), "--workers", "0", "--store", str(tmp_path / "s")]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.startswith(f"dexqp: error: {spec}: batch.validate: expected false")
-    assert "not available yet" in err and "\n" not in err
+def test_validate_true_stores_each_grasps_simulated_validation(tmp_path):
+    """``validate = true`` with the real dexqp.validation (MuJoCo): every grasp's row (the
+    converged ones and the others) holds a dexqp.validation/1 block whose ``held`` is the
+    row's ``held``."""
+    pytest.importorskip("mujoco")
+    spec = make_batch(tmp_path, n=1, text=SPEC.replace("sites = 4", "sites = 4\nvalidate = true"))
+    out = batch_run.run_batch(load_spec(spec), tmp_path / "v.sqlite", workers=0, progress=False)
+    assert out.stored == 2
+    store = BatchStore(tmp_path / "v.sqlite", create=False)
+    rows = list(store.rows())
+    report = store.report()
+    store.close()
+    for row in rows:
+        v = row["validation"]
+        assert v["schema"] == "dexqp.validation/1" and v["mode"] == "fingertips"
+        assert len(v["directions"]) == 6 and bool(row["held"]) == v["held"]
+        assert v["held"] == all(d["held"] for d in v["directions"]) or v["reason"]
+    assert report["validated"] == len(rows)
 
 
 def test_validate_calls_dexqp_validation_on_every_result(tmp_path, monkeypatch):

@@ -114,13 +114,13 @@ def grasp_problem(spec: BatchSpec, job: GraspJob):
 
 
 def validate_result(result: dict):
-    """(validation JSON, held) of ``dexqp.validation.validate(result, mode=None)``.
-
-    ``dexqp.validation`` is loaded by name: it is optional until it is built, and a
-    spec with ``validate = true`` is refused without it
+    """(validation JSON, held) of ``dexqp.validation.validate(result, mode=None)`` (the
+    hand mode when the result has a hand, else fingertips; docs/validation.md). Loaded
+    when used: it needs MuJoCo, and a spec with ``validate = true`` is refused without it
     (:func:`dexqp.io.batch_spec.spec_from_table`)."""
     import importlib
 
+    # the module as registered (sys.modules): a test may stand one in
     validation = importlib.import_module("dexqp.validation")
     report = validation.validate(result, mode=None)
     return report.to_json(), bool(report.held)

@@ -193,11 +193,11 @@ def _objects(patterns, base: Path) -> tuple[BatchObject, ...]:
 
 
 def _validation_available() -> bool:
-    """Whether ``dexqp.validation`` (``dexqp validate``) can be imported."""
+    """Whether ``dexqp validate`` can run here: MuJoCo (the ``[sim]`` extra) importable."""
     import importlib.util
 
     try:
-        return importlib.util.find_spec("dexqp.validation") is not None
+        return importlib.util.find_spec("mujoco") is not None
     except (ImportError, ValueError):
         return False
 
@@ -227,7 +227,9 @@ def _spec(data: dict, path: Path) -> BatchSpec:
     validate = _bool(batch.get("validate", False), "batch.validate")
     if validate and not _validation_available():
         raise InputError(
-            "batch.validate", "false (grasp validation, dexqp validate, is not available yet)", True
+            "batch.validate",
+            'false (dexqp validate needs MuJoCo: pip install "dexqp[sim]")',
+            True,
         )
     obj = data.get("object", {})
     _check_keys(obj, OBJECT_KEYS, "object")
