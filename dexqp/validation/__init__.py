@@ -141,7 +141,12 @@ def validate(
     if mode not in MODES:
         raise InputError("--mode", "hand or fingertips", mode, file)
     if mode == "hand" and not has_hand:
-        raise InputError("hand", "a hand block for --mode hand (a hand was planned)", None, file)
+        raise InputError(
+            "hand",
+            "a result planned with a hand (its hand block) for --mode hand; this one has none",
+            None,
+            file,
+        )
     if not np.isfinite(grip) or grip <= 0:
         raise InputError("--grip", "a finite force > 0 [N]", grip, file)
     p, n, names = _sites(data, file)
