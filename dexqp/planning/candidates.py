@@ -24,11 +24,20 @@ from __future__ import annotations
 import numpy as np
 
 from dexqp.geometry.surface import SurfacePoint
-from dexqp.planning.guidance import order_key, scores, select_sets
+from dexqp.planning.guidance import (
+    START_PULL_LENGTH,
+    order_key,
+    scores,
+    select_sets,
+    start_emphasis,
+)
 from dexqp.planning.state import PlanContext
 
 #: smallest distance between two sites of a guided set, in sample spacings
 DIVERSITY_SPACINGS = 3.0
+#: a user (or multistart) start scoring at least this fraction of the best guided set's
+#: score is tried before every guided set (module docstring)
+USER_FRACTION = 0.9
 SOURCES = ("user", "multistart", "guided")
 
 
@@ -40,11 +49,12 @@ class Candidate:
     a millisecond a point.
     """
 
-    __slots__ = ("_sites", "_locate", "source", "score", "objective")
+    __slots__ = ("_sites", "_locate", "_closure", "source", "score", "objective")
 
     def __init__(self, sites, source: str, score: float, objective: float, locate=None):
         self._sites = None if sites is None else tuple(sites)
         self._locate = locate
+        self._closure = None  # memo of meets_in_closure's LP
         self.source = source
         self.score = score
         self.objective = objective
@@ -88,17 +98,26 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
     fixed = [p for p, free in zip(starts, context.free) if not free]
     base = context.supports(fixed) if fixed else np.zeros(C.shape[1])
     sample = model.sample
-    sets = select_sets(
-        C,
-        context.thresholds,
-        context.weights,
-        int(context.free.sum()),
-        count=count,
-        base=base,
-        positions=sample.position,
-        fixed_positions=np.stack([p.position for p in fixed]) if fixed else None,
-        min_distance=DIVERSITY_SPACINGS * sample.spacing,
-    )
+    emphasis = None
+    free_starts = [p.position for p, free in zip(starts, context.free) if free]
+    if context.settings.diversity == "starts" and free_starts:
+        emphasis = start_emphasis(
+            sample.position, np.stack(free_starts), START_PULL_LENGTH * problem.rho
+        )
+
+    def search(emphasis):
+        return select_sets(
+            C,
+            context.thresholds,
+            context.weights,
+            int(context.free.sum()),
+            count=count,
+            base=base,
+            positions=sample.position,
+            fixed_positions=np.stack([p.position for p in fixed]) if fixed else None,
+            min_distance=DIVERSITY_SPACINGS * sample.spacing,
+            emphasis=emphasis,
+        )
 
     def locator(indices):
         def locate():
@@ -110,7 +129,29 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
 
         return locate
 
-    return [Candidate(None, "guided", s.score, s.objective, locator(s.indices)) for s in sets]
+    def located(sets):
+        return [Candidate(None, "guided", s.score, s.objective, locator(s.indices)) for s in sets]
+
+    found = located(search(emphasis))
+    if emphasis is not None and not any(meets_in_closure(context, c) for c in found):
+        found = located(search(None))  # no pulled set meets the task: the best sets
+    return found
+
+
+def meets_in_closure(context: PlanContext, c: Candidate) -> bool:
+    """Whether ``c`` already meets the task (score >= 1) and, with
+    ``planner.require_force_closure``, its sites are in force closure (one LP, done once
+    per candidate)."""
+    if c.score < 1.0:
+        return False
+    if not context.settings.require_force_closure:
+        return True
+    if c._closure is None:
+        from dexqp.grasp.metrics import force_closure
+
+        W, _ = context.wrenches(list(c.sites))
+        c._closure = bool(force_closure(W, distance=False).force_closure)
+    return c._closure
 
 
 def closure_first(context: PlanContext, order: list[Candidate]) -> list[Candidate]:
@@ -118,21 +159,33 @@ def closure_first(context: PlanContext, order: list[Candidate]) -> list[Candidat
     force closure moved to the front: a plan that converges at once. The candidates are
     checked in order and the search stops at the first such one (one closure LP per
     candidate that meets the task without closure before it); the rest keep their
-    order. Without ``planner.require_force_closure`` the order is returned unchanged."""
+    order. Without ``planner.require_force_closure`` the order is returned unchanged.
+    The planner applies it behind the good user starts (:func:`good_user`)."""
     if not context.settings.require_force_closure:
         return order
-    from dexqp.grasp.metrics import force_closure
-
     for i, c in enumerate(order):
-        if c.score >= 1.0:
-            W, _ = context.wrenches(list(c.sites))
-            if force_closure(W, distance=False).force_closure:
-                return [c, *order[:i], *order[i + 1 :]]
+        if meets_in_closure(context, c):
+            return [c, *order[:i], *order[i + 1 :]]
     return order
+
+
+def good_user(user: list[Candidate], guided_sets: list[Candidate]) -> list[Candidate]:
+    """The user's candidates that score at least :data:`USER_FRACTION` of the best
+    guided set's score (all of them without guided sets; none if that score is not
+    positive, as for a partial set with a direction no point contributes to)."""
+    if not guided_sets:
+        return [c for c in user if c.score > 0]
+    best = max(c.score for c in guided_sets)
+    if not best > 0:
+        return []
+    return [c for c in user if c.score > 0 and c.score >= USER_FRACTION * best]
 
 
 def ordered(user: list[Candidate], guided_sets: list[Candidate], count: int) -> list[Candidate]:
     """The user's candidates and the best guided sets, at most ``count`` (at least the
-    user's), ordered by :meth:`Candidate.key`."""
+    user's): first the good user starts (:func:`good_user`), in :meth:`Candidate.key`
+    order, then the rest ordered by :meth:`Candidate.key`."""
     room = max(0, count - len(user))
-    return sorted(user + guided_sets[:room], key=Candidate.key)
+    good = sorted(good_user(user, guided_sets[:room]), key=Candidate.key)
+    rest = [c for c in user if all(c is not g for g in good)] + guided_sets[:room]
+    return good + sorted(rest, key=Candidate.key)

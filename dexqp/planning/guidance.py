@@ -51,6 +51,27 @@ import numpy as np
 BEAM_WIDTH = 8
 #: 1-swap improvement passes on each final set
 SWAP_PASSES = 2
+#: beta, the largest log-emphasis: a point at a user's start counts exp(beta) times
+#: (module docstring, "The pull of the user's starts": measured)
+START_PULL = 0.3
+#: ell / rho, the length scale of the pull
+START_PULL_LENGTH = 0.25
+
+
+def start_emphasis(positions, starts, length: float, pull: float = START_PULL) -> np.ndarray:
+    """The (N,) emphasis of the sample points ``positions`` (N, 3) [m] towards the user's
+    free start points ``starts`` (m, 3) [m] (module docstring):
+
+        m_i = exp(beta exp(-d_i^2 / (2 ell^2)))
+
+    d_i [m] the distance from point i to the nearest start, ell = ``length`` [m], beta =
+    ``pull``; all ones without starts."""
+    P = np.asarray(positions, dtype=float)
+    S = np.asarray(starts, dtype=float).reshape(-1, 3)
+    if S.shape[0] == 0:
+        return np.ones(P.shape[0])
+    d2 = ((P[:, None, :] - S[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+    return np.exp(float(pull) * np.exp(-d2 / (2.0 * float(length) ** 2)))
 
 
 @dataclass(frozen=True)
@@ -234,6 +255,7 @@ def select_sets(
     min_distance: float = 0.0,
     beam_width: int = BEAM_WIDTH,
     swap_passes: int = SWAP_PASSES,
+    emphasis=None,
 ) -> list[SiteSet]:
     """The ``count`` best distinct start sets of ``n_free`` points (module docstring).
 
@@ -247,12 +269,33 @@ def select_sets(
         fixed_positions: (m, 3) fixed sites [m]: chosen points keep min_distance from them.
         min_distance: smallest distance between two points of a set [m].
         beam_width: B (1: greedy); swap_passes: 1-swap passes per final set.
+        emphasis: (N,) positive weights m_i (:func:`start_emphasis`): the search runs on
+            ``m_i C[i, j]``, and the sets it finds are scored and ordered by the true C.
+            None: the search on C itself.
 
     Returns:
         list of :class:`SiteSet`, best first; deterministic (ties by the lower index).
     """
     if n_free < 1:
         raise ValueError("n_free must be >= 1")
+    if emphasis is not None:
+        C = np.asarray(C, dtype=float)
+        m = np.asarray(emphasis, dtype=float)
+        found = select_sets(
+            m[:, None] * C,
+            thresholds,
+            weights,
+            n_free,
+            count=count,
+            base=base,
+            positions=positions,
+            fixed_positions=fixed_positions,
+            min_distance=min_distance,
+            beam_width=beam_width,
+            swap_passes=swap_passes,
+        )
+        true = [evaluate_set(s.indices, C, thresholds, weights, base) for s in found]
+        return sorted(true, key=lambda s: (s.key, tuple(sorted(s.indices))))
     sel = _Selector(C, thresholds, weights, base, positions, fixed_positions, min_distance)
     width = max(int(beam_width), int(count), 1)
     beam = [((), sel.base.copy())]

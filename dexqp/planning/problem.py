@@ -275,6 +275,7 @@ class Load:
 
 FORMULATIONS = ("support", "forces")
 GUIDANCE = ("auto", "off")
+DIVERSITY = ("starts", "off")
 #: the planner's integers and their limits (dexqp.limits, docs/limits.md)
 PLANNER_INTEGERS = {
     "max_iterations": L.MAX_ITERATIONS,
@@ -326,6 +327,11 @@ class PlannerSettings:
         guidance: "auto" (global guidance for problems without a hand: start sets chosen
             from the object model, :mod:`dexqp.planning.candidates`) or "off" (only the
             given starts, the local migration alone).
+        diversity: with guidance, "starts" (the guided sets are searched with the sample
+            points near the user's free starts weighted up, so that the starts choose
+            among the good sets, :func:`dexqp.planning.guidance.start_emphasis`; the best
+            sets when no such set meets the task) or "off" (the best sets of the object
+            model whatever the starts).
         candidates: with guidance, how many start sets are tried at most (the user's
             start among them), in order of their score.
         sample_points: with guidance, N, the object model's sample points (the default is
@@ -353,6 +359,7 @@ class PlannerSettings:
     fallback_solver: str = ""
     warm_start: bool = True
     guidance: str = "auto"
+    diversity: str = "starts"
     candidates: int = 8
     sample_points: int = DEFAULT_COUNT
     stagnation_window: int = 5
@@ -382,6 +389,7 @@ class PlannerSettings:
             _set(self, name, L.flag(f"planner.{name}", getattr(self, name)))
         L.choice("planner.metrics_linf", self.metrics_linf, ("auto", "always", "never"))
         L.choice("planner.guidance", self.guidance, GUIDANCE)
+        L.choice("planner.diversity", self.diversity, DIVERSITY)
         L.choice("planner.formulation", self.formulation, FORMULATIONS)
 
 
