@@ -1,7 +1,7 @@
 """How often one call finds a grasp, and what a converged grasp costs (issue 9's targets).
 
     python benchmarks/bench_success.py --objects DIR [--starts N] [--sites 4,3]
-        [--robustness 0.5,1.0] [--baseline-budget S] [--seed K]
+        [--robustness 0.5,1.0] [--baseline-budget S] [--seed K] [--diversity off,starts]
 
 For every mesh in the objects folder (``--objects`` or $DEXQP_BENCH_OBJECTS: *.obj,
 *.stl, *.ply), robustness and number of free sites, ``--starts`` seeded start sets (each
@@ -18,12 +18,19 @@ baseline beside it:
     (the planner's own definition of "converged"); time per grasp found = time spent /
     grasps found, within ``--baseline-budget`` seconds per case.
 
+With ``--diversity A,B`` every start set is planned once per ``planner.diversity``
+value, one after the other (so that a busy machine slows both alike), one row each.
+``distinct`` counts the different converged grasps of a case: ``1 mm`` the sets of
+sites rounded to 1 mm (as a set, whatever the order), ``5 mm`` the grasps none of whose
+earlier ones has every site within 5 mm of its own (matched over the site orders).
+
 Then Figure 3-1 started every 30 degrees around the cylinder: where the site ends.
 Prints markdown. Times are wall clock on one core.
 """
 
 from __future__ import annotations
 
+import itertools
 import statistics
 import time
 from dataclasses import fields, replace
@@ -52,9 +59,13 @@ def start_sets(surface, center, count: int, n: int, seed: int) -> list[list[tupl
     return [[tuple(x) for x in random_starts(surface, center, n, rng)] for _ in range(count)]
 
 
-def problem_for(surface, robustness: float, starts, guidance: str = "auto") -> GraspProblem:
+def problem_for(
+    surface, robustness: float, starts, guidance: str = "auto", diversity: str | None = None
+) -> GraspProblem:
     sites = tuple(SiteSpec(f"s{i}", p) for i, p in enumerate(starts))
     settings = PlannerSettings(guidance=guidance)
+    if diversity is not None:
+        settings = replace(settings, diversity=diversity)
     return GraspProblem(surface, Task(robustness), ContactModel(0.5, 4), sites, settings)
 
 
@@ -85,6 +96,21 @@ def baseline(problem: GraspProblem, n: int, budget_s: float, seed: int) -> tuple
     return found, time.perf_counter() - t0
 
 
+def distinct_grasps(sites: list[np.ndarray], tol: float | None = None) -> int:
+    """How many different grasps (n, 3) [m] there are: with ``tol`` None the sets of
+    sites rounded to 1 mm (as sets), else greedily the grasps none of whose earlier
+    distinct ones has every site within ``tol`` [m] of its own, matched over the orders."""
+    if tol is None:
+        return len({frozenset(map(tuple, np.round(s * 1e3).astype(int))) for s in sites})
+    kept: list[np.ndarray] = []
+    for s in sites:
+        perms = [list(p) for p in itertools.permutations(range(len(s)))]
+        near = (min(np.linalg.norm(s[p] - o, axis=1).max() for p in perms) <= tol for o in kept)
+        if not any(near):
+            kept.append(s)
+    return len(kept)
+
+
 def mesh_cases(args):
     files = sorted(p for p in Path(args.objects).iterdir() if p.suffix.lower() in MESH_SUFFIXES)
     rows = []
@@ -95,38 +121,48 @@ def mesh_cases(args):
         center = surface.default_center_of_mass()
         for n in args.sites:
             for rob in args.robustness:
-                statuses, times, conv_times, model_s, tried = [], [], [], [], []
+                cases = {d: ([], [], [], [], [], []) for d in args.diversity}
                 for starts in start_sets(surface, center, args.starts, n, args.seed):
-                    r = plan(problem_for(surface, rob, starts, args.guidance), analyse=False)
-                    statuses.append(r.status)
-                    times.append(r.timing.total_s)
-                    model_s.append(getattr(r.timing, "model_s", 0.0) or 0.0)
-                    tried.append(getattr(r, "candidates_tried", None))
-                    if r.converged:
-                        conv_times.append(r.timing.total_s)
+                    for d in args.diversity:
+                        statuses, times, conv_times, model_s, tried, sites = cases[d]
+                        problem = problem_for(surface, rob, starts, args.guidance, d)
+                        r = plan(problem, analyse=False)
+                        statuses.append(r.status)
+                        times.append(r.timing.total_s)
+                        model_s.append(getattr(r.timing, "model_s", 0.0) or 0.0)
+                        tried.append(getattr(r, "candidates_tried", None))
+                        if r.converged:
+                            conv_times.append(r.timing.total_s)
+                            sites.append(r.positions())
                 found, spent = baseline(
                     problem_for(surface, rob, starts), n, args.baseline_budget, args.seed
                 )
-                rows.append(
-                    {
-                        "mesh": path.name,
-                        "sites": n,
-                        "robustness": rob,
-                        "converged": sum(s == "converged" for s in statuses),
-                        "planned": len(statuses),
-                        "infeasible": sum(s == "infeasible" for s in statuses),
-                        "statuses": {s: statuses.count(s) for s in sorted(set(statuses))},
-                        "median_plan_s": statistics.median(times),
-                        "median_converged_s": statistics.median(conv_times) if conv_times else None,
-                        "total_s": sum(times),
-                        "model_s": max(model_s),
-                        "load_s": load_s,
-                        "tried": [t for t in tried if t is not None],
-                        "baseline_found": found,
-                        "baseline_s": spent,
-                    }
-                )
-                yield rows[-1]
+                for d, (statuses, times, conv_times, model_s, tried, sites) in cases.items():
+                    rows.append(
+                        {
+                            "mesh": path.name,
+                            "sites": n,
+                            "robustness": rob,
+                            "diversity": d or "default",
+                            "converged": sum(s == "converged" for s in statuses),
+                            "planned": len(statuses),
+                            "infeasible": sum(s == "infeasible" for s in statuses),
+                            "statuses": {s: statuses.count(s) for s in sorted(set(statuses))},
+                            "median_plan_s": statistics.median(times),
+                            "median_converged_s": (
+                                statistics.median(conv_times) if conv_times else None
+                            ),
+                            "total_s": sum(times),
+                            "model_s": max(model_s),
+                            "load_s": load_s,
+                            "tried": [t for t in tried if t is not None],
+                            "distinct_1mm": distinct_grasps(sites),
+                            "distinct_5mm": distinct_grasps(sites, 0.005),
+                            "baseline_found": found,
+                            "baseline_s": spent,
+                        }
+                    )
+                    yield rows[-1]
 
 
 def fig31_sweep(**settings):
@@ -158,8 +194,14 @@ def main():
     ap.add_argument("--baseline-budget", type=float, default=5.0, help="[s] per case")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--guidance", default="auto", choices=("auto", "off"), help="planner.guidance")
+    ap.add_argument(
+        "--diversity",
+        default="",
+        help="planner.diversity values, comma-separated (default: the default)",
+    )
     ap.add_argument("--no-figure", action="store_true", help="skip the Figure 3-1 sweep")
     args = ap.parse_args()
+    args.diversity = [d for d in args.diversity.split(",") if d] or [None]
     args.sites = [int(s) for s in args.sites.split(",")]
     args.robustness = [float(s) for s in args.robustness.split(",")]
     print(machine())
@@ -169,50 +211,57 @@ def main():
         print("no --objects folder: mesh cases skipped")
     else:
         print(
-            "| mesh | sites | robustness | converged | certified infeasible | statuses | "
-            "median plan | "
-            "median per converged | time per converged grasp | baseline: found in | "
-            "baseline per grasp | model build |"
+            "| mesh | sites | robustness | diversity | converged | certified infeasible | "
+            "statuses | median plan | "
+            "median per converged | time per converged grasp | distinct (1 mm) | "
+            "distinct (5 mm) | baseline: found in | baseline per grasp | model build |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         totals = {}
         for row in mesh_cases(args):
             per_grasp = row["total_s"] / row["converged"] if row["converged"] else None
             base = row["baseline_s"] / row["baseline_found"] if row["baseline_found"] else None
             print(
                 f"| {row['mesh']} | {row['sites']} | {row['robustness']:g} | "
+                f"{row['diversity']} | "
                 f"{row['converged']}/{row['planned']} | {row['infeasible']} | {row['statuses']} | "
                 f"{fmt_s(row['median_plan_s'])} | {fmt_s(row['median_converged_s'])} | "
-                f"{fmt_s(per_grasp)} | {row['baseline_found']} in {row['baseline_s']:.1f} s | "
+                f"{fmt_s(per_grasp)} | {row['distinct_1mm']} | {row['distinct_5mm']} | "
+                f"{row['baseline_found']} in {row['baseline_s']:.1f} s | "
                 f"{fmt_s(base)} | {fmt_s(row['model_s'])} |",
                 flush=True,
             )
-            key = (row["sites"], row["robustness"])
-            t = totals.setdefault(key, [0, 0, 0.0, 0, 0.0])
+            key = (row["sites"], row["robustness"], row["diversity"])
+            t = totals.setdefault(key, [0, 0, 0.0, 0, 0.0, 0, 0])
             t[0] += row["converged"]
             t[1] += row["planned"]
             t[2] += row["total_s"]
             t[3] += row["baseline_found"]
             t[4] += row["baseline_s"]
+            t[5] += row["distinct_1mm"]
+            t[6] += row["distinct_5mm"]
         print()
         print(
-            "| sites | robustness | converged | time per converged grasp | "
-            "baseline per grasp | ratio |"
+            "| sites | robustness | diversity | converged | time per converged grasp | "
+            "distinct (1 mm) | distinct (5 mm) | baseline per grasp | ratio |"
         )
-        print("|---|---|---|---|---|---|")
-        for (n, rob), (c, p, s, bf, bs) in sorted(totals.items()):
+        print("|---|---|---|---|---|---|---|---|---|")
+        for (n, rob, d), (c, p, s, bf, bs, d1, d5) in sorted(totals.items()):
             per = s / c if c else None
             base = bs / bf if bf else None
             ratio = f"{base / per:.1f}x" if per and base else "-"
             print(
-                f"| {n} | {rob:g} | {c}/{p} ({100 * c / p:.0f} %) | {fmt_s(per)} | "
-                f"{fmt_s(base)} | {ratio} |"
+                f"| {n} | {rob:g} | {d} | {c}/{p} ({100 * c / p:.0f} %) | {fmt_s(per)} | "
+                f"{d1} | {d5} | {fmt_s(base)} | {ratio} |"
             )
     if args.no_figure:
         return
     variants = {"the task file's settings": {}}
     if "guidance" in {f.name for f in fields(PlannerSettings)}:
         variants = {"guidance off": {"guidance": "off"}, "guidance auto": {"guidance": "auto"}}
+        for d in args.diversity:
+            if d is not None:
+                variants[f"guidance auto, diversity {d}"] = {"guidance": "auto", "diversity": d}
     for label, settings in variants.items():
         print()
         print(f"Figure 3-1, one site, starts every 30 degrees, {label} (the top is 90 deg):")

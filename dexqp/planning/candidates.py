@@ -21,6 +21,8 @@ and three spacings still lets two sites share a fingertip-scale feature.
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import numpy as np
 
 from dexqp.geometry.surface import SurfacePoint
@@ -39,6 +41,29 @@ DIVERSITY_SPACINGS = 3.0
 #: score is tried before every guided set (module docstring)
 USER_FRACTION = 0.9
 SOURCES = ("user", "multistart", "guided")
+#: how many plain (unpulled) searches :func:`best_sets` keeps
+BEST_SETS_MEMO_SIZE = 16
+_BEST_SETS: OrderedDict[tuple, tuple] = OrderedDict()
+
+
+def best_sets(positions, search, key: tuple) -> list:
+    """``search()`` (the plain search on the object model's sample ``positions``),
+    memoised: the same object and task ask for the same best sets on every plan (a
+    batch: every grasp of an object), and the search is most of a guided plan's
+    selection time. ``key`` holds everything else the search depends on (the contact
+    parameters that give C, the task, the fixed sites, the count and the distance);
+    ``positions`` (the cached sample's read-only array) is compared by identity and kept
+    alive with the entry, so an equal id cannot alias another sample."""
+    full = (id(positions),) + key
+    entry = _BEST_SETS.get(full)
+    if entry is not None and entry[0] is positions:
+        _BEST_SETS.move_to_end(full)
+        return entry[1]
+    sets = search()
+    _BEST_SETS[full] = (positions, sets)
+    while len(_BEST_SETS) > BEST_SETS_MEMO_SIZE:
+        _BEST_SETS.popitem(last=False)
+    return sets
 
 
 class Candidate:
@@ -132,9 +157,29 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
     def located(sets):
         return [Candidate(None, "guided", s.score, s.objective, locator(s.indices)) for s in sets]
 
+    def plain():
+        key = (
+            float(c.friction),
+            int(c.cone_edges),
+            np.asarray(problem.center, dtype=float).tobytes(),
+            float(problem.rho),
+            float(c.torsional_friction or 0.0),
+            np.asarray(context.directions, dtype=float).tobytes(),
+            context.thresholds.tobytes(),
+            context.weights.tobytes(),
+            np.asarray(base, dtype=float).tobytes(),
+            int(context.free.sum()),
+            int(count),
+            b"" if not fixed else np.stack([p.position for p in fixed]).tobytes(),
+            float(DIVERSITY_SPACINGS * sample.spacing),
+        )
+        return best_sets(sample.position, lambda: search(None), key)
+
+    if emphasis is None:
+        return located(plain())
     found = located(search(emphasis))
-    if emphasis is not None and not any(meets_in_closure(context, c) for c in found):
-        found = located(search(None))  # no pulled set meets the task: the best sets
+    if not any(meets_in_closure(context, c) for c in found):
+        found = located(plain())  # no pulled set meets the task: the best sets
     return found
 
 

@@ -53,7 +53,7 @@ BEAM_WIDTH = 8
 SWAP_PASSES = 2
 #: beta, the largest log-emphasis: a point at a user's start counts exp(beta) times
 #: (module docstring, "The pull of the user's starts": measured)
-START_PULL = 0.3
+START_PULL = 0.5
 #: ell / rho, the length scale of the pull
 START_PULL_LENGTH = 0.25
 
