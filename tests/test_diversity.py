@@ -152,3 +152,30 @@ def test_a_good_user_start_goes_first():
 def test_diversity_is_checked():
     with pytest.raises(InputError, match="planner.diversity"):
         PlannerSettings(diversity="random")
+
+
+def test_the_plain_search_is_memoised_per_sample_and_task(monkeypatch):
+    from dexqp.grasp.object_model import ObjectModel
+    from dexqp.planning.starts import prepare
+    from dexqp.planning.state import PlanContext
+
+    calls = []
+    real = cands.select_sets
+
+    def counted(*args, **kwargs):
+        calls.append(kwargs.get("emphasis") is None)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(cands, "select_sets", counted)
+    cands._BEST_SETS.clear()
+
+    def guided(robustness):
+        problem = ellipsoid_problem(0, STARTS, "off", robustness)
+        model = ObjectModel.build(problem.surface, 600, 0)  # a new model, the cached sample
+        ctx = PlanContext.from_problem(problem)
+        return [g.score for g in cands.guided(ctx, model, prepare(problem), 4)]
+
+    first = guided(0.5)
+    assert guided(0.5) == first and calls == [True]  # the second plan: no search
+    other = guided(1.0)
+    assert calls == [True, True] and other != first  # another task: another search

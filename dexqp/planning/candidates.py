@@ -14,6 +14,19 @@ met set without it can cost its whole run in the closure phase.
 ``planner.candidates`` is how many start sets are tried at most: the user's start and
 the multistart starts always, the best guided sets for the rest.
 
+The user's good starts go first. A user (or multistart) start that scores at least
+:data:`USER_FRACTION` = 0.9 of the best guided set's score (and more than 0) is tried
+before every guided set, closure-first included: its migration usually closes a gap of
+10 % (the score is a support ratio), and its grasp is the one the user started from.
+On the benchmark meshes with random starts a user start went first in 2 of 280 plans; Figure 3-1
+with guidance reaches the top from all 12 starts either way.
+
+With ``planner.diversity = "starts"`` (the default) the guided sets are searched with
+the pull towards the user's free starts (:func:`dexqp.planning.guidance.start_emphasis`,
+measured there); when none of them meets the task in force closure the plain search's
+best sets are used instead. The plain search is memoised per sample and task
+(:func:`best_sets`): every plan of an object (a batch) asks for the same sets.
+
 Points of a guided set keep :data:`DIVERSITY_SPACINGS` sample spacings from each other
 and from the fixed sites: closer sites would act as one (their wrenches nearly equal),
 and three spacings still lets two sites share a fingertip-scale feature.

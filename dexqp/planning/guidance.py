@@ -39,6 +39,32 @@ migration closes the rest; greedy alone misses good sets when the best single po
 not part of a best set. Partial sets score 0 while a direction has no contributor, so
 they are ranked by Phi then: a set whose points only pay off together (a "needle")
 can be missed, which the measured objects do not show.
+
+The pull of the user's starts (``planner.diversity = "starts"``). Many sets meet a task,
+and the search above returns the same best ones whatever the user started from: every
+plan of an object would give one grasp. With the user's free start points s_k the
+search instead runs on emphasised contributions ``m_i C[i, j]``,
+
+    m_i = exp(beta exp(-d_i^2 / (2 ell^2))),   d_i = min_k |p_i - s_k|   [m]
+
+(:func:`start_emphasis`; beta = :data:`START_PULL` = 0.5, so a point at a start counts
+up to e^0.5 = 1.65 times, ell = :data:`START_PULL_LENGTH` rho = rho / 4), and the sets
+it finds are scored and ordered by the true C. A point far from every start keeps its
+contribution, so a start in a poor region does not pull the sets into it when the
+task needs points elsewhere. Deterministic: a function of the starts, the object
+model (whose sample is drawn with ``planner.seed``) and the task. The caller
+(:func:`dexqp.planning.candidates.guided`) falls back to the plain search when no
+pulled set meets the task in force closure, so the pull costs no success.
+
+Why beta = 0.5 and ell = rho / 4. Measured on seven benchmark meshes (4 free sites, mu
+0.5, k 4, robustness 0.5 and 1.0, 20 seeded random start sets each, 280 plans,
+``benchmarks/bench_success.py``): distinct converged grasps (no earlier one with every
+site within 5 mm) 13 with no pull, 150 at beta 0.3, 183 at 0.5, 161 at 0.8, all with 260
+of 280 converged (the 20 others certified infeasible) and 27.5 ms per converged grasp
+at 0.5 against 26.8 ms without the pull, planned alternately on the same machine.
+Larger beta makes more pulled sets miss the task (the fallback then searches twice).
+ell = rho / 4 is a quarter of the object's size scale: a start pulls the points of its
+own side of the object, not the whole object.
 """
 
 from __future__ import annotations
