@@ -16,8 +16,10 @@ the multistart starts always, the best guided sets for the rest.
 
 The user's good starts go first. A user (or multistart) start that scores at least
 :data:`USER_FRACTION` = 0.9 of the best guided set's score (and more than 0) is tried
-before every guided set, closure-first included: its migration usually closes a gap of
-10 % (the score is a support ratio), and its grasp is the one the user started from.
+before every guided set, closure-first included, so that a start that is nearly as
+good as the model's best is the one planned from (the 10 % is a choice, not tuned: the
+score is a ratio of supports to thresholds, and a run from a start that misses by that
+much is cut short by the stop rule if it stagnates).
 On the benchmark meshes with random starts a user start went first in 2 of 280 plans; Figure 3-1
 with guidance reaches the top from all 12 starts either way.
 
