@@ -59,8 +59,10 @@ BATCH_KEYS = {"objects", "grasps_per_object", "seed", "sites", "validate"}
 OBJECT_KEYS = {"scale", "center_of_mass", "torque_scale"}
 #: file suffixes a glob keeps (the mesh formats of dexqp.geometry.mesh)
 MESH_SUFFIXES = (".stl", ".obj", ".ply", ".glb")
-#: version of the seed formula and of what the settings hash covers
-SPEC_FORMAT = 1
+#: version of the seed formula and of what the settings hash covers; raised whenever a
+#: default changes what a grasp becomes (2: planner.diversity "starts" and
+#: task.min_epsilon "auto"), so that a store begun before is refused, not mixed
+SPEC_FORMAT = 2
 
 
 def grasp_seed(spec_seed: int, object_sha256: str, index: int) -> int:

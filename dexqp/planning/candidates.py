@@ -14,6 +14,21 @@ met set without it can cost its whole run in the closure phase.
 ``planner.candidates`` is how many start sets are tried at most: the user's start and
 the multistart starts always, the best guided sets for the rest.
 
+The user's good starts go first. A user (or multistart) start that scores at least
+:data:`USER_FRACTION` = 0.9 of the best guided set's score (and more than 0) is tried
+before every guided set, closure-first included, so that a start that is nearly as
+good as the model's best is the one planned from (the 10 % is a choice, not tuned: the
+score is a ratio of supports to thresholds, and a run from a start that misses by that
+much is cut short by the stop rule if it stagnates).
+On the benchmark meshes with random starts a user start went first in 2 of 280 plans; Figure 3-1
+with guidance reaches the top from all 12 starts either way.
+
+With ``planner.diversity = "starts"`` (the default) the guided sets are searched with
+the pull towards the user's free starts (:func:`dexqp.planning.guidance.start_emphasis`,
+measured there); when none of them meets the task in force closure the plain search's
+best sets are used instead. The plain search is memoised per sample and task
+(:func:`best_sets`): every plan of an object (a batch) asks for the same sets.
+
 Points of a guided set keep :data:`DIVERSITY_SPACINGS` sample spacings from each other
 and from the fixed sites: closer sites would act as one (their wrenches nearly equal),
 and three spacings still lets two sites share a fingertip-scale feature.
@@ -21,15 +36,49 @@ and three spacings still lets two sites share a fingertip-scale feature.
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import numpy as np
 
 from dexqp.geometry.surface import SurfacePoint
-from dexqp.planning.guidance import order_key, scores, select_sets
+from dexqp.planning.guidance import (
+    START_PULL_LENGTH,
+    order_key,
+    scores,
+    select_sets,
+    start_emphasis,
+)
 from dexqp.planning.state import PlanContext
 
 #: smallest distance between two sites of a guided set, in sample spacings
 DIVERSITY_SPACINGS = 3.0
+#: a user (or multistart) start scoring at least this fraction of the best guided set's
+#: score is tried before every guided set (module docstring)
+USER_FRACTION = 0.9
 SOURCES = ("user", "multistart", "guided")
+#: how many plain (unpulled) searches :func:`best_sets` keeps
+BEST_SETS_MEMO_SIZE = 16
+_BEST_SETS: OrderedDict[tuple, tuple] = OrderedDict()
+
+
+def best_sets(positions, search, key: tuple) -> list:
+    """``search()`` (the plain search on the object model's sample ``positions``),
+    memoised: the same object and task ask for the same best sets on every plan (a
+    batch: every grasp of an object), and the search is most of a guided plan's
+    selection time. ``key`` holds everything else the search depends on (the contact
+    parameters that give C, the task, the fixed sites, the count and the distance);
+    ``positions`` (the cached sample's read-only array) is compared by identity and kept
+    alive with the entry, so an equal id cannot alias another sample."""
+    full = (id(positions),) + key
+    entry = _BEST_SETS.get(full)
+    if entry is not None and entry[0] is positions:
+        _BEST_SETS.move_to_end(full)
+        return entry[1]
+    sets = search()
+    _BEST_SETS[full] = (positions, sets)
+    while len(_BEST_SETS) > BEST_SETS_MEMO_SIZE:
+        _BEST_SETS.popitem(last=False)
+    return sets
 
 
 class Candidate:
@@ -40,11 +89,12 @@ class Candidate:
     a millisecond a point.
     """
 
-    __slots__ = ("_sites", "_locate", "source", "score", "objective")
+    __slots__ = ("_sites", "_locate", "_closure", "source", "score", "objective")
 
     def __init__(self, sites, source: str, score: float, objective: float, locate=None):
         self._sites = None if sites is None else tuple(sites)
         self._locate = locate
+        self._closure = None  # memo of meets_in_closure's LP
         self.source = source
         self.score = score
         self.objective = objective
@@ -88,17 +138,26 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
     fixed = [p for p, free in zip(starts, context.free) if not free]
     base = context.supports(fixed) if fixed else np.zeros(C.shape[1])
     sample = model.sample
-    sets = select_sets(
-        C,
-        context.thresholds,
-        context.weights,
-        int(context.free.sum()),
-        count=count,
-        base=base,
-        positions=sample.position,
-        fixed_positions=np.stack([p.position for p in fixed]) if fixed else None,
-        min_distance=DIVERSITY_SPACINGS * sample.spacing,
-    )
+    emphasis = None
+    free_starts = [p.position for p, free in zip(starts, context.free) if free]
+    if context.settings.diversity == "starts" and free_starts:
+        emphasis = start_emphasis(
+            sample.position, np.stack(free_starts), START_PULL_LENGTH * problem.rho
+        )
+
+    def search(emphasis):
+        return select_sets(
+            C,
+            context.thresholds,
+            context.weights,
+            int(context.free.sum()),
+            count=count,
+            base=base,
+            positions=sample.position,
+            fixed_positions=np.stack([p.position for p in fixed]) if fixed else None,
+            min_distance=DIVERSITY_SPACINGS * sample.spacing,
+            emphasis=emphasis,
+        )
 
     def locator(indices):
         def locate():
@@ -110,7 +169,49 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
 
         return locate
 
-    return [Candidate(None, "guided", s.score, s.objective, locator(s.indices)) for s in sets]
+    def located(sets):
+        return [Candidate(None, "guided", s.score, s.objective, locator(s.indices)) for s in sets]
+
+    def plain():
+        key = (
+            float(c.friction),
+            int(c.cone_edges),
+            np.asarray(problem.center, dtype=float).tobytes(),
+            float(problem.rho),
+            float(c.torsional_friction or 0.0),
+            np.asarray(context.directions, dtype=float).tobytes(),
+            context.thresholds.tobytes(),
+            context.weights.tobytes(),
+            np.asarray(base, dtype=float).tobytes(),
+            int(context.free.sum()),
+            int(count),
+            b"" if not fixed else np.stack([p.position for p in fixed]).tobytes(),
+            float(DIVERSITY_SPACINGS * sample.spacing),
+        )
+        return best_sets(sample.position, lambda: search(None), key)
+
+    if emphasis is None:
+        return located(plain())
+    found = located(search(emphasis))
+    if not any(meets_in_closure(context, c) for c in found):
+        found = located(plain())  # no pulled set meets the task: the best sets
+    return found
+
+
+def meets_in_closure(context: PlanContext, c: Candidate) -> bool:
+    """Whether ``c`` already meets the task (score >= 1) and, with
+    ``planner.require_force_closure``, its sites are in force closure (one LP, done once
+    per candidate)."""
+    if c.score < 1.0:
+        return False
+    if not context.settings.require_force_closure:
+        return True
+    if c._closure is None:
+        from dexqp.grasp.metrics import force_closure
+
+        W, _ = context.wrenches(list(c.sites))
+        c._closure = bool(force_closure(W, distance=False).force_closure)
+    return c._closure
 
 
 def closure_first(context: PlanContext, order: list[Candidate]) -> list[Candidate]:
@@ -118,21 +219,33 @@ def closure_first(context: PlanContext, order: list[Candidate]) -> list[Candidat
     force closure moved to the front: a plan that converges at once. The candidates are
     checked in order and the search stops at the first such one (one closure LP per
     candidate that meets the task without closure before it); the rest keep their
-    order. Without ``planner.require_force_closure`` the order is returned unchanged."""
+    order. Without ``planner.require_force_closure`` the order is returned unchanged.
+    The planner applies it behind the good user starts (:func:`good_user`)."""
     if not context.settings.require_force_closure:
         return order
-    from dexqp.grasp.metrics import force_closure
-
     for i, c in enumerate(order):
-        if c.score >= 1.0:
-            W, _ = context.wrenches(list(c.sites))
-            if force_closure(W, distance=False).force_closure:
-                return [c, *order[:i], *order[i + 1 :]]
+        if meets_in_closure(context, c):
+            return [c, *order[:i], *order[i + 1 :]]
     return order
+
+
+def good_user(user: list[Candidate], guided_sets: list[Candidate]) -> list[Candidate]:
+    """The user's candidates that score at least :data:`USER_FRACTION` of the best
+    guided set's score (all of them without guided sets; none if that score is not
+    positive, as for a partial set with a direction no point contributes to)."""
+    if not guided_sets:
+        return [c for c in user if c.score > 0]
+    best = max(c.score for c in guided_sets)
+    if not best > 0:
+        return []
+    return [c for c in user if c.score > 0 and c.score >= USER_FRACTION * best]
 
 
 def ordered(user: list[Candidate], guided_sets: list[Candidate], count: int) -> list[Candidate]:
     """The user's candidates and the best guided sets, at most ``count`` (at least the
-    user's), ordered by :meth:`Candidate.key`."""
+    user's): first the good user starts (:func:`good_user`), in :meth:`Candidate.key`
+    order, then the rest ordered by :meth:`Candidate.key`."""
     room = max(0, count - len(user))
-    return sorted(user + guided_sets[:room], key=Candidate.key)
+    good = sorted(good_user(user, guided_sets[:room]), key=Candidate.key)
+    rest = [c for c in user if all(c is not g for g in good)] + guided_sets[:room]
+    return good + sorted(rest, key=Candidate.key)

@@ -39,6 +39,32 @@ migration closes the rest; greedy alone misses good sets when the best single po
 not part of a best set. Partial sets score 0 while a direction has no contributor, so
 they are ranked by Phi then: a set whose points only pay off together (a "needle")
 can be missed, which the measured objects do not show.
+
+The pull of the user's starts (``planner.diversity = "starts"``). Many sets meet a task,
+and the search above returns the same best ones whatever the user started from: every
+plan of an object would give one grasp. With the user's free start points s_k the
+search instead runs on emphasised contributions ``m_i C[i, j]``,
+
+    m_i = exp(beta exp(-d_i^2 / (2 ell^2))),   d_i = min_k |p_i - s_k|   [m]
+
+(:func:`start_emphasis`; beta = :data:`START_PULL` = 0.5, so a point at a start counts
+up to e^0.5 = 1.65 times, ell = :data:`START_PULL_LENGTH` rho = rho / 4), and the sets
+it finds are scored and ordered by the true C. A point far from every start keeps its
+contribution, so a start in a poor region does not pull the sets into it when the
+task needs points elsewhere. Deterministic: a function of the starts, the object
+model (whose sample is drawn with ``planner.seed``) and the task. The caller
+(:func:`dexqp.planning.candidates.guided`) falls back to the plain search when no
+pulled set meets the task in force closure, so the pull costs no success.
+
+Why beta = 0.5 and ell = rho / 4. Measured on seven benchmark meshes (4 free sites, mu
+0.5, k 4, robustness 0.5 and 1.0, 20 seeded random start sets each, 280 plans,
+``benchmarks/bench_success.py``): distinct converged grasps (no earlier one with every
+site within 5 mm) 13 with no pull, 150 at beta 0.3, 183 at 0.5, 161 at 0.8, all with 260
+of 280 converged (the 20 others certified infeasible) and 27.5 ms per converged grasp
+at 0.5 against 26.8 ms without the pull, planned alternately on the same machine.
+Larger beta makes more pulled sets miss the task (the fallback then searches twice).
+ell = rho / 4 is a quarter of the object's size scale: a start pulls the points of its
+own side of the object, not the whole object.
 """
 
 from __future__ import annotations
@@ -51,6 +77,27 @@ import numpy as np
 BEAM_WIDTH = 8
 #: 1-swap improvement passes on each final set
 SWAP_PASSES = 2
+#: beta, the largest log-emphasis: a point at a user's start counts exp(beta) times
+#: (module docstring, "The pull of the user's starts": measured)
+START_PULL = 0.5
+#: ell / rho, the length scale of the pull
+START_PULL_LENGTH = 0.25
+
+
+def start_emphasis(positions, starts, length: float, pull: float = START_PULL) -> np.ndarray:
+    """The (N,) emphasis of the sample points ``positions`` (N, 3) [m] towards the user's
+    free start points ``starts`` (m, 3) [m] (module docstring):
+
+        m_i = exp(beta exp(-d_i^2 / (2 ell^2)))
+
+    d_i [m] the distance from point i to the nearest start, ell = ``length`` [m], beta =
+    ``pull``; all ones without starts."""
+    P = np.asarray(positions, dtype=float)
+    S = np.asarray(starts, dtype=float).reshape(-1, 3)
+    if S.shape[0] == 0:
+        return np.ones(P.shape[0])
+    d2 = ((P[:, None, :] - S[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+    return np.exp(float(pull) * np.exp(-d2 / (2.0 * float(length) ** 2)))
 
 
 @dataclass(frozen=True)
@@ -234,6 +281,7 @@ def select_sets(
     min_distance: float = 0.0,
     beam_width: int = BEAM_WIDTH,
     swap_passes: int = SWAP_PASSES,
+    emphasis=None,
 ) -> list[SiteSet]:
     """The ``count`` best distinct start sets of ``n_free`` points (module docstring).
 
@@ -247,12 +295,33 @@ def select_sets(
         fixed_positions: (m, 3) fixed sites [m]: chosen points keep min_distance from them.
         min_distance: smallest distance between two points of a set [m].
         beam_width: B (1: greedy); swap_passes: 1-swap passes per final set.
+        emphasis: (N,) positive weights m_i (:func:`start_emphasis`): the search runs on
+            ``m_i C[i, j]``, and the sets it finds are scored and ordered by the true C.
+            None: the search on C itself.
 
     Returns:
         list of :class:`SiteSet`, best first; deterministic (ties by the lower index).
     """
     if n_free < 1:
         raise ValueError("n_free must be >= 1")
+    if emphasis is not None:
+        C = np.asarray(C, dtype=float)
+        m = np.asarray(emphasis, dtype=float)
+        found = select_sets(
+            m[:, None] * C,
+            thresholds,
+            weights,
+            n_free,
+            count=count,
+            base=base,
+            positions=positions,
+            fixed_positions=fixed_positions,
+            min_distance=min_distance,
+            beam_width=beam_width,
+            swap_passes=swap_passes,
+        )
+        true = [evaluate_set(s.indices, C, thresholds, weights, base) for s in found]
+        return sorted(true, key=lambda s: (s.key, tuple(sorted(s.indices))))
     sel = _Selector(C, thresholds, weights, base, positions, fixed_positions, min_distance)
     width = max(int(beam_width), int(count), 1)
     beam = [((), sel.base.copy())]
