@@ -704,9 +704,19 @@ def guided_plan(problem: GraspProblem, starts=None) -> PlanResult:
     return chosen.with_candidates(records, len(runs), timing)
 
 
+#: what one pattern-search step of the certificate counts against its budget of
+#: ``planner.max_iterations``, in step QPs: a step evaluates every site's moves (about
+#: 256 for four free sites), which costs about as much as 20-25 step QPs (measured on
+#: blob-like meshes with ``min_epsilon``, where each move builds a 6-D hull: 0.2 s a search
+#: step, 8 ms a QP step). Counted as one, a certificate that kept finding small epsilon
+#: gains ran 30 search steps (7.6 s of an 11 s plan).
+SEARCH_STEP_COST = 20
+
+
 def certify(planner: Planner, best: PlanResult) -> tuple[PlanResult, float, list[PlanResult]]:
     """The stall certificate on the best candidate (:func:`guided_plan`, step 4): (the
-    final result, the pattern search's time [s], the runs it started)."""
+    final result, the pattern search's time [s], the runs it started). Its budget is
+    ``planner.max_iterations`` step QPs, a search step counting SEARCH_STEP_COST."""
     ctx = planner.context
     search = PatternSearch(ctx)
     budget = planner.settings.max_iterations
@@ -735,7 +745,7 @@ def certify(planner: Planner, best: PlanResult) -> tuple[PlanResult, float, list
             return result, certificate_s, extra
         run = planner.run(found[0].sites, candidate=True)
         extra.append(run)
-        spent += max(1, run.iterations)  # a search step counts as one
+        spent += SEARCH_STEP_COST + run.iterations
         result = result.continued(run)
 
 
