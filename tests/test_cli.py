@@ -304,3 +304,26 @@ def test_readme_python_example_runs_as_written():
     exec(compile(block, "README.md", "exec"), namespace)  # noqa: S102
     result = namespace["result"]
     assert result.converged and result.metrics.force_closure
+
+
+def test_solve_summary_states_the_epsilon_target_and_a_computed_centre_of_mass(tmp_path, capsys):
+    """Four sites on the example egg mesh, no centre of mass given: the summary says which
+    epsilon the task asked ("auto": 0.1), the value reached, and that c was computed."""
+    task = tmp_path / "egg.toml"
+    sites = "".join(
+        f'[[sites]]\nname = "s{i}"\nstart = {list(p)}\n'
+        for i, p in enumerate([(0.05, 0, 0), (-0.05, 0, 0), (0, 0.05, 0), (0, -0.05, 0.02)])
+    )
+    egg = (ROOT / "examples" / "meshes" / "egg.stl").as_posix()
+    task.write_text(
+        f'[object]\ntype = "mesh"\nfile = "{egg}"\n[planner]\nmax_start_distance = 3.0\n' + sites
+    )
+    status = main(["solve", str(task), "--json", str(tmp_path / "r.json")])
+    out = capsys.readouterr().out
+    data = json.loads((tmp_path / "r.json").read_text())
+    eps = data["epsilon"]
+    assert eps["target"] == 0.1 and data["task"]["min_epsilon"] == 0.1
+    line = next(ln for ln in out.splitlines() if "epsilon L1 target" in ln)
+    assert f"e = {eps['value']:.4g}" in line
+    assert ("met" in line) == (status == 0)
+    assert "centre of mass: computed from the closed mesh" in out

@@ -122,6 +122,15 @@ def summary(result) -> str:
             f"  {result.direction_deficiency.size} further directions ({p.task.directions}): "
             f"worst {worst['name']}, t {worst['threshold']:.4g}, delta {worst['deficiency']:.4g}"
         )
+    eps = result.epsilon_json()
+    if eps is not None:
+        verdict = "met" if eps["deficiency"] <= p.settings.tolerance else "short"
+        lines.append(
+            f"  epsilon L1 target {eps['target']:.4g} (task.min_epsilon): e = "
+            f"{eps['value']:.4g}, {verdict}"
+        )
+    if p.contact.center_of_mass is None and getattr(p.surface, "kind", "") == "mesh":
+        lines.append("  centre of mass: computed from the closed mesh (uniform density)")
     lines.append("  sites:")
     for spec, s in zip(p.sites, result.sites):
         pos = ", ".join(f"{v:+.5f}" for v in s.position)
