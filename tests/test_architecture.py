@@ -24,7 +24,7 @@ LAYERS = ("errors", "solvers", "geometry", "grasp", "hand", "planning", "validat
 FACADE = {"dexqp", "dexqp.__main__"}
 
 #: modules at the bottom of every layer (importable from anywhere)
-FOUNDATION = {"errors", "version", "cache", "limits"}
+FOUNDATION = {"errors", "version", "cache", "limits", "documents"}
 
 
 def module_name(path: Path) -> str:

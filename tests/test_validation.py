@@ -342,3 +342,16 @@ def test_the_squeeze_follows_the_mesh_faces_and_the_deviation_is_reported(tmp_pa
     # 26.6 deg cone of mu 0.5: no internal force, and the normal pushes do not hold
     planned = validate(data, normals="planned")
     assert planned.internal_forces["status"] == "none" and not planned.held
+
+
+def test_a_result_file_is_read_by_the_one_document_reader(tmp_path):
+    """validate reads result files through dexqp.documents (duplicate keys, binary files
+    and deep nesting are one-line errors, as for dexqp metrics)."""
+    dup = tmp_path / "dup.json"
+    dup.write_text('{"schema": "dexqp.result/1", "schema": "dexqp.result/1"}')
+    with pytest.raises(InputError, match="duplicate key"):
+        validate(dup)
+    binary = tmp_path / "bin.json"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")
+    with pytest.raises(InputError, match="binary"):
+        validate(binary)

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from dexqp import limits as L
+from dexqp.documents import read_document
 from dexqp.errors import InputError, NumericalError
 from dexqp.geometry.analytic import ANALYTIC_KINDS, from_description
 from dexqp.grasp.contact import Contacts
-from dexqp.io.files import read_document
 from dexqp.planning.analysis import contact_metrics, site_metrics
 from dexqp.planning.result import SCHEMA
 

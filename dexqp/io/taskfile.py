@@ -155,8 +155,8 @@ def _bool(value, key: str) -> bool:
 
 def read_table(path: str | os.PathLike) -> dict:
     """The raw table of a TOML (``.toml``) or JSON (``.json``) task file
-    (:func:`dexqp.io.files.read_document`: size, encoding, nesting, duplicate keys)."""
-    from dexqp.io.files import read_document
+    (:func:`dexqp.documents.read_document`: size, encoding, nesting, duplicate keys)."""
+    from dexqp.documents import read_document
 
     return read_document(path, "task file")
 

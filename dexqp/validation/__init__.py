@@ -10,9 +10,7 @@ mode in ``dexqp.validation.hand``), and runs the protocol
 
 from __future__ import annotations
 
-import json
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -40,13 +38,10 @@ def read_result(source) -> tuple[dict, str | None]:
     if isinstance(source, dict):
         data, file = source, None
     else:
+        from dexqp.documents import read_document
+
         file = str(source)
-        try:
-            data = json.loads(Path(file).read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise InputError("", f"a readable result JSON ({exc.strerror})", None, file) from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise InputError("", f"a JSON file ({exc})", None, file) from None
+        data = read_document(file, "result JSON")  # size, binary, nesting, duplicate keys
     if not isinstance(data, dict) or data.get("schema") != RESULT_SCHEMA:
         got = data.get("schema") if isinstance(data, dict) else type(data).__name__
         raise InputError("schema", f'"{RESULT_SCHEMA}" (dexqp solve --json)', got, file)
