@@ -246,24 +246,27 @@ def sim_object(result: dict, file: str | None = None) -> SimObject:
         r, h = _number(block, "radius", file), _number(block, "height", file)
         g = _number(block, "center", file, (3,))
         R = _axis_rotation(_number(block, "axis", file, (3,)))
-        across = mass * (3 * r**2 + h**2) / 12.0
-        local = np.diag([across, across, 0.5 * mass * r**2])
-        parts = (Part("cylinder", (r, 0.5 * h), g, R),)
-        inertia = _shift(R @ local @ R.T, mass, c - g)
+        parts, inertia = _solid_cylinder(r, h, g, R, mass, c)
         return SimObject(kind, parts, "primitive", mass, source, c, inertia, "", block)
     if kind == "infinite_cylinder":
         r, g = _number(block, "radius", file), _number(block, "center", file, (3,))
         axis = _number(block, "axis", file, (3,))
         R = _axis_rotation(axis)
         h = 2.0 * (_axial_extent(result, g, R[:, 2]) + CYLINDER_EXTENSION)
-        across = mass * (3 * r**2 + h**2) / 12.0
-        local = np.diag([across, across, 0.5 * mass * r**2])
-        parts = (Part("cylinder", (r, 0.5 * h), g, R),)
-        inertia = _shift(R @ local @ R.T, mass, c - g)
+        parts, inertia = _solid_cylinder(r, h, g, R, mass, c)
         return SimObject(kind, parts, "finite cylinder", mass, source, c, inertia, "", block)
     if kind == "mesh":
         return _mesh_object(block, mass, source, c, file)
     raise InputError("object.kind", "sphere, ellipsoid, cylinder or mesh", kind, file)
+
+
+def _solid_cylinder(r: float, h: float, g, R, mass: float, c):
+    """The part and the inertia [kg m^2] about c of a solid cylinder of radius r and
+    height h [m] centred at g with axis R[:, 2]: ``I = diag(m (3 r^2 + h^2) / 12,
+    m (3 r^2 + h^2) / 12, m r^2 / 2)`` in its frame, shifted to c (parallel axes)."""
+    across = mass * (3 * r**2 + h**2) / 12.0
+    local = np.diag([across, across, 0.5 * mass * r**2])
+    return (Part("cylinder", (r, 0.5 * h), g, R),), _shift(R @ local @ R.T, mass, c - g)
 
 
 def _axial_extent(result: dict, center: np.ndarray, axis: np.ndarray) -> float:
