@@ -355,3 +355,15 @@ def test_a_result_file_is_read_by_the_one_document_reader(tmp_path):
     binary.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")
     with pytest.raises(InputError, match="binary"):
         validate(binary)
+
+
+def test_a_results_mesh_file_is_read_by_the_planners_checked_reader(tmp_path):
+    """A result whose mesh file was replaced by random bytes: one line naming the file
+    (dexqp.geometry.mesh_file, the reader the planner uses), no traceback."""
+    bad = tmp_path / "object.stl"
+    bad.write_bytes(np.random.default_rng(0).bytes(999))
+    data = sphere_result([0.0, 180.0], 0.5)
+    data["object"] = {"kind": "mesh", "file": str(bad), "scale": 1.0}
+    with pytest.raises(InputError, match="not a readable mesh") as info:
+        validate(data)
+    assert "\n" not in str(info.value) and "object.stl" in str(info.value)

@@ -63,7 +63,7 @@ from scipy.spatial import cKDTree
 
 from dexqp.cache import cache_directory, load_arrays, save_arrays
 from dexqp.errors import InputError
-from dexqp.geometry.mesh_file import read_mesh_file, unreadable
+from dexqp.geometry.mesh_file import as_trimesh, read_mesh_file
 from dexqp.geometry.sampling import SurfaceSample, check_count, kronecker_sequence, triangle_points
 from dexqp.geometry.surface import POLE_TOL, REFERENCE_AXES, Surface, SurfacePoint, build_point
 
@@ -644,20 +644,6 @@ def _mesh_error(key: str, expected: str, got: object = None, path: str | None = 
     return InputError(key, expected, got)
 
 
-def _as_trimesh(obj, file: str | None) -> trimesh.Trimesh:
-    """A Trimesh from a Trimesh or a Scene (its geometry concatenated, transforms applied)."""
-    if isinstance(obj, trimesh.Scene):
-        meshes = [g for g in obj.dump() if isinstance(g, trimesh.Trimesh)]
-        if not meshes:
-            if file is not None:
-                raise unreadable(Path(file), Path(file).suffix.lstrip("."), "no triangle faces")
-            raise _mesh_error("object.file", "a mesh with triangle faces", "a scene without meshes")
-        return trimesh.util.concatenate(meshes)
-    if isinstance(obj, trimesh.Trimesh):
-        return obj
-    raise _mesh_error("object.file", "a triangle mesh", type(obj).__name__, file)
-
-
 # ----------------------------------------------------------------------------- the surface
 
 
@@ -688,7 +674,7 @@ class MeshSurface(Surface):
     ):
         self.file = None if file is None else str(file)
         where = self.file
-        tm = _as_trimesh(mesh, where)
+        tm = as_trimesh(mesh, where)
         s = float(scale)
         if not np.isfinite(s) or s <= 0:
             raise _mesh_error("object.scale", "a finite number > 0", scale)
@@ -840,7 +826,7 @@ class MeshSurface(Surface):
         if ext not in SUPPORTED_FORMATS:
             raise InputError("object.file", f"a .stl, .obj, .ply or .glb file, not {p}")
         loaded = read_mesh_file(p, ext)
-        tm = _as_trimesh(loaded, str(p))
+        tm = as_trimesh(loaded, str(p))
         if len(tm.faces) == 0 or len(tm.vertices) == 0:
             raise _mesh_error("object.file", "a mesh with at least one face", "none", str(p))
         return cls(tm, file=p, scale=scale, face_budget=face_budget)

@@ -138,3 +138,26 @@ def read_mesh_file(path: Path, ext: str):
     except Exception as exc:  # a parser's own error: its first line, as the reason
         text = str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
         raise unreadable(path, ext, text) from None
+
+
+def as_trimesh(obj, file: str | None) -> trimesh.Trimesh:
+    """A Trimesh from what :func:`read_mesh_file` returns: a Trimesh, or a Scene (its
+    geometry concatenated, transforms applied); anything else is one InputError."""
+    if isinstance(obj, trimesh.Scene):
+        meshes = [g for g in obj.dump() if isinstance(g, trimesh.Trimesh)]
+        if not meshes:
+            if file is not None:
+                raise unreadable(Path(file), Path(file).suffix.lstrip("."), "no triangle faces")
+            raise InputError("object.file", "a mesh with triangle faces", "a scene without meshes")
+        return trimesh.util.concatenate(meshes)
+    if isinstance(obj, trimesh.Trimesh):
+        return obj
+    where = f" in mesh file {file}" if file is not None else ""
+    raise InputError("object.file", f"a triangle mesh{where}", type(obj).__name__)
+
+
+def read_triangle_mesh(path: Path) -> trimesh.Trimesh:
+    """The triangle mesh of the file ``path`` as written (unprocessed), after the checks of
+    :func:`read_mesh_file`: the one way dexqp reads a mesh file (planning and simulation)."""
+    path = Path(path)
+    return as_trimesh(read_mesh_file(path, path.suffix.lower().lstrip(".")), str(path))

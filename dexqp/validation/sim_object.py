@@ -285,10 +285,12 @@ def _load_mesh(block: dict, file):
     if not isinstance(path, str) or not Path(path).is_file():
         raise InputError("object.file", "an existing mesh file (absolute path)", path, file)
     scale = _number(block, "scale", file)
+    from dexqp.geometry.mesh_file import read_triangle_mesh
+
     try:
-        tm = trimesh.load(path, force="mesh", process=True)
-    except Exception as exc:  # trimesh raises many kinds for unreadable files
-        raise InputError("object.file", f"a readable mesh ({exc})", path, file) from None
+        tm = read_triangle_mesh(Path(path))  # the planner's checked reader
+    except InputError as exc:
+        raise exc.with_file(file) if file else exc from None
     tm = trimesh.Trimesh(np.asarray(tm.vertices) * scale, np.asarray(tm.faces), process=True)
     return tm
 
