@@ -206,6 +206,20 @@ COMPARE_REPEAT = IntLimit("repeats", 1, 100)
 #: a planner length [rho] (trust region, stall step, start distance) or tolerance [N]
 PLANNER_NUMBER = Limit("a planner setting", 0.0, 1e6)
 
+# -- a manipulation's [motion] (dexqp.manipulation.motion) ------------------------------
+#: a step of rotation per rule-2 event [deg]
+STEP_DEG = Limit("a rotation step", 0.0, 90.0, "deg", open_lo=True)
+#: a step of translation per rule-2 event [m]
+STEP_M = Limit("a translation step", 0.0, 1.0, "m", open_lo=True)
+#: a commanded rotation [deg] (ten turns either way)
+ANGLE_DEG = Limit("a rotation angle", -3600.0, 3600.0, "deg")
+#: a fraction (an envelope on the manipulability pi in [0, 1])
+FRACTION = Limit("a fraction", 0.0, 1.0)
+#: a joint-limit margin [rad]
+JOINT_MARGIN = Limit("a joint margin", 0.0, 1.0, "rad")
+#: how many events a manipulation may take
+MAX_EVENTS = IntLimit("events", 1, 10_000)
+
 # -- files and messages -----------------------------------------------------------------------
 
 #: largest task or result file read [bytes]

@@ -20,7 +20,17 @@ import pytest
 from conftest import ROOT
 
 PACKAGE = ROOT / "dexqp"
-LAYERS = ("errors", "solvers", "geometry", "grasp", "hand", "planning", "validation", "io")
+LAYERS = (
+    "errors",
+    "solvers",
+    "geometry",
+    "grasp",
+    "hand",
+    "planning",
+    "validation",
+    "manipulation",
+    "io",
+)
 FACADE = {"dexqp", "dexqp.__main__"}
 
 #: modules at the bottom of every layer (importable from anywhere)
