@@ -196,3 +196,193 @@ def assert_one_error_line(status, out: str, err: str) -> None:
     assert out == "", out
     assert err.count("\n") == 1 and err.startswith("dexqp: error: "), err
     assert "Traceback" not in err and "np.float64" not in err, err
+
+
+# -- meshes -----------------------------------------------------------------------------------
+
+MESH_FORMATS = ("stl", "stl_ascii", "obj", "ply", "glb")
+
+
+@st.composite
+def valid_meshes(draw):
+    """A closed, consistently wound mesh of a box, an icosphere or a cylinder of 2-10 cm,
+    randomly rotated, as ``(suffix, bytes)`` in one of :data:`MESH_FORMATS`."""
+    import numpy as np
+    import trimesh
+
+    kind = draw(st.sampled_from(["box", "icosphere", "cylinder"]))
+    size = draw(st.floats(0.02, 0.1))
+    if kind == "box":
+        mesh = trimesh.creation.box(extents=[size, draw(st.floats(0.02, 0.1)), size / 2])
+    elif kind == "icosphere":
+        mesh = trimesh.creation.icosphere(subdivisions=draw(st.integers(1, 2)), radius=size / 2)
+    else:
+        mesh = trimesh.creation.cylinder(
+            radius=size / 2, height=draw(st.floats(0.02, 0.1)), sections=draw(st.integers(6, 24))
+        )
+    angles = draw(st.lists(st.floats(-math.pi, math.pi), min_size=3, max_size=3))
+    mesh.apply_transform(trimesh.transformations.euler_matrix(*angles))
+    fmt = draw(st.sampled_from(MESH_FORMATS))
+    if fmt == "stl_ascii":
+        return "stl", trimesh.exchange.stl.export_stl_ascii(mesh).encode()
+    data = mesh.export(file_type=fmt)
+    data = data.encode() if isinstance(data, str) else bytes(data)
+    assert np.isfinite(mesh.vertices).all()
+    return fmt, data
+
+
+def _mutate_text_mesh(draw, suffix: str, data: bytes) -> bytes:
+    """A text mesh (OBJ, OFF, ASCII STL/PLY) with lines changed: a coordinate made NaN,
+    infinite or huge, a face's winding reversed or its indices out of range, lines
+    dropped or duplicated."""
+    lines = data.decode("utf-8", errors="replace").splitlines()
+    numeric = [i for i, ln in enumerate(lines) if ln.strip()[:1] in "v-0123456789f"]
+    if not numeric:
+        return data
+    i = draw(st.sampled_from(numeric))
+    words = lines[i].split()
+    action = draw(st.sampled_from(["number", "reverse", "index", "drop", "duplicate"]))
+    if action == "number" and len(words) > 1:
+        j = draw(st.integers(1, len(words) - 1))
+        words[j] = draw(st.sampled_from(["nan", "inf", "-inf", "1e300", "1e-300", "x", "0"]))
+        lines[i] = " ".join(words)
+    elif action == "reverse" and len(words) > 3:
+        lines[i] = " ".join([words[0], *reversed(words[1:])])
+    elif action == "index" and len(words) > 1:
+        words[-1] = draw(st.sampled_from(["0", "-1", "999999", "2147483648", "1.5"]))
+        lines[i] = " ".join(words)
+    elif action == "drop":
+        del lines[i]
+    else:
+        lines.insert(i, lines[i])
+    return ("\n".join(lines) + "\n").encode()
+
+
+@st.composite
+def mutated_meshes(draw):
+    """A valid mesh (:func:`valid_meshes`) with 1 to 3 mutations of its bytes: truncated,
+    bytes flipped or inserted, its text lines changed (:func:`_mutate_text_mesh`),
+    emptied, replaced by random bytes, or scaled to millimetres."""
+    suffix, data = draw(valid_meshes())
+    for _ in range(draw(st.integers(1, 3))):
+        action = draw(
+            st.sampled_from(["truncate", "flip", "insert", "text", "text", "empty", "random"])
+        )
+        if action == "truncate" and data:
+            data = data[: draw(st.integers(0, len(data) - 1))]
+        elif action == "flip" and data:
+            b = bytearray(data)
+            for _ in range(draw(st.integers(1, 8))):
+                b[draw(st.integers(0, len(b) - 1))] = draw(st.integers(0, 255))
+            data = bytes(b)
+        elif action == "insert":
+            at = draw(st.integers(0, len(data)))
+            data = data[:at] + draw(st.binary(min_size=1, max_size=16)) + data[at:]
+        elif action == "text":
+            data = _mutate_text_mesh(draw, suffix, data)
+        elif action == "empty":
+            data = b""
+        elif action == "random":
+            data = draw(st.binary(min_size=0, max_size=400))
+    return suffix, data
+
+
+def mesh_table(file_name: str, extent: float = 0.05) -> dict:
+    """A task table on the mesh ``file_name`` (beside the task file): three sites started
+    around the origin, guidance off, a few steps."""
+    return {
+        "name": "fuzz_mesh",
+        "object": {"type": "mesh", "file": file_name},
+        "contact": {"friction": 0.5, "cone_edges": 4},
+        "task": {"robustness": 0.3, "min_epsilon": 0.0},
+        "sites": [
+            {"name": "s0", "start": [extent, 0.0, 0.0]},
+            {"name": "s1", "start": [-extent, extent, 0.0]},
+            {"name": "s2", "start": [-extent, -extent, 0.0]},
+        ],
+        # the starts project from any distance: the meshes' sizes vary
+        "planner": {"guidance": "off", "max_iterations": 4, "max_start_distance": 100.0},
+    }
+
+
+# -- hands ------------------------------------------------------------------------------------
+
+#: the Utah/MIT hand's preshape joints (their limits are in its URDF)
+UTAH_MIT_FLEX = [f"{f}_flex{i}" for f in ("index", "middle", "ring", "thumb") for i in (1, 2, 3)]
+
+
+@st.composite
+def hand_tables(draw, description: str = "utah_mit", joints=UTAH_MIT_FLEX):
+    """A valid task table with a ``[hand]`` (the given description, a given palm pose
+    near the example's, preshape angles in [0, 1] rad for some joints, optional task
+    velocities and forces), on a sphere of 3-4 cm; a few steps."""
+    palm = [
+        -0.09 + draw(st.floats(-0.01, 0.01)),
+        draw(st.floats(-0.01, 0.01)),
+        -0.07 + draw(st.floats(-0.01, 0.01)),
+    ]
+    preshape = {j: draw(st.floats(0.0, 1.0)) for j in draw(st.lists(st.sampled_from(joints)))}
+    hand: dict = {
+        "description": description,
+        "palm_position": palm,
+        "approach": "given",
+        "manipulability_weight": draw(st.floats(0.0, 2.0)),
+        "contact_force": draw(st.floats(0.1, 5.0)),
+        "clearance": draw(st.booleans()),
+    }
+    if preshape:
+        hand["preshape"] = preshape
+    if draw(st.booleans()):
+        speed = draw(st.floats(0.01, 0.1)) * draw(st.sampled_from([-1.0, 1.0]))
+        hand["task_velocities"] = {"index": [[0.0, 0.0, speed]]}
+    return {
+        "name": "fuzz_hand",
+        "object": {"type": "sphere", "radius": draw(st.floats(0.03, 0.04))},
+        "contact": {"friction": draw(st.floats(0.3, 1.0)), "cone_edges": 4},
+        "task": {"robustness": draw(st.floats(0.0, 1.0))},
+        "hand": hand,
+        "planner": {"max_iterations": draw(st.integers(1, 3)), "max_start_distance": 5.0},
+    }
+
+
+def mutate(draw, table: dict, under: tuple = ()) -> dict:
+    """``table`` with 1 to 3 mutations (replace, delete, add a key) of what lies under the
+    path ``under`` (the whole table by default)."""
+    table = copy.deepcopy(table)
+    root = table
+    for step in under:
+        root = root[step]
+    for _ in range(draw(st.integers(1, 3))):
+        paths = [p for p in _paths(root) if p]
+        if not paths:
+            break
+        path = draw(st.sampled_from(paths))
+        parent = _parent(root, path)
+        action = draw(st.sampled_from(["replace", "replace", "delete", "add"]))
+        if action == "replace":
+            parent[path[-1]] = draw(weird_values)
+        elif action == "delete":
+            del parent[path[-1]]
+        elif isinstance(parent, dict):
+            parent[draw(texts.filter(bool))] = draw(weird_values)
+    return table
+
+
+@st.composite
+def mutated_hand_tables(draw):
+    """A valid :func:`hand_tables` table with 1 to 3 mutations inside its ``[hand]``."""
+    return mutate(draw, draw(hand_tables()), ("hand",))
+
+
+def assert_cli_contract(status, out: str, err: str, command: str = "check") -> None:
+    """Any input: valid (0), a computation that failed (1, one stderr line) or bad input
+    (2, :func:`assert_one_error_line`); never a traceback."""
+    if status == 2:
+        assert_one_error_line(status, out, err)
+    elif status == 1:
+        assert err.count("\n") == 1 and err.startswith("dexqp: "), err
+    else:
+        assert status == 0, (status, out, err)
+        assert "Traceback" not in err, err
+        if command == "check":
+            assert "valid" in out, out

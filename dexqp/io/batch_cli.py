@@ -102,6 +102,8 @@ def run_cli(args) -> int:
     from dexqp.io.batch_run import run_batch
 
     spec = load_spec(args.spec)
+    if hasattr(args, "warning_lines"):  # the spec is accepted: warnings print as they come
+        args.warning_lines.release()
     outcome = run_batch(spec, store_path, workers=args.workers, ray=args.ray)
     print(outcome.summary(), file=sys.stderr)
     if outcome.interrupted:

@@ -268,6 +268,7 @@ def _solve(args) -> int:
         L.MULTISTART.check("--multistart", args.multistart)
         problem = problem.with_settings(multistart=args.multistart)
     prepare(problem)  # backends and start points: one line naming the file, before planning
+    args.warning_lines.release()  # the inputs are accepted: their warnings, then the plan's
     result = plan(problem)
     if args.json:
         write_json_atomic(args.json, result.to_json())
@@ -341,8 +342,34 @@ def _cache(args) -> int:
     return EXIT_OK
 
 
-def _show_warning(message, category, filename, lineno, file=None, line=None):
-    print(f"dexqp: warning: {message}", file=sys.stderr)
+class WarningLines:
+    """The ``dexqp: warning: ...`` lines of one command, held back until its inputs are
+    accepted (:meth:`release`), so that bad input gives exactly one line, the error: a
+    warning about a file that then fails its checks (a mesh that is not watertight, and
+    no centre of mass given) is the error's own story. After :meth:`release` warnings
+    print as they come. A computation that fails before (exit 1) carries the held
+    warnings on its one line."""
+
+    def __init__(self):
+        self.held: list[str] = []
+        self.live = False
+
+    def show(self, message, category, filename, lineno, file=None, line=None):
+        text = str(message)
+        if self.live:
+            print(f"dexqp: warning: {text}", file=sys.stderr)
+        else:
+            self.held.append(text)
+
+    def release(self) -> None:
+        """Print the held warnings; from now on warnings print at once."""
+        for text in self.held:
+            print(f"dexqp: warning: {text}", file=sys.stderr)
+        self.held, self.live = [], True
+
+    def suffix(self) -> str:
+        """The held warnings as the end of a failure's line (`` (warning: ...)``)."""
+        return "".join(f" (warning: {t})" for t in self.held)
 
 
 def _not_written(args) -> str:
@@ -357,42 +384,18 @@ def _not_written(args) -> str:
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     args.written = []
+    args.warning_lines = lines = WarningLines()
     try:
         with warnings.catch_warnings():
-            warnings.showwarning = _show_warning
-            if args.command == "solve":
-                return _solve(args)
-            if args.command == "check":
-                from dexqp.io.taskfile import load_task
-
-                print(check_summary(load_task(args.task)))
-                return EXIT_OK
-            if args.command == "solvers":
-                from dexqp.solvers import format_solvers
-
-                print(format_solvers())
-                return EXIT_OK
-            if args.command == "compare":
-                from dexqp.io.compare import run_cli
-
-                return run_cli(args)
-            if args.command == "metrics":
-                return _metrics(args)
-            if args.command == "batch":
-                from dexqp.io.batch_cli import run_cli as batch_cli
-
-                return batch_cli(args)
-            if args.command == "cache":
-                return _cache(args)
-            if args.command == "validate":
-                from dexqp.io.validate import run_cli as validate_cli
-
-                return validate_cli(args, _check_outputs)
-    except InputError as exc:
+            warnings.showwarning = lines.show
+            status = _command(args)
+            lines.release()  # a command that does not release them early: at its end
+            return status
+    except InputError as exc:  # bad input: one line, the held warnings dropped
         print(f"dexqp: error: {exc}{_not_written(args)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except DexqpError as exc:
-        print(f"dexqp: {exc}{_not_written(args)}", file=sys.stderr)
+        print(f"dexqp: {exc}{_not_written(args)}{lines.suffix()}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     except KeyboardInterrupt:  # outside a batch's own handling: no traceback
         print("dexqp: interrupted", file=sys.stderr)
@@ -400,6 +403,40 @@ def main(argv=None) -> int:
     except BrokenPipeError:  # output piped into a closed reader (e.g. head)
         sys.stderr.close()
         return EXIT_OK
+
+
+def _command(args) -> int:
+    """Run the parsed command; its exit status."""
+    if args.command == "solve":
+        return _solve(args)
+    if args.command == "check":
+        from dexqp.io.taskfile import load_task
+
+        problem = load_task(args.task)
+        args.warning_lines.release()
+        print(check_summary(problem))
+        return EXIT_OK
+    if args.command == "solvers":
+        from dexqp.solvers import format_solvers
+
+        print(format_solvers())
+        return EXIT_OK
+    if args.command == "compare":
+        from dexqp.io.compare import run_cli
+
+        return run_cli(args)
+    if args.command == "metrics":
+        return _metrics(args)
+    if args.command == "batch":
+        from dexqp.io.batch_cli import run_cli as batch_cli
+
+        return batch_cli(args)
+    if args.command == "cache":
+        return _cache(args)
+    if args.command == "validate":
+        from dexqp.io.validate import run_cli as validate_cli
+
+        return validate_cli(args, _check_outputs)
     return EXIT_BAD_INPUT
 
 
