@@ -4,10 +4,12 @@ truncated binary STL, non-UTF-8 OBJ), inconsistent winding without networkx."""
 from __future__ import annotations
 
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
+from conftest import cli
 
 from dexqp.errors import InputError
 from dexqp.geometry.mesh import MeshSurface, clear_memory_cache
@@ -332,3 +334,34 @@ def test_max_faces_task_key(tmp_path):
     (tmp_path / "b.toml").write_text(base + "max_faces = 2.5\n" + sites)
     status, out, err = run_cli("check", tmp_path / "b.toml")
     assert status == 2 and err.count("\n") == 1 and "object.max_faces" in err
+
+
+def _open_box_task(tmp_path, center_of_mass=None) -> Path:
+    """A task on a box with one face pair removed (not watertight)."""
+    box = trimesh.creation.box(extents=[0.06, 0.05, 0.04])
+    box.update_faces(np.arange(len(box.faces)) >= 2)
+    box.export(tmp_path / "open_box.stl")
+    com = "" if center_of_mass is None else f"center_of_mass = {list(center_of_mass)}\n"
+    task = tmp_path / "open_box.toml"
+    task.write_text(
+        '[object]\ntype = "mesh"\nfile = "open_box.stl"\n'
+        + com
+        + '[[sites]]\nname = "a"\nstart = [0.03, 0.0, 0.0]\n'
+        + '[[sites]]\nname = "b"\nstart = [-0.03, 0.0, 0.0]\n'
+    )
+    return task
+
+
+def test_an_open_mesh_without_a_centre_of_mass_is_one_error_line(tmp_path):
+    """Bad input gives exactly one line: the mesh's "not watertight" warning, which
+    the error itself explains, is not printed before it."""
+    status, out, err = cli("check", _open_box_task(tmp_path))
+    assert status == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith("dexqp: error: ")
+    assert "center_of_mass" in err
+
+
+def test_an_open_mesh_with_a_centre_of_mass_passes_with_its_warning(tmp_path):
+    status, out, err = cli("check", _open_box_task(tmp_path, [0.0, 0.0, 0.0]))
+    assert status == 0, err
+    assert "not watertight" in err and err.startswith("dexqp: warning: ")
