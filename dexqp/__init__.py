@@ -54,6 +54,10 @@ _LAZY = {
     "support": "dexqp.grasp.wrench_set",
     "internal_forces": "dexqp.grasp.internal_forces",
     "validate": "dexqp.validation",
+    "manipulate": "dexqp.manipulation.sequence",
+    "Motion": "dexqp.manipulation.motion",
+    "MSpaceWeights": "dexqp.manipulation.motion",
+    "ManipulationResult": "dexqp.manipulation.result",
 }
 
 __all__ = sorted(

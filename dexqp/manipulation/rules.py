@@ -1,0 +1,422 @@
+"""The two rules of manipulation (paper section 4) on one state of the grip.
+
+Frames (:mod:`dexqp.manipulation.motion`): the *base frame* is the object frame at state 0;
+the palm's pose ``(x_palm, R_palm)`` is given in it and held fixed. At object pose
+``(R, p)`` (``x_base = R x_object + p``) the palm's pose in the object frame is
+
+    (R^T (x_palm - p),  R^T R_palm)
+
+so that every computation on the object (its surface, the planner, the grasp metrics) is
+done in the current object frame, where the contacts do not move.
+
+Rule 2 (:func:`move`): the object advances one step ``s -> s + ds`` along the command; the
+fingertips are rigidly attached to the object at their sites (sticking contacts, object
+frame: *no rolling, no sliding is modelled*), and the fingers follow by inverse kinematics
+(:func:`dexqp.hand.ik.solve_ik`, palm fixed, within the joint limits, fingertip frames
+only: the link clearance of :mod:`dexqp.hand.clearance` is not enforced while the object
+moves) onto the sites seen from the new palm pose.
+
+Rule 1 (:func:`relocations`, :func:`hold`): a finger may be lifted only if the contacts left
+*alone* meet the hold requirement (:func:`hold`: force closure by the exact LP of
+:func:`dexqp.grasp.metrics.force_closure` and, with a load or a commanded wrench, contact
+forces in the friction cones that resist it with joint torques within the efforts). Its
+site is relocated by both prerogatives: the planner (:func:`dexqp.planning.planner.plan`)
+with every other site fixed (``SiteSpec(fixed=True)``), the palm fixed at its pose in the
+current object frame, the hand starting from the current joints, and the finger's site
+starting at the *reset point*: the point of the object now at the base-frame position where
+the finger was last placed (so that a finger gait winds the finger back by the motion it
+followed). The relocated grip must meet the task (the planner's "converged": every
+deficiency met in force closure).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from dexqp.errors import DexqpError, NumericalError
+from dexqp.grasp.contact import Contacts
+from dexqp.grasp.metrics import epsilon_l1, force_closure, wrench_points
+from dexqp.hand.ik import solve_ik
+from dexqp.manipulation import m_space
+from dexqp.manipulation.motion import Motion, MSpaceWeights
+from dexqp.manipulation.result import MSpacePoint
+
+#: [m] a fingertip farther than this from its site has left it (IK's tolerance is 1e-5)
+REACH = 1e-4
+#: [m] the lifted fingertip hovers this far out along the new site's normal (relocate state)
+HOVER = 0.005
+
+
+def palm_in_object(R, p, palm_position, palm_rotation) -> tuple[np.ndarray, np.ndarray]:
+    """The palm's pose in the object frame at object pose (R, p): ``(R^T (x - p), R^T R_p)``."""
+    R = np.asarray(R, dtype=float)
+    return R.T @ (np.asarray(palm_position, float) - np.asarray(p, float)), R.T @ np.asarray(
+        palm_rotation, float
+    )
+
+
+def to_base(R, p, x) -> np.ndarray:
+    """Object-frame points x (..., 3) in the base frame: ``R x + p``."""
+    return np.asarray(x, dtype=float) @ np.asarray(R, float).T + np.asarray(p, float)
+
+
+def site_velocity(motion: Motion, center, x, R) -> np.ndarray:
+    """``dx/ds`` [m per unit s] of an object point x (object frame) under the motion, in the
+    object frame at pose R: ``theta a x (x - c) + R^T t`` (R turns about a, so
+    ``R^T a = a``)."""
+    a = np.asarray(motion.rotation_axis, dtype=float)
+    x = np.asarray(x, dtype=float)
+    rot = motion.angle_rad * np.cross(a, x - np.asarray(center, float))
+    return rot + np.asarray(R, float).T @ np.asarray(motion.translation, float)
+
+
+def sub_setup(setup, fingers):
+    """The hand setup with only ``fingers`` making sites (their task velocities and forces
+    kept, the others' dropped)."""
+    names = tuple(f for f in setup.fingers if f in set(fingers))
+    return replace(
+        setup,
+        fingers=names,
+        task_velocities={f: v for f, v in setup.task_velocities.items() if f in names},
+        task_forces={f: v for f, v in setup.task_forces.items() if f in names},
+    )
+
+
+@dataclass(frozen=True)
+class Grip:
+    """One state of the manipulation (internal): the object at fraction s, the sites in
+    contact (object frame), the hand's joints theta and, per finger, the base-frame point
+    where it was last placed.
+
+    Attributes:
+        s: the fraction of the motion done.
+        sites: ``{finger: SurfacePoint}`` of the fingers in contact, in the hand's order.
+        theta: (m,) joint angles [rad].
+        placed: ``{finger: (3,)}`` base-frame fingertip positions at their last placement.
+        tips: ``{finger: (3,)}`` object-frame fingertip positions (lifted fingers too).
+    """
+
+    s: float
+    sites: dict
+    theta: np.ndarray
+    placed: dict
+    tips: dict = field(default_factory=dict)
+
+
+class Context:
+    """What the rules need of the problem: the hand with its palm fixed, the frames, the
+    contact model and the task."""
+
+    def __init__(self, problem, motion: Motion, weights: MSpaceWeights, palm_q):
+        from dexqp.planning.state import PlanContext
+
+        self.problem = problem
+        self.motion = motion
+        self.weights = weights
+        self.setup = replace(problem.hand, palm="fixed", clearance=None)
+        self.hand = self.setup.hand
+        self.fingers = tuple(self.setup.fingers)
+        pose = self.hand.palm_pose(palm_q)
+        self.palm_position = np.asarray(pose.position, dtype=float)
+        self.palm_rotation = np.asarray(pose.rotation, dtype=float)
+        self.center = np.asarray(problem.center, dtype=float)
+        self.rho = float(problem.rho)
+        self.mu = float(problem.contact.friction)
+        self.k = int(problem.contact.cone_edges)
+        self.gamma = problem.contact.torsional_friction or None
+        self.plan_context = PlanContext.from_problem(problem)
+        self.tolerance = max(problem.settings.tolerance, 1e-6)
+
+    # -- frames ---------------------------------------------------------------------------
+    def pose(self, s: float) -> tuple[np.ndarray, np.ndarray]:
+        return self.motion.pose(s, self.center)
+
+    def q(self, s: float, theta) -> np.ndarray:
+        """The hand's configuration in the object frame at fraction s."""
+        R, p = self.pose(s)
+        x, Rp = palm_in_object(R, p, self.palm_position, self.palm_rotation)
+        return self.hand.configuration(x, joints=np.asarray(theta, float), palm_rotation=Rp)
+
+    def q_base(self, theta) -> np.ndarray:
+        """The hand's configuration in the base frame (the palm where it is held)."""
+        return self.hand.configuration(
+            self.palm_position, joints=np.asarray(theta, float), palm_rotation=self.palm_rotation
+        )
+
+    def tips(self, s: float, theta) -> dict:
+        """``{finger: (3,)}`` fingertips in the object frame at fraction s."""
+        X = self.setup.fingertips(self.q(s, theta))
+        return {f: X[i].copy() for i, f in enumerate(self.fingers)}
+
+    def wrench(self, s: float) -> np.ndarray | None:
+        """(6,) the wrench the contacts must resist at fraction s, object frame [N, N m]:
+        the load's gravity (given in the base frame, so ``R^T g`` here) and task wrench, and
+        the commanded wrench; None when there is neither."""
+        load, cmd = self.problem.load, self.motion.wrench
+        if load is None and cmd is None:
+            return None
+        R, _ = self.pose(s)
+        w = np.zeros(6)
+        if load is not None:
+            g = R.T @ np.asarray(load.gravity_direction, dtype=float)
+            w += replace(load, gravity_direction=tuple(g)).wrench()
+        if cmd is not None:
+            w += np.asarray(cmd, dtype=float)
+        return w
+
+    # -- the state in M -------------------------------------------------------------------
+    def conditioning(self, grip: Grip) -> list[m_space.FingerConditioning]:
+        """Per finger in contact: ``m_f j_f`` of :mod:`dexqp.manipulation.m_space`."""
+        names = [f for f in self.fingers if f in grip.sites]
+        if not names:
+            return []
+        q = self.q(grip.s, grip.theta)
+        R, _ = self.pose(grip.s)
+        points = [grip.sites[f] for f in names]
+        sub = sub_setup(self.setup, names)
+        try:
+            hm = sub.manipulability(q, points, self.mu)
+            errors = {f: res.error for f, res in zip(hm.fingers, hm.residuals)}
+        except DexqpError:
+            errors = {f: np.inf for f in names}
+        out = []
+        for f in names:
+            fin = self.hand.finger(f)
+            idx = list(fin.joint_indices)
+            J = self.hand.finger_jacobian(q, f)  # (3, m_f), object frame
+            v = site_velocity(self.motion, self.center, grip.sites[f].position, R)
+            rates = np.linalg.pinv(J) @ v
+            out.append(
+                m_space.finger_conditioning(
+                    f, errors[f], grip.theta[idx], rates, self.hand.lower[idx], self.hand.upper[idx]
+                )
+            )
+        return out
+
+    def evaluate(self, grip: Grip) -> tuple[MSpacePoint, list]:
+        """The grip's point in M and its fingers' conditioning."""
+        fingers = self.conditioning(grip)
+        xi = self.stability(list(grip.sites.values()))
+        pi = m_space.manipulability(fingers)
+        return m_space.point(xi, pi, m_space.proximity(grip.s), self.weights), fingers
+
+    def stability(self, points) -> float:
+        """xi of the contacts ``points`` (module docstring of m_space)."""
+        if len(points) == 0:
+            return 0.0
+        W = self.wrench_points(points)
+        closed = force_closure(W, distance=False).force_closure
+        if not closed:
+            return 0.0
+        ctx = self.plan_context
+        delta = np.maximum(0.0, ctx.thresholds - ctx.supports(points))
+        e, _ = epsilon_l1(W)
+        return m_space.stability(True, delta, ctx.thresholds, ctx.weights, e)
+
+    def wrench_points(self, points) -> np.ndarray:
+        contacts = Contacts.from_points(points, derivatives=False)
+        return wrench_points(contacts, self.mu, self.k, self.center, self.rho, self.gamma)
+
+    def meets_task(self, points) -> bool:
+        """Every deficiency of the task within tolerance, in force closure (and the task's
+        epsilon, if it asks one)."""
+        ctx = self.plan_context
+        delta = np.maximum(0.0, ctx.thresholds - ctx.supports(points))
+        if np.any(delta > self.tolerance):
+            return False
+        if ctx.min_epsilon > 0 and ctx.epsilon_term(points)[1] > self.tolerance:
+            return False
+        return bool(force_closure(self.wrench_points(points), distance=False).force_closure)
+
+
+@dataclass(frozen=True)
+class Hold:
+    """Whether a subset of the contacts holds the object alone (:func:`hold`).
+
+    Attributes:
+        ok: force closure and, with a wrench to resist, feasible forces within the efforts.
+        closure: the exact LP's verdict; forces: the force problem's verdict (None: none asked).
+        reason: one line when not ok.
+    """
+
+    ok: bool
+    closure: bool
+    forces: bool | None
+    reason: str = ""
+
+
+def hold(ctx: Context, grip: Grip, fingers) -> Hold:
+    """The hold requirement of the contacts of ``fingers`` alone at the grip's pose."""
+    names = [f for f in ctx.fingers if f in fingers]
+    if not names:
+        return Hold(False, False, None, "no contact left")
+    points = [grip.sites[f] for f in names]
+    closed = force_closure(ctx.wrench_points(points), distance=False).force_closure
+    if not closed:
+        return Hold(False, False, None, f"{'+'.join(names)}: not in force closure")
+    w = ctx.wrench(grip.s)
+    if w is None:
+        return Hold(True, True, None)
+    from dexqp.grasp.forces import joint_torques, optimize_forces
+
+    try:
+        sol = optimize_forces(
+            Contacts.from_points(points, derivatives=False),
+            ctx.mu,
+            ctx.center,
+            w,
+            cone="soc",
+            gamma=ctx.gamma,
+            names=names,
+        )
+    except DexqpError as exc:
+        return Hold(False, True, False, f"{'+'.join(names)}: forces failed ({exc})")
+    if not sol.feasible:
+        return Hold(False, True, False, f"{'+'.join(names)}: the wrench cannot be resisted")
+    q = ctx.q(grip.s, grip.theta)
+    jac = [ctx.hand.finger_jacobian(q, f) for f in names]
+    effort = [ctx.hand.effort[list(ctx.hand.finger(f).joint_indices)] for f in names]
+    tau = joint_torques(jac, sol.forces, effort)
+    if not tau.within_limits:
+        return Hold(
+            False,
+            True,
+            False,
+            f"{'+'.join(names)}: joint torques {tau.max_ratio:.2f} x the efforts",
+        )
+    return Hold(True, True, True)
+
+
+@dataclass(frozen=True)
+class Move:
+    """The outcome of rule 2's step (:func:`move`).
+
+    Attributes:
+        grip: the grip after the step (None when the fingers cannot follow).
+        unreachable: the fingers whose fingertips could not follow (IK), in the hand's order.
+        residuals: ``{finger: [m]}`` distance left to the moved site.
+    """
+
+    grip: Grip | None
+    unreachable: tuple[str, ...]
+    residuals: dict
+
+
+def move(ctx: Context, grip: Grip, ds: float) -> Move:
+    """Rule 2: the object from s to ``s + ds``; the fingers in contact follow their sites
+    by IK with the palm fixed (module docstring); the lifted ones keep their joints."""
+    s = float(np.clip(grip.s + ds, -1.0, 2.0))
+    names = [f for f in ctx.fingers if f in grip.sites]
+    q0 = ctx.q(s, grip.theta)
+    targets = {f: grip.sites[f].position for f in names}
+    try:
+        ik = solve_ik(
+            ctx.hand, q0, targets, palm="fixed", solver=ctx.setup.ik_solver, tolerance=1e-5
+        )
+    except DexqpError:
+        return Move(None, tuple(names), {f: np.inf for f in names})
+    res = {f: ik.residual(f) for f in names}
+    bad = tuple(f for f in names if res[f] > REACH)
+    if bad:
+        return Move(None, bad, res)
+    theta = ctx.hand.joints(ik.q)
+    return Move(replace(grip, s=s, theta=theta, tips=ctx.tips(s, theta)), (), res)
+
+
+def reset_point(ctx: Context, grip: Grip, finger: str) -> np.ndarray:
+    """The finger's reset point (module docstring): its last placement (base frame) in the
+    current object frame, ``R^T (x_placed - p)``, projected onto the surface."""
+    R, p = ctx.pose(grip.s)
+    x = R.T @ (np.asarray(grip.placed[finger], float) - p)
+    return ctx.problem.surface.project(x[None, :])[0]
+
+
+@dataclass(frozen=True)
+class Relocation:
+    """A relocated site (:func:`relocate`): the grip with the finger placed, or why not.
+
+    Attributes:
+        grip: the placed grip (None on failure).
+        hover: (m,) joints with the finger above its new site (the relocate state), or None.
+        note: one line.
+    """
+
+    grip: Grip | None
+    hover: np.ndarray | None
+    note: str
+
+
+def relocate(ctx: Context, grip: Grip, finger: str, start, fingers=None, task=None) -> Relocation:
+    """The planner's migration of ``finger``'s site from ``start`` (object frame) with the
+    other contacts of ``fingers`` (default: the grip's contacts and the finger) fixed, the
+    palm fixed at its pose in the current object frame and the hand starting from the grip's
+    joints; ``task``: the Task to meet (default the problem's). The placed grip must meet
+    the problem's task with every contact of the grip and the finger."""
+    from dexqp.planning.planner import plan
+    from dexqp.planning.problem import SiteSpec
+
+    problem = ctx.problem
+    names = [f for f in ctx.fingers if f in (fingers or set(grip.sites) | {finger})]
+    R, p = ctx.pose(grip.s)
+    x, Rp = palm_in_object(R, p, ctx.palm_position, ctx.palm_rotation)
+    from scipy.spatial.transform import Rotation
+
+    setup = replace(
+        sub_setup(ctx.setup, names),
+        approach="given",
+        palm_position=tuple(float(v) for v in x),
+        palm_quaternion_xyzw=tuple(float(v) for v in Rotation.from_matrix(Rp).as_quat()),
+        preshape=dict(zip(ctx.hand.joint_names, (float(t) for t in grip.theta))),
+    )
+    sites = tuple(
+        SiteSpec(
+            f,
+            tuple(float(v) for v in (start if f == finger else grip.sites[f].position)),
+            fixed=f != finger,
+        )  # fmt: skip
+        for f in names
+    )
+    sub = replace(
+        problem,
+        hand=setup,
+        sites=sites,
+        load=None,
+        task=problem.task if task is None else task,
+        settings=replace(problem.settings, multistart=0, guidance="off"),
+    )
+    try:
+        result = plan(sub, analyse=False, bounds=False)
+    except (DexqpError, ValueError, np.linalg.LinAlgError) as exc:
+        return Relocation(None, None, f"{finger}: relocation failed ({exc})")
+    if not result.converged:
+        return Relocation(None, None, f"{finger}: relocation {result.status}")
+    new = dict(grip.sites)
+    new[finger] = result.sites[names.index(finger)]
+    sites_all = {f: new[f] for f in ctx.fingers if f in new}
+    theta = ctx.hand.joints(result.q)
+    # the fixed sites' fingers may have moved in their null space: they stay on their sites
+    tips = ctx.tips(grip.s, theta)
+    off = max(float(np.linalg.norm(tips[f] - sites_all[f].position)) for f in sites_all)
+    if off > REACH:
+        return Relocation(None, None, f"{finger}: a fingertip left its site by {off:.2g} m")
+    if not ctx.meets_task(list(sites_all.values())):
+        return Relocation(None, None, f"{finger}: the placed grip does not meet the task")
+    placed = dict(grip.placed)
+    placed[finger] = to_base(R, p, sites_all[finger].position)
+    hover = _hover(ctx, grip.s, theta, finger, sites_all[finger])
+    return Relocation(
+        replace(grip, sites=sites_all, theta=theta, placed=placed, tips=tips), hover, ""
+    )
+
+
+def _hover(ctx: Context, s: float, theta, finger: str, site) -> np.ndarray | None:
+    """Joints with ``finger``'s fingertip HOVER out along the site's normal (the others
+    unchanged), or None when the finger cannot get there."""
+    target = site.position + HOVER * site.normal
+    try:
+        ik = solve_ik(ctx.hand, ctx.q(s, theta), {finger: target}, palm="fixed", tolerance=1e-5)
+    except (DexqpError, NumericalError):
+        return None
+    return ctx.hand.joints(ik.q) if ik.residual(finger) <= REACH else None

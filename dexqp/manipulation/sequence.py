@@ -1,0 +1,343 @@
+"""The manipulation loop (paper section 4): rule 2 while the conditioning meets the task,
+rule 1 when it falls below, until the goal is reached or no rule improves the state.
+
+At each state (:func:`manipulate`):
+
+1. *Goal*: the remaining rotation and translation within the motion's tolerances:
+   status ``"reached"``.
+2. *Rule 2*: a trial step ``ds = min(1 / motion.steps(), 1 - s)``
+   (:func:`dexqp.manipulation.rules.move`). It is taken when the fingers follow it (IK
+   within the joint limits) and the state after it stays in the envelope: ``pi >=
+   motion.min_manipulability`` and every finger's directional joint margin ``>=
+   motion.min_joint_margin`` [rad] (:mod:`dexqp.manipulation.m_space`).
+3. *Rule 1* otherwise: among the fingers in contact whose removal leaves contacts that
+   alone meet the hold requirement (:func:`dexqp.manipulation.rules.hold`), each is
+   relocated (:func:`dexqp.manipulation.rules.relocate`); the relocation that lets the
+   next step pass the envelope is preferred, then the highest ``T`` of the placed state.
+   It is taken when it lets the step pass or raises ``T``; recorded as three events and
+   states: ``lift`` (the finger off), ``relocate`` (the finger above its new site),
+   ``place`` (on it). When the finger that blocks the step cannot be lifted (the others do
+   not hold the object alone), a *preparatory* gait relocates another finger with the task
+   "the contacts without the blocking finger in force closure" (and the full task met
+   with it), so that the blocking finger can be lifted next.
+4. When neither rule helps, the step is halved (at most twice) and tried again; then the
+   manipulation stops with status ``"relax_task"`` and ``relax`` naming what to relax.
+
+Without an initial grasp, rule 1's "no contact system yet" case plans one with
+:func:`dexqp.planning.planner.plan` (every site migrates): a ``"migrate"`` event.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+
+from dexqp.errors import InputError
+from dexqp.manipulation import rules
+from dexqp.manipulation.motion import Motion, MSpaceWeights
+from dexqp.manipulation.result import (
+    ContactState,
+    ManipulationEvent,
+    ManipulationResult,
+    ManipulationState,
+    ObjectPose,
+)
+
+#: how often the rule-2 step is halved when rule 1 cannot restore the conditioning
+HALVINGS = 2
+
+
+class _Recorder:
+    """The sequence of events and states as it is built."""
+
+    def __init__(self, ctx: rules.Context, progress):
+        self.ctx = ctx
+        self.progress = progress
+        self.events: list[ManipulationEvent] = []
+        self.states: list[ManipulationState] = []
+
+    def state(self, grip: rules.Grip, theta=None) -> ManipulationState:
+        ctx = self.ctx
+        theta = grip.theta if theta is None else theta
+        R, p = ctx.pose(grip.s)
+        point, _ = ctx.evaluate(replace(grip, theta=np.asarray(theta)))
+        tips = ctx.tips(grip.s, theta)
+        pose = ctx.hand.palm_pose(ctx.q_base(theta))
+        st = ManipulationState(
+            index=len(self.states),
+            progress=float(grip.s),
+            object=ObjectPose.from_matrix(R, p),
+            contacts=tuple(
+                ContactState(f, sp.position.copy(), sp.normal.copy(), np.array([sp.t1, sp.t2]))
+                for f, sp in grip.sites.items()
+            ),
+            q=dict(zip(ctx.hand.joint_names, (float(t) for t in theta))),
+            palm_position=np.asarray(pose.position, float).copy(),
+            palm_quaternion_xyzw=np.asarray(pose.quaternion_xyzw, float).copy(),
+            m_space=point,
+            fingertips={f: rules.to_base(R, p, x) for f, x in tips.items()},
+        )
+        self.states.append(st)
+        return st
+
+    def event(self, rule: int, kind: str, finger, grip, note: str = "", theta=None) -> None:
+        st = self.state(grip, theta)
+        ev = ManipulationEvent(len(self.events), rule, kind, finger, st.index, note)
+        self.events.append(ev)
+        if self.progress is not None:
+            self.progress(ev, st)
+
+
+def _check(problem, motion, weights):
+    from dexqp.planning.problem import GraspProblem
+
+    if not isinstance(problem, GraspProblem):
+        raise InputError("problem", "a GraspProblem (dexqp.load_task)", type(problem).__name__)
+    if problem.hand is None:
+        raise InputError("hand", "a [hand] section: manipulation moves the object with a hand")
+    if not isinstance(motion, Motion):
+        raise InputError("motion", "a Motion (dexqp.manipulation.Motion)", type(motion).__name__)
+    if weights is not None and not isinstance(weights, MSpaceWeights):
+        raise InputError("motion.weights", "an MSpaceWeights", type(weights).__name__)
+
+
+def _reached(motion: Motion, s: float) -> bool:
+    rot, tr = motion.remaining(s)
+    return rot <= motion.tolerance_deg + 1e-12 and tr <= motion.tolerance_m + 1e-15
+
+
+def manipulate(
+    problem,
+    motion: Motion,
+    weights: MSpaceWeights | None = None,
+    *,
+    grasp=None,
+    progress: Callable[[ManipulationEvent, ManipulationState], None] | None = None,
+) -> ManipulationResult:
+    """Carry out ``motion`` with ``problem``'s hand (module docstring).
+
+    Args:
+        problem: a grasp problem with a hand (:func:`dexqp.io.taskfile.load_task`).
+        motion: the commanded object motion (base frame = the object frame at state 0).
+        weights: the M-space weights (default A = B = C = 1).
+        grasp: the initial grasp (a converged :class:`dexqp.planning.result.PlanResult` of
+            ``problem``); None plans one (a "migrate" event).
+        progress: called with each event and the state it led to.
+
+    Returns:
+        :class:`dexqp.manipulation.result.ManipulationResult`.
+    """
+    from dexqp.planning.planner import plan
+
+    _check(problem, motion, weights)
+    weights = MSpaceWeights() if weights is None else weights
+    t0 = time.perf_counter()
+    migrated = grasp is None
+    if migrated:
+        grasp = plan(problem)
+    t_grasp = time.perf_counter() - t0
+    model = {
+        "friction": problem.contact.friction,
+        "cone_edges": problem.contact.cone_edges,
+        "torque_scale": problem.rho,
+        "center_of_mass": problem.center,
+    }
+    task = {"positive": problem.task.t_plus, "negative": problem.task.t_minus}
+    if grasp.q is None or len(grasp.sites) != len(problem.hand.fingers):
+        raise InputError("grasp", "a plan result of the problem's hand", grasp.status)
+    ctx = rules.Context(problem, motion, weights, grasp.q)
+    theta = ctx.hand.joints(grasp.q)
+    sites = {f: sp for f, sp in zip(ctx.fingers, grasp.sites)}
+    grip = rules.Grip(0.0, sites, theta, {f: sp.position.copy() for f, sp in sites.items()})
+    grip = replace(grip, tips=ctx.tips(0.0, theta))
+    rec = _Recorder(ctx, progress)
+
+    def finish(status, message, relax=None):
+        total = time.perf_counter() - t0
+        return ManipulationResult(
+            status=status,
+            motion=motion,
+            weights=weights,
+            model=model,
+            task=task,
+            events=tuple(rec.events),
+            states=tuple(rec.states),
+            relax=relax,
+            message=message,
+            timing={"grasp": t_grasp, "rules": total - t_grasp, "total": total},
+        )
+
+    if migrated:
+        rec.event(1, "migrate", None, grip, f"no contact system yet: planned, {grasp.status}")
+    else:
+        rec.state(grip)
+    if not grasp.converged:
+        return finish("relax_task", f"the initial grasp {grasp.status}: {grasp.message}", "task")
+
+    step = 1.0 / motion.steps()
+    gaits_in_a_row = 0
+    while True:
+        if _reached(motion, grip.s):
+            return finish("reached", _summary(rec, "goal reached"))
+        if len(rec.events) >= motion.max_events:
+            return finish("max_events", _summary(rec, f"{motion.max_events} events"))
+        ds = min(step, 1.0 - grip.s)
+        trial = rules.move(ctx, grip, ds)
+        why = _envelope(ctx, trial)
+        if why is None:
+            grip = trial.grip
+            gaits_in_a_row = 0
+            rec.event(2, "move", None, grip, f"s = {grip.s:.4f}")
+            continue
+        gait = None
+        if gaits_in_a_row < 2 * len(ctx.fingers):
+            gait = _rule1(ctx, grip, ds, trial, why)
+        if gait is not None:
+            gaits_in_a_row += 1
+            for kind, finger, g, th, note in gait:
+                rec.event(1, kind, finger, g, note, th)
+            grip = gait[-1][2]
+            continue
+        moved = False
+        for h in range(1, HALVINGS + 1):
+            small = rules.move(ctx, grip, ds / 2**h)
+            if _envelope(ctx, small) is None:
+                grip = small.grip
+                rec.event(2, "move", None, grip, f"s = {grip.s:.4f} (step / {2**h}: {why[1]})")
+                moved = True
+                break
+        if moved:
+            gaits_in_a_row = 0
+            continue
+        relax, reason = _relax(ctx, grip, trial, why)
+        return finish("relax_task", _summary(rec, f"no rule improves the state: {reason}"), relax)
+
+
+def _summary(rec: _Recorder, head: str) -> str:
+    last = rec.states[-1]
+    turned = last.progress * abs(rec.ctx.motion.rotation_angle_deg)
+    gaits = sum(e.kind == "place" for e in rec.events)
+    moves = sum(e.kind == "move" for e in rec.events)
+    return f"{head}: s = {last.progress:.3f} ({turned:.1f} deg), {moves} moves, {gaits} gaits"
+
+
+def _envelope(ctx: rules.Context, trial: rules.Move):
+    """None when the trial step stays in the envelope, else ``(kind, note)`` with kind
+    "ik", "manipulability" or "joint_margin"."""
+    if trial.grip is None:
+        worst = max(trial.unreachable, key=lambda f: trial.residuals.get(f, np.inf))
+        return "ik", f"{', '.join(trial.unreachable)} cannot follow ({worst} stays" + (
+            f" {trial.residuals[worst]:.2g} m away)"
+        )
+    point, fingers = ctx.evaluate(trial.grip)
+    m = ctx.motion
+    if point.pi < m.min_manipulability:
+        low = min(fingers, key=lambda f: f.factor)
+        return "manipulability", f"pi {point.pi:.3g} < {m.min_manipulability:g} ({low.finger})"
+    tight = [f for f in fingers if f.margin < m.min_joint_margin]
+    if tight:
+        low = min(tight, key=lambda f: f.margin)
+        return "joint_margin", (
+            f"{low.finger}: joint margin {low.margin:.3g} rad < {m.min_joint_margin:g}"
+        )
+    return None
+
+
+def _blocking(ctx: rules.Context, grip: rules.Grip, trial: rules.Move, why) -> list[str]:
+    """The fingers that block the step, worst first."""
+    if why[0] == "ik":
+        return sorted(trial.unreachable, key=lambda f: -trial.residuals.get(f, np.inf))
+    _, fingers = ctx.evaluate(trial.grip)
+    key = (lambda f: f.factor) if why[0] == "manipulability" else (lambda f: f.margin)
+    ranked = sorted(fingers, key=key)
+    return [f.finger for f in ranked][:1]
+
+
+def _gait_events(ctx, grip, finger, rel: rules.Relocation, note: str):
+    lifted = replace(grip, sites={f: sp for f, sp in grip.sites.items() if f != finger})
+    hover_grip = replace(lifted, placed=rel.grip.placed)
+    out = [("lift", finger, lifted, None, note)]
+    out.append(("relocate", finger, hover_grip, rel.hover, "the finger above its new site"))
+    out.append(("place", finger, rel.grip, None, f"placed: T = {ctx.evaluate(rel.grip)[0].T:.3f}"))
+    return out
+
+
+def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, why):
+    """A gait that restores the conditioning, as ``[(kind, finger, grip, theta, note)]``
+    for the lift, relocate and place events; None when no gait improves the state."""
+    T0 = ctx.evaluate(grip)[0].T
+    blocking = _blocking(ctx, grip, trial, why)
+    in_contact = [f for f in ctx.fingers if f in grip.sites]
+    liftable = [
+        f for f in in_contact if rules.hold(ctx, grip, [g for g in in_contact if g != f]).ok
+    ]
+    order = [f for f in blocking if f in liftable] + [f for f in liftable if f not in blocking]
+    best = None
+    for f in order:
+        lifted = replace(grip, sites={g: sp for g, sp in grip.sites.items() if g != f})
+        rel = rules.relocate(ctx, lifted, f, rules.reset_point(ctx, grip, f))
+        if rel.grip is None:
+            continue
+        passes = _envelope(ctx, rules.move(ctx, rel.grip, ds)) is None
+        T = ctx.evaluate(rel.grip)[0].T
+        key = (passes, T)
+        if best is None or key > best[0]:
+            best = (key, f, rel)
+        if passes and f in blocking:
+            break  # the blocking finger's own gait lets the step pass: taken
+    if best is not None and (best[0][0] or best[0][1] > T0 + 1e-9):
+        (_, T), f, rel = best
+        note = f"{why[1]}; the others hold alone"
+        return _gait_events(ctx, grip, f, rel, note)
+    # the blocking finger cannot be lifted: make it redundant by relocating another
+    for b in blocking:
+        if b in liftable:
+            continue
+        others = [g for g in in_contact if g != b]
+        for g in liftable:
+            if g == b:
+                continue
+            lifted = replace(grip, sites={h: sp for h, sp in grip.sites.items() if h != g})
+            hold_task = replace(ctx.problem.task, robustness=0.0, min_epsilon=0.0)
+            rel = rules.relocate(ctx, lifted, g, grip.sites[g].position, others, hold_task)
+            if rel.grip is None:
+                continue
+            # relocate() checked the full task with b; b must now be liftable
+            if not rules.hold(ctx, rel.grip, [h for h in in_contact if h != b]).ok:
+                continue
+            note = f"{why[1]}; {b} cannot be lifted: {g} moves so that it can"
+            return _gait_events(ctx, grip, g, rel, note)
+    return None
+
+
+def _relax(ctx: rules.Context, grip: rules.Grip, trial: rules.Move, why) -> tuple[str, str]:
+    """The requirement the task must relax, and why (one line each)."""
+    kind, note = why
+    if kind == "manipulability":
+        return "motion.min_manipulability", note
+    if kind == "joint_margin":
+        return "motion.min_joint_margin", note
+    blocking = _blocking(ctx, grip, trial, why)
+    in_contact = [f for f in ctx.fingers if f in grip.sites]
+    for b in blocking:
+        h = rules.hold(ctx, grip, [g for g in in_contact if g != b])
+        if not h.ok:
+            key = "motion.wrench" if h.closure else "contact.friction"
+            return key, f"{note}; {b} cannot be lifted ({h.reason})"
+    # liftable, but no relocation of it converged or let the step pass
+    theta = grip.theta
+    lo, hi = ctx.hand.lower, ctx.hand.upper
+    for b in blocking:
+        idx = list(ctx.hand.finger(b).joint_indices)
+        at = [
+            ctx.hand.joint_names[i] for i in idx if min(theta[i] - lo[i], hi[i] - theta[i]) < 1e-3
+        ]
+        if at:
+            return f"joint limit {at[0]}", f"{note}; no relocation of {b} lets the step pass"
+    return "task.robustness", f"{note}; no relocation of {', '.join(blocking)} meets the task"
+
+
+__all__ = ["manipulate"]
