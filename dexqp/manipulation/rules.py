@@ -72,6 +72,31 @@ def site_velocity(motion: Motion, center, x, R) -> np.ndarray:
     return rot + np.asarray(R, float).T @ np.asarray(motion.translation, float)
 
 
+#: [rad] a joint this close to a limit may only move away from it (joint_rates)
+AT_LIMIT = 0.05
+#: [m^2 / rad^2] the damping of joint_rates
+RATE_DAMPING = 1e-6
+
+
+def joint_rates(J, v, theta, lower, upper) -> np.ndarray:
+    """The finger's joint rates that follow the fingertip velocity v (3,): the damped
+    least squares ``min |J thetadot - v|^2 + lambda |thetadot|^2`` (lambda =
+    RATE_DAMPING) with a joint within AT_LIMIT [rad] of a limit allowed to move only away
+    from it (scipy's bounded least squares), so that a joint resting at a limit the
+    other joints can spare is not counted as driven into it."""
+    from scipy.optimize import lsq_linear
+
+    J = np.asarray(J, dtype=float)
+    m = J.shape[1]
+    A = np.vstack([J, np.sqrt(RATE_DAMPING) * np.eye(m)])
+    b = np.concatenate([np.asarray(v, dtype=float), np.zeros(m)])
+    lo = np.where(np.asarray(theta) - np.asarray(lower) <= AT_LIMIT, 0.0, -np.inf)
+    hi = np.where(np.asarray(upper) - np.asarray(theta) <= AT_LIMIT, 0.0, np.inf)
+    if np.all(np.isinf(lo)) and np.all(np.isinf(hi)):
+        return np.linalg.lstsq(A, b, rcond=None)[0]
+    return lsq_linear(A, b, bounds=(lo, hi)).x
+
+
 def sub_setup(setup, fingers):
     """The hand setup with only ``fingers`` making sites (their task velocities and forces
     kept, the others' dropped)."""
@@ -187,7 +212,7 @@ class Context:
             idx = list(fin.joint_indices)
             J = self.hand.finger_jacobian(q, f)  # (3, m_f), object frame
             v = site_velocity(self.motion, self.center, grip.sites[f].position, R)
-            rates = np.linalg.pinv(J) @ v
+            rates = joint_rates(J, v, grip.theta[idx], self.hand.lower[idx], self.hand.upper[idx])
             out.append(
                 m_space.finger_conditioning(
                     f, errors[f], grip.theta[idx], rates, self.hand.lower[idx], self.hand.upper[idx]
