@@ -1,0 +1,229 @@
+"""Manipulation (paper section 4): the Utah/MIT hand turns a sphere 90 degrees about the
+vertical axis (the base frame's z, gravity -z) with finger gaits; every state is checked
+independently of the engine (force closure by the LP, fingertips by forward kinematics,
+joint limits, the task at the end), plus small analytic checks of M and rule 2's pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import EXAMPLES
+
+from dexqp.errors import InputError
+from dexqp.manipulation import m_space
+from dexqp.manipulation.motion import Motion, MSpaceWeights, rotation_matrix
+from dexqp.manipulation.rules import palm_in_object, site_velocity, to_base
+
+SPHERE_TASK = EXAMPLES / "tasks" / "utah_mit_sphere.toml"
+
+
+def sphere_problem():
+    """The sphere example with the approach search's seed 3 (its palm pose leaves the
+    index as the only finger that runs out of range under +z, and it can be lifted)."""
+    from dexqp.io.taskfile import load_task
+
+    return load_task(SPHERE_TASK).with_settings(seed=3)
+
+
+def rotate_sphere_motion() -> Motion:
+    return Motion(
+        rotation_axis=(0.0, 0.0, 1.0),
+        rotation_angle_deg=90.0,
+        step_deg=5.0,
+        min_manipulability=0.0,
+        min_joint_margin=0.0,
+    )
+
+
+@pytest.fixture(scope="module")
+def run():
+    from dexqp import manipulate
+
+    problem = sphere_problem()
+    events = []
+    result = manipulate(problem, rotate_sphere_motion(), progress=lambda e, s: events.append(e))
+    return problem, result, events
+
+
+# -- analytic: M and the pose ---------------------------------------------------------------
+
+
+def test_coverage_and_stability_analytic():
+    t, w = np.array([1.0, 2.0]), np.array([1.0, 1.0])
+    assert m_space.coverage([0.0, 0.0], t, w) == 1.0
+    assert m_space.coverage([0.5, 1.0], t, w) == pytest.approx(1.0 - 1.5 / 3.0)
+    assert m_space.coverage([5.0, 5.0], t, w) == 0.0
+    assert m_space.stability(False, [0, 0], t, w, 1.0) == 0.0
+    assert m_space.stability(True, [0, 0], t, w, 0.05) == pytest.approx(0.05 / m_space.EPSILON_REF)
+    assert m_space.stability(True, [0.5, 1.0], t, w, 1.0) == pytest.approx(0.5)
+
+
+def test_directional_margins_analytic():
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([1.0, 1.0, 1.0])
+    theta = np.array([0.2, 0.2, 0.0])
+    g = m_space.directional_margins(theta, [1.0, -1.0, 0.0], lo, hi)
+    # towards the upper limit 0.8, the lower 0.2; the unmoved joint at its limit: half range
+    assert g == pytest.approx([0.8, 0.2, 0.5])
+    assert m_space.margin_factor(g, lo, hi) == pytest.approx(0.4)
+    c = m_space.finger_conditioning("f", 1.0, theta, [1.0, -1.0, 0.0], lo, hi)
+    assert c.factor == pytest.approx(0.5 * 0.4) and c.margin == pytest.approx(0.2)
+    assert m_space.proximity(0.25) == 0.25 and m_space.proximity(1.0) == 1.0
+    assert m_space.point(1.0, 0.5, 0.25, MSpaceWeights(1, 2, 4)).T == pytest.approx(3.0)
+
+
+def test_rule2_pose_moves_a_point_with_the_object():
+    c = np.array([0.01, -0.02, 0.03])
+    m = Motion(rotation_axis=(0, 0, 1), rotation_angle_deg=90.0, translation=(0.0, 0.0, 0.02))
+    R, p = m.pose(1.0, c)
+    x = c + np.array([0.035, 0.0, 0.0])  # a point of the object, object frame
+    # a quarter turn about z through c takes c + r e_x to c + r e_y, then up by t
+    assert to_base(R, p, x) == pytest.approx(c + np.array([0.0, 0.035, 0.02]), abs=1e-12)
+    assert to_base(R, p, c) == pytest.approx(c + np.array([0.0, 0.0, 0.02]), abs=1e-12)
+    # the palm, held in the base frame, seen from the object frame and back
+    palm, Rp = np.array([-0.09, 0.01, -0.07]), rotation_matrix((1, 1, 0), 0.3)
+    xo, Ro = palm_in_object(R, p, palm, Rp)
+    assert to_base(R, p, xo) == pytest.approx(palm) and R @ Ro == pytest.approx(Rp)
+    # dx/ds by finite differences of the pose, seen in the object frame
+    s, h = 0.4, 1e-6
+    Rs, ps = m.pose(s, c)
+    fd = (to_base(*m.pose(s + h, c), x) - to_base(*m.pose(s - h, c), x)) / (2 * h)
+    assert Rs.T @ fd == pytest.approx(site_velocity(m, c, x, Rs), rel=1e-6, abs=1e-9)
+
+
+def test_bad_input_is_one_line():
+    from dexqp import manipulate
+    from dexqp.geometry.analytic import Sphere
+    from dexqp.planning.problem import GraspProblem, SiteSpec
+
+    problem = GraspProblem(Sphere(0.03), sites=(SiteSpec("a", (0.03, 0, 0)),))
+    with pytest.raises(InputError, match="hand"):
+        manipulate(problem, rotate_sphere_motion())
+    with pytest.raises(InputError, match="motion"):
+        manipulate(sphere_problem(), "turn it")
+
+
+# -- the sphere, state by state -------------------------------------------------------------
+
+
+def contacts_of(state):
+    from dexqp.grasp.contact import Contacts
+
+    P = np.array([c.position for c in state.contacts])
+    N = np.array([c.normal for c in state.contacts])
+    T = np.array([c.tangents for c in state.contacts])
+    return Contacts(P, N, T[:, 0], T[:, 1])
+
+
+def closure_of(problem, state) -> bool:
+    from dexqp.grasp.metrics import force_closure, wrench_points
+
+    W = wrench_points(
+        contacts_of(state), problem.contact.friction, problem.contact.cone_edges,
+        problem.center, problem.rho,
+    )  # fmt: skip
+    return force_closure(W, distance=False).force_closure
+
+
+def test_the_sphere_turns_90_degrees_with_gaits(run):
+    problem, result, events = run
+    assert result.status == "reached", result.message
+    assert result.gaits() >= 1
+    final = result.states[-1]
+    R = final.object.matrix()
+    angle = np.degrees(np.arctan2(R[1, 0], R[0, 0]))
+    assert angle == pytest.approx(90.0, abs=3.0)
+    assert R[:, 2] == pytest.approx([0, 0, 1], abs=1e-9)  # turned about z only
+    assert [e.kind for e in events] == [e.kind for e in result.events]
+    kinds = [e.kind for e in result.events]
+    assert kinds[0] == "migrate" and "lift" in kinds and "place" in kinds
+    for i, e in enumerate(result.events):
+        if e.kind == "lift":
+            assert [x.kind for x in result.events[i : i + 3]] == ["lift", "relocate", "place"]
+    d = result.to_dict()
+    assert d["schema"] == "dexqp.manipulation/1" and len(d["states"]) == len(result.states)
+
+
+def test_every_state_in_force_closure(run):
+    problem, result, _ = run
+    for st in result.states:
+        assert closure_of(problem, st), f"state {st.index}: not in force closure"
+
+
+def test_every_lift_leaves_a_subset_that_holds(run):
+    problem, result, _ = run
+    for e in result.events:
+        if e.kind == "lift":
+            st = result.states[e.state]
+            assert e.finger not in {c.site for c in st.contacts}
+            assert len(st.contacts) == len(problem.hand.fingers) - 1
+            assert closure_of(problem, st)
+
+
+def test_fingertips_on_the_surface_and_joints_within_limits(run):
+    problem, result, _ = run
+    hand = problem.hand.hand
+    for st in result.states:
+        theta = np.array([st.q[n] for n in hand.joint_names])
+        assert np.all(theta >= hand.lower - 1e-9) and np.all(theta <= hand.upper + 1e-9)
+        q = hand.configuration(st.palm_position, st.palm_quaternion_xyzw, theta)
+        tips = dict(zip(hand.finger_names, hand.fingertip_positions(q)))
+        R, p = st.object.matrix(), st.object.position
+        for c in st.contacts:
+            x_obj = R.T @ (tips[c.site] - p)  # the fingertip in the object frame
+            assert np.linalg.norm(x_obj - c.position) < 1e-4, (st.index, c.site)
+            assert problem.surface.distance(c.position[None])[0] < 1e-6
+    palms = {tuple(np.round(s.palm_position, 12)) for s in result.states}
+    assert len(palms) == 1  # the palm is held fixed in the base frame
+
+
+def test_final_state_meets_the_task(run):
+    from dexqp.grasp.metrics import wrench_points
+    from dexqp.grasp.wrench_set import deficiency
+
+    problem, result, _ = run
+    final = result.states[-1]
+    assert len(final.contacts) == len(problem.hand.fingers)
+    W = wrench_points(
+        contacts_of(final), problem.contact.friction, problem.contact.cone_edges,
+        problem.center, problem.rho,
+    )  # fmt: skip
+    dp, dm = deficiency(W, problem.task.t_plus, problem.task.t_minus)
+    assert max(dp.max(), dm.max()) <= 1e-6
+    assert closure_of(problem, final)
+
+
+def test_m_space_in_range_and_zeta_monotone(run):
+    _, result, _ = run
+    zetas = []
+    for st in result.states:
+        for v in (st.m_space.xi, st.m_space.pi, st.m_space.zeta):
+            assert 0.0 <= v <= 1.0
+        assert st.m_space.zeta == pytest.approx(st.progress)
+        zetas.append(st.m_space.zeta)
+    assert all(b >= a - 1e-12 for a, b in zip(zetas, zetas[1:]))
+    # states with all four contacts meet the task: xi is its epsilon factor alone
+    assert all(s.m_space.xi > 0 for s in result.states)
+
+
+def test_hold_refuses_a_subset_without_force_closure(run):
+    """rule 1's hold check against the LP: on the final grip, the three fingers without
+    the thumb are on one side of the sphere."""
+    from dexqp.manipulation import rules
+
+    problem, result, _ = run
+    final = result.states[-1]
+    ctx = rules.Context(
+        problem, result.motion, result.weights,
+        problem.hand.hand.configuration(final.palm_position, final.palm_quaternion_xyzw),
+    )  # fmt: skip
+    sites = {c.site: problem.surface.locate(c.position) for c in final.contacts}
+    theta = np.array([final.q[n] for n in problem.hand.hand.joint_names])
+    grip = rules.Grip(final.progress, sites, theta, {})
+    for f in sites:
+        rest = [g for g in sites if g != f]
+        sub = type(final)(
+            **{**final.__dict__, "contacts": tuple(c for c in final.contacts if c.site != f)}
+        )
+        h = rules.hold(ctx, grip, rest)
+        assert h.closure == closure_of(problem, sub)
+        assert not h.ok or h.closure
