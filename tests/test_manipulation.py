@@ -26,13 +26,9 @@ def sphere_problem():
 
 
 def rotate_sphere_motion() -> Motion:
-    return Motion(
-        rotation_axis=(0.0, 0.0, 1.0),
-        rotation_angle_deg=90.0,
-        step_deg=5.0,
-        min_manipulability=0.0,
-        min_joint_margin=0.0,
-    )
+    """A quarter turn about the vertical (the base frame's z, against gravity), in 5 degree
+    steps, with the default envelope (pi >= 0.1, directional joint margins >= 0.02 rad)."""
+    return Motion(rotation_axis=(0.0, 0.0, 1.0), rotation_angle_deg=90.0, step_deg=5.0)
 
 
 @pytest.fixture(scope="module")

@@ -61,6 +61,10 @@ class Motion:
         min_manipulability: the envelope: rule 1 fires when ``pi`` falls below it.
         min_joint_margin: the envelope: rule 1 fires when a joint comes closer than this
             to one of its limits [rad].
+        min_hold_epsilon: the hold requirement of rule 1 beyond force closure: the contacts
+            left when a finger is lifted must have a signed L1 epsilon of at least this
+            [N per N of normal force] (:func:`dexqp.grasp.metrics.epsilon_l1`; 0: force
+            closure alone).
         max_events: the most events (moves, lifts, migrations, places) before giving up.
         tolerance_deg, tolerance_m: the goal is reached when the remaining rotation and
             translation are within these [deg], [m].
@@ -74,6 +78,7 @@ class Motion:
     step_m: float = 0.005
     min_manipulability: float = 0.1
     min_joint_margin: float = 0.02
+    min_hold_epsilon: float = 0.0
     max_events: int = 200
     tolerance_deg: float = 0.5
     tolerance_m: float = 5e-4
@@ -103,6 +108,11 @@ class Motion:
             self,
             "min_joint_margin",
             L.JOINT_MARGIN.check("motion.min_joint_margin", self.min_joint_margin),
+        )
+        _set(
+            self,
+            "min_hold_epsilon",
+            L.THRESHOLD.check("motion.min_hold_epsilon", self.min_hold_epsilon),
         )
         _set(self, "max_events", L.MAX_EVENTS.check("motion.max_events", self.max_events))
         _set(self, "tolerance_deg", L.STEP_DEG.check("motion.tolerance_deg", self.tolerance_deg))

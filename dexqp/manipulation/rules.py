@@ -18,7 +18,8 @@ moves) onto the sites seen from the new palm pose.
 
 Rule 1 (:func:`relocations`, :func:`hold`): a finger may be lifted only if the contacts left
 *alone* meet the hold requirement (:func:`hold`: force closure by the exact LP of
-:func:`dexqp.grasp.metrics.force_closure` and, with a load or a commanded wrench, contact
+:func:`dexqp.grasp.metrics.force_closure`, a signed L1 epsilon of at least
+``motion.min_hold_epsilon`` and, with a load or a commanded wrench, contact
 forces in the friction cones that resist it with joint torques within the efforts). Its
 site is relocated by both prerogatives: the planner (:func:`dexqp.planning.planner.plan`)
 with every other site fixed (``SiteSpec(fixed=True)``), the palm fixed at its pose in the
@@ -278,9 +279,15 @@ def hold(ctx: Context, grip: Grip, fingers) -> Hold:
     if not names:
         return Hold(False, False, None, "no contact left")
     points = [grip.sites[f] for f in names]
-    closed = force_closure(ctx.wrench_points(points), distance=False).force_closure
+    W = ctx.wrench_points(points)
+    closed = force_closure(W, distance=False).force_closure
     if not closed:
         return Hold(False, False, None, f"{'+'.join(names)}: not in force closure")
+    least = ctx.motion.min_hold_epsilon
+    if least > 0:
+        e, _ = epsilon_l1(W)
+        if e < least:
+            return Hold(False, True, None, f"{'+'.join(names)}: epsilon {e:.3g} < {least:g}")
     w = ctx.wrench(grip.s)
     if w is None:
         return Hold(True, True, None)
