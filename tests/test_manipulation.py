@@ -32,12 +32,22 @@ def rotate_sphere_motion() -> Motion:
 
 
 @pytest.fixture(scope="module")
-def run():
-    from dexqp import manipulate
+def planned():
+    from dexqp.planning.planner import plan
 
     problem = sphere_problem()
+    return problem, plan(problem)
+
+
+@pytest.fixture(scope="module")
+def run(planned):
+    from dexqp import manipulate
+
+    problem, grasp = planned
     events = []
-    result = manipulate(problem, rotate_sphere_motion(), progress=lambda e, s: events.append(e))
+    result = manipulate(
+        problem, rotate_sphere_motion(), grasp=grasp, progress=lambda e, s: events.append(e)
+    )
     return problem, result, events
 
 
@@ -131,7 +141,7 @@ def test_the_sphere_turns_90_degrees_with_gaits(run):
     assert R[:, 2] == pytest.approx([0, 0, 1], abs=1e-9)  # turned about z only
     assert [e.kind for e in events] == [e.kind for e in result.events]
     kinds = [e.kind for e in result.events]
-    assert kinds[0] == "migrate" and "lift" in kinds and "place" in kinds
+    assert "lift" in kinds and "place" in kinds and "migrate" not in kinds
     for i, e in enumerate(result.events):
         if e.kind == "lift":
             assert [x.kind for x in result.events[i : i + 3]] == ["lift", "relocate", "place"]
@@ -223,3 +233,44 @@ def test_hold_refuses_a_subset_without_force_closure(run):
         h = rules.hold(ctx, grip, rest)
         assert h.closure == closure_of(problem, sub)
         assert not h.ok or h.closure
+
+
+def test_without_a_grasp_rule_1_migrates_every_site(planned, monkeypatch):
+    """No contact system yet: the planner's grasp (here the fixture's, as plan returns it)
+    is the first state, recorded as a rule-1 "migrate" event."""
+    import dexqp.planning.planner as planner
+    from dexqp import manipulate
+
+    problem, grasp = planned
+    calls = []
+    monkeypatch.setattr(planner, "plan", lambda p: calls.append(p) or grasp)
+    motion = Motion(translation=(0.01, 0.0, 0.0), step_m=0.005)
+    result = manipulate(problem, motion)
+    assert calls == [problem]
+    assert (result.events[0].rule, result.events[0].kind) == (1, "migrate")
+    assert result.states[0].progress == 0.0
+    assert result.status == "reached", result.message
+    # a commanded push: the centre of mass moves by t, the object does not turn
+    final = result.states[-1]
+    assert final.object.matrix() == pytest.approx(np.eye(3), abs=1e-12)
+    assert final.object.position == pytest.approx([0.01, 0.0, 0.0], abs=1e-12)
+    hand = problem.hand.hand
+    for st in result.states:
+        theta = np.array([st.q[n] for n in hand.joint_names])
+        tips = dict(zip(hand.finger_names, hand.fingertip_positions(
+            hand.configuration(st.palm_position, st.palm_quaternion_xyzw, theta))))  # fmt: skip
+        for c in st.contacts:  # the fingertips pushed along with the object
+            assert np.linalg.norm(tips[c.site] - (c.position + st.object.position)) < 1e-4
+
+
+def test_no_rule_improves_names_the_requirement(planned):
+    """An envelope no grip meets (pi >= 1) ends with relax_task naming it."""
+    from dexqp import manipulate
+
+    problem, grasp = planned
+    motion = Motion(rotation_axis=(0, 0, 1), rotation_angle_deg=90.0, min_manipulability=1.0)
+    result = manipulate(problem, motion, grasp=grasp)
+    assert result.status == "relax_task" and not result.reached
+    assert result.relax == "motion.min_manipulability"
+    assert "no rule improves" in result.message
+    assert all(s.m_space.pi < 1.0 for s in result.states)

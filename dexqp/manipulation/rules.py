@@ -44,8 +44,13 @@ from dexqp.manipulation import m_space
 from dexqp.manipulation.motion import Motion, MSpaceWeights
 from dexqp.manipulation.result import MSpacePoint
 
-#: [m] a fingertip farther than this from its site has left it (IK's tolerance is 1e-5)
+#: [m] a fingertip farther than this from its site has left it
 REACH = 1e-4
+#: [m] rule 2's IK tolerance: the planner's (0.1 hand.reach_tolerance), so that a moved
+#: grip is one the planner accepts as a start
+TIP_TOLERANCE = 1e-5
+#: Gauss-Newton iterations of rule 2's IK (a 5 degree step takes a handful)
+MOVE_ITERATIONS = 50
 #: [m] the lifted fingertip hovers this far out along the new site's normal (relocate state)
 HOVER = 0.005
 
@@ -73,6 +78,8 @@ def site_velocity(motion: Motion, center, x, R) -> np.ndarray:
     return rot + np.asarray(R, float).T @ np.asarray(motion.translation, float)
 
 
+#: the most step QPs of one relocation (the sphere example's converge in 10-15)
+RELOCATION_ITERATIONS = 40
 #: [rad] a joint this close to a limit may only move away from it (joint_rates)
 AT_LIMIT = 0.05
 #: [m^2 / rad^2] the damping of joint_rates
@@ -345,12 +352,18 @@ def move(ctx: Context, grip: Grip, ds: float) -> Move:
     targets = {f: grip.sites[f].position for f in names}
     try:
         ik = solve_ik(
-            ctx.hand, q0, targets, palm="fixed", solver=ctx.setup.ik_solver, tolerance=1e-5
+            ctx.hand,
+            q0,
+            targets,
+            palm="fixed",
+            solver=ctx.setup.ik_solver,
+            tolerance=TIP_TOLERANCE,
+            max_iterations=MOVE_ITERATIONS,
         )
     except DexqpError:
         return Move(None, tuple(names), {f: np.inf for f in names})
     res = {f: ik.residual(f) for f in names}
-    bad = tuple(f for f in names if res[f] > REACH)
+    bad = tuple(f for f in names if res[f] > TIP_TOLERANCE)
     if bad:
         return Move(None, bad, res)
     theta = ctx.hand.joints(ik.q)
@@ -416,7 +429,12 @@ def relocate(ctx: Context, grip: Grip, finger: str, start, fingers=None, task=No
         sites=sites,
         load=None,
         task=problem.task if task is None else task,
-        settings=replace(problem.settings, multistart=0, guidance="off"),
+        settings=replace(
+            problem.settings,
+            multistart=0,
+            guidance="off",
+            max_iterations=min(problem.settings.max_iterations, RELOCATION_ITERATIONS),
+        ),
     )
     try:
         result = plan(sub, analyse=False, bounds=False)

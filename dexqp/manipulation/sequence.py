@@ -14,7 +14,8 @@ At each state (:func:`manipulate`):
    alone meet the hold requirement (:func:`dexqp.manipulation.rules.hold`), each is
    relocated (:func:`dexqp.manipulation.rules.relocate`); the relocation that lets the
    next step pass the envelope is preferred, then the highest ``T`` of the placed state.
-   It is taken when it lets the step pass or raises ``T``; recorded as three events and
+   It is taken when it lets the step pass, or when it relocates a blocking finger and
+   raises ``T``; recorded as three events and
    states: ``lift`` (the finger off), ``relocate`` (the finger above its new site),
    ``place`` (on it). When the finger that blocks the step cannot be lifted (the others do
    not hold the object alone), a *preparatory* gait relocates another finger with the task
@@ -218,10 +219,15 @@ def manipulate(
 
 def _summary(rec: _Recorder, head: str) -> str:
     last = rec.states[-1]
-    turned = last.progress * abs(rec.ctx.motion.rotation_angle_deg)
+    m = rec.ctx.motion
+    done = []
+    if m.rotation_angle_deg:
+        done.append(f"{last.progress * abs(m.rotation_angle_deg):.1f} deg")
+    if np.any(np.asarray(m.translation)):
+        done.append(f"{last.progress * float(np.linalg.norm(m.translation)) * 1e3:.1f} mm")
     gaits = sum(e.kind == "place" for e in rec.events)
     moves = sum(e.kind == "move" for e in rec.events)
-    return f"{head}: s = {last.progress:.3f} ({turned:.1f} deg), {moves} moves, {gaits} gaits"
+    return f"{head}: s = {last.progress:.3f} ({', '.join(done)}), {moves} moves, {gaits} gaits"
 
 
 def _envelope(ctx: rules.Context, trial: rules.Move):
@@ -288,7 +294,8 @@ def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, w
             best = (key, f, rel)
         if passes and f in blocking:
             break  # the blocking finger's own gait lets the step pass: taken
-    if best is not None and (best[0][0] or best[0][1] > T0 + 1e-9):
+    # taken when it lets the step pass, or when it is the blocking finger's and raises T
+    if best is not None and (best[0][0] or (best[1] in blocking and best[0][1] > T0 + 1e-9)):
         (_, T), f, rel = best
         note = f"{why[1]}; the others hold alone"
         return _gait_events(ctx, grip, f, rel, note)
