@@ -245,7 +245,10 @@ class Context:
             return 0.0
         ctx = self.plan_context
         delta = np.maximum(0.0, ctx.thresholds - ctx.supports(points))
-        e, _ = epsilon_l1(W)
+        try:
+            e, _ = epsilon_l1(W)
+        except NumericalError:  # a flat hull (qhull): no ball inside
+            e = 0.0
         return m_space.stability(True, delta, ctx.thresholds, ctx.weights, e)
 
     def wrench_points(self, points) -> np.ndarray:
@@ -292,7 +295,10 @@ def hold(ctx: Context, grip: Grip, fingers) -> Hold:
         return Hold(False, False, None, f"{'+'.join(names)}: not in force closure")
     least = ctx.motion.min_hold_epsilon
     if least > 0:
-        e, _ = epsilon_l1(W)
+        try:
+            e, _ = epsilon_l1(W)
+        except NumericalError:
+            e = 0.0
         if e < least:
             return Hold(False, True, None, f"{'+'.join(names)}: epsilon {e:.3g} < {least:g}")
     w = ctx.wrench(grip.s)
@@ -360,7 +366,7 @@ def move(ctx: Context, grip: Grip, ds: float) -> Move:
             tolerance=TIP_TOLERANCE,
             max_iterations=MOVE_ITERATIONS,
         )
-    except DexqpError:
+    except (DexqpError, ValueError, np.linalg.LinAlgError):  # a failed IK QP: cannot follow
         return Move(None, tuple(names), {f: np.inf for f in names})
     res = {f: ik.residual(f) for f in names}
     bad = tuple(f for f in names if res[f] > TIP_TOLERANCE)

@@ -12,7 +12,8 @@ At each state (:func:`manipulate`):
    motion.min_joint_margin`` [rad] (:mod:`dexqp.manipulation.m_space`).
 3. *Rule 1* otherwise: among the fingers in contact whose removal leaves contacts that
    alone meet the hold requirement (:func:`dexqp.manipulation.rules.hold`), each is
-   relocated (:func:`dexqp.manipulation.rules.relocate`); the relocation that lets the
+   relocated (:func:`dexqp.manipulation.rules.relocate`, from its reset point, else from its
+   current site); the relocation that lets the
    next step pass the envelope is preferred, then the highest ``T`` of the placed state.
    It is taken when it lets the step pass, or when it relocates a blocking finger and
    raises ``T``; recorded as three events and
@@ -284,7 +285,10 @@ def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, w
     best = None
     for f in order:
         lifted = replace(grip, sites={g: sp for g, sp in grip.sites.items() if g != f})
-        rel = rules.relocate(ctx, lifted, f, rules.reset_point(ctx, grip, f))
+        reset = rules.reset_point(ctx, grip, f)
+        rel = rules.relocate(ctx, lifted, f, reset)
+        if rel.grip is None and np.linalg.norm(reset - grip.sites[f].position) > 1e-3:
+            rel = rules.relocate(ctx, lifted, f, grip.sites[f].position)  # from where it is
         if rel.grip is None:
             continue
         passes = _envelope(ctx, rules.move(ctx, rel.grip, ds)) is None
