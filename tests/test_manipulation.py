@@ -274,3 +274,39 @@ def test_no_rule_improves_names_the_requirement(planned):
     assert result.relax == "motion.min_manipulability"
     assert "no rule improves" in result.message
     assert all(s.m_space.pi < 1.0 for s in result.states)
+
+
+def test_hold_resists_a_commanded_wrench_within_the_efforts(run):
+    """With a commanded wrench the hold asks for contact forces in the cones and joint
+    torques tau = J^T f within the URDF efforts (about 1 N m): a 1 N push is held, a
+    1000 N push needs torques of the order of 1000 N x 0.05 m and is refused."""
+    from dexqp.manipulation import rules
+
+    problem, result, _ = run
+    final = result.states[-1]
+    hand = problem.hand.hand
+    palm = hand.configuration(final.palm_position, final.palm_quaternion_xyzw)
+    sites = {c.site: problem.surface.locate(c.position) for c in final.contacts}
+    theta = np.array([final.q[n] for n in hand.joint_names])
+    grip = rules.Grip(final.progress, sites, theta, {})
+    verdicts = []
+    for push in (1.0, 1000.0):
+        motion = Motion(rotation_axis=(0, 0, 1), rotation_angle_deg=90.0,
+                        wrench=(push, 0.0, 0.0, 0.0, 0.0, 0.0))  # fmt: skip
+        ctx = rules.Context(problem, motion, result.weights, palm)
+        verdicts.append(rules.hold(ctx, grip, list(sites)))
+    assert verdicts[0].ok and verdicts[0].forces is True
+    assert not verdicts[1].ok and verdicts[1].closure and verdicts[1].forces is False
+    assert "efforts" in verdicts[1].reason
+
+
+def test_max_events_stops_the_sequence(planned):
+    from dexqp import manipulate
+
+    problem, grasp = planned
+    motion = Motion(rotation_axis=(0, 0, 1), rotation_angle_deg=90.0, max_events=3)
+    result = manipulate(problem, motion, grasp=grasp)
+    # the loop stops at the first state with >= 3 events; a gait's three are not split
+    assert result.status == "max_events" and 3 <= len(result.events) <= 3 + 2
+    assert len(result.states) == len(result.events) + 1  # state 0 and one per event
+    assert result.states[-1].progress < 1.0

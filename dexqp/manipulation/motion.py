@@ -65,7 +65,8 @@ class Motion:
             left when a finger is lifted must have a signed L1 epsilon of at least this
             [N per N of normal force] (:func:`dexqp.grasp.metrics.epsilon_l1`; 0: force
             closure alone).
-        max_events: the most events (moves, lifts, migrations, places) before giving up.
+        max_events: the most events (moves, lifts, migrations, places) before giving up
+            (checked between rules: a gait's lift, relocate and place are not split).
         tolerance_deg, tolerance_m: the goal is reached when the remaining rotation and
             translation are within these [deg], [m].
     """
