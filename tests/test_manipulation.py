@@ -310,3 +310,26 @@ def test_max_events_stops_the_sequence(planned):
     assert result.status == "max_events" and 3 <= len(result.events) <= 3 + 2
     assert len(result.states) == len(result.events) + 1  # state 0 and one per event
     assert result.states[-1].progress < 1.0
+
+
+def test_a_failed_initial_plan_is_reported(planned, monkeypatch):
+    from dataclasses import replace
+
+    import dexqp.planning.planner as planner
+    from dexqp import manipulate
+    from dexqp.errors import UnreachableSite
+
+    problem, grasp = planned
+    motion = rotate_sphere_motion()
+
+    def unreachable(p):
+        raise UnreachableSite("site thumb (finger thumb) is unreachable")
+
+    monkeypatch.setattr(planner, "plan", unreachable)
+    result = manipulate(problem, motion)
+    assert result.status == "relax_task" and result.states == ()
+    assert "unreachable" in result.message and result.to_dict()["states"] == []
+    monkeypatch.setattr(planner, "plan", lambda p: replace(grasp, status="stalled"))
+    result = manipulate(problem, motion)
+    assert (result.status, result.relax) == ("relax_task", "task.robustness")
+    assert [e.kind for e in result.events] == ["migrate"] and len(result.states) == 1

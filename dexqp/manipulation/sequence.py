@@ -37,7 +37,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from dexqp.errors import InputError
+from dexqp.errors import DexqpError, InputError
 from dexqp.manipulation import rules
 from dexqp.manipulation.motion import Motion, MSpaceWeights
 from dexqp.manipulation.result import (
@@ -138,8 +138,14 @@ def manipulate(
     weights = MSpaceWeights() if weights is None else weights
     t0 = time.perf_counter()
     migrated = grasp is None
+    failure = None
     if migrated:
-        grasp = plan(problem)
+        try:
+            grasp = plan(problem)
+        except InputError:
+            raise
+        except DexqpError as exc:  # a numerical failure of the planner: reported
+            failure = f"no initial grasp: {exc}"
     t_grasp = time.perf_counter() - t0
     model = {
         "friction": problem.contact.friction,
@@ -148,6 +154,12 @@ def manipulate(
         "center_of_mass": problem.center,
     }
     task = {"positive": problem.task.t_plus, "negative": problem.task.t_minus}
+    if failure is not None:
+        total = time.perf_counter() - t0
+        return ManipulationResult(
+            "relax_task", motion, weights, model, task, (), (), "task.robustness", failure,
+            {"grasp": t_grasp, "rules": 0.0, "total": total},
+        )  # fmt: skip
     if grasp.q is None or len(grasp.sites) != len(problem.hand.fingers):
         raise InputError("grasp", "a plan result of the problem's hand", grasp.status)
     ctx = rules.Context(problem, motion, weights, grasp.q)
@@ -177,7 +189,9 @@ def manipulate(
     else:
         rec.state(grip)
     if not grasp.converged:
-        return finish("relax_task", f"the initial grasp {grasp.status}: {grasp.message}", "task")
+        only_epsilon = grasp.deficient() == ["epsilon"]
+        relax = "task.min_epsilon" if only_epsilon else "task.robustness"
+        return finish("relax_task", f"the initial grasp {grasp.status}: {grasp.message}", relax)
 
     step = 1.0 / motion.steps()
     gaits_in_a_row = 0
