@@ -50,7 +50,7 @@ _LAZY = {
     "load_task": "dexqp.io.taskfile",
     "problem_from_table": "dexqp.io.taskfile",
     "deficiency": "dexqp.grasp.wrench_set",
-    "paper_residual": "dexqp.grasp.wrench_set",
+    "paper_residual": "dexqp.grasp.residual",
     "support": "dexqp.grasp.wrench_set",
     "internal_forces": "dexqp.grasp.internal_forces",
     "validate": "dexqp.validation",

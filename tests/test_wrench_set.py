@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from dexqp.grasp.contact import primitive_wrenches
-from dexqp.grasp.wrench_set import DIRECTIONS, deficiency, paper_residual, support, wrench_basis
+from dexqp.grasp.residual import paper_residual, wrench_basis
+from dexqp.grasp.wrench_set import DIRECTIONS, deficiency, support
 
 R, MU = 0.05, 0.5
 

@@ -1,4 +1,4 @@
-"""The grasp wrench set, its support function, the deficiency and the paper's residual.
+"""The grasp wrench set, its support function and the deficiency.
 
 With primitive wrenches ``w_ij`` (see :mod:`dexqp.grasp.contact`), each contact
 pressing with a normal force of at most 1 (docs/definitions.md):
@@ -10,10 +10,8 @@ Deficiency of the twelve task terms, for DOF j with unit vector e_j:
 
     delta+_j = max(0, t+_j - h(+e_j)),     delta-_j = max(0, t-_j - h(-e_j))
 
-The paper's residual (section 2.2): with B an orthonormal basis of span{w_ij},
-``M+_b = h(b)``, ``M-_b = -h(-b)`` and for a task 6-vector T
-
-    MAG_b = min(T.b, M+_b) if T.b > 0 else max(T.b, M-_b),     E(T) = T - sum_b MAG_b b
+The paper's residual E(T) (section 2.2), built on this support function, is in
+:mod:`dexqp.grasp.residual`.
 """
 
 from __future__ import annotations
@@ -97,34 +95,6 @@ def deficiency(W: np.ndarray, t_plus, t_minus) -> tuple[np.ndarray, np.ndarray]:
     dp = np.maximum(0.0, np.asarray(t_plus, dtype=float) - h[:6])
     dm = np.maximum(0.0, np.asarray(t_minus, dtype=float) - h[6:])
     return dp, dm
-
-
-def wrench_basis(W: np.ndarray, rank_tol: float = 1e-9) -> np.ndarray:
-    """Orthonormal basis of span{w_ij}, (r, 6), by SVD; singular values below
-    ``rank_tol * max(1, s_max)`` are treated as zero."""
-    A = np.asarray(W, dtype=float).reshape(-1, 6)
-    if A.size == 0:
-        return np.zeros((0, 6))
-    _, s, Vt = np.linalg.svd(A, full_matrices=False)
-    r = int(np.sum(s > rank_tol * max(1.0, s[0] if s.size else 0.0)))
-    return Vt[:r]
-
-
-def paper_residual(W: np.ndarray, T, rank_tol: float = 1e-9) -> np.ndarray:
-    """The paper's residual ``E(T) = T - sum_b MAG_b b`` (6,) [N] (section 2.2;
-    docs/definitions.md).
-
-    Depends on the (SVD) basis when the wrenches span all six dimensions.
-    """
-    T = np.asarray(T, dtype=float)
-    B = wrench_basis(W, rank_tol)
-    if B.shape[0] == 0:
-        return T.copy()
-    Mp = support(W, B)  # (r,)
-    Mm = -support(W, -B)
-    Tb = B @ T
-    mag = np.where(Tb > 0, np.minimum(Tb, Mp), np.maximum(Tb, Mm))
-    return T - mag @ B
 
 
 # -- surrogates of a zero support (the step QP's plateaus, docs/planner.md) ----------------

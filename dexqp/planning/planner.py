@@ -61,7 +61,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from dexqp.errors import SingularJacobian, SolverFailure, UnreachableSite
-from dexqp.grasp.wrench_set import direction_names, paper_residual
+from dexqp.grasp.residual import canonical_basis, paper_residual
+from dexqp.grasp.wrench_set import direction_names
 from dexqp.planning.problem import GraspProblem
 from dexqp.planning.result import HistoryEntry, PlanResult, Timing
 from dexqp.planning.starts import check_backends, extra_starts, prepare, project_starts
@@ -75,6 +76,13 @@ from dexqp.planning.strategies import (
     Stagnation,
     Verdict,
     closure_note,
+)
+
+#: the note of a plan that the paper-residual objective cannot take further
+RESIDUAL_NOTE = (
+    "the paper's residual is zero (w+ |E(T+)|^2 + w- |E(T-)|^2 <= tolerance^2) but"
+    " deficiencies remain: along each basis vector the task is within the magnitudes,"
+    " along an axis it is not"
 )
 
 
@@ -226,6 +234,9 @@ class Planner:
         the pattern search when the trust region has collapsed."""
         if self.finishes(state, run):
             return self.apply(run.closure.finish(state), state, progress)
+        if self.residual_vanished(state):
+            progress.stop(Verdict("stalled", RESIDUAL_NOTE))
+            return state
         if progress.iterations >= self.settings.max_iterations:
             progress.stop(self.iteration_limit(state, run))
             return state
@@ -245,6 +256,13 @@ class Planner:
         if state.radius < self.settings.trust_region_min * self.rho:
             return self.collapsed(state, run, progress)
         return state
+
+    def residual_vanished(self, state: PlanState) -> bool:
+        """With the paper-residual objective: ``w+ |E(T+)|^2 + w- |E(T-)|^2 <=
+        tolerance^2`` while the targets are not met (nothing left to minimise)."""
+        ctx = self.context
+        tol = self.settings.tolerance
+        return ctx.paper_objective and not state.targets_met and state.residual <= tol * tol
 
     def finishes(self, state: PlanState, run: Strategies) -> bool:
         """The targets are met (and the hand is not polishing), or the closure phase has
@@ -424,6 +442,7 @@ class Planner:
             objective=state.objective,
             paper_residual_plus=paper_residual(W, tp),
             paper_residual_minus=paper_residual(W, -tm),
+            paper_residual_rank=canonical_basis(W).rank,
             history=tuple(progress.history),
             timing=timing,
             message=msg,
@@ -578,6 +597,7 @@ def infeasible_result(problem: GraspProblem, bounds) -> PlanResult:
         objective=objective,
         paper_residual_plus=paper_residual(W, tp),
         paper_residual_minus=paper_residual(W, -tm),
+        paper_residual_rank=canonical_basis(W).rank,
         history=(HistoryEntry.start(objective, sites),),
         timing=Timing(bounds.time_s + time.perf_counter() - t0, 0.0, 0.0),
         message=bounds.message(),
@@ -611,7 +631,7 @@ def approach_plan(problem: GraspProblem) -> PlanResult:
             break
     best = min(
         range(len(runs)),
-        key=lambda r: (not runs[r].converged, runs[r].objective, runs[r].iterations),
+        key=lambda r: (not runs[r].converged, runs[r].minimised, runs[r].iterations),
     )
     records = []
     for i, (run, cand) in enumerate(zip(runs, search.chosen)):
@@ -641,7 +661,7 @@ def local_plan(problem: GraspProblem, starts=None) -> PlanResult:
         return runs[0]
     best = min(
         range(len(runs)),
-        key=lambda r: (not runs[r].converged, runs[r].objective, runs[r].iterations),
+        key=lambda r: (not runs[r].converged, runs[r].minimised, runs[r].iterations),
     )
     records = [r.start_record(i, i == best) for i, r in enumerate(runs)]
     timing = Timing.combined(time.perf_counter() - t0, (r.timing for r in runs))
@@ -691,7 +711,7 @@ def guided_plan(problem: GraspProblem, starts=None) -> PlanResult:
         runs.append(planner.run(c.sites, candidate=True))
         if runs[-1].converged:
             break
-    best = min(range(len(runs)), key=lambda r: (not runs[r].converged, runs[r].objective))
+    best = min(range(len(runs)), key=lambda r: (not runs[r].converged, runs[r].minimised))
     chosen, certificate_s, extra_runs = runs[best], 0.0, []
     if not chosen.converged:
         chosen, certificate_s, extra_runs = certify(planner, chosen)

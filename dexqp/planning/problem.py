@@ -301,6 +301,9 @@ class Load:
 
 
 FORMULATIONS = ("support", "forces")
+#: what the step minimises (docs/planner.md, "Objective"): the twelve per-axis
+#: deficiencies, or the paper's residual w+ |E(T+)|^2 + w- |E(T-)|^2 (section 2.2)
+OBJECTIVES = ("deficiency", "paper_residual")
 GUIDANCE = ("auto", "off")
 DIVERSITY = ("starts", "off")
 #: the planner's integers and their limits (dexqp.limits, docs/limits.md)
@@ -367,6 +370,11 @@ class PlannerSettings:
             its last ``stagnation_window`` accepted steps together lowered the merit by
             less than ``stagnation_tol`` (relative); see docs/planner.md for the
             measured defaults.
+        objective: what the steps minimise: "deficiency" (``sum_j w_j delta_j^2``) or
+            "paper_residual" (``w+ |E(T+)|^2 + w- |E(T-)|^2``, the paper's 6-D residual
+            in the canonical basis, :mod:`dexqp.grasp.residual`; the task's axes only,
+            one weight per sense, the ``support`` formulation). The epsilon term and
+            the hand's terms are added to either.
     """
 
     max_iterations: int = 200
@@ -391,6 +399,7 @@ class PlannerSettings:
     sample_points: int = DEFAULT_COUNT
     stagnation_window: int = 5
     stagnation_tol: float = 0.01
+    objective: str = "deficiency"
 
     def __post_init__(self):
         for name, limit in PLANNER_INTEGERS.items():
@@ -418,6 +427,7 @@ class PlannerSettings:
         L.choice("planner.guidance", self.guidance, GUIDANCE)
         L.choice("planner.diversity", self.diversity, DIVERSITY)
         L.choice("planner.formulation", self.formulation, FORMULATIONS)
+        L.choice("planner.objective", self.objective, OBJECTIVES)
 
 
 @dataclass(frozen=True)
@@ -459,12 +469,34 @@ class GraspProblem:
             )
         if self.task.min_epsilon is None:
             _set(self, "task", replace(self.task, min_epsilon=auto_min_epsilon(self)))
+        if self.settings.objective == "paper_residual":
+            self._check_paper_residual()
         if self.contact.center_of_mass is None and self.surface.default_center_of_mass() is None:
             raise InputError(
                 "object.center_of_mass",
                 "a centre of mass (the surface is not watertight, so none can be computed)",
                 None,
             )
+
+    def _check_paper_residual(self) -> None:
+        """What ``planner.objective = "paper_residual"`` needs: the paper's task vector
+        (the twelve axes), one weight per sense and the ``support`` formulation."""
+        want = 'planner.objective = "paper_residual" needs'
+        if self.task.directions != "axes":
+            raise InputError("task.directions", f'{want} "axes" (the paper\'s task vector)',
+                             self.task.directions)  # fmt: skip
+        for name in ("weights_positive", "weights_negative"):
+            w = getattr(self.task, name)
+            if len(set(w)) != 1:
+                raise InputError(f"task.{name}", f"{want} six equal weights (one per sense)", w)
+        if self.settings.formulation != "support":
+            raise InputError("planner.formulation", f'{want} "support"', self.settings.formulation)
+
+    @property
+    def residual_weights(self) -> tuple[float, float]:
+        """``(w+, w-)`` of the paper-residual objective: the task's weights of each sense
+        (their first entry; the six are equal when that objective is chosen)."""
+        return float(self.task.weights_positive[0]), float(self.task.weights_negative[0])
 
     def _check_parts(self) -> None:
         """Each part of the value type it must be (a Python caller may pass anything)."""

@@ -148,7 +148,9 @@ class PlanResult:
         sites: final local geometry of every site, in the problem's order.
         deficiency_plus, deficiency_minus: (6,) final delta+- [N].
         objective: final weighted sum of squared deficiencies [N^2].
-        paper_residual_plus, paper_residual_minus: (6,) E(T+), E(T-) [N].
+        paper_residual_plus, paper_residual_minus: (6,) E(T+), E(T-) [N] (the canonical
+            basis, :mod:`dexqp.grasp.residual`; T- = -t-).
+        paper_residual_rank: the rank of span{w_ij} at the final sites, or None.
         history: accepted states, history[0] the start.
         timing: wall times.
         message: one line: what happened (deficient DOF when not converged).
@@ -197,10 +199,36 @@ class PlanResult:
     direction_support: np.ndarray = field(default_factory=lambda: np.zeros(0))
     epsilon: float | None = None
     epsilon_deficiency: float = 0.0
+    paper_residual_rank: int | None = None
 
     @property
     def converged(self) -> bool:
         return self.status == "converged"
+
+    @property
+    def minimised(self) -> float:
+        """The objective the steps minimised (``planner.objective``) at the final sites
+        against the thresholds [N^2]: Phi (:attr:`objective`), or ``w+ |E(T+)|^2 + w-
+        |E(T-)|^2`` plus the epsilon term ``w_e delta_e^2``; multi-start and guided plans
+        choose the run by it."""
+        p = self.problem
+        if p.settings.objective != "paper_residual":
+            return float(self.objective)
+        wp, wm = p.residual_weights
+        Ep, Em = self.paper_residual_plus, self.paper_residual_minus
+        eps = p.task.epsilon_weight * self.epsilon_deficiency**2 if self.epsilon is not None else 0
+        return float(wp * Ep @ Ep + wm * Em @ Em + eps)
+
+    def paper_residual_json(self) -> dict:
+        """The ``paper_residual`` block: ``{positive: E(T+), negative: E(T-)}`` [N] (T- the
+        negative-sense task vector ``-t-``, not negated back), ``squared_norm``
+        ``|E(T+)|^2 + |E(T-)|^2`` [N^2] and ``rank``, the rank of span{w_ij} at the final
+        sites (the canonical basis, :mod:`dexqp.grasp.residual`)."""
+        Ep, Em = self.paper_residual_plus, self.paper_residual_minus
+        out = signed_pair(Ep, Em)
+        out["squared_norm"] = float(Ep @ Ep + Em @ Em)
+        out["rank"] = self.paper_residual_rank
+        return out
 
     @property
     def deficiency(self) -> np.ndarray:
@@ -369,6 +397,7 @@ class PlanResult:
             "worst_direction": self.worst_direction(),
             "epsilon": self.epsilon_json(),
             "objective": float(self.objective),
+            "planner_objective": p.settings.objective,
             "manipulability_error": self.manipulability_error,
             "sites": self.sites_json(),
             "hand": self.hand_json(),
@@ -378,7 +407,7 @@ class PlanResult:
             "timing": self.timing.to_json(),
             "message": self.message,
             "deficient": self.deficient(),
-            "paper_residual": signed_pair(self.paper_residual_plus, self.paper_residual_minus),
+            "paper_residual": self.paper_residual_json(),
             "object": p.surface.describe(),
             "task_file": p.source,
             "rejected_steps": int(self.rejected_steps),

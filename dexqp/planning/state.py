@@ -7,6 +7,12 @@ wrenches and their supports, and what the planner decides on:
     Phi     = sum_j w_j max(0, t_j - h_j(s))^2            true objective (thresholds t) [N^2]
     merit   = sum_j w_j delta_j^2 + kappa sum_j w_j delta_j + lambda_m |r|^2
 
+With ``planner.objective = "paper_residual"`` the deficiency part ``sum_j w_j delta_j^2``
+of the merit (and its penalty ``kappa sum_j w_j delta_j``) is replaced by the paper's
+residual against the targets, ``w+ |E(T+)|^2 + w- |E(T-)|^2`` with ``T+ = t'+`` and
+``T- = -t'-`` (:mod:`dexqp.grasp.residual`; the penalty ``kappa (w+ |e(T+)|_1 + w-
+|e(T-)|_1)``); ``objective`` (Phi) stays the deficiencies' and is reported.
+
 With ``task.min_epsilon = t_e > 0`` the signed L1 epsilon e(s) (:mod:`dexqp.grasp.epsilon`)
 is one more term of both: ``w_e max(0, t_e - e)^2`` (and ``kappa w_e max(0, t_e - e)``),
 and "met" needs ``e >= t_e - tol`` too.
@@ -34,6 +40,7 @@ from dexqp.errors import SingularJacobian
 from dexqp.geometry.surface import SurfacePoint
 from dexqp.grasp.contact import wrenches_at
 from dexqp.grasp.epsilon import signed_epsilon
+from dexqp.grasp.residual import weighted_residual
 from dexqp.grasp.wrench_set import support
 from dexqp.planning.problem import GraspProblem
 from dexqp.planning.result import HistoryEntry
@@ -56,6 +63,8 @@ class PlanContext:
         rho: torque scale [m]; mu: friction coefficient (the problem's, resolved once).
         min_epsilon, epsilon_weight: t_e [N] and w_e of the task's epsilon term (t_e = 0:
             none).
+        objective: ``planner.objective``, "deficiency" or "paper_residual".
+        residual_weights: ``(w+, w-)`` of the paper-residual objective.
     """
 
     problem: GraspProblem
@@ -68,6 +77,8 @@ class PlanContext:
     directions: np.ndarray
     min_epsilon: float = 0.0
     epsilon_weight: float = 0.0
+    objective: str = "deficiency"
+    residual_weights: tuple[float, float] = (1.0, 1.0)
 
     @classmethod
     def from_problem(cls, problem: GraspProblem) -> PlanContext:
@@ -83,6 +94,8 @@ class PlanContext:
             directions=problem.task.direction_vectors,
             min_epsilon=problem.task.min_epsilon,
             epsilon_weight=problem.task.epsilon_weight,
+            objective=problem.settings.objective,
+            residual_weights=problem.residual_weights,
         )
 
     @property
@@ -127,6 +140,28 @@ class PlanContext:
             W, _ = self.wrenches(sites)
         e = signed_epsilon(W)
         return e, max(0.0, self.min_epsilon - e)
+
+    @property
+    def paper_objective(self) -> bool:
+        """Whether the steps minimise the paper's residual (``planner.objective``)."""
+        return self.objective == "paper_residual"
+
+    def residual(self, targets: np.ndarray, sites=None, W=None) -> tuple[float, float]:
+        """``(w+ |E(T+)|^2 + w- |E(T-)|^2 [N^2], w+ |e(T+)|_1 + w- |e(T-)|_1 [N])`` against
+        the targets (``T+ = t'+``, ``T- = -t'-``) at the sites (or their wrenches W)
+        (:func:`dexqp.grasp.residual.weighted_residual`)."""
+        if W is None:
+            W, _ = self.wrenches(sites)
+        t = np.asarray(targets, dtype=float)
+        return weighted_residual(W, t[:6], -t[6:12], *self.residual_weights)
+
+    def task_value(self, targets, supports, sites=None, W=None) -> float:
+        """The squared task part of the merit: ``sum_j w_j max(0, t'_j - h_j)^2``, or with
+        the paper-residual objective ``w+ |E(T+)|^2 + w- |E(T-)|^2`` [N^2] (no penalty,
+        no epsilon)."""
+        if self.paper_objective:
+            return self.residual(targets, sites, W)[0]
+        return float(self.weights @ np.maximum(0.0, targets - supports) ** 2)
 
     def penalty(self, delta: np.ndarray) -> float:
         """kappa sum_j w_j delta_j [N]: the exact penalty that gives the task priority over
@@ -186,6 +221,8 @@ class PlanState:
         radius: the trust-region radius [m] of the next step from this state.
         epsilon: the signed L1 epsilon e [N] (0 when the task asks none).
         epsilon_deficiency: ``max(0, t_e - e)`` [N] (0 when the task asks none).
+        residual: ``w+ |E(T+)|^2 + w- |E(T-)|^2`` [N^2] against the targets with the
+            paper-residual objective (0 with the deficiency objective: not computed).
         origin: what produced the state: "start", "qp" or "search".
         W: (n, k, 6) primitive wrenches at the sites, or None (not computed).
         dW: (n, k, 6, 2) their derivatives [N/m], or None (see :meth:`with_derivatives`).
@@ -209,6 +246,7 @@ class PlanState:
     dW: np.ndarray | None = field(default=None, repr=False)
     epsilon: float = 0.0
     epsilon_deficiency: float = 0.0
+    residual: float = 0.0
 
     @property
     def positions(self) -> np.ndarray:
@@ -288,7 +326,16 @@ def evaluate(
         supports = support(W, context.directions)
     weights, tol = context.weights, context.settings.tolerance
     delta = np.maximum(0.0, targets - supports)
-    task_merit = float(weights @ delta**2) + context.penalty(delta)
+    residual = 0.0
+    if context.paper_objective:
+        if W is None:
+            W, _ = context.wrenches(sites)
+        residual, l1 = context.residual(targets, W=W)
+        task_merit = residual
+        if context.hand is not None and context.kappa:
+            task_merit += context.kappa * l1
+    else:
+        task_merit = float(weights @ delta**2) + context.penalty(delta)
     e, de, eps_objective = 0.0, 0.0, 0.0
     if context.min_epsilon > 0:
         if epsilon is None:
@@ -328,4 +375,5 @@ def evaluate(
         W=W,
         epsilon=e,
         epsilon_deficiency=de,
+        residual=residual,
     )

@@ -85,7 +85,8 @@ class StepProblem:
         margin: the QP aims at t_j + margin [N].
         formulation: "support" or "forces".
         nv: number of hand tangent variables u (after y in x; 0 without a hand).
-        hand_A, hand_b: the least-squares terms ``|A [y ; u] - b|^2`` of all terms, or None.
+        hand_A, hand_b: the least-squares terms ``|A [y ; u] - b|^2`` of all terms (the
+            hand's, the paper residual's part outside the span), or None.
         hand_scale: (nv,) ``dq = hand_scale * u``, or None.
         linear_weight: kappa of the linear slack cost ``kappa sum_j w_j sigma_j``.
         terms: the names of the terms, in the order they were stacked.
@@ -254,8 +255,8 @@ def build_step(state: PlanState, terms=None) -> StepProblem:
         margin=model.get("margin", ctx.settings.margin),
         formulation="forces" if lay.n_lambda else "support",
         nv=lay.nv,
-        hand_A=None if lay.nv == 0 else A,
-        hand_b=None if lay.nv == 0 else b,
+        hand_A=A,
+        hand_b=b,
         hand_scale=None if lay.nv == 0 else point.hand_scale,
         linear_weight=model.get("linear_weight", 0.0),
         terms=tuple(type(t).__name__ for t in terms),

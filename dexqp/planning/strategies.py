@@ -209,11 +209,12 @@ class PatternSearch:
         self.directions = np.stack([np.cos(ang), np.sin(ang)], axis=1)
 
     def candidates(self, state: PlanState) -> list[tuple]:
-        """Moves that lower ``sum_j w_j max(0, t'_j - h_j)^2`` (plus ``w_e max(0, t_e -
-        e)^2`` with an epsilon term) below its value at the state, best first: list of
+        """Moves that lower ``sum_j w_j max(0, t'_j - h_j)^2`` (the paper's residual with
+        that objective, :meth:`PlanContext.task_value`; plus ``w_e max(0, t_e - e)^2``
+        with an epsilon term) below its value at the state, best first: list of
         (value [N^2], sites, length [m], supports, e or None)."""
         ctx = self.context
-        phi = float(ctx.weights @ state.deficiency**2)
+        phi = state.residual if ctx.paper_objective else float(ctx.weights @ state.deficiency**2)
         w_e = ctx.epsilon_weight if ctx.min_epsilon > 0 else 0.0
         phi += w_e * state.epsilon_deficiency**2
         step = ctx.settings.stall_step * ctx.rho
@@ -226,7 +227,7 @@ class PatternSearch:
                     ds[row] = length * d
                     cand = ctx.move(state.sites, ds)
                     h_c = ctx.supports(cand)
-                    val = float(ctx.weights @ np.maximum(0.0, state.targets - h_c) ** 2)
+                    val = ctx.task_value(state.targets, h_c, cand)
                     e_c = None
                     if w_e:
                         e_c, de = ctx.epsilon_term(cand)

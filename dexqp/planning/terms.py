@@ -7,7 +7,9 @@ The step's variable is ``x = [y ; u ; lambda ; sigma]`` (:class:`StepLayout`):
                         joint steps; scale = rho [m] for the palm translation, 1 elsewhere)
     lambda (D n k)      pyramid edge weights (``forces`` formulation only)
     sigma  (D)          slacks of the deficiencies of the task's D directions [N]
-                        (D = 12, the axes, unless the task asks for more directions)
+                        (D = 12, the axes, unless the task asks for more directions;
+                        with ``planner.objective = "paper_residual"`` D = 4 r, the
+                        deficiencies along +-b of E(T+) and E(T-), :class:`PaperResidual`)
     sigma_e (0 or 1)    the slack of the epsilon deficiency (``task.min_epsilon > 0``) [N]
 
 and ``z = [y ; u]`` the motion variables. A term's :class:`Contribution` may hold
@@ -34,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dexqp.grasp.epsilon import epsilon_model
+from dexqp.grasp.residual import residual_model
 from dexqp.grasp.wrench_set import (
     best_edges,
     nearest_edge_weights,
@@ -135,6 +138,12 @@ class StepPoint:
             conv{w_ij} below :data:`EPSILON_BAND` above the target and their linearised
             offsets ``b_f(y) = b_f + slope_f . y`` [N] (:mod:`dexqp.grasp.epsilon`), or
             None when the task asks no epsilon.
+        residual_models: with ``planner.objective = "paper_residual"`` the
+            :class:`dexqp.grasp.residual.ResidualModel` of E(T+) and of E(T-) (T+ = t'+,
+            T- = -t'-), else None. Then ``support_model`` and ``projections`` are those of
+            the 4 r directions ``+b, -b`` of T+ then of T-: ``base`` the supports
+            h(sigma b), ``slope = rho (dh - dtau)`` with tau = sigma T . b their targets
+            (:func:`paper_residual_rows`), and ``plateau_model`` is all off.
     """
 
     state: PlanState
@@ -150,6 +159,7 @@ class StepPoint:
     kinematics: object = None
     finger_terms: list | None = None
     epsilon_model: tuple | None = None
+    residual_models: tuple | None = None
 
     @classmethod
     def at(cls, state: PlanState) -> StepPoint:
@@ -166,17 +176,31 @@ class StepPoint:
         setup = ctx.hand
         nv = 0 if setup is None else setup.hand.nv
         idx = np.flatnonzero(np.asarray(ctx.free, dtype=bool))
-        D = ctx.directions
+        models = None
+        if ctx.paper_objective:
+            t = np.asarray(state.targets, dtype=float)
+            models = (
+                residual_model(state.W, state.dW, t[:6]),
+                residual_model(state.W, state.dW, -t[6:12]),
+            )
+            D = np.concatenate([mod.directions for mod in models])
+        else:
+            D = ctx.directions
         m = D.shape[0]
         t_e = ctx.min_epsilon
         layout = StepLayout(int(idx.size), nv, m * n * k if forces else 0, m, int(t_e > 0))
         proj = np.einsum("jd,nkd->jnk", D, state.W)  # (m, n, k)
-        active = proj.argmax(axis=2)  # (m, n)
-        hij = np.maximum(np.take_along_axis(proj, active[..., None], axis=2)[..., 0], 0.0)
-        base = hij.sum(axis=1)
-        dWa = state.dW[idx[None, :], active[:, idx]]  # (m, nf, 6, 2)
-        grad = rho * np.einsum("jd,jida->jia", D, dWa)
-        grad[hij[:, idx] <= 0.0] = 0.0
+        if models is None:
+            active = proj.argmax(axis=2)  # (m, n)
+            hij = np.maximum(np.take_along_axis(proj, active[..., None], axis=2)[..., 0], 0.0)
+            base = hij.sum(axis=1)
+            dWa = state.dW[idx[None, :], active[:, idx]]  # (m, nf, 6, 2)
+            grad = rho * np.einsum("jd,jida->jia", D, dWa)
+            grad[hij[:, idx] <= 0.0] = 0.0
+            plateau = plateau_model(state, idx, base)
+        else:
+            base, grad, _ = paper_residual_rows(models, idx, rho)
+            plateau = (np.zeros(m, bool), np.zeros(m), np.zeros((m, 2 * idx.size)), np.ones(m))
         scale = np.ones(nv)
         scale[:3] = rho
         kin = terms = None
@@ -198,17 +222,31 @@ class StepPoint:
             y_column={int(i): 2 * c for c, i in enumerate(idx)},
             projections=proj,
             support_model=(base, grad.reshape(m, 2 * idx.size)),
-            plateau_model=plateau_model(state, idx, base),
+            plateau_model=plateau,
             hand_scale=scale,
             z_scale=np.concatenate([np.ones(2 * idx.size), scale]),
             kinematics=kin,
             finger_terms=terms,
             epsilon_model=eps,
+            residual_models=models,
         )
 
     @property
     def context(self):
         return self.state.context
+
+
+def paper_residual_rows(models, free_index: np.ndarray, rho: float):
+    """The deficiency rows of the paper's residual over the free sites: ``(supports (D,),
+    slope (D, nf, 2), targets (D,))`` of the D = 4 r directions ``+b, -b`` of each
+    :class:`dexqp.grasp.residual.ResidualModel` in ``models`` (T+ then T-), with
+    ``slope = rho (dh(sigma b) - d(sigma T . b))`` [N] per y = ds / rho: the row
+    ``tau_j - (h_j + slope_j . y)`` is the linearised ``sigma T . b - h(sigma b)``."""
+    h = np.concatenate([mod.supports for mod in models])
+    tau = np.concatenate([mod.targets for mod in models])
+    dh = np.concatenate([mod.d_supports for mod in models])[:, free_index]
+    dtau = np.concatenate([mod.d_targets for mod in models])[:, free_index]
+    return h, rho * (dh - dtau), tau
 
 
 def plateau_model(state: PlanState, free_index: np.ndarray, base: np.ndarray, mode=None):
@@ -382,6 +420,76 @@ class TaskDeficiency:
             ub=_full(lay, lay.sigma, sigma_ub, np.inf),
             model={
                 "thresholds": t,
+                "weights": w,
+                "margin": self.margin,
+                "linear_weight": self.kappa,
+            },
+        )
+
+
+@dataclass(frozen=True)
+class PaperResidual:
+    """The paper's residual ``w+ |E(T+)|^2 + w- |E(T-)|^2`` (``planner.objective =
+    "paper_residual"``), by its decomposition (:mod:`dexqp.grasp.residual`)::
+
+        |E(T)|^2 = |(I - P) T|^2 + sum_b sum_sigma [sigma T . b - h(sigma b)]_+^2
+
+    The second part as :class:`TaskDeficiency`'s rows over the D = 4 r directions +-b of
+    T+ and T- (:func:`paper_residual_rows`, in ``StepPoint.support_model``)::
+
+        sigma_j >= tau_j + margin - (h_j + slope_j . y),   tau_j = sigma T . b_j
+
+    cost ``w_s sigma_j^2 + kappa w_s sigma_j`` (w_s = w+ or w- of the row's task vector),
+    ``sigma >= 0`` and with ``keep_met`` ``sigma_j <= max(0, tau_j + margin - min(h_j,
+    tau_j + 10 margin))``. The first part as least squares over z::
+
+        w_s |(I - P) T + rho d((I - P) T)/ds . y|^2
+
+    (the derivatives through the projector's, the basis's and the supports' derivatives,
+    :func:`dexqp.grasp.residual.residual_model`). No plateau surrogate: the acceptance is
+    the true merit, ``w+ |E(T+)|^2 + w- |E(T-)|^2``."""
+
+    weights: tuple[float, float]
+    margin: float
+    kappa: float = 0.0
+    keep_met: bool = False
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        lay = point.layout
+        base, slope = point.support_model
+        models = point.residual_models
+        tau = np.concatenate([mod.targets for mod in models])
+        w = np.concatenate(
+            [np.full(mod.targets.size, float(ws)) for mod, ws in zip(models, self.weights)]
+        )
+        m = lay.directions
+        G = np.zeros((m, lay.nx))
+        G[:, lay.y] = -slope
+        G[:, lay.sigma] = -np.eye(m)
+        h = -(tau + self.margin - base)
+        sigma_ub = _filled(m, np.inf)
+        if self.keep_met:
+            sigma_ub = np.maximum(
+                tau + self.margin - np.minimum(base, tau + 10.0 * self.margin), 0.0
+            )
+        A_rows, b_rows = [], []
+        idx = point.free_index
+        for mod, ws in zip(models, self.weights):
+            A = np.zeros((6, lay.nz))
+            A[:, lay.y] = np.sqrt(ws) * point.rho * mod.d_outside[:, idx].reshape(6, -1)
+            A_rows.append(A)
+            b_rows.append(-np.sqrt(ws) * mod.outside)
+        return Contribution(
+            diagonal=_full(lay, lay.sigma, 2.0 * w),
+            linear=_full(lay, lay.sigma, self.kappa * w),
+            A=np.concatenate(A_rows),
+            b=np.concatenate(b_rows),
+            G=G,
+            h=h,
+            lb=_full(lay, lay.sigma, 0.0, -np.inf),
+            ub=_full(lay, lay.sigma, sigma_ub, np.inf),
+            model={
+                "thresholds": tau,
                 "weights": w,
                 "margin": self.margin,
                 "linear_weight": self.kappa,
@@ -692,16 +800,18 @@ class LinkClearance:
 
 
 def default_terms(state: PlanState) -> list:
-    """The planner's terms at a state, in the order the step stacks them: the task, the
+    """The planner's terms at a state, in the order the step stacks them: the task
+    (:class:`TaskDeficiency`, or :class:`PaperResidual` with that objective), the
     pyramid (``forces``), regularisation, trust region, and with a hand the fingertip
     coupling, the manipulability residual (lambda_m > 0), damping, joint and torque
     limits. keep_met is on when the state meets the thresholds."""
     ctx = state.context
     st = ctx.settings
     forces = st.formulation == "forces"
-    terms = [
-        TaskDeficiency(ctx.weights, st.margin, ctx.kappa, state.thresholds_met, forces),
-    ]
+    if ctx.paper_objective:
+        terms = [PaperResidual(ctx.residual_weights, st.margin, ctx.kappa, state.thresholds_met)]
+    else:
+        terms = [TaskDeficiency(ctx.weights, st.margin, ctx.kappa, state.thresholds_met, forces)]
     if ctx.min_epsilon > 0:
         terms.append(
             EpsilonDeficiency(
