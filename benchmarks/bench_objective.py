@@ -16,6 +16,7 @@ converged, median steps, CPU time, median |E(T+)|^2 + |E(T-)|^2 and Phi at the f
 sites, median epsilon_l1, held 6/6.
 
     python benchmarks/bench_objective.py --objects DIR --seeds 3
+        [--sets fig3_1,fig3_2,objects] [--objectives deficiency,paper_residual]
 """
 
 from __future__ import annotations
@@ -60,10 +61,10 @@ def mesh_problems(folder, seeds: int):
             yield f"{name}/{s}", problem_from_table(table, ".")
 
 
-def run(case_set: str, problems, validate_grasps: bool, grip: float = 3.0):
+def run(case_set: str, problems, validate_grasps: bool, objectives, grip: float = 3.0):
     from dexqp.validation import validate
 
-    for objective in OBJECTIVES:
+    for objective in objectives:
         rows = []
         for label, problem in problems:
             t0 = time.process_time()
@@ -105,13 +106,16 @@ def run(case_set: str, problems, validate_grasps: bool, grip: float = 3.0):
 def main():
     ap = parser(__doc__, 1, objects=True)
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--skip-meshes", action="store_true")
+    ap.add_argument("--sets", default="fig3_1,fig3_2,objects", help="case sets to run")
+    ap.add_argument("--objectives", default=",".join(OBJECTIVES), help="objectives to run")
     args = ap.parse_args()
+    sets, objectives = args.sets.split(","), args.objectives.split(",")
     print(f"# {machine()}")
-    for task in ("fig3_1_single_site.toml", "fig3_2_two_sites.toml"):
-        run(task.split("_")[0] + "_" + task.split("_")[1], list(figure_starts(task)), False)
-    if not args.skip_meshes:
-        run("objects", list(mesh_problems(args.objects, args.seeds)), True)
+    for name, task in (("fig3_1", "fig3_1_single_site.toml"), ("fig3_2", "fig3_2_two_sites.toml")):
+        if name in sets:
+            run(name, list(figure_starts(task)), False, objectives)
+    if "objects" in sets:
+        run("objects", list(mesh_problems(args.objects, args.seeds)), True, objectives)
 
 
 if __name__ == "__main__":

@@ -259,10 +259,13 @@ class Planner:
 
     def residual_vanished(self, state: PlanState) -> bool:
         """With the paper-residual objective: ``w+ |E(T+)|^2 + w- |E(T-)|^2 <=
-        tolerance^2`` while the targets are not met (nothing left to minimise)."""
+        tolerance^2`` while a deficiency of the twelve is above tolerance (the residual
+        has nothing left to lower; an epsilon deficiency alone is still minimised)."""
         ctx = self.context
         tol = self.settings.tolerance
-        return ctx.paper_objective and not state.targets_met and state.residual <= tol * tol
+        if not ctx.paper_objective or state.residual > tol * tol:
+            return False
+        return bool(np.any(state.deficiency > tol))
 
     def finishes(self, state: PlanState, run: Strategies) -> bool:
         """The targets are met (and the hand is not polishing), or the closure phase has
