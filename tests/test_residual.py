@@ -19,7 +19,7 @@ from dexqp.grasp.residual import (
     residual_parts,
 )
 from dexqp.grasp.wrench_set import deficiency
-from dexqp.planning.planner import plan
+from dexqp.planning.planner import Planner, plan
 from dexqp.planning.problem import ContactModel, GraspProblem, PlannerSettings, SiteSpec, Task
 from dexqp.planning.state import PlanContext, evaluate
 from dexqp.planning.step import build_step
@@ -236,8 +236,24 @@ def test_figure_3_2_paper_residual_ends_below_the_deficiency_objective():
     res_p, e_p = out["paper_residual"]
     assert res_d.converged and e_d > 0.1
     assert e_p < e_d
+    # E vanished with a deficiency left: stalled, and the message says why
+    assert res_p.status == "stalled" and "paper's residual is zero" in res_p.message
+    assert e_p <= 1e-12 and res_p.deficient()
     Ep, Em = res_p.paper_residual_plus, res_p.paper_residual_minus
     assert e_p == pytest.approx(Ep @ Ep + Em @ Em)
+
+
+def test_a_vanished_residual_with_only_epsilon_left_goes_on():
+    """E = 0 (rank 6, the twelve met) but the epsilon target not: the plan goes on."""
+    e = Ellipsoid((0.05, 0.04, 0.03))
+    pts = random_points(e, 4, 7)
+    specs = tuple(SiteSpec(f"s{i}", p.position) for i, p in enumerate(pts))
+    problem = GraspProblem(e, Task(0.05, min_epsilon=0.5), ContactModel(MU, K), specs,
+                           PlannerSettings(objective="paper_residual", guidance="off"))  # fmt: skip
+    planner = Planner(problem)
+    state = planner.start(pts)
+    assert state.residual == 0.0 and np.all(state.deficiency == 0.0)
+    assert state.epsilon_deficiency > 0 and not planner.residual_vanished(state)
 
 
 def test_paper_residual_input_errors():
