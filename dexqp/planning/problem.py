@@ -481,16 +481,16 @@ class GraspProblem:
     def _check_paper_residual(self) -> None:
         """What ``planner.objective = "paper_residual"`` needs: the paper's task vector
         (the twelve axes), one weight per sense and the ``support`` formulation."""
-        want = 'planner.objective = "paper_residual" needs'
+        why = 'with planner.objective = "paper_residual"'
         if self.task.directions != "axes":
-            raise InputError("task.directions", f'{want} "axes" (the paper\'s task vector)',
+            raise InputError("task.directions", f'"axes" (the paper\'s task vector) {why}',
                              self.task.directions)  # fmt: skip
         for name in ("weights_positive", "weights_negative"):
             w = getattr(self.task, name)
             if len(set(w)) != 1:
-                raise InputError(f"task.{name}", f"{want} six equal weights (one per sense)", w)
+                raise InputError(f"task.{name}", f"six equal weights (one per sense) {why}", w)
         if self.settings.formulation != "support":
-            raise InputError("planner.formulation", f'{want} "support"', self.settings.formulation)
+            raise InputError("planner.formulation", f'"support" {why}', self.settings.formulation)
 
     @property
     def residual_weights(self) -> tuple[float, float]:
