@@ -1,10 +1,11 @@
 """Command line: ``dexqp solve``, ``check``, ``solvers``, ``compare``, ``metrics``, ``validate``,
-``batch``, ``cache``.
+``batch``, ``cache``, ``manipulate``.
 
 The CLI only parses and prints; everything it does is callable from Python.
 Exit status (docs/definitions.md): 0 success (solve: converged); 1 ran but did not
 converge (the message names the deficient DOF), or the task is "infeasible" (a threshold
-above its bound); 2 bad input (one line naming
+above its bound); manipulate: 0 the goal reached, 1 not (:mod:`dexqp.io.manipulate_cli`);
+2 bad input (one line naming
 the file and key, no traceback); 130 interrupted (Ctrl-C). ``dexqp batch``'s statuses:
 :mod:`dexqp.io.batch_cli`.
 """
@@ -93,6 +94,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     v.add_argument("--json", metavar="OUT", help="write dexqp.validation/1 (or _batch/1) here")
     v.add_argument("--plot", metavar="OUT.png", help="draw the object's trajectory (one result)")
+    from dexqp.io.manipulate_cli import add_parser as add_manipulate
+
+    add_manipulate(sub)
     return p
 
 
@@ -255,13 +259,13 @@ def bounds_lines(problem, pts) -> list[str]:
 
 
 def _solve(args) -> int:
-    from dexqp.io.taskfile import load_task
+    from dexqp.io.motion_file import task_and_motion
     from dexqp.planning.planner import plan
     from dexqp.planning.starts import prepare
     from dexqp.solvers import check_solver
 
     _check_outputs(args, [args.task])
-    problem = load_task(args.task)
+    problem, motion, _ = task_and_motion(args.task)  # a [motion] is checked, then left
     if args.solver:
         problem = problem.with_solver(check_solver(args.solver))
     if args.multistart is not None:
@@ -279,7 +283,25 @@ def _solve(args) -> int:
         args.written.append(args.plot)
     name = L.shorten(problem.name)
     print(summary(result) if not args.quiet else f"{name}: {result.message}")
+    if motion is not None and not args.quiet:
+        print(MOTION_NOTE)
     return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
+
+
+#: what solve and check say of a task file's [motion] (checked, not carried out)
+MOTION_NOTE = "  [motion] is carried out by `dexqp manipulate`; this command plans the grasp only"
+
+
+def _check(args) -> int:
+    """``dexqp check``: the summary, and the commanded motion when the file has one."""
+    from dexqp.io.motion_file import describe_motion, task_and_motion
+
+    problem, motion, weights = task_and_motion(args.task)
+    text = check_summary(problem)
+    if motion is not None:
+        text += f"\n  motion: {describe_motion(motion, weights)}\n{MOTION_NOTE}"
+    print(text)
+    return EXIT_OK
 
 
 def _check_outputs(args, inputs) -> None:
@@ -348,7 +370,8 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 def _not_written(args) -> str:
     """What a failed command adds to its error line when it wrote none of its outputs
     (an existing OUT is left as it was)."""
-    asked = [o for o in (getattr(args, "json", None), getattr(args, "plot", None)) if o]
+    outputs = ("json", "plot", "animate")
+    asked = [o for o in (getattr(args, k, None) for k in outputs) if o]
     if not asked or args.written:
         return ""
     return " (no file was written)"
@@ -363,10 +386,7 @@ def main(argv=None) -> int:
             if args.command == "solve":
                 return _solve(args)
             if args.command == "check":
-                from dexqp.io.taskfile import load_task
-
-                print(check_summary(load_task(args.task)))
-                return EXIT_OK
+                return _check(args)
             if args.command == "solvers":
                 from dexqp.solvers import format_solvers
 
@@ -388,6 +408,10 @@ def main(argv=None) -> int:
                 from dexqp.io.validate import run_cli as validate_cli
 
                 return validate_cli(args, _check_outputs)
+            if args.command == "manipulate":
+                from dexqp.io.manipulate_cli import run_cli as manipulate_cli
+
+                return manipulate_cli(args, _check_outputs)
     except InputError as exc:
         print(f"dexqp: error: {exc}{_not_written(args)}", file=sys.stderr)
         return EXIT_BAD_INPUT

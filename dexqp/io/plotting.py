@@ -42,9 +42,10 @@ def check_plot_output(path, inputs=()) -> None:
         raise InputError("--plot", f"a file ending in one of {sorted(formats)}", str(path))
 
 
-def _surface_wire(ax, surface, focus: np.ndarray) -> np.ndarray:
-    """Draw the surface as a light wireframe around the points ``focus`` (m, 3);
-    returns the points drawn, (p, 3)."""
+def surface_grid(surface, focus: np.ndarray) -> np.ndarray | None:
+    """The wireframe grid (a, b, 3) [m] of an analytic surface, object frame: a sphere's
+    or an ellipsoid's meridians and parallels, a cylinder's rings (an infinite cylinder
+    cut around the points ``focus`` (m, 3)); None for a mesh or another surface."""
     kind = surface.kind
     u = np.linspace(0, 2 * np.pi, 49)
     if kind in ("sphere", "ellipsoid"):
@@ -56,9 +57,7 @@ def _surface_wire(ax, surface, focus: np.ndarray) -> np.ndarray:
         pts = np.stack([x, y, z], -1) * radii
         if kind == "ellipsoid":
             pts = pts @ surface.R.T
-        pts = pts + surface.center
-        ax.plot_wireframe(pts[..., 0], pts[..., 1], pts[..., 2], color="0.75", lw=0.4)
-        return pts.reshape(-1, 3)
+        return pts + surface.center
     if kind in ("infinite_cylinder", "cylinder"):
         R = surface.radius
         along = (focus - surface.center) @ surface.axis
@@ -69,10 +68,18 @@ def _surface_wire(ax, surface, focus: np.ndarray) -> np.ndarray:
         h = np.linspace(lo, hi, 13)
         e1, e2, ax3 = surface.R[:, 0], surface.R[:, 1], surface.R[:, 2]
         ring = R * (np.cos(u)[:, None] * e1 + np.sin(u)[:, None] * e2)
-        pts = surface.center + ring[:, None, :] + h[None, :, None] * ax3
+        return surface.center + ring[:, None, :] + h[None, :, None] * ax3
+    return None
+
+
+def _surface_wire(ax, surface, focus: np.ndarray) -> np.ndarray:
+    """Draw the surface as a light wireframe around the points ``focus`` (m, 3);
+    returns the points drawn, (p, 3)."""
+    pts = surface_grid(surface, focus)
+    if pts is not None:
         ax.plot_wireframe(pts[..., 0], pts[..., 1], pts[..., 2], color="0.75", lw=0.4)
         return pts.reshape(-1, 3)
-    if kind == "mesh":
+    if surface.kind == "mesh":
         tri = surface.mesh
         faces = tri.faces
         if len(faces) > 4000:
@@ -91,7 +98,7 @@ def _surface_wire(ax, surface, focus: np.ndarray) -> np.ndarray:
     return focus
 
 
-def _set_equal(ax, pts: np.ndarray):
+def set_equal(ax, pts: np.ndarray):
     c = 0.5 * (pts.max(0) + pts.min(0))
     r = 0.55 * float(np.max(pts.max(0) - pts.min(0)))
     ax.set_xlim(c[0] - r, c[0] + r)
@@ -141,7 +148,7 @@ def plot_result(result, path, title: str | None = None):
             for a, b in ((0, 1), (1, 2), (0, 2)):
                 ring = c + np.outer(np.cos(t), axes[a]) + np.outer(np.sin(t), axes[b])
                 ax.plot(ring[:, 0], ring[:, 1], ring[:, 2], "-", color="tab:purple", lw=0.7)
-    _set_equal(ax, np.concatenate([drawn, paths.reshape(-1, 3)]))
+    set_equal(ax, np.concatenate([drawn, paths.reshape(-1, 3)]))
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")

@@ -37,6 +37,9 @@ Layout (every section but ``object`` and ``sites`` is optional)::
     [planner]                       # see dexqp.planning.problem.PlannerSettings (lengths in rho)
     max_iterations = 200
 
+    [motion]                        # a manipulation (needs [hand]): dexqp.io.motion_file
+    rotation_angle_deg = 90.0       # read by dexqp manipulate; ignored by the grasp problem
+
 Every problem gives a one-line :class:`InputError` naming the file and the key.
 Reading builds the model only: whether the backends are installed and the start
 points lie near the surface is checked when planning starts
@@ -64,7 +67,18 @@ OBJECT_TYPES = {
     "mesh": {"file", "scale", "max_faces"},
 }
 OBJECT_COMMON = {"type", "center_of_mass", "torque_scale"}
-TOP_KEYS = {"name", "solver", "object", "contact", "task", "sites", "planner", "hand", "load"}
+TOP_KEYS = {
+    "name",
+    "solver",
+    "object",
+    "contact",
+    "task",
+    "sites",
+    "planner",
+    "hand",
+    "load",
+    "motion",  # a manipulation's commanded motion: dexqp.io.motion_file reads it
+}
 LOAD_KEYS = {
     "mass",
     "gravity_direction",
@@ -393,6 +407,8 @@ def problem_from_table(
 
 def _problem(data: dict, base: Path, source: str | None) -> GraspProblem:
     _check_keys(data, TOP_KEYS, "")
+    if "motion" in data and "hand" not in data:
+        raise InputError("motion", "a [hand] section too (the fingers carry the object)", None)
     name = _string(data.get("name", "grasp"), "name")
     solver = _string(data.get("solver", "clarabel"), "solver")
     if "object" not in data:

@@ -6,7 +6,8 @@ object's pose in the base frame, ``x_base = R x_object + p``; contacts are given
 object frame (they move with the object).
 
 JSON ``dexqp.manipulation/1`` (docs/definitions.md): ``schema``, ``status``, ``goal``,
-``model``, ``task``, ``events``, ``states``, plus ``relax`` (the requirement to relax when
+``settings`` (the motion's steps, envelope and tolerances), ``weights``, ``model``,
+``task``, ``events``, ``states``, plus ``relax`` (the requirement to relax when
 ``status`` is ``"relax_task"``), ``message`` and ``timing``.
 """
 
@@ -226,6 +227,16 @@ class ManipulationResult:
                 "rotation_axis": _floats(m.rotation_axis),
                 "rotation_angle_deg": float(m.rotation_angle_deg),
                 "translation": _floats(m.translation),
+                "wrench": None if m.wrench is None else _floats(m.wrench),
+            },
+            "settings": {
+                "step_deg": float(m.step_deg),
+                "step_m": float(m.step_m),
+                "min_manipulability": float(m.min_manipulability),
+                "min_joint_margin": float(m.min_joint_margin),
+                "max_events": int(m.max_events),
+                "tolerance_deg": float(m.tolerance_deg),
+                "tolerance_m": float(m.tolerance_m),
             },
             "weights": {"A": self.weights.A, "B": self.weights.B, "C": self.weights.C},
             "model": {

@@ -1,6 +1,7 @@
 """Write the reference results of the examples (tests/reference/*.json).
 
-Every task file in examples/tasks is planned with both step formulations and two
+Every grasp task file in examples/tasks (not the manipulation tasks, with a
+``[motion]``) is planned with both step formulations and two
 backends; tests/test_reference.py re-plans each and checks that the status, the number
 of steps and the final sites (1e-9 m) are unchanged. Regenerate only when a change of
 the planner's answers is intended, and say so in the commit:
@@ -19,7 +20,18 @@ import numpy as np
 from dexqp import load_task, plan
 
 ROOT = Path(__file__).resolve().parents[2]
-TASKS = sorted((ROOT / "examples" / "tasks").glob("*.toml"))
+
+
+def _grasp_task(path: Path) -> bool:
+    """A grasp task file; a manipulation task (one with a ``[motion]``, for ``dexqp
+    manipulate``) is not among the references: its grasp is a grasp task's with a motion
+    added (utah_mit_rotate_sphere.toml is utah_mit_sphere.toml's)."""
+    from dexqp.documents import read_document
+
+    return "motion" not in read_document(path)
+
+
+TASKS = [t for t in sorted((ROOT / "examples" / "tasks").glob("*.toml")) if _grasp_task(t)]
 FORMULATIONS = ("support", "forces")
 SOLVERS = ("clarabel", "daqp")
 OUT = Path(__file__).resolve().parent
