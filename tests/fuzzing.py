@@ -7,6 +7,8 @@
 - :func:`mutated_tables`: a valid table with one to three mutations: a value replaced by
   a wrong type, a huge, tiny or non-finite number, a huge integer or a deep nesting; a key
   removed; an unknown key added.
+- :func:`valid_motions`, :func:`mutated_motions`: a manipulation's ``[motion]`` table,
+  valid or mutated the same way (added to a task with a hand).
 - :func:`to_toml`: a table as TOML text (inline tables), for both file formats.
 - :func:`assert_one_error_line`: the CLI's contract for bad input.
 """
@@ -128,6 +130,59 @@ def mutated_tables(draw):
     table = copy.deepcopy(draw(valid_tables()))
     for _ in range(draw(st.integers(1, 3))):
         paths = [p for p in _paths(table) if p]
+        path = draw(st.sampled_from(paths))
+        parent = _parent(table, path)
+        action = draw(st.sampled_from(["replace", "replace", "delete", "add"]))
+        if action == "replace":
+            parent[path[-1]] = draw(weird_values)
+        elif action == "delete":
+            del parent[path[-1]]
+        elif isinstance(parent, dict):
+            parent[draw(texts.filter(bool))] = draw(weird_values)
+    return table
+
+
+@st.composite
+def valid_motions(draw):
+    """A valid ``[motion]`` table (docs/taskfile.md): a nonzero rotation about a random
+    axis, and a random subset of the other keys inside their limits."""
+    axis = draw(
+        st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).filter(
+            lambda v: sum(x * x for x in v) > 1e-2
+        )
+    )
+    angle = draw(st.floats(1.0, 360.0) | st.floats(-360.0, -1.0))
+    motion: dict = {"rotation_axis": axis, "rotation_angle_deg": angle}
+    optional = {
+        "translation": st.lists(st.floats(-0.05, 0.05), min_size=3, max_size=3),
+        "wrench": st.lists(st.floats(-10.0, 10.0), min_size=6, max_size=6),
+        "step_deg": st.floats(0.5, 90.0),
+        "step_m": st.floats(1e-4, 0.05),
+        "min_manipulability": st.floats(0.0, 1.0),
+        "min_joint_margin": st.floats(0.0, 0.5),
+        "max_events": st.integers(1, 500),
+        "tolerance_deg": st.floats(0.01, 5.0),
+        "tolerance_m": st.floats(1e-5, 0.01),
+        "weights": st.fixed_dictionaries(
+            {"A": st.floats(0.1, 10.0)},
+            optional={"B": st.floats(0.0, 10.0), "C": st.floats(0.0, 10.0)},
+        ),
+    }
+    for key, strategy in optional.items():
+        if draw(st.booleans()):
+            motion[key] = draw(strategy)
+    return motion
+
+
+@st.composite
+def mutated_motions(draw):
+    """``{"motion": a valid [motion]}`` with 1 to 3 mutations inside it (replace, delete,
+    add a key), as :func:`mutated_tables` does to a whole table."""
+    table = {"motion": draw(valid_motions())}
+    for _ in range(draw(st.integers(1, 3))):
+        paths = [p for p in _paths(table) if p]
+        if not paths:
+            break
         path = draw(st.sampled_from(paths))
         parent = _parent(table, path)
         action = draw(st.sampled_from(["replace", "replace", "delete", "add"]))

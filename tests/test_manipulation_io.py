@@ -11,6 +11,7 @@ palm pose, its fingertips projected onto the sphere, the sphere turned about z b
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -512,3 +513,28 @@ def test_manipulate_end_to_end(tmp_path):
     assert f"rotation {rot:.2f} of 90 deg" in stdout
     if result.reached:
         assert abs(rot - 90.0) <= result.motion.tolerance_deg + 1e-6
+
+
+# -- the documents ----------------------------------------------------------------------------
+
+
+def test_every_json_key_is_documented(made):
+    """Each key dexqp.manipulation/1 writes (top level, events, states and their parts)
+    is named in docs/definitions.md's section, and each [motion] key in
+    docs/taskfile.md's."""
+    from conftest import ROOT
+
+    from dexqp.io.motion_file import MOTION_KEYS, WEIGHT_KEYS
+
+    text = (ROOT / "docs" / "definitions.md").read_text()
+    section = text.split("## Manipulation JSON: dexqp.manipulation/1")[1].split("\n## ")[0]
+    data = made[1].to_dict()
+    state = data["states"][0]
+    keys = {*data, *data["goal"], *data["settings"], *data["model"], *data["events"][0]}
+    keys |= {*state, *state["object"], *state["contacts"][0], *state["hand"]}
+    keys |= {*state["hand"]["palm"], *state["m_space"]}
+    missing = sorted(k for k in keys if not re.search(rf"(?<![\w.]){re.escape(k)}(?!\w)", section))
+    assert not missing, missing
+    taskfile = (ROOT / "docs" / "taskfile.md").read_text().split("## `[motion]`")[1]
+    for key in (*MOTION_KEYS, *WEIGHT_KEYS):
+        assert f"| `{key}`" in taskfile, key
