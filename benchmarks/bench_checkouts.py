@@ -64,7 +64,14 @@ def main():
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--solvers", default="clarabel,daqp")
     args = ap.parse_args()
-    tasks = [Path("examples") / "tasks" / p.name for p in sorted(TASKS.glob("*.toml"))]
+    from dexqp.documents import read_document
+
+    # the grasp tasks: a manipulation task's [motion] is not read by older checkouts
+    tasks = [
+        Path("examples") / "tasks" / p.name
+        for p in sorted(TASKS.glob("*.toml"))
+        if "motion" not in read_document(p)
+    ]
     samples: dict[tuple[int, str], list] = {}
     for _ in range(args.rounds):
         for i, folder in enumerate(args.checkout):

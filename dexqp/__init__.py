@@ -49,6 +49,7 @@ _LAZY = {
     "PlanResult": "dexqp.planning.result",
     "load_task": "dexqp.io.taskfile",
     "problem_from_table": "dexqp.io.taskfile",
+    "load_manipulation": "dexqp.io.motion_file",
     "deficiency": "dexqp.grasp.wrench_set",
     "paper_residual": "dexqp.grasp.wrench_set",
     "support": "dexqp.grasp.wrench_set",

@@ -8,8 +8,9 @@ and an animation of the object and the hand, state by state.
   per state.
 - :func:`animate_manipulation`: a GIF (matplotlib's Pillow writer), one frame per state
   (subsampled to ``max_frames``), in the base frame (the object frame at state 0, the
-  palm fixed in it): the object's surface posed by ``x_base = R x + p``, the commanded
-  axis through the centre of mass, the contacts (object frame, posed) with their
+  palm fixed in it): the object's surface posed by ``x_base = R x + p``, its x and y
+  axes from the centre of mass (so that a turn shows on a sphere), the commanded axis
+  through the centre of mass, the contacts (object frame, posed) with their
   normals, every fingertip (filled when its site touches the object, hollow when the
   finger is lifted) and the hand's links (:func:`dexqp.hand.setup.hand_segments`;
   a lifted finger's dashed).
@@ -187,6 +188,9 @@ class _Scene:
         half = 1.4 * float(self.surface.length_scale)
         line = np.array([com - half * axis, com + half * axis])
         ax.plot(line[:, 0], line[:, 1], line[:, 2], "--", color="tab:blue", lw=1)
+        for k, colour in ((0, "tab:red"), (1, "tab:olive")):  # the object's x and y axes
+            tip = com + 0.9 * float(self.surface.length_scale) * R[:, k]
+            ax.plot(*np.array([com, tip]).T, "-", color=colour, lw=2.5)
         touching = {c.site for c in state.contacts}
         for name, seg in self.segments(state).items():
             lifted = name in state.fingertips and name not in touching
