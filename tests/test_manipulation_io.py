@@ -69,6 +69,19 @@ def test_the_cylinder_example_turns_about_its_axis():
     assert motion.rotation_angle_deg == 60.0 and weights.B == 2.0
 
 
+def test_the_lift_example_carries_the_spheres_weight_up():
+    problem, motion, weights = load_manipulation(TASKS / "utah_mit_lift_sphere.toml")
+    assert motion.rotation_angle_deg == 0.0 and motion.translation == (0.0, 0.0, 0.02)
+    assert motion.steps() == 10  # 2 cm in 2 mm steps
+    # the commanded wrench is the [load]'s weight m g along its gravity direction
+    np.testing.assert_allclose(
+        motion.wrench[:3],
+        problem.load.mass * 9.81 * np.asarray(problem.load.gravity_direction),
+        rtol=1e-12,
+    )
+    assert motion.wrench[3:] == (0.0, 0.0, 0.0) and weights.A == 2.0
+
+
 def test_defaults_are_motions_and_keys_are_normalised(tmp_path):
     path = motion_task(tmp_path, "rotation_axis = [0, 0, 2]\nrotation_angle_deg = -30")
     _, motion, weights = load_manipulation(path)
