@@ -15,6 +15,7 @@ quaternion (w >= 0), unit contact normals with unit tangents orthogonal to them 
 from __future__ import annotations
 
 import os
+from dataclasses import fields
 
 import numpy as np
 
@@ -22,6 +23,7 @@ from dexqp import limits as L
 from dexqp.errors import InputError
 from dexqp.manipulation.motion import Motion, MSpaceWeights
 from dexqp.manipulation.result import (
+    GOAL_FIELDS,
     KINDS,
     SCHEMA,
     STATUSES,
@@ -37,6 +39,8 @@ from dexqp.manipulation.result import (
 UNIT_TOLERANCE = 1e-6
 #: the events that name a finger
 FINGER_KINDS = ("lift", "relocate", "place")
+#: the Motion's fields under ``settings`` (steps, envelope, tolerances)
+SETTINGS = tuple(f.name for f in fields(Motion) if f.name not in GOAL_FIELDS)
 
 
 def _table(data, key: str) -> dict:
@@ -196,18 +200,7 @@ def _result(data) -> ManipulationResult:
         rotation_angle_deg=_number(goal, "rotation_angle_deg", "goal", L.ANGLE_DEG),
         translation=tuple(_vector(goal, "translation", "goal", 3, L.COORDINATE)),
         wrench=None if wrench is None else tuple(L.FORCE.vector("goal.wrench", wrench, 6)),
-        **{
-            k: _get(settings, k, "settings")[0]
-            for k in (
-                "step_deg",
-                "step_m",
-                "min_manipulability",
-                "min_joint_margin",
-                "max_events",
-                "tolerance_deg",
-                "tolerance_m",
-            )
-        },
+        **{k: _get(settings, k, "settings")[0] for k in SETTINGS},
     )
     w = _table(_get(data, "weights", "")[0], "weights")
     weights = MSpaceWeights(*(_number(w, k, "weights", L.WEIGHT) for k in ("A", "B", "C")))

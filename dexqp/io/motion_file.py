@@ -31,25 +31,14 @@ only; ``dexqp manipulate`` carries the motion out.
 from __future__ import annotations
 
 import os
+from dataclasses import fields
 from pathlib import Path
 
 from dexqp.errors import InputError
 from dexqp.manipulation.motion import Motion, MSpaceWeights
 
-#: the keys of ``[motion]`` (besides the ``weights`` table), as Motion's fields
-MOTION_KEYS = (
-    "rotation_axis",
-    "rotation_angle_deg",
-    "translation",
-    "wrench",
-    "step_deg",
-    "step_m",
-    "min_manipulability",
-    "min_joint_margin",
-    "max_events",
-    "tolerance_deg",
-    "tolerance_m",
-)
+#: the keys of ``[motion]`` (besides the ``weights`` table): Motion's fields
+MOTION_KEYS = tuple(f.name for f in fields(Motion))
 #: the keys of ``[motion.weights]``
 WEIGHT_KEYS = ("A", "B", "C")
 #: the vectors of ``[motion]`` and their lengths

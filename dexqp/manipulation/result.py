@@ -13,7 +13,7 @@ JSON ``dexqp.manipulation/1`` (docs/definitions.md): ``schema``, ``status``, ``g
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -25,6 +25,8 @@ STATUSES = ("reached", "relax_task", "max_events")
 #: what an event does: rule 2 "move"s the object; rule 1 "migrate"s every site (no contact
 #: system yet), or "lift"s a redundant finger, "relocate"s its site and "place"s it
 KINDS = ("move", "migrate", "lift", "relocate", "place")
+#: the Motion's fields written under ``goal``; the others go under ``settings``
+GOAL_FIELDS = ("rotation_axis", "rotation_angle_deg", "translation", "wrench")
 
 
 def _floats(v) -> list[float]:
@@ -229,14 +231,8 @@ class ManipulationResult:
                 "translation": _floats(m.translation),
                 "wrench": None if m.wrench is None else _floats(m.wrench),
             },
-            "settings": {
-                "step_deg": float(m.step_deg),
-                "step_m": float(m.step_m),
-                "min_manipulability": float(m.min_manipulability),
-                "min_joint_margin": float(m.min_joint_margin),
-                "max_events": int(m.max_events),
-                "tolerance_deg": float(m.tolerance_deg),
-                "tolerance_m": float(m.tolerance_m),
+            "settings": {  # the rest of the Motion: steps, envelope, tolerances
+                f.name: getattr(m, f.name) for f in fields(m) if f.name not in GOAL_FIELDS
             },
             "weights": {"A": self.weights.A, "B": self.weights.B, "C": self.weights.C},
             "model": {
