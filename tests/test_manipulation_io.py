@@ -513,19 +513,27 @@ def test_manipulate_without_the_engine_says_so_in_one_line():
 
 
 def test_manipulate_end_to_end(tmp_path):
-    """The real engine on the rotate-sphere example: exit 0 exactly when reached, the JSON
-    read back and checked, the final pose turned by what the summary says."""
+    """The real engine on the rotate-sphere task cut to a 10-degree turn (two rule-2
+    steps): exit 0 exactly when reached, the JSON read back and checked, the final
+    pose turned by s theta about z (its quaternion's twist), as the summary says."""
     if not ENGINE:
         pytest.skip("dexqp.manipulation.manipulate (the engine, branch manip) is not merged yet")
-    out = tmp_path / "m.json"
-    status, stdout, err = cli("manipulate", ROTATE, "--json", out)
+    path = motion_task(tmp_path, "rotation_axis = [0, 0, 1]\nrotation_angle_deg = 10.0")
+    out, gif = tmp_path / "m.json", tmp_path / "m.gif"
+    status, stdout, err = cli("manipulate", path, "--json", out, "--animate", gif)
     assert status in (0, 1), err
     result = read_manipulation(out)
     assert (status == 0) == (result.status == "reached")
+    final = result.states[-1]
     rot, _ = reached_motion(result)
-    assert f"rotation {rot:.2f} of 90 deg" in stdout
+    assert rot == pytest.approx(10.0 * final.progress, abs=1e-6)
+    assert f"rotation {rot:.2f} of 10 deg" in stdout
     if result.reached:
-        assert abs(rot - 90.0) <= result.motion.tolerance_deg + 1e-6
+        assert abs(rot - 10.0) <= result.motion.tolerance_deg + 1e-6
+    from PIL import Image
+
+    with Image.open(gif) as im:
+        assert im.n_frames == len(result.states)
 
 
 # -- the documents ----------------------------------------------------------------------------
