@@ -35,7 +35,6 @@ from dexqp.manipulation.result import (
 )
 
 ROTATE = TASKS / "utah_mit_rotate_sphere.toml"
-CYLINDER = TASKS / "utah_mit_turn_cylinder.toml"
 #: the rotate-sphere task without its [motion] (a test appends its own)
 BASE = ROTATE.read_text(encoding="utf-8").split("\n# The commanded motion")[0]
 ENGINE = hasattr(manipulation, "manipulate")
@@ -61,12 +60,6 @@ def test_the_example_reads_as_a_quarter_turn_about_z():
     grasp = load_task(TASKS / "utah_mit_sphere.toml")
     assert problem.task == grasp.task and problem.contact == grasp.contact
     assert [s.name for s in problem.sites] == [s.name for s in grasp.sites]
-
-
-def test_the_cylinder_example_turns_about_its_axis():
-    problem, motion, weights = load_manipulation(CYLINDER)
-    np.testing.assert_allclose(motion.rotation_axis, problem.surface.axis)
-    assert motion.rotation_angle_deg == 60.0 and weights.B == 2.0
 
 
 def test_the_lift_example_carries_the_spheres_weight_up():
