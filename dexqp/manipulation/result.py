@@ -6,13 +6,14 @@ object's pose in the base frame, ``x_base = R x_object + p``; contacts are given
 object frame (they move with the object).
 
 JSON ``dexqp.manipulation/1`` (docs/definitions.md): ``schema``, ``status``, ``goal``,
-``model``, ``task``, ``events``, ``states``, plus ``relax`` (the requirement to relax when
+``settings`` (the motion's steps, envelope and tolerances), ``weights``, ``model``,
+``task``, ``events``, ``states``, plus ``relax`` (the requirement to relax when
 ``status`` is ``"relax_task"``), ``message`` and ``timing``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -24,6 +25,8 @@ STATUSES = ("reached", "relax_task", "max_events")
 #: what an event does: rule 2 "move"s the object; rule 1 "migrate"s every site (no contact
 #: system yet), or "lift"s a redundant finger, "relocate"s its site and "place"s it
 KINDS = ("move", "migrate", "lift", "relocate", "place")
+#: the Motion's fields written under ``goal``; the others go under ``settings``
+GOAL_FIELDS = ("rotation_axis", "rotation_angle_deg", "translation", "wrench")
 
 
 def _floats(v) -> list[float]:
@@ -226,6 +229,10 @@ class ManipulationResult:
                 "rotation_axis": _floats(m.rotation_axis),
                 "rotation_angle_deg": float(m.rotation_angle_deg),
                 "translation": _floats(m.translation),
+                "wrench": None if m.wrench is None else _floats(m.wrench),
+            },
+            "settings": {  # the rest of the Motion: steps, envelope, tolerances
+                f.name: getattr(m, f.name) for f in fields(m) if f.name not in GOAL_FIELDS
             },
             "weights": {"A": self.weights.A, "B": self.weights.B, "C": self.weights.C},
             "model": {
