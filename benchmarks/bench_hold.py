@@ -34,16 +34,20 @@ ANALYTIC = {
 }
 
 
-def objects(folder: Path | None) -> dict:
-    """{name: (object table, start radius a [m])}: the folder's meshes, then ANALYTIC."""
+def objects(folder: Path | None, fingertip_radius: float | None = None, only=None) -> dict:
+    """{name: (object table, start radius a [m])}: the folder's meshes (with
+    ``fingertip_radius`` when given), then ANALYTIC; only the names in ``only`` if given."""
     import trimesh
 
     found = {}
     for f in sorted(Path(folder).glob("*.obj")) if folder else []:
         extent = trimesh.load(f, force="mesh").extents.max()
-        found[f.stem] = ({"type": "mesh", "file": str(f)}, 0.5 * float(extent))
+        table = {"type": "mesh", "file": str(f)}
+        if fingertip_radius is not None:
+            table["fingertip_radius"] = fingertip_radius
+        found[f.stem] = (table, 0.5 * float(extent))
     found.update(ANALYTIC)
-    return found
+    return {k: v for k, v in found.items() if not only or k in only}
 
 
 def starts(a: float, seed: int, n: int = 4) -> list[list[float]]:
@@ -105,9 +109,16 @@ def main():
         metavar="LABEL:JSON",
         help="a label and the [task] keys it adds, e.g. 'eps:{\"min_epsilon\": 0.1}'",
     )
+    ap.add_argument(
+        "--fingertip-radius",
+        type=float,
+        default=None,
+        help="object.fingertip_radius [m] of the meshes (default: the task-file default)",
+    )
+    ap.add_argument("--only", nargs="*", help="object names to run (default: all)")
     args = ap.parse_args()
     print(f"# {machine()}")
-    cases = objects(args.objects)
+    cases = objects(args.objects, args.fingertip_radius, args.only)
     for v in args.variant or ["default:{}"]:
         label, _, keys = v.partition(":")
         run_variant(label, json.loads(keys or "{}"), cases, args.seeds, args.robustness, args.grip)

@@ -15,6 +15,8 @@ Layout (every section but ``object`` and ``sites`` is optional)::
     file = "mug.stl"                #       (mesh; relative to the task file)
     scale = 1.0                     #       (mesh: vertices are multiplied by it)
     max_faces = 100000              #       (mesh: decimated above it; docs/mesh.md)
+    fingertip_radius = 0.0          # [m]   (mesh: plan the contact of a ball of this
+                                    #        radius on the faceted mesh; 0: smooth normals)
     center_of_mass = [0, 0, 0]      # [m]   optional (required for an open mesh)
     torque_scale = 0.05             # [m]   optional (rho)
 
@@ -61,7 +63,7 @@ OBJECT_TYPES = {
     "ellipsoid": {"radii", "center"},
     "infinite_cylinder": {"radius", "center", "axis"},
     "cylinder": {"radius", "height", "center", "axis"},
-    "mesh": {"file", "scale", "max_faces"},
+    "mesh": {"file", "scale", "max_faces", "fingertip_radius"},
 }
 OBJECT_COMMON = {"type", "center_of_mass", "torque_scale"}
 TOP_KEYS = {"name", "solver", "object", "contact", "task", "sites", "planner", "hand", "load"}
@@ -110,6 +112,9 @@ TASK_KEYS = {
     "epsilon_weight",
 }
 SITE_KEYS = {"name", "start", "fixed"}
+#: ``object.fingertip_radius`` of a mesh when not given [m] (0: plan on the smooth
+#: interpolated normals; docs/mesh.md, "Fingertip contact on a faceted mesh")
+DEFAULT_FINGERTIP_RADIUS = 0.0
 PLANNER_KEYS = {f.name for f in fields(PlannerSettings)}
 
 
@@ -200,7 +205,15 @@ def build_surface(obj: dict, base_dir: Path):
         raise InputError("object.file", "an existing mesh file", str(file))
     scale = _number(obj.get("scale", 1.0), "object.scale", 0, True)
     budget = _integer(obj["max_faces"], "object.max_faces", 4) if "max_faces" in obj else None
-    return MeshSurface.from_file(file, scale=scale, face_budget=budget)
+    mesh = MeshSurface.from_file(file, scale=scale, face_budget=budget)
+    radius = _number(
+        obj.get("fingertip_radius", DEFAULT_FINGERTIP_RADIUS), "object.fingertip_radius", 0
+    )
+    if radius == 0:
+        return mesh
+    from dexqp.geometry.offset import OffsetMeshSurface
+
+    return OffsetMeshSurface(mesh, radius)
 
 
 def plain_sites(raw_sites) -> list[SiteSpec]:

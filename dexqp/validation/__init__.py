@@ -75,12 +75,26 @@ def _model_number(data: dict, key: str, file, low: float) -> float:
     return float(v)
 
 
-def make_effector(mode: str, data: dict, positions, normals, forces, settings, distances):
-    """The effector of ``mode`` for a result's sites and internal forces."""
+def fingertip_radius(data: dict, file=None) -> float:
+    """The result's ``object.fingertip_radius`` [m] (a plan on a mesh's offset surface,
+    :mod:`dexqp.geometry.offset`), 0 when absent."""
+    r = data["object"].get("fingertip_radius", 0.0) if isinstance(data["object"], dict) else 0
+    if isinstance(r, bool) or not isinstance(r, (int, float)) or not np.isfinite(r) or r < 0:
+        raise InputError("object.fingertip_radius", "a finite number >= 0 [m]", r, file)
+    return float(r)
+
+
+def make_effector(
+    mode: str, data: dict, positions, normals, forces, settings, distances, radius: float = 0.0
+):
+    """The effector of ``mode`` for a result's sites and internal forces; the fingertips'
+    radius is the result's fingertip radius when it has one (``radius`` > 0), else
+    :attr:`Fingertips.RADIUS`."""
     from dexqp.validation.effectors import Fingertips
 
     if mode == "fingertips":
-        return Fingertips(positions, normals, forces, settings, distances)
+        r = radius if radius > 0 else Fingertips.RADIUS
+        return Fingertips(positions, normals, forces, settings, distances, radius=r)
     from dexqp.validation.hand import Hand
 
     return Hand.from_result(data, forces, friction=settings.friction, contact=settings)
@@ -109,7 +123,10 @@ def validate(
             the sites (a mesh's face normals, :meth:`SimObject.contact_normals`) and place
             the fingertips along them; "planned": along the result's normals (the
             planner's interpolated normals; on a mesh the contact the simulator makes
-            then has the face's normal all the same).
+            then has the face's normal all the same). For a result planned with a
+            fingertip radius r (``object.fingertip_radius``), "surface" is the normal of
+            the ball of radius r at the planned centre touching the mesh, and the
+            fingertips have radius r.
 
     Returns:
         :class:`dexqp.validation.protocol.Validation`.
@@ -154,7 +171,8 @@ def validate(
     n_planned = n / np.linalg.norm(n, axis=1, keepdims=True)
     if normals not in ("surface", "planned"):
         raise InputError("normals", '"surface" or "planned"', normals, file)
-    n_surface = obj.contact_normals(p, n_planned)
+    radius = fingertip_radius(data, file)
+    n_surface = obj.contact_normals(p, n_planned, radius)
     cos = np.clip((n_surface * n_planned).sum(axis=1), -1.0, 1.0)
     deviation = np.degrees(np.arccos(cos))  # simulated surface vs planned normal
     n = n_surface if normals == "surface" else n_planned
@@ -164,7 +182,7 @@ def validate(
     protocol = protocol or ProtocolSettings()
     spec = build_spec(obj, settings)
     try:
-        effector = make_effector(mode, data, p, n, forces, settings, distances)
+        effector = make_effector(mode, data, p, n, forces, settings, distances, radius)
     except InputError as exc:
         raise exc.with_file(file) if file else exc from None
     effector.attach(spec)
@@ -202,6 +220,7 @@ def validate(
             "center_of_mass": obj.center_of_mass.tolist(),
             "inertia": obj.inertia.tolist(),
             "cache_source": obj.cache_source,
+            "fingertip_radius": radius,
         },
         site_distances_m=[float(d) for d in distances],
         normal_deviation_deg=[float(a) for a in deviation],
@@ -213,4 +232,11 @@ def validate(
     )
 
 
-__all__ = ["DEFAULT_GRIP", "validate", "read_result", "require_mujoco", "make_effector"]
+__all__ = [
+    "DEFAULT_GRIP",
+    "fingertip_radius",
+    "validate",
+    "read_result",
+    "require_mujoco",
+    "make_effector",
+]

@@ -102,16 +102,27 @@ class SimObject:
     describe: dict
     surface: object = None  # trimesh.Trimesh of a mesh object (its faces), else None
 
-    def contact_normals(self, points, planned) -> np.ndarray:
+    def contact_normals(self, points, planned, radius: float = 0.0) -> np.ndarray:
         """The outward normals (m, 3) the simulated surface has at the points: for a mesh
         the normal of its face nearest each point (the polyhedron the simulator collides
-        with), for the exact primitives the planned normals ``planned`` (m, 3)."""
+        with), for the exact primitives the planned normals ``planned`` (m, 3).
+
+        With a fingertip ``radius`` r > 0 [m] (a plan on the mesh's offset surface,
+        :mod:`dexqp.geometry.offset`), a mesh's normal is that of a ball of radius r
+        centred at ``c = p + r n_planned`` touching the mesh: ``(c - q) / |c - q|``, q the
+        mesh point closest to c (the face normal on a face, between the faces' normals
+        around an edge)."""
         planned = np.atleast_2d(np.asarray(planned, dtype=float))
+        planned = planned / np.linalg.norm(planned, axis=1, keepdims=True)
         if self.surface is None:
-            return planned / np.linalg.norm(planned, axis=1, keepdims=True)
+            return planned
         import trimesh
 
         x = np.atleast_2d(np.asarray(points, dtype=float))
+        if radius > 0:
+            c = x + radius * planned
+            q, dist, _ = trimesh.proximity.closest_point(self.surface, c)
+            return (c - q) / np.maximum(dist, 1e-12)[:, None]
         _, _, face = trimesh.proximity.closest_point(self.surface, x)
         return np.asarray(self.surface.face_normals[face], dtype=float)
 
