@@ -56,7 +56,7 @@ def starts(a: float, seed: int, n: int = 4) -> list[list[float]]:
     return (a * u).tolist()
 
 
-def run_variant(label, task_keys, cases, seeds, robustness, grip):
+def run_variant(label, task_keys, cases, seeds, robustness, grip, collision="auto"):
     from dexqp.validation import validate
 
     rows = []
@@ -81,7 +81,7 @@ def run_variant(label, task_keys, cases, seeds, robustness, grip):
                 "sites_mm": sorted(np.round(r.positions() * 1e3).astype(int).tolist()),
             }
             if r.converged:
-                v = validate(r.to_json(), mode="fingertips", grip=grip)
+                v = validate(r.to_json(), mode="fingertips", grip=grip, collision=collision)
                 row.update(held=v.held, directions="".join("H."[not d.held] for d in v.directions))
                 row["reason"] = v.reason
             rows.append(row)
@@ -116,12 +116,26 @@ def main():
         help="object.fingertip_radius [m] of the meshes (default: the task-file default)",
     )
     ap.add_argument("--only", nargs="*", help="object names to run (default: all)")
+    ap.add_argument(
+        "--collision",
+        default="auto",
+        choices=("auto", "facets"),
+        help="the meshes' collision shape in the validation (default auto: hull or CoACD)",
+    )
     args = ap.parse_args()
     print(f"# {machine()}")
     cases = objects(args.objects, args.fingertip_radius, args.only)
     for v in args.variant or ["default:{}"]:
         label, _, keys = v.partition(":")
-        run_variant(label, json.loads(keys or "{}"), cases, args.seeds, args.robustness, args.grip)
+        run_variant(
+            label,
+            json.loads(keys or "{}"),
+            cases,
+            args.seeds,
+            args.robustness,
+            args.grip,
+            args.collision,
+        )
 
 
 if __name__ == "__main__":

@@ -107,6 +107,7 @@ def validate(
     protocol=None,
     contact=None,
     normals: str = "surface",
+    collision: str = "auto",
 ):
     """Squeeze and push a result's grasp in MuJoCo.
 
@@ -127,6 +128,10 @@ def validate(
             fingertip radius r (``object.fingertip_radius``), "surface" is the normal of
             the ball of radius r at the planned centre touching the mesh, and the
             fingertips have radius r.
+
+        collision: a mesh's collision shape: "auto" (its convex hull when convex, else
+            CoACD's convex parts) or "facets" (one thin prism per face: the faceted mesh
+            itself, :func:`dexqp.validation.sim_object.facet_prisms`).
 
     Returns:
         :class:`dexqp.validation.protocol.Validation`.
@@ -165,7 +170,7 @@ def validate(
     mu = _model_number(data, "friction", file, 1e-9)
     gamma = _model_number(data, "torsional_friction", file, 0.0)
     k = int(_model_number(data, "cone_edges", file, 3))
-    obj = sim_object(data, file)
+    obj = sim_object(data, file, collision)
     c = obj.center_of_mass
     distances = check_sites(obj, p, names, file)
     n_planned = n / np.linalg.norm(n, axis=1, keepdims=True)

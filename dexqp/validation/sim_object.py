@@ -57,6 +57,11 @@ CONVEX_RATIO = 0.99
 COACD_THRESHOLD = 0.05
 SITE_TOLERANCE = 2e-3  # [m]
 CYLINDER_EXTENSION = 0.03  # [m] beyond the outermost site, each way
+#: a mesh's collision shapes: "auto" (the hull of a convex mesh, else CoACD's parts) or
+#: "facets" (one thin prism per face: the faceted surface itself, :func:`facet_prisms`)
+COLLISION_SHAPES = ("auto", "facets")
+#: depth of the facet prisms below the surface [m]
+FACET_DEPTH = 3e-3
 CACHE_KIND = "coacd"
 CACHE_VERSION = 1
 
@@ -224,8 +229,11 @@ def _number(block: dict, key: str, file, shape=None):
     return a if shape is not None else float(a)
 
 
-def sim_object(result: dict, file: str | None = None) -> SimObject:
-    """The :class:`SimObject` of a result (its ``object``, ``model`` and ``load``)."""
+def sim_object(result: dict, file: str | None = None, collision: str = "auto") -> SimObject:
+    """The :class:`SimObject` of a result (its ``object``, ``model`` and ``load``);
+    ``collision`` picks a mesh's collision shape (:data:`COLLISION_SHAPES`)."""
+    if collision not in COLLISION_SHAPES:
+        raise InputError("collision", " or ".join(COLLISION_SHAPES), collision, file)
     block = result.get("object")
     if not isinstance(block, dict) or "kind" not in block:
         raise InputError("object", "an object block with a kind", block, file)
@@ -267,7 +275,7 @@ def sim_object(result: dict, file: str | None = None) -> SimObject:
         parts, inertia = _solid_cylinder(r, h, g, R, mass, c)
         return SimObject(kind, parts, "finite cylinder", mass, source, c, inertia, "", block)
     if kind == "mesh":
-        return _mesh_object(block, mass, source, c, file)
+        return _mesh_object(block, mass, source, c, file, collision)
     raise InputError("object.kind", "sphere, ellipsoid, cylinder or mesh", kind, file)
 
 
@@ -356,11 +364,34 @@ def _hull_arrays(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(hull.vertices, dtype=np.float64), np.asarray(hull.faces, dtype=np.int64)
 
 
-def _mesh_object(block: dict, mass: float, source: str, c: np.ndarray, file) -> SimObject:
+def facet_prisms(vertices: np.ndarray, faces: np.ndarray, depth: float = FACET_DEPTH):
+    """One convex part per face: the triangle and its copy ``depth`` [m] below it along the
+    face's inward normal (a prism of 6 vertices, 8 triangles wound outward). Their union
+    is a shell under the mesh whose outer surface is the mesh itself (exact where the
+    solid is thicker than ``depth``)."""
+    tri = np.asarray(vertices, dtype=float)[np.asarray(faces)]  # (F, 3, 3)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area2 = np.linalg.norm(n, axis=1)
+    ok = area2 > 1e-14
+    tri, n = tri[ok], n[ok] / area2[ok, None]
+    pf = np.array(
+        [[0, 1, 2], [3, 5, 4], [0, 3, 4], [0, 4, 1], [1, 4, 5], [1, 5, 2], [2, 5, 3], [2, 3, 0]]
+    )
+    return [(np.vstack([t, t - depth * nf]), pf) for t, nf in zip(tri, n)]
+
+
+def _mesh_object(
+    block: dict, mass: float, source: str, c: np.ndarray, file, collision: str = "auto"
+) -> SimObject:
     tm = _load_mesh(block, file)
     hull = tm.convex_hull
     convex = tm.is_watertight and tm.volume > CONVEX_RATIO * hull.volume
-    if convex:
+    if collision == "facets":
+        parts = tuple(
+            Part("mesh", vertices=v, faces=f) for v, f in facet_prisms(tm.vertices, tm.faces)
+        )
+        shape, cache = "facets", ""
+    elif convex:
         v, f = _hull_arrays(tm.vertices, tm.faces)
         parts, shape, cache = (Part("mesh", vertices=v, faces=f),), "hull", ""
     else:
