@@ -117,6 +117,10 @@ def mesh_cases(args):
     for path in files:
         t0 = time.perf_counter()
         surface = MeshSurface.from_file(path)
+        if args.fingertip_radius:
+            from dexqp.geometry.offset import OffsetMeshSurface
+
+            surface = OffsetMeshSurface(surface, args.fingertip_radius)
         load_s = time.perf_counter() - t0
         center = surface.default_center_of_mass()
         for n in args.sites:
@@ -200,6 +204,12 @@ def main():
         help="planner.diversity values, comma-separated (default: the default)",
     )
     ap.add_argument("--no-figure", action="store_true", help="skip the Figure 3-1 sweep")
+    ap.add_argument(
+        "--fingertip-radius",
+        type=float,
+        default=0.0,
+        help="[m] plan the meshes' fingertip contact (object.fingertip_radius; 0: smooth)",
+    )
     args = ap.parse_args()
     args.diversity = [d for d in args.diversity.split(",") if d] or [None]
     args.sites = [int(s) for s in args.sites.split(",")]

@@ -172,3 +172,45 @@ def test_radius_checked():
     o = OffsetMeshSurface(m, R_TIP)
     assert o.describe()["fingertip_radius"] == R_TIP
     assert o.cache_key != m.cache_key
+
+
+def test_task_file_key_and_result_record(tmp_path):
+    """object.fingertip_radius builds the offset surface (0: the smooth mesh), the result's
+    object block records it, and bad values are one-line errors naming the key."""
+    from dexqp.io.taskfile import build_surface
+
+    mesh = tmp_path / "box.stl"
+    trimesh.creation.box(extents=[0.04] * 3).export(mesh)
+    s = build_surface({"type": "mesh", "file": "box.stl", "fingertip_radius": 0.006}, tmp_path)
+    assert isinstance(s, OffsetMeshSurface) and s.describe()["fingertip_radius"] == 0.006
+    plain = build_surface({"type": "mesh", "file": "box.stl"}, tmp_path)
+    assert isinstance(plain, MeshSurface) and "fingertip_radius" not in plain.describe()
+    for bad in (-0.001, "x", 0.5):
+        with pytest.raises(InputError, match="object.fingertip_radius"):
+            build_surface({"type": "mesh", "file": "box.stl", "fingertip_radius": bad}, tmp_path)
+
+
+def test_validation_reads_the_radius_and_the_facets_are_the_mesh():
+    """The validation's fingertip radius is the result's; the facet prisms' union has the
+    mesh as its outer surface (distance 0 on it, h at a point h above a face)."""
+    from dexqp.validation import fingertip_radius
+    from dexqp.validation.sim_object import SimObject, _convex_distance, facet_prisms
+
+    assert fingertip_radius({"object": {"kind": "mesh", "fingertip_radius": 0.008}}) == 0.008
+    assert fingertip_radius({"object": {"kind": "mesh"}}) == 0.0
+    with pytest.raises(InputError, match="object.fingertip_radius"):
+        fingertip_radius({"object": {"kind": "mesh", "fingertip_radius": -1}})
+    box = trimesh.creation.box(extents=[0.04] * 3)
+    parts = facet_prisms(box.vertices, box.faces)
+    assert len(parts) == len(box.faces)
+    pts = np.array([[0.005, 0.003, 0.02], [0.02, 0.02, 0.0], [0.0, 0.0, 0.025]])
+
+    def dist(x):
+        return np.min([_convex_distance(v, f, x) for v, f in parts], axis=0)
+
+    np.testing.assert_allclose(dist(pts), [0.0, 0.0, 0.005], atol=1e-12)
+    # the ball's normal at an edge: between the faces' normals (SimObject.contact_normals)
+    obj = SimObject("mesh", (), "facets", 0.1, "default", np.zeros(3), np.eye(3), "", {}, box)
+    u = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)
+    n = obj.contact_normals(pts[1:2], u[None], radius=0.006)
+    np.testing.assert_allclose(n[0], u, atol=1e-9)
