@@ -305,6 +305,13 @@ class OffsetMeshSurface(Surface):
         c, q, f, b = self.project_centres(np.asarray(centre, dtype=float).reshape(1, 3))
         return self._point(c[0], q[0], f[0], b[0])
 
+    def locate_sample(self, position, normal) -> SurfacePoint:
+        """The contact of a sample point (:meth:`sample`): the ball centred at
+        ``position + r normal`` (so an edge's sample keeps its normal, which
+        :meth:`locate` of the position alone would replace by a face's)."""
+        c = np.asarray(position, dtype=float) + self.radius * np.asarray(normal, dtype=float)
+        return self.point_at_centre(c)
+
     def centre_of(self, site: SurfacePoint) -> np.ndarray:
         """The fingertip centre of a site: its patch's, else ``position + r normal``."""
         patch = site.patch

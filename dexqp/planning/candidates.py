@@ -159,13 +159,19 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
             emphasis=emphasis,
         )
 
+    # a surface whose sample points carry more than their position (the offset surface of
+    # dexqp.geometry.offset: the contact normal at an edge) locates them by (p, n)
+    at_sample = getattr(problem.surface, "locate_sample", None)
+
+    def site_at(i: int):
+        if at_sample is not None:
+            return at_sample(sample.position[i], sample.normal[i])
+        return problem.surface.locate(sample.position[i])
+
     def locator(indices):
         def locate():
             chosen = iter(indices)
-            return [
-                problem.surface.locate(sample.position[next(chosen)]) if free else p
-                for p, free in zip(starts, context.free)
-            ]
+            return [site_at(next(chosen)) if free else p for p, free in zip(starts, context.free)]
 
         return locate
 
