@@ -329,10 +329,27 @@ class OffsetMeshSurface(Surface):
         """The contact of the fingertip placed over the mesh point nearest ``point``."""
         x = np.asarray(point, dtype=float).reshape(1, 3)
         c, q, f, b, ok = self.project_centres(self._start_centres(x), strict=False)
-        if not ok[0]:  # started in a groove: from the smooth normal instead
+        if not ok[0]:
+            # started in a groove narrower than the ball: from the smooth normal, then from
+            # the nearest vertices along their normals; the converged centre nearest x
             q0, f0, b0 = self.base.closest(x)
             n0 = self.base.normal_at(int(f0[0]), b0[0])
-            c, q, f, b = self.project_centres(q0 + self.radius * n0[None])
+            k = min(16, len(self.vertices))
+            _, near = self.base._trees()[0].query(x[0], k=k)
+            near = np.atleast_1d(near)
+            starts = np.vstack(
+                [
+                    q0 + self.radius * n0,
+                    self.vertices[near] + self.radius * self.base.vertex_normals[near],
+                ]
+            )
+            c, q, f, b, ok = self.project_centres(starts, strict=False)
+            if not ok.any():
+                raise NumericalError(
+                    f"no fingertip contact (r = {self.radius:g} m) found near {x[0].tolist()}"
+                )
+            i = int(np.flatnonzero(ok)[np.argmin(np.linalg.norm(q[ok] - x, axis=1))])
+            c, q, f, b = c[i : i + 1], q[i : i + 1], f[i : i + 1], b[i : i + 1]
         return self._point(c[0], q[0], f[0], b[0])
 
     def move(self, site: SurfacePoint, ds) -> SurfacePoint:
