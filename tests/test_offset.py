@@ -214,3 +214,17 @@ def test_validation_reads_the_radius_and_the_facets_are_the_mesh():
     u = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)
     n = obj.contact_normals(pts[1:2], u[None], radius=0.006)
     np.testing.assert_allclose(n[0], u, atol=1e-9)
+
+
+def test_locate_sample_keeps_the_samples_normal(box):
+    """The guidance locates sample points by (position, normal): an edge's sample keeps
+    its normal (between the faces'), which locating the position alone would not."""
+    sample = box.sample(400, seed=2)
+    on_edge = np.sum(np.abs(sample.position) > HALF - 1e-12, axis=1) == 2
+    assert on_edge.any()
+    for p, n in zip(sample.position, sample.normal):
+        s = box.locate_sample(p, n)
+        np.testing.assert_allclose(s.normal, n, atol=1e-9)
+        np.testing.assert_allclose(s.position, p, atol=1e-9)
+    i = int(np.flatnonzero(on_edge & (np.max(np.abs(sample.normal), axis=1) < 0.99))[0])
+    assert abs(box.locate(sample.position[i]).normal @ sample.normal[i]) < 0.999
