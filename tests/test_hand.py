@@ -186,6 +186,42 @@ def test_fingertip_jacobians_match_finite_differences(which, hand, three):
         assert np.all(J[:, others] == 0.0)
 
 
+def test_pad_centres_lie_one_radius_below_the_pads_and_their_jacobians_match_fd(hand):
+    """c_f = x_f - rho a_f: on the Utah/MIT distal cylinder's axis (the tip frame sits
+    on its palmar surface, 0.02 m along it, radius 0.01 m), and J_c = d c / d dq."""
+    rng = np.random.default_rng(5)
+    q = random_configuration(hand, rng)
+    np.testing.assert_allclose(hand.pad_radii, 0.01)
+    kin = hand.kinematics(q)
+    centres = hand.pad_centres(q)
+    np.testing.assert_allclose(kin.centres, centres)
+    hand._forward(q, jacobians=False)
+    for i, f in enumerate(hand.fingers):
+        distal = hand.data.oMi[hand.model.frames[f.frame_id].parentJoint]
+        local = distal.actInv(pin.SE3(np.eye(3), centres[i])).translation
+        np.testing.assert_allclose(local, [0.02, 0.0, 0.0], atol=1e-12)
+    eps = 1e-6
+    for i in range(len(hand.finger_names)):
+        cols = [
+            (hand.pad_centres(hand.integrate(q, e))[i] - hand.pad_centres(hand.integrate(q, -e))[i])
+            / (2 * eps)
+            for e in np.eye(hand.nv) * eps
+        ]
+        np.testing.assert_allclose(kin.centre_jacobians[i], np.array(cols).T, atol=1e-8)
+    sites, normals = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
+    np.testing.assert_allclose(hand.pad_targets(sites, normals), sites + 0.01 * normals)
+
+
+def test_point_pads_are_the_fingertips(three):
+    """Without pad_radius (the default) the pad centre is the fingertip frame."""
+    q = random_configuration(three, np.random.default_rng(6))
+    kin = three.kinematics(q)
+    np.testing.assert_array_equal(three.pad_radii, 0.0)
+    np.testing.assert_array_equal(kin.centres, kin.positions)
+    np.testing.assert_array_equal(kin.centre_jacobians, kin.jacobians)
+    np.testing.assert_array_equal(three.pad_centres(q), three.fingertip_positions(q))
+
+
 @pytest.mark.parametrize("which", ["utah_mit", "three_finger"])
 def test_jacobian_derivatives_match_finite_differences(which, hand, three):
     h = hand if which == "utah_mit" else three
@@ -313,6 +349,11 @@ BAD = {
         'urdf = "three_finger.urdf"\npalm_frame = "wrist"\n' + GOOD_A,
         "palm_frame",
         "a frame of the URDF",
+    ),
+    "negative-pad-radius": (
+        'urdf = "three_finger.urdf"\n[fingers.a]\ntip_frame = "a_pad"\npad_radius = -0.01\n',
+        "fingers.a.pad_radius",
+        "a finite number >= 0 [m]",
     ),
     "no-fingers": ('urdf = "three_finger.urdf"\n', "fingers", "a table of fingers"),
     "bad-toml": ('urdf = "three_finger.urdf"\n[fingers.a\n', "", "valid TOML"),

@@ -79,9 +79,24 @@ def test_planned_fingertips_and_jacobians_match_pinocchio(planned):
     q = pin_hand.configuration(
         block["palm"]["position"], block["palm"]["quaternion_xyzw"], block["q"]
     )
+    # the squeeze's Jacobians are the contact points' (the sites, on the pads of radius
+    # 1 cm around the pad centres): v_site = v_tip + w x (site - tip)
+    import pinocchio as pin
+
+    centres = pin_hand.pad_centres(q)
     for i, site in enumerate(sites):
         finger = block["fingertips"][site]["finger"]
-        J = pin_hand.fingertip_jacobian(q, finger)[:, 6:]
+        f = pin_hand.finger(finger)
+        point = np.array(planned["sites"][i]["position"])
+        k = pin_hand.finger_names.index(finger)
+        assert np.linalg.norm(point - centres[k]) == pytest.approx(0.01, abs=2e-5)
+        Jtip = pin_hand.fingertip_jacobian(q, finger)
+        Jw = pin.getFrameJacobian(
+            pin_hand.model, pin_hand.data, f.frame_id, pin.LOCAL_WORLD_ALIGNED
+        )[3:]
+        r = point - tips[i]
+        skew = np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
+        J = (Jtip - skew @ Jw)[:, 6:]
         assert np.abs(effector.jacobians[i] - J).max() < 1e-9
 
 

@@ -29,10 +29,14 @@ that the union's surface dips at most ``max_dip`` [m] between two neighbours. Sp
 with ``d`` the object's signed distance (:func:`signed_distance`, positive outside) and
 ``J_c,k`` the Jacobian of the sphere's centre (the point Jacobian of its link). The
 margin is ``margin`` for every link except the link that carries a site-making fingertip
-(the distal phalanx, whose surface holds the pad): ``-pad_allowance`` there, the depth by
-which that link may dip into the object around the pad when the pad tilts within the
-cone (a cylinder of radius r rolled by theta about its axis dips ``r (1 - cos theta)``:
-1.3 mm at r = 1 cm and 30 degrees). Two spheres of different digits, or of the palm and a
+(the distal phalanx, whose surface holds the pad): ``-pad_allowance`` there. A pad with a
+radius rho (``pad_radius``, :meth:`dexqp.hand.model.Hand.pad_centres`) rolls on the
+object: its centre sits at ``p + rho n`` and it touches the site tangentially, so the
+link must stay out of the object (allowance 0). A pad without one holds the contact at
+its frame point, and the allowance is the depth by which the link dips around it when
+the pad tilts within the cone (a cylinder of radius r rolled by theta about its axis
+dips ``r (1 - cos theta)``: 2.9 mm at r = 1 cm and 45 degrees; MuJoCo then sees the
+link in the object, docs/validation.md). Two spheres of different digits, or of the palm and a
 digit's third or later link (:data:`PALM_EXCLUDED_LINKS`), keep apart as well::
 
     g_kl = |c_k - c_l| - r_k - r_l - margin,   dg_kl/dq = u^T (J_c,k - J_c,l)
@@ -87,9 +91,13 @@ class ClearanceSettings:
         margin: [m] clearance of every link (and between digits). 1 mm: twice the
             sphere cover's dip, so that the URDF's shapes themselves stay clear.
         pad_allowance: [m] the depth the pad-carrying link may reach into the object, or
-            None for ``r (1 - cos pad_cone)``: what a link of radius r (the pad link's
-            sphere nearest the pad) dips when rolled to the cone's edge about its axis
-            (1.3 mm for the Utah/MIT 1 cm links at 30 degrees).
+            None for: 0 on a finger whose pad has a radius (``pad_radius`` > 0 in the
+            hand description: the pad centre sits at ``p + rho n``, so the pad touches
+            the site tangentially at its point of normal -n, and the link is kept out of
+            the object everywhere else); else ``r (1 - cos pad_cone)``, what a link of
+            radius r (the pad link's sphere nearest the pad) dips when rolled to the
+            cone's edge about its axis with the contact held at the frame point (2.9 mm
+            for the Utah/MIT 1 cm links at 45 degrees).
         activation: [m] a row is built when its value is below this (1 cm: one
             link radius; the trust region of one IK iteration moves a link by up to a
             few cm, and the merit check rejects a step that dives deeper).
@@ -470,7 +478,9 @@ class HandClearance:
             if not on_pad.size:
                 continue
             allowance = st.pad_allowance
-            if allowance is None:
+            if allowance is None and hand.pad_radii[hand.finger_names.index(f)] > 0:
+                allowance = 0.0  # the pad rolls to the site: the link is tangent there
+            elif allowance is None:
                 tip = np.array(frame.placement.translation)  # in the joint's frame
                 near = on_pad[np.argmin(np.linalg.norm(cover.centre[on_pad] - tip, axis=1))]
                 allowance = float(cover.radius[near]) * (1.0 - self.cos_cone)
@@ -746,16 +756,19 @@ def seat_hand(
     Gauss-Newton over the hand's step dq and each free site's tangent move ds [m] (the
     site's retraction ``Surface.move``, derivative ``Dp``, normal derivative ``Dn``)::
 
-        minimise   sum_f |p_f - x_f + J_f dq - Dp_f ds_f|^2 + lambda |dq|^2
+        minimise   sum_f |c_f - x_f + J_f dq - Dp_f ds_f|^2 + lambda |dq|^2
                    + eps |ds|^2 + w_c |s|^2
         subject to g + G dq + s >= 0 (object and self rows), s >= 0
-                   L (c_f - a_f . Dn_f ds_f + (n_f x a_f)^T J_w dq - cos theta) + s >= 0
+                   L (c'_f - a_f . Dn_f ds_f + (n_f x a_f)^T J_w dq - cos theta) + s >= 0
                    the joint limits, ``|dq| <= (max_palm_step, max_step)``,
                    ``|ds| <= SEAT_SITE_STEP``
 
-    (:class:`HandClearance` for g, G and the pad rows, c_f = -n_f . a_f; eps =
+    (c_f the pad centre and J_f its Jacobian, x_f = p_f + rho_f n_f its target,
+    Dp_f = dp/ds + rho_f dn/ds: :meth:`dexqp.hand.model.Hand.pad_centres`, the fingertip
+    and its site where rho_f = 0; :class:`HandClearance` for g, G and the pad rows,
+    c'_f = -n_f . a_f in them; eps =
     :data:`SEAT_SITE_DAMPING`, w_c :data:`dexqp.hand.ik.CONSTRAINT_WEIGHT`). A step is
-    accepted when the merit ``sum_f |p_f - x_f|^2 + w_c sum min(g, 0)^2`` falls, else the
+    accepted when the merit ``sum_f |c_f - x_f|^2 + w_c sum min(g, 0)^2`` falls, else the
     trust region shrinks by 4; it stops when the fingertips are on their sites within
     ``tolerance`` [m] and the constraints hold within it.
     """
@@ -766,6 +779,7 @@ def seat_hand(
     movable = np.ones(n, bool) if free is None else np.asarray(free, dtype=bool)
     mv = np.flatnonzero(movable)
     rows = [hand.finger_names.index(f) for f in fingers]
+    rho = hand.pad_radii[rows]
     q = np.array(q0, dtype=float)
     q[7:] = np.clip(q[7:], hand.lower, hand.upper)
     cols = np.arange(hand.nv) if palm == "free" else np.arange(6, hand.nv)
@@ -775,7 +789,9 @@ def seat_hand(
 
     def evaluate(qc, pc):
         cons = HandClearance(hand, surface, fingers, np.array([p.normal for p in pc]), settings)
-        e = hand.fingertip_positions(qc)[rows] - np.array([p.position for p in pc])
+        e = hand.pad_centres(qc)[rows] - hand.pad_targets(
+            [p.position for p in pc], [p.normal for p in pc], fingers
+        )
         return cons, e, float(np.sum(e * e)) + CONSTRAINT_WEIGHT * cons.penalty(qc)
 
     cons, e, cost = evaluate(q, pts)
@@ -789,9 +805,10 @@ def seat_hand(
         nz = k + 2 * mv.size
         A = np.zeros((3 * n, nz))
         for i in range(n):
-            A[3 * i : 3 * i + 3, :k] = kin.jacobians[rows[i]][:, cols]
+            A[3 * i : 3 * i + 3, :k] = kin.centre_jacobians[rows[i]][:, cols]
         for c, i in enumerate(mv):
-            A[3 * i : 3 * i + 3, k + 2 * c : k + 2 * c + 2] = -pts[i].dp
+            dp = pts[i].dp + rho[i] * pts[i].dn  # the centre target p + rho n moves so
+            A[3 * i : 3 * i + 3, k + 2 * c : k + 2 * c + 2] = -dp
         reg = np.r_[np.full(k, damping), np.full(2 * mv.size, SEAT_SITE_DAMPING)]
         cr = cons.rows(q)
         r = cr.values.size

@@ -32,6 +32,13 @@ so that every QP is feasible, and a step is accepted when it lowers the merit
 ``sum_f |p_f - x_f|^2 + w_c sum min(g, 0)^2`` over all the constraints. The iterations go
 on until the fingertips are on their sites and the largest violation ``max(0, -g)`` is
 within ``tolerance`` too (``IKResult.violation``).
+
+Pads of a radius (``pads=True``, with ``pad_radius`` rho_f > 0 in the hand description):
+``p_f`` and ``J_f`` above are then the pad centre ``c_f = x_f - rho_f a_f`` and its Jacobian
+(:meth:`dexqp.hand.model.Hand.pad_centres`, ``HandKinematics.centre_jacobians``), and the
+targets are where the centres go, ``x_f = p + rho_f n`` for a site p with outward normal n
+(:meth:`dexqp.hand.model.Hand.pad_targets`): the pad then touches the site at its point
+of normal -n. With rho_f = 0 (the default) both are the fingertip frame's.
 """
 
 from __future__ import annotations
@@ -234,13 +241,15 @@ def solve_ik(
     max_palm_step: float = 0.05,
     sites: Mapping[str, str] | None = None,
     constraints=None,
+    pads: bool = False,
 ) -> IKResult:
     """Put each fingertip on its target site (module docstring for the QP).
 
     Args:
         hand: the hand.
         q0: (7 + m,) start; finger joints outside their limits are clipped in.
-        targets: ``{finger: (3,)}`` [m] or (n_f, 3) in ``hand.finger_names`` order.
+        targets: ``{finger: (3,)}`` [m] or (n_f, 3) in ``hand.finger_names`` order: where
+            the fingertips go, or with ``pads`` the pad centres (module docstring).
         palm: ``"free"`` (the palm pose moves too) or ``"fixed"``.
         solver: a QP backend name (:func:`dexqp.solvers.available_solvers`).
         damping: lambda [m^2] (> 0) on ``dq^T W dq``.
@@ -253,6 +262,8 @@ def solve_ik(
         constraints: None, or an object with ``rows(q)`` (values g (r,) [m], jacobian
             (r, nv): ``g + G dq >= 0``), ``penalty(q)`` (``sum min(g, 0)^2`` [m^2]) and
             ``violation(q)`` [m] (:class:`dexqp.hand.clearance.HandClearance`).
+        pads: move the pad centres onto the targets instead of the fingertip frames
+            (the same where the pads' radius is 0).
 
     Returns:
         IKResult; unreachable targets are flagged there, never raised.
@@ -278,7 +289,8 @@ def solve_ik(
     step_box[:3] = max_palm_step
 
     def errors(qc):
-        return hand.fingertip_positions(qc)[rows] - X  # (n, 3) [m]
+        tips = hand.pad_centres(qc) if pads else hand.fingertip_positions(qc)
+        return tips[rows] - X  # (n, 3) [m]
 
     def merit(qc, ec):
         extra = 0.0 if constraints is None else CONSTRAINT_WEIGHT * constraints.penalty(qc)
@@ -297,7 +309,8 @@ def solve_ik(
     ):
         it += 1
         kin = hand.kinematics(q)
-        J = kin.jacobians[rows][:, :, cols].reshape(-1, cols.size)  # (3n, k)
+        Jt = kin.centre_jacobians if pads else kin.jacobians
+        J = Jt[rows][:, :, cols].reshape(-1, cols.size)  # (3n, k)
         P = J.T @ J + damping * W
         c = J.T @ e.reshape(-1)
         lo, hi = hand.tangent_bounds(q)

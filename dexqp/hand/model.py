@@ -66,7 +66,7 @@ __all__ = [
 UTAH_MIT_DESCRIPTION = Path(__file__).resolve().parents[1] / "data" / "hands" / "utah_mit.toml"
 
 _TOP_KEYS = ("name", "urdf", "palm_frame", "fingers")
-_FINGER_KEYS = ("tip_frame", "joints", "pad_normal")
+_FINGER_KEYS = ("tip_frame", "joints", "pad_normal", "pad_radius")
 
 
 # ------------------------------------------------------------------ description
@@ -83,16 +83,27 @@ class FingerDescription:
             on the chain from the root link to ``tip_frame``.
         pad_normal: (3,) unit axis of ``tip_frame`` that points out of the pad (into
             the object when the pad presses on it); default +z (dexqp.hand.clearance).
+        pad_radius: rho [m], the radius of curvature of the pad at ``tip_frame``: the
+            pad is the surface at rho around the pad centre ``c = x_tip - rho a``
+            (``a`` the pad normal in the object frame), and the fingertip touches a
+            site p with outward normal n where ``c = p + rho n`` (the point of the pad
+            whose normal is -n; :meth:`Hand.pad_centres`). 0 (default): the contact is
+            the frame point itself, ``x_tip = p``.
     """
 
     name: str
     tip_frame: str
     joints: tuple[str, ...] | None = None
     pad_normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    pad_radius: float = 0.0
 
     def __post_init__(self):
         if self.joints is not None:
             object.__setattr__(self, "joints", tuple(self.joints))
+        r = self.pad_radius
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not (0.0 <= r < np.inf):
+            raise InputError(f"fingers.{self.name}.pad_radius", "a finite number >= 0 [m]", r)
+        object.__setattr__(self, "pad_radius", float(r))
         a = np.asarray(self.pad_normal, dtype=float).reshape(-1)
         if a.shape != (3,) or not np.all(np.isfinite(a)) or not np.linalg.norm(a) > 0:
             raise InputError(f"fingers.{self.name}.pad_normal", "a nonzero 3-vector", a.tolist())
@@ -194,7 +205,14 @@ class HandDescription:
                 raise bad(f"{key}.pad_normal", "3 numbers (a tip-frame axis)", pad)
             if not np.linalg.norm(np.asarray(pad, dtype=float)) > 0:
                 raise bad(f"{key}.pad_normal", "a nonzero 3-vector", pad)
-            fingers.append(FingerDescription(str(fname), tip, joints, tuple(pad)))
+            radius = entry.get("pad_radius", 0.0)
+            if (
+                isinstance(radius, bool)
+                or not isinstance(radius, (int, float))
+                or not 0.0 <= radius < np.inf
+            ):
+                raise bad(f"{key}.pad_radius", "a finite number >= 0 [m]", radius)
+            fingers.append(FingerDescription(str(fname), tip, joints, tuple(pad), float(radius)))
         return cls(urdf=urdf, fingers=tuple(fingers), palm_frame=palm, name=name, file=file)
 
 
@@ -250,12 +268,24 @@ class HandKinematics:
         positions: (n_f, 3) fingertip positions in the object frame [m].
         jacobians: (n_f, 3, 6 + m) fingertip position Jacobians [m per unit dq].
         fingers: finger names, the order of the leading axis.
+        centres: (n_f, 3) [m] pad centres ``c_f = x_f - rho_f a_f``
+            (:meth:`Hand.pad_centres`; the fingertips where rho_f = 0).
+        centre_jacobians: (n_f, 3, 6 + m) ``J_c = J_f + rho_f [a_f]x J_w`` (J_w the
+            fingertip frame's angular Jacobian): ``dc = J_c dq``.
     """
 
     q: np.ndarray
     positions: np.ndarray
     jacobians: np.ndarray
     fingers: tuple[str, ...]
+    centres: np.ndarray | None = None
+    centre_jacobians: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.centres is None:
+            object.__setattr__(self, "centres", self.positions)
+        if self.centre_jacobians is None:
+            object.__setattr__(self, "centre_jacobians", self.jacobians)
 
 
 # ------------------------------------------------------------------ the hand
@@ -588,11 +618,60 @@ class Hand:
         return np.array(J[:3])  # (3, nv)
 
     def kinematics(self, q: np.ndarray) -> HandKinematics:
-        """Fingertip positions (n_f, 3) [m] and Jacobians (n_f, 3, 6+m), one pass."""
+        """Fingertip positions (n_f, 3) [m] and Jacobians (n_f, 3, 6+m), and the pad
+        centres with theirs (:class:`HandKinematics`), one pass."""
+        import pinocchio as pin
+
         self._forward(q, jacobians=True)
         pos = np.array([self.data.oMf[f.frame_id].translation for f in self.fingers])
         jac = np.array([self._tip_jacobian(f) for f in self.fingers])
-        return HandKinematics(np.array(q, float), pos, jac, self.finger_names)
+        rho = self.pad_radii
+        if not np.any(rho > 0):
+            return HandKinematics(np.array(q, float), pos, jac, self.finger_names)
+        axes = self._pad_axes()
+        cen, cjac = pos - rho[:, None] * axes, jac.copy()
+        for i, f in enumerate(self.fingers):
+            if rho[i] > 0:
+                frame = pin.LOCAL_WORLD_ALIGNED
+                Jw = np.array(pin.getFrameJacobian(self.model, self.data, f.frame_id, frame)[3:])
+                cjac[i] += rho[i] * (_skews(axes[i : i + 1])[0] @ Jw)
+        return HandKinematics(np.array(q, float), pos, jac, self.finger_names, cen, cjac)
+
+    @cached_property
+    def pad_radii(self) -> np.ndarray:
+        """(n_f,) [m] rho_f of each finger (FingerDescription.pad_radius)."""
+        radius = {fd.name: fd.pad_radius for fd in self.description.fingers}
+        return np.array([radius.get(f.name, 0.0) for f in self.fingers], dtype=float)
+
+    @cached_property
+    def _pad_local(self) -> np.ndarray:
+        local = {fd.name: fd.pad_normal for fd in self.description.fingers}
+        return np.array([local.get(f.name, (0.0, 0.0, 1.0)) for f in self.fingers], dtype=float)
+
+    def _pad_axes(self) -> np.ndarray:
+        """(n_f, 3) pad normals a_f in the object frame at the last forward pass."""
+        return np.array(
+            [self.data.oMf[f.frame_id].rotation @ a for f, a in zip(self.fingers, self._pad_local)]
+        )
+
+    def pad_centres(self, q: np.ndarray) -> np.ndarray:
+        """(n_f, 3) [m] the pad centres ``c_f = x_f - rho_f a_f`` at q: the fingertip
+        touches a site p (outward normal n) on its pad when ``c_f = p + rho_f n``, at
+        the pad's point ``c_f - rho_f n`` whose normal is -n (a pad of radius rho_f
+        rolls on the object; FingerDescription.pad_radius). Where rho_f = 0 this is the
+        fingertip."""
+        pos = self.fingertip_positions(q)
+        rho = self.pad_radii
+        if not np.any(rho > 0):
+            return pos
+        return pos - rho[:, None] * self._pad_axes()
+
+    def pad_targets(self, points, normals, fingers: Sequence[str] | None = None) -> np.ndarray:
+        """(n, 3) [m] where the pad centres of ``fingers`` (default all) must be for
+        their sites ``points`` (n, 3) with outward ``normals`` (n, 3): ``p + rho_f n``."""
+        names = self.finger_names if fingers is None else tuple(fingers)
+        rho = self.pad_radii[[self.finger_names.index(f) for f in names]]
+        return np.asarray(points, dtype=float) + rho[:, None] * np.asarray(normals, dtype=float)
 
     def fingertip_jacobian(self, q: np.ndarray, finger: str) -> np.ndarray:
         """``J_f = d p_f / d dq`` (3, 6 + m), object-frame rows (LOCAL_WORLD_ALIGNED)."""

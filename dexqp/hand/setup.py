@@ -249,10 +249,16 @@ class HandSetup:
     ) -> IKResult:
         """Inverse kinematics from q that puts each fingertip on its site (n, 3) [m]; with
         the object's ``surface`` and the sites' outward ``normals`` (n, 3) (located on the
-        surface when None) under the :meth:`constraints` as well."""
-        targets = {f: sites[i] for i, f in enumerate(self.fingers)}
-        if surface is not None and normals is None and self.clearance is not None:
+        surface when None) under the :meth:`constraints` as well. Pads with a radius
+        (``pad_radius``) touch their sites: their centres go to ``p + rho n``
+        (:meth:`dexqp.hand.model.Hand.pad_targets`; without normals, to the sites)."""
+        pads = bool(np.any(self.hand.pad_radii > 0))
+        if surface is not None and normals is None and (self.clearance is not None or pads):
             normals = np.array([surface.locate(p).normal for p in np.asarray(sites)])
+        centres = np.asarray(sites, dtype=float)
+        if pads and normals is not None:  # the pads' centres off the sites (ik docstring)
+            centres = self.hand.pad_targets(sites, normals, self.fingers)
+        targets = {f: centres[i] for i, f in enumerate(self.fingers)}
         return solve_ik(
             self.hand,
             q,
@@ -262,6 +268,7 @@ class HandSetup:
             tolerance=0.1 * self.reach_tolerance,
             max_iterations=max_iterations,
             constraints=self.constraints(surface, normals),
+            pads=pads,
         )
 
     def seat(self, q: np.ndarray, points, surface, free=None, max_iterations: int = 300) -> Seating:
@@ -269,7 +276,12 @@ class HandSetup:
         valid configuration with the ``free`` sites sliding along ``surface``
         (:func:`dexqp.hand.clearance.seat_hand`); without, the plain :meth:`relax`."""
         if self.clearance is None:
-            ik = self.relax(q, np.stack([p.position for p in points]), max_iterations)
+            ik = self.relax(
+                q,
+                np.stack([p.position for p in points]),
+                max_iterations,
+                normals=np.stack([p.normal for p in points]),
+            )
             return Seating(ik.q, tuple(points), ik.residuals, 0.0, ik.iterations, ik.converged)
         return seat_hand(
             self.hand,

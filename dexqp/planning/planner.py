@@ -169,6 +169,7 @@ class Planner:
             self.hand.approach_configuration(),
             np.stack([p.position for p in points]),
             max_iterations=300,
+            normals=np.stack([p.normal for p in points]),
         )
         ik.raise_if_unreachable()
         return ik.q

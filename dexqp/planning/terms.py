@@ -508,6 +508,9 @@ class FingertipCoupling:
         w_track / rho^2 sum_f |J_f dq - rho Dp_i y_i - (p_i - x_f)|^2      [dimensionless]
 
     with x_f the fingertip of finger f, p_i its site and Dp_i = dp/ds its tangent frame.
+    For a pad of radius r_f > 0 (dexqp.hand.model.FingerDescription.pad_radius) x_f and
+    J_f are the pad centre's and the site's point is ``p_i + r_f n_i``, moving with
+    ``Dp_i + r_f Dn_i``: the pad rolls to touch the site at its point of normal -n_i.
     A heavily weighted penalty rather than an equality (feasible at a joint limit)."""
 
     weight: float = TRACK_WEIGHT
@@ -517,13 +520,15 @@ class FingertipCoupling:
         kin, col = point.kinematics, point.y_column
         s_t = np.sqrt(self.weight) / rho
         A_rows, b_rows = [], []
+        radii = setup.hand.pad_radii
         for k, (i_f, p) in enumerate(zip(setup.rows, point.state.sites)):
+            r_f = radii[i_f]
             A = np.zeros((3, lay.nz))
-            A[:, lay.u] = s_t * kin.jacobians[i_f]
+            A[:, lay.u] = s_t * kin.centre_jacobians[i_f]
             if k in col:
-                A[:, col[k] : col[k] + 2] = -s_t * rho * p.dp
+                A[:, col[k] : col[k] + 2] = -s_t * rho * (p.dp + r_f * p.dn)
             A_rows.append(A)
-            b_rows.append(s_t * (p.position - kin.positions[i_f]))
+            b_rows.append(s_t * (p.position + r_f * p.normal - kin.centres[i_f]))
         return Contribution(A=_scaled_rows(point, A_rows), b=np.concatenate(b_rows))
 
 

@@ -11,12 +11,15 @@ force its fingertip exerts on the object, object frame) through the joint target
 
     q_target(s) = q + s K_p^-1 sum_i J_i(q)^T f_i,        s = squeeze in [0, 1],
 
-with ``J_i`` (3, m) the translational Jacobian of fingertip i at the planned ``q``
-(MuJoCo's ``mj_jac`` at the fingertip frame) and ``K_p = kp I`` [N m/rad] the joint
-stiffness. A position actuator applies ``tau = kp (q_target - q_now) - kv dq``. At a
-static equilibrium in which the joints are still at ``q`` and the object touches each
-finger only at its fingertip, ``tau = s J^T f`` balances the contact force ``-f_c`` on
-the finger: ``J^T (f_c - s f) = 0``. For a finger whose fingertip Jacobian has full
+with ``J_i`` (3, m) the translational Jacobian, at the planned ``q``, of the point where
+finger i touches the object: its site ``p_i`` (MuJoCo's ``mj_jac`` at ``p_i`` on the
+fingertip's link; for a hand whose pads have a radius the site is the point of the pad
+that faces the object, not the fingertip frame: dexqp.hand.model.Hand.pad_centres), and
+``K_p = kp I`` [N m/rad] the joint stiffness. A position actuator applies
+``tau = kp (q_target - q_now) - kv dq``. At a static equilibrium in which the joints are
+still at ``q`` and the object touches each finger only at its contact point,
+``tau = s J^T f`` balances the contact force ``-f_c`` on the finger:
+``J^T (f_c - s f) = 0``. For a finger whose fingertip Jacobian has full
 row rank (3, as the Utah/MIT fingers away from singularities), ``J^T`` is injective,
 so ``f_c = s f`` exactly. What this neglects, each an error of the realised force:
 
@@ -201,6 +204,9 @@ class Hand:
         kp: [N m/rad] joint stiffness of the position actuators (> 0).
         dampratio: damping ratio of the actuators (MuJoCo ``dampratio``, >= 0).
         file: the result file, for error messages.
+        contact_points: (n, 3) [m] where each finger touches the object (the sites,
+            object frame), the points of the squeeze's Jacobians; None: the fingertip
+            frames.
     """
 
     mode = "hand"
@@ -216,6 +222,7 @@ class Hand:
         dampratio: float = DEFAULT_DAMPRATIO,
         file: str | None = None,
         contact=None,
+        contact_points=None,
     ):
         self.contact = contact  # dexqp.validation.scene.ContactSettings, or None
         self.plan = hand if isinstance(hand, HandPlan) else HandPlan.from_json(hand, sites, file)
@@ -229,6 +236,13 @@ class Hand:
         if not dampratio >= 0:
             raise InputError("dampratio", "a damping ratio >= 0", dampratio, file)
         self.forces = forces
+        if contact_points is not None:
+            contact_points = np.asarray(contact_points, dtype=float)
+            if contact_points.shape != forces.shape or not np.all(np.isfinite(contact_points)):
+                raise InputError(
+                    "sites", f"finite ({len(forces)}, 3) contact points [m]", None, file
+                )
+        self.contact_points = contact_points
         self.friction = float(friction)
         self.kp = float(kp)
         self.dampratio = float(dampratio)
@@ -239,8 +253,15 @@ class Hand:
 
     @classmethod
     def from_result(cls, result: Mapping, forces, *, file: str | None = None, **options) -> Hand:
-        """The hand of a ``dexqp.result/1`` dict; ``friction`` from ``result["model"]``."""
+        """The hand of a ``dexqp.result/1`` dict; ``friction`` from ``result["model"]``, the
+        contact points from its sites' positions."""
         sites = [s["name"] for s in result.get("sites", [])]
+        if "contact_points" not in options:
+            try:
+                points = np.array([s["position"] for s in result["sites"]], dtype=float)
+                options["contact_points"] = points.reshape(len(sites), 3)
+            except (KeyError, TypeError, ValueError):
+                pass  # the fingertip frames
         friction = float((result.get("model") or {}).get("friction", 0.5))
         options.setdefault("friction", friction)
         return cls(result.get("hand"), sites, forces, file=file, **options)
@@ -355,7 +376,7 @@ class Hand:
                     f"{gap:.3g} m away",
                     self.file,
                 )
-        self.jacobians = self.fingertip_jacobians(model, data)
+        self.jacobians = self.fingertip_jacobians(model, data, self.contact_points)
         torque = sum(J.T @ f for J, f in zip(self.jacobians, self.forces, strict=True))
         self.squeeze_offset = np.asarray(torque) / self.kp
         self._bound = True
@@ -375,15 +396,19 @@ class Hand:
         """(n, 3) [m] MuJoCo's fingertip frames, site order (after a forward pass)."""
         return np.array([data.xpos[b] for b in self._tip_bodies])
 
-    def fingertip_jacobians(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
-        """(n, 3, m) translational Jacobians of the fingertips on the m planned joints
-        (``mj_jac`` at the fingertip frame's origin, at the current configuration)."""
+    def fingertip_jacobians(
+        self, model: mujoco.MjModel, data: mujoco.MjData, points=None
+    ) -> np.ndarray:
+        """(n, 3, m) translational Jacobians of points on the fingertips' links on the m
+        planned joints (``mj_jac`` at ``points`` (n, 3) [m], world frame, default the
+        fingertip frames' origins; at the current configuration)."""
         import mujoco
 
         out = np.zeros((len(self._tip_bodies), 3, len(self._dof)))
         jacp = np.zeros((3, model.nv))
         for i, body in enumerate(self._tip_bodies):
-            mujoco.mj_jac(model, data, jacp, None, data.xpos[body], body)
+            point = data.xpos[body] if points is None else np.asarray(points[i], dtype=float)
+            mujoco.mj_jac(model, data, jacp, None, point, body)
             out[i] = jacp[:, self._dof]
         return out
 
