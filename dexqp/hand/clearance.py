@@ -29,15 +29,16 @@ that the union's surface dips at most ``max_dip`` [m] between two neighbours. Sp
 with ``d`` the object's signed distance (:func:`signed_distance`, positive outside) and
 ``J_c,k`` the Jacobian of the sphere's centre (the point Jacobian of its link). The
 margin is ``margin`` for every link except the link that carries a site-making fingertip
-(the distal phalanx, whose surface holds the pad): ``-pad_allowance`` there. A pad with a
-radius rho (``pad_radius``, :meth:`dexqp.hand.model.Hand.pad_centres`) rolls on the
+(the distal phalanx, whose surface holds the pad): ``-pad_allowance`` there. A pad with
+a radius rho (``pad_radius``, :meth:`dexqp.hand.model.Hand.pad_centres`) rolls on the
 object: its centre sits at ``p + rho n`` and it touches the site tangentially, so the
-link must stay out of the object (allowance 0). A pad without one holds the contact at
-its frame point, and the allowance is the depth by which the link dips around it when
-the pad tilts within the cone (a cylinder of radius r rolled by theta about its axis
-dips ``r (1 - cos theta)``: 2.9 mm at r = 1 cm and 45 degrees; MuJoCo then sees the
-link in the object, docs/validation.md). Two spheres of different digits, or of the palm and a
-digit's third or later link (:data:`PALM_EXCLUDED_LINKS`), keep apart as well::
+link must stay out of the object (allowance ``max_dip``, the cover's own resolution). A
+pad without one holds the contact at its frame point, and the allowance is the depth by
+which the link dips around it when the pad tilts within the cone (a cylinder of radius r
+rolled by theta about its axis dips ``r (1 - cos theta)``: 2.9 mm at r = 1 cm and 45
+degrees; MuJoCo then sees the link in the object, docs/validation.md). Two spheres of
+different digits, or of the palm and a digit's third or later link
+(:data:`PALM_EXCLUDED_LINKS`), keep apart as well::
 
     g_kl = |c_k - c_l| - r_k - r_l - margin,   dg_kl/dq = u^T (J_c,k - J_c,l)
 
@@ -91,10 +92,12 @@ class ClearanceSettings:
         margin: [m] clearance of every link (and between digits). 1 mm: twice the
             sphere cover's dip, so that the URDF's shapes themselves stay clear.
         pad_allowance: [m] the depth the pad-carrying link may reach into the object, or
-            None for: 0 on a finger whose pad has a radius (``pad_radius`` > 0 in the
-            hand description: the pad centre sits at ``p + rho n``, so the pad touches
-            the site tangentially at its point of normal -n, and the link is kept out of
-            the object everywhere else); else ``r (1 - cos pad_cone)``, what a link of
+            None for: ``max_dip`` on a finger whose pad has a radius (``pad_radius`` > 0
+            in the hand description: the pad centre sits at ``p + rho n``, so the pad
+            touches the site tangentially at its point of normal -n, and the link is
+            kept out of the object elsewhere to the sphere cover's resolution: a zero
+            allowance leaves the touching sphere on its constraint's boundary, where the
+            inverse kinematics iterates to its limit); else ``r (1 - cos pad_cone)``, what a link of
             radius r (the pad link's sphere nearest the pad) dips when rolled to the
             cone's edge about its axis with the contact held at the frame point (2.9 mm
             for the Utah/MIT 1 cm links at 45 degrees).
@@ -479,7 +482,7 @@ class HandClearance:
                 continue
             allowance = st.pad_allowance
             if allowance is None and hand.pad_radii[hand.finger_names.index(f)] > 0:
-                allowance = 0.0  # the pad rolls to the site: the link is tangent there
+                allowance = st.max_dip  # the pad rolls to the site: tangent there
             elif allowance is None:
                 tip = np.array(frame.placement.translation)  # in the joint's frame
                 near = on_pad[np.argmin(np.linalg.norm(cover.centre[on_pad] - tip, axis=1))]
