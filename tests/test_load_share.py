@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dexqp.errors import InputError
-from dexqp.grasp.load_share import load_share
+from dexqp.grasp.load_share import load_capacity, load_share
 
 
 def _tetrahedron(radius=0.05):
@@ -62,3 +62,28 @@ def test_contacts_that_leave_a_motion_free_raise():
     p = np.array([[0.03, 0, 0], [-0.03, 0, 0]])
     with pytest.raises(InputError, match="restrain every motion"):
         load_share(p, p / 0.03, np.zeros((2, 3)), 0.5, [[0, 0, 1.0]])
+
+
+def test_capacity_is_where_the_first_reserve_reaches_zero():
+    """Two squeezed pairs (x: 2 N, z: 1 N), equal springs. Along y every contact takes
+    s / 4 tangentially: the z pair slips first, at mu 1 = s / 4, s = 2 N. Along x the
+    z pair takes s / 4 tangentially too (2 N). Each capacity is checked against
+    load_share just below and just above it, in every direction tried."""
+    p = np.array([[0.03, 0, 0], [-0.03, 0, 0], [0, 0, 0.03], [0, 0, -0.03]])
+    n = p / 0.03
+    f = np.array([[-2.0, 0, 0], [2.0, 0, 0], [0, 0, -1.0], [0, 0, 1.0]])
+    dirs = np.array([[0, 1.0, 0], [1.0, 0, 0], [0, 0, 1.0]])
+    cap = load_capacity(p, n, f, 0.5, dirs)
+    # along y: the z pair (1 N) slips first, at 0.5 * 1 = s / 4
+    assert cap[0] == pytest.approx(2.0)
+    for k, d in enumerate(dirs):
+        below = load_share(p, n, f, 0.5, [0.999 * cap[k] * d])
+        above = load_share(p, n, f, 0.5, [1.001 * cap[k] * d])
+        assert below.held[0] and not above.held[0]
+    # along x the z pair takes s / 4 tangentially (slips at s = 2 N as well) and the x
+    # pair's normal forces change by s / 4 (the +x contact: 2 - s / 4)
+    assert cap[1] == pytest.approx(2.0)
+    # a squeeze outside its cone carries nothing
+    bad = f.copy()
+    bad[0, 1] = 1.5
+    assert load_capacity(p, n, bad, 0.5, dirs)[0] == 0.0

@@ -26,6 +26,14 @@ fingertip stiffness ``K_i = (J_i K_p^-1 J_i^T)^-1`` of its joints' servos
 (:mod:`dexqp.validation.hand`). It neglects slip (a contact past its cone passes load to
 the others: a negative reserve predicts a slip, not that the grasp is lost), contacts
 lost or made as the object moves, and the moments of the contact's rotation.
+
+The capacity along a unit direction d (:func:`load_capacity`) is the largest load
+``lambda`` [N] such that every reserve stays non-negative under every load ``s d``,
+``0 <= s <= lambda``. The loaded forces are affine in s, ``f'_i(s) = f_i + s g_i``, so
+each reserve ``r_i(s) = mu f'_n,i(s) - |f'_t,i(s)|`` is concave in s: with ``r_i(0) >= 0``
+the set where it is non-negative is an interval ``[0, s_i]``, and lambda is the smallest
+s_i (0 when the squeeze itself leaves a cone; infinite when no contact ever slips). s_i
+is the larger root of ``(mu f'_n)^2 = |f'_t|^2`` where ``f'_n >= 0``, found in closed form.
 """
 
 from __future__ import annotations
@@ -36,7 +44,7 @@ import numpy as np
 
 from dexqp.errors import InputError
 
-__all__ = ["LoadShare", "load_share"]
+__all__ = ["LoadShare", "load_capacity", "load_share"]
 
 
 @dataclass(frozen=True)
@@ -115,3 +123,45 @@ def load_share(
     fn = -np.einsum("dia,ia->di", loaded, n)
     ft = np.linalg.norm(loaded + fn[..., None] * n[None], axis=2)
     return LoadShare(loads=w, twists=u, forces=loaded, reserves=mu * fn - ft)
+
+
+def load_capacity(
+    positions, normals, forces, mu: float, directions, center=None, stiffness=None
+) -> np.ndarray:
+    """(D,) [N] the largest load along each unit direction (D, 3) that the squeezed grasp
+    carries with every contact sticking (module docstring; arguments as :func:`load_share`)."""
+    d = np.asarray(directions, dtype=float).reshape(-1, 3)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    base = load_share(positions, normals, forces, mu, np.zeros((1, 3)), center, stiffness)
+    unit = load_share(positions, normals, forces, mu, d, center, stiffness)
+    n = np.asarray(normals, dtype=float).reshape(-1, 3)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    f0 = base.forces[0]  # (n, 3)
+    g = unit.forces - f0[None]  # (D, n, 3): the change per newton of load
+    a_n = -np.einsum("ia,ia->i", f0, n)  # (n,)
+    b_n = -np.einsum("dia,ia->di", g, n)  # (D, n)
+    a_t = f0 + a_n[:, None] * n  # (n, 3)
+    b_t = g + b_n[..., None] * n[None]  # (D, n, 3)
+    # (mu (a_n + s b_n))^2 - |a_t + s b_t|^2 = A s^2 + B s + C
+    A = (mu * b_n) ** 2 - np.einsum("dia,dia->di", b_t, b_t)
+    B = 2.0 * (mu**2 * a_n[None] * b_n - np.einsum("ia,dia->di", a_t, b_t))
+    C = np.broadcast_to((mu * a_n) ** 2 - np.einsum("ia,ia->i", a_t, a_t), A.shape)
+    out = np.full(A.shape, np.inf)
+    r0 = base.reserves[0]
+    out[:, r0 < 0.0] = 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = np.sqrt(np.maximum(B * B - 4.0 * A * C, 0.0))
+        roots = np.stack([(-B - disc) / (2.0 * A), (-B + disc) / (2.0 * A)])
+        lin = np.where(np.abs(B) > 0, -C / B, np.inf)
+    roots = np.where(np.abs(A)[None] > 1e-300, roots, lin[None])
+    for k in range(2):
+        s = roots[k]
+        # a crossing: s > 0 with the normal force still non-negative there (a root of the
+        # squared condition where f'_n < 0 is the mirrored cone's, not this one's)
+        ok = (s > 0) & np.isfinite(s) & (a_n[None] + s * b_n >= -1e-12) & (r0[None] >= 0)
+        out = np.where(ok, np.minimum(out, s), out)
+    # where the normal force reaches zero before any crossing, the contact leaves there
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_off = np.where(b_n < 0, -a_n[None] / b_n, np.inf)
+    out = np.minimum(out, np.where(s_off > 0, s_off, np.inf))
+    return out.min(axis=1)
