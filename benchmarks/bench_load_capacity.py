@@ -42,7 +42,7 @@ def main() -> None:
     ap.add_argument("--no-sim", action="store_true")
     args = ap.parse_args()
     print(f"machine: {machine()}\n")
-    names = " | ".join(d for d, _ in DIRECTIONS)
+    names = " / ".join(d for d, _ in DIRECTIONS)
     head = f"| result | m g [N] | eps_l1 | capacity {names} [N] | fingertips | hand |"
     print(head)
     print("|" + "---|" * (head.count("|") - 1))

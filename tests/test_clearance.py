@@ -137,15 +137,16 @@ def test_ik_with_the_constraints_seats_the_pads_within_the_cone(hand):
     for f in fingers:
         assert report["fingers"][f]["pad_angle_deg"] <= settings.pad_cone + 0.01
     # the Utah/MIT pads roll (pad_radius 1 cm): each pad centre is one radius out along
-    # its site's normal, and no link dips into the sphere (the distal link touches it
-    # at the site only), unlike a contact held at the tip frame (allowance r (1 - cos))
+    # its site's normal, and the links stay out of the sphere to the cover's 0.5 mm (the
+    # distal link touches it at the site), unlike a contact held at the tip frame, whose
+    # link may dip r (1 - cos theta) = 2.9 mm at 45 degrees
     centres = hand.pad_centres(seat.q)[[0, 1, 3]]
     points = np.array([p.position for p in seat.sites])
     np.testing.assert_allclose(centres, points + 0.01 * normals, atol=2e-5)
     np.testing.assert_allclose(np.linalg.norm(points - CENTRE, axis=1), RADIUS, atol=1e-9)
     assert cons.violation(seat.q) <= 2e-5
-    for f in fingers:
-        assert report["fingers"][f]["clearance_m"] >= -2e-5
+    for f in fingers:  # the pad link within the cover's resolution (max_dip), not 2.9 mm
+        assert report["fingers"][f]["clearance_m"] >= -settings.max_dip - 2e-5
 
 
 def test_clearance_rows_push_a_link_out_of_a_sphere(hand):

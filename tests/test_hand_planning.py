@@ -24,7 +24,7 @@ EXAMPLES = ["utah_mit_sphere.toml", "utah_mit_mesh.toml"]
 
 def independent_tips(urdf: str, joint_names, q_joints, palm_pos, palm_quat_xyzw, frames):
     """Fingertip positions from the URDF alone: a fresh Pinocchio model (fixed base), the
-    palm placement applied by hand, the joints set by name."""
+    palm placement applied by hand, the joints set by name; and the tip frames' +z axes."""
     model = pin.buildModelFromUrdf(urdf)
     data = model.createData()
     q = pin.neutral(model)
@@ -34,10 +34,14 @@ def independent_tips(urdf: str, joint_names, q_joints, palm_pos, palm_quat_xyzw,
     pin.framesForwardKinematics(model, data, q)
     x, y, z, w = palm_quat_xyzw
     R = pin.Quaternion(w, x, y, z).toRotationMatrix()
-    return {
-        f: R @ data.oMf[model.getFrameId(frame)].translation + np.asarray(palm_pos)
-        for f, frame in frames.items()
-    }, model
+    return (
+        {
+            f: R @ data.oMf[model.getFrameId(frame)].translation + np.asarray(palm_pos)
+            for f, frame in frames.items()
+        },
+        model,
+        {f: R @ data.oMf[model.getFrameId(frame)].rotation[:, 2] for f, frame in frames.items()},
+    )
 
 
 @pytest.fixture(scope="module", params=EXAMPLES)
@@ -55,7 +59,7 @@ def test_example_converges_and_fingertips_reach_sites(solved):
     hand = r["hand"]
     assert Path(hand["urdf"]).is_file()
     frames = {f: v["frame"] for f, v in hand["fingertips"].items()}
-    tips, model = independent_tips(
+    tips, model, pads = independent_tips(
         hand["urdf"],
         hand["joint_names"],
         hand["q"],
@@ -64,10 +68,15 @@ def test_example_converges_and_fingertips_reach_sites(solved):
         frames,
     )
     sites = {s["name"]: np.array(s["position"]) for s in r["sites"]}
+    normals = {s["name"]: np.array(s["normal"]) for s in r["sites"]}
     assert set(sites) == set(tips)
     for f in sites:
-        assert np.linalg.norm(tips[f] - sites[f]) < 1e-3, f
-        assert np.linalg.norm(np.array(hand["fingertips"][f]["position"]) - sites[f]) < 1e-3
+        # the Utah/MIT pads roll (pad_radius 1 cm, the pad normal the tip frame's +z):
+        # the pad centre, one radius below the tip frame, is one radius out along the
+        # site's normal, so the pad touches the site
+        centre = tips[f] - 0.01 * pads[f]
+        assert np.linalg.norm(centre - (sites[f] + 0.01 * normals[f])) < 1e-3, f
+        np.testing.assert_allclose(hand["fingertips"][f]["position"], tips[f], atol=1e-9)
     # every joint within its limits (the URDF's, read independently)
     for jn, v in zip(hand["joint_names"], hand["q"]):
         j = model.joints[model.getJointId(jn)]
@@ -109,8 +118,9 @@ def test_manipulability_weight_lowers_the_error():
 
 
 def test_hand_terms_match_finite_differences():
-    """The hand's QP rows predict the change of the fingertip tracking error and of the
-    manipulability residual for a small joint step and a small site step."""
+    """The hand's QP rows predict the change of the fingertip tracking error (the pad
+    centres against the sites moved out by the pads' radius) and of the manipulability
+    residual for a small joint step and a small site step."""
     problem = example_task("utah_mit_sphere.toml")
     planner = Planner(problem)
     pts = project_starts(problem)
@@ -134,7 +144,12 @@ def test_hand_terms_match_finite_differences():
         """|A z - b| rows recomputed from the state: tracking, manipulability, damping."""
         kin = setup.hand.kinematics(qq)
         s_t = np.sqrt(TRACK_WEIGHT) / planner.rho
-        rows = [s_t * (kin.positions[i] - p.position) for i, p in zip(setup.rows, pp)]
+        # the pad centres against the sites moved out by the pad radius (hand.md)
+        radii = setup.hand.pad_radii
+        rows = [
+            s_t * (kin.centres[i] - p.position - radii[i] * p.normal)
+            for i, p in zip(setup.rows, pp)
+        ]
         hm = setup.manipulability(qq, pp, planner.mu)
         rows.append(np.sqrt(setup.manipulability_weight) * hm.r)
         return np.concatenate(rows)
@@ -258,14 +273,15 @@ def test_bad_hand_keys_exit_2(tmp_path, capsys):
 
 
 def test_unreachable_start_is_reported_not_crashed(tmp_path, capsys):
-    """A palm placed 30 cm from the sphere: the fingertips cannot reach their sites."""
+    """A palm fixed 30 cm from the sphere: the fingertips cannot reach their sites (with
+    the palm free, the seating walks the palm in)."""
     task = tmp_path / "far.toml"
     text = (TASKS / "utah_mit_sphere.toml").read_text()
     text = text.replace(
         "palm_position = [-0.09, 0.01, -0.07]", "palm_position = [-0.4, 0.0, -0.07]"
     )
     text = text.replace("max_start_distance = 1.0", "max_start_distance = 20.0")
-    text = text.replace('approach = "auto"', 'approach = "given"')
+    text = text.replace('approach = "auto"', 'approach = "given"\npalm = "fixed"')
     task.write_text(text)
     assert main(["solve", str(task)]) == 1
     err = capsys.readouterr().err.strip().splitlines()
