@@ -295,12 +295,21 @@ EXPECTED_DISAGREEMENT = {
     ("fig3_2_two_sites", "highs"): HIGHS,
     **{
         (e, b): f"with the hand's clearance rows (dexqp.hand.clearance) {b} converges on"
-        " another met grasp a few millimetres from clarabel's (the pad cone and the links'"
-        " rows are active at the answer, so the backends' tolerances pick different corners)"
+        " another met grasp, the same status, a few millimetres from clarabel's (the pad"
+        " cone and the links' rows are active at the answer, so the backends' tolerances"
+        " pick different corners; with the rolling pads the pad links' rows are active at"
+        " every finger: measured 2.2-2.7 mm on the egg, 12 mm (sphere, osqp) and 69 mm"
+        " (egg, cvxpy-osqp, another approach candidate))"
         for e, b in (
+            ("utah_mit_sphere", "osqp"),
             ("utah_mit_sphere", "proxqp"),
+            ("utah_mit_mesh", "ecos"),
+            ("utah_mit_mesh", "highs"),
             ("utah_mit_mesh", "osqp"),
+            ("utah_mit_mesh", "piqp"),
             ("utah_mit_mesh", "proxqp"),
+            ("utah_mit_mesh", "cvxpy-clarabel"),
+            ("utah_mit_mesh", "cvxpy-osqp"),
         )
     },
 }
