@@ -206,11 +206,15 @@ def test_fingertip_coupling_against_finite_differences(hand_point):
     c = FingertipCoupling().contribute(point)
     s_t = np.sqrt(TRACK_WEIGHT) / point.rho
 
-    def residual(q, pts):  # s_t (x_f - p_i), stacked
-        tips = setup.fingertips(q)
-        return np.concatenate([s_t * (x - p.position) for x, p in zip(tips, pts)])
+    def residual(q, pts):  # s_t (c_f - p_i - rho_f n_i), stacked: the pads' centres
+        centres = setup.hand.pad_centres(q)[setup.rows]
+        radii = setup.hand.pad_radii[setup.rows]
+        return np.concatenate(
+            [s_t * (c - p.position - r * p.normal) for c, r, p in zip(centres, radii, pts)]
+        )
 
-    np.testing.assert_allclose(-c.b, residual(point.state.q, point.state.sites), rtol=1e-12)
+    r0 = residual(point.state.q, point.state.sites)  # the same sum in another order
+    np.testing.assert_allclose(-c.b, r0, rtol=1e-12, atol=1e-12 * np.abs(r0).max())
     z = np.random.default_rng(7).normal(size=point.layout.nz)
     lin = c.A @ z
     np.testing.assert_allclose(
