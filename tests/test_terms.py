@@ -213,8 +213,9 @@ def test_fingertip_coupling_against_finite_differences(hand_point):
             [s_t * (c - p.position - r * p.normal) for c, r, p in zip(centres, radii, pts)]
         )
 
-    r0 = residual(point.state.q, point.state.sites)  # the same sum in another order
-    np.testing.assert_allclose(-c.b, r0, rtol=1e-12, atol=1e-12 * np.abs(r0).max())
+    # the same sum in another order: roundoff of the 0.1 m positions, times s_t
+    r0 = residual(point.state.q, point.state.sites)
+    np.testing.assert_allclose(-c.b, r0, rtol=1e-12, atol=1e-13 * s_t)
     z = np.random.default_rng(7).normal(size=point.layout.nz)
     lin = c.A @ z
     np.testing.assert_allclose(
