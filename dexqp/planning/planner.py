@@ -716,7 +716,15 @@ SEARCH_STEP_COST = 20
 def certify(planner: Planner, best: PlanResult) -> tuple[PlanResult, float, list[PlanResult]]:
     """The stall certificate on the best candidate (:func:`guided_plan`, step 4): (the
     final result, the pattern search's time [s], the runs it started). Its budget is
-    ``planner.max_iterations`` step QPs, a search step counting SEARCH_STEP_COST."""
+    ``planner.max_iterations`` step QPs, a search step counting SEARCH_STEP_COST.
+
+    The certificate also stops, uncertified, once its rate of progress cannot reach the
+    task within what is left of the budget (:func:`out_of_reach`): after a round (a
+    search step and the run it started) that lowered the objective by ``g`` at a cost
+    of ``c`` step QPs, a round more is planned only if ``g (budget - spent) / c >=
+    objective``. The objective is squared in the deficiencies, so its decrease slows as
+    they shrink: the extrapolation is optimistic, and a plan it gives up would not have
+    converged within the budget at its rate (measured: docs/planner.md)."""
     ctx = planner.context
     search = PatternSearch(ctx)
     budget = planner.settings.max_iterations
@@ -745,8 +753,33 @@ def certify(planner: Planner, best: PlanResult) -> tuple[PlanResult, float, list
             return result, certificate_s, extra
         run = planner.run(found[0].sites, candidate=True)
         extra.append(run)
-        spent += SEARCH_STEP_COST + run.iterations
-        result = result.continued(run)
+        cost = SEARCH_STEP_COST + run.iterations
+        spent += cost
+        before, result = result, result.continued(run)
+        if result.status == "stalled" and out_of_reach(
+            before.objective, result.objective, cost, budget - spent
+        ):
+            note = (
+                f"the stall certificate's last round lowered the objective by "
+                f"{before.objective - result.objective:.3g} in {cost} step QPs, too slow to "
+                f"meet the task within the remaining {max(budget - spent, 0)} of "
+                f"planner.max_iterations (not certified)"
+            )
+            delta = np.concatenate(
+                [result.deficiency_plus, result.deficiency_minus, result.direction_deficiency]
+            )
+            msg = planner._message(
+                "stalled", note, result.iterations, delta, result.epsilon_deficiency
+            )
+            return replace(result, message=msg), certificate_s, extra
+
+
+def out_of_reach(before: float, after: float, cost: float, left: float) -> bool:
+    """Whether an objective that fell from ``before`` to ``after`` [N^2] in ``cost`` step
+    QPs cannot reach 0 within ``left`` more at that rate: ``(before - after) left / cost
+    < after`` (:func:`certify`)."""
+    gain = max(before - after, 0.0)
+    return gain * max(left, 0.0) < after * max(cost, 1)
 
 
 def analysed(result: PlanResult) -> PlanResult:
