@@ -41,6 +41,7 @@ from collections import OrderedDict
 import numpy as np
 
 from dexqp.geometry.surface import SurfacePoint
+from dexqp.grasp.epsilon import signed_epsilon
 from dexqp.planning.guidance import (
     START_PULL_LENGTH,
     order_key,
@@ -56,6 +57,9 @@ DIVERSITY_SPACINGS = 3.0
 #: score is tried before every guided set (module docstring)
 USER_FRACTION = 0.9
 SOURCES = ("user", "multistart", "guided")
+#: with a task epsilon, how many guided sets are rescored by it when the first candidate
+#: misses the target (:func:`candidate_order`; measured: docs/planner.md)
+EPSILON_POOL = 32
 #: how many plain (unpulled) searches :func:`best_sets` keeps
 BEST_SETS_MEMO_SIZE = 16
 _BEST_SETS: OrderedDict[tuple, tuple] = OrderedDict()
@@ -89,15 +93,18 @@ class Candidate:
     a millisecond a point.
     """
 
-    __slots__ = ("_sites", "_locate", "_closure", "source", "score", "objective")
+    __slots__ = ("_sites", "_locate", "_closure", "source", "score", "objective", "indices")
 
-    def __init__(self, sites, source: str, score: float, objective: float, locate=None):
+    def __init__(
+        self, sites, source: str, score: float, objective: float, locate=None, indices=None
+    ):
         self._sites = None if sites is None else tuple(sites)
         self._locate = locate
         self._closure = None  # memo of meets_in_closure's LP
         self.source = source
         self.score = score
         self.objective = objective
+        self.indices = indices  # a guided set's sample points (free sites, in order)
 
     @property
     def sites(self) -> tuple[SurfacePoint, ...]:
@@ -121,10 +128,16 @@ def scored(context: PlanContext, sites, source: str) -> Candidate:
     return Candidate(tuple(sites), source, float(s[0]), float(phi[0]))
 
 
-def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
+def guided(
+    context: PlanContext, model, starts, count: int, epsilon: bool = False, keep=None
+) -> list[Candidate]:
     """The ``count`` best guided sets of the object model ``model``
     (:class:`dexqp.grasp.object_model.ObjectModel`): the free sites chosen among its
-    sample points, the fixed ones at their projected ``starts``."""
+    sample points, the fixed ones at their projected ``starts``. ``keep``: return up to
+    that many sets of the same search (its last beam's distinct sets,
+    :func:`dexqp.planning.guidance.select_sets`). With ``epsilon`` (and a task epsilon)
+    the sets are rescored with their epsilon (:func:`with_epsilon`) and ordered by the
+    new key."""
     problem = context.problem
     c = problem.contact
     C = model.contributions(
@@ -157,6 +170,7 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
             fixed_positions=np.stack([p.position for p in fixed]) if fixed else None,
             min_distance=DIVERSITY_SPACINGS * sample.spacing,
             emphasis=emphasis,
+            keep=keep,
         )
 
     def locator(indices):
@@ -170,7 +184,13 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
         return locate
 
     def located(sets):
-        return [Candidate(None, "guided", s.score, s.objective, locator(s.indices)) for s in sets]
+        found = [
+            Candidate(None, "guided", s.score, s.objective, locator(s.indices), s.indices)
+            for s in sets
+        ]
+        if not (epsilon and context.min_epsilon > 0):
+            return found
+        return sorted((with_epsilon(context, model, c, fixed) for c in found), key=Candidate.key)
 
     def plain():
         key = (
@@ -185,6 +205,7 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
             np.asarray(base, dtype=float).tobytes(),
             int(context.free.sum()),
             int(count),
+            keep,
             b"" if not fixed else np.stack([p.position for p in fixed]).tobytes(),
             float(DIVERSITY_SPACINGS * sample.spacing),
         )
@@ -196,6 +217,74 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
     if not any(meets_in_closure(context, c) for c in found):
         found = located(plain())  # no pulled set meets the task: the best sets
     return found
+
+
+def epsilon_of(context: PlanContext, model, c: Candidate, fixed=()) -> float:
+    """The signed epsilon e [N] of candidate ``c`` (:func:`dexqp.grasp.epsilon.signed_epsilon`):
+    a guided set's from the object model's primitive wrenches at its sample points and
+    the ``fixed`` sites' own (no surface look-up), a user start's at its sites."""
+    if c.indices is None:
+        W, _ = context.wrenches(list(c.sites))
+    else:
+        k = context.problem.contact
+        Wm = model.wrenches(
+            k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction
+        )
+        W = Wm[list(c.indices)]
+        if len(fixed):
+            W = np.concatenate([W, context.wrenches(list(fixed))[0]])
+    return signed_epsilon(W)
+
+
+def with_epsilon(context: PlanContext, model, c: Candidate, fixed=()) -> Candidate:
+    """``c`` rescored with the task's epsilon target t_e (``task.min_epsilon``): its
+    epsilon e (:func:`epsilon_of`) is one more ratio of the score and one more term of
+    Phi, as in the planner's objective::
+
+        score_e = min(score, e / t_e),   Phi_e = Phi + w_e max(0, t_e - e)^2
+
+    so that score_e >= 1 says the set meets the thresholds and the epsilon target."""
+    e = epsilon_of(context, model, c, fixed)
+    t = context.min_epsilon
+    out = Candidate(
+        c._sites,
+        c.source,
+        min(c.score, e / t),
+        c.objective + context.epsilon_weight * max(0.0, t - e) ** 2,
+        c._locate,
+        c.indices,
+    )
+    out._closure = c._closure
+    return out
+
+
+def candidate_order(context: PlanContext, model, starts, user: list[Candidate], count: int):
+    """The candidates a guided plan tries, in order (module docstring): the user's
+    ``user`` candidates and the ``count`` best guided sets, ordered by :func:`ordered`
+    behind the good user starts, the first met one in closure first
+    (:func:`closure_first`).
+
+    With a task epsilon (``task.min_epsilon = t_e > 0``) the twelve thresholds are not
+    the whole task: when the first candidate's epsilon is below t_e the candidates are
+    chosen again, :data:`EPSILON_POOL` guided sets (the search's wider beam) and the
+    user's, all rescored with their epsilon (:func:`with_epsilon`) and ordered the same
+    way by the new scores (measured: docs/planner.md)."""
+    order = _order(context, user, guided(context, model, starts, count), count)
+    if context.min_epsilon <= 0 or not order:
+        return order
+    fixed = [p for p, free in zip(starts, context.free) if not free]
+    if epsilon_of(context, model, order[0], fixed) >= context.min_epsilon:
+        return order
+    user = [with_epsilon(context, model, c, fixed) for c in user]
+    pool = guided(context, model, starts, count, epsilon=True, keep=EPSILON_POOL)
+    return _order(context, user, pool, count)
+
+
+def _order(context: PlanContext, user, guided_sets, count: int) -> list[Candidate]:
+    """:func:`ordered`, the good user starts first, then :func:`closure_first`."""
+    order = ordered(user, guided_sets, count)
+    good = len(good_user(user, guided_sets[: max(0, count - len(user))]))
+    return order[:good] + closure_first(context, order[good:])
 
 
 def meets_in_closure(context: PlanContext, c: Candidate) -> bool:

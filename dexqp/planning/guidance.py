@@ -282,6 +282,7 @@ def select_sets(
     beam_width: int = BEAM_WIDTH,
     swap_passes: int = SWAP_PASSES,
     emphasis=None,
+    keep: int | None = None,
 ) -> list[SiteSet]:
     """The ``count`` best distinct start sets of ``n_free`` points (module docstring).
 
@@ -319,6 +320,7 @@ def select_sets(
             min_distance=min_distance,
             beam_width=beam_width,
             swap_passes=swap_passes,
+            keep=keep,
         )
         true = [evaluate_set(s.indices, C, thresholds, weights, base) for s in found]
         return sorted(true, key=lambda s: (s.key, tuple(sorted(s.indices))))
@@ -338,6 +340,7 @@ def select_sets(
         finals = sorted(pool.values(), key=lambda e: (-e[2], e[3], tuple(sorted(e[0]))))
         beam = [(e[0], e[1]) for e in sel.diverse(finals, width)]
     sets = [SiteSet(c, h, float(s), float(p)) for c, h, s, p in finals if len(c) == n_free]
+    count = count if keep is None else max(int(keep), count)
     out: list[SiteSet] = []
     for s in sel.distinct(sets, count):
         # a swap that turns the set into a near-duplicate of a better one is not taken

@@ -681,10 +681,7 @@ def guided_plan(problem: GraspProblem, starts=None) -> PlanResult:
     user = [cands.scored(ctx, starts, "user")]
     for extra in extra_starts(problem, st.multistart, st.seed):
         user.append(cands.scored(ctx, project_starts(problem, extra), "multistart"))
-    guided_sets = cands.guided(ctx, model, starts, st.candidates)
-    order = cands.ordered(user, guided_sets, st.candidates)
-    good = len(cands.good_user(user, guided_sets[: max(0, st.candidates - len(user))]))
-    order = order[:good] + cands.closure_first(ctx, order[good:])
+    order = cands.candidate_order(ctx, model, starts, user, st.candidates)
     selection_s = time.perf_counter() - t0
     runs = []
     for c in order:
