@@ -122,11 +122,14 @@ def mesh_cases(args):
         for n in args.sites:
             for rob in args.robustness:
                 cases = {d: ([], [], [], [], [], []) for d in args.diversity}
+                cpu = {d: 0.0 for d in args.diversity}
                 for starts in start_sets(surface, center, args.starts, n, args.seed):
                     for d in args.diversity:
                         statuses, times, conv_times, model_s, tried, sites = cases[d]
                         problem = problem_for(surface, rob, starts, args.guidance, d)
+                        c0 = time.process_time()
                         r = plan(problem, analyse=False)
+                        cpu[d] += time.process_time() - c0
                         statuses.append(r.status)
                         times.append(r.timing.total_s)
                         model_s.append(getattr(r.timing, "model_s", 0.0) or 0.0)
@@ -153,6 +156,7 @@ def mesh_cases(args):
                                 statistics.median(conv_times) if conv_times else None
                             ),
                             "total_s": sum(times),
+                            "cpu_s": cpu[d],
                             "model_s": max(model_s),
                             "load_s": load_s,
                             "tried": [t for t in tried if t is not None],
@@ -214,9 +218,10 @@ def main():
             "| mesh | sites | robustness | diversity | converged | certified infeasible | "
             "statuses | median plan | "
             "median per converged | time per converged grasp | distinct (1 mm) | "
-            "distinct (5 mm) | baseline: found in | baseline per grasp | model build |"
+            "distinct (5 mm) | baseline: found in | baseline per grasp | model build | "
+            "CPU per converged grasp |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         totals = {}
         for row in mesh_cases(args):
             per_grasp = row["total_s"] / row["converged"] if row["converged"] else None
@@ -228,11 +233,12 @@ def main():
                 f"{fmt_s(row['median_plan_s'])} | {fmt_s(row['median_converged_s'])} | "
                 f"{fmt_s(per_grasp)} | {row['distinct_1mm']} | {row['distinct_5mm']} | "
                 f"{row['baseline_found']} in {row['baseline_s']:.1f} s | "
-                f"{fmt_s(base)} | {fmt_s(row['model_s'])} |",
+                f"{fmt_s(base)} | {fmt_s(row['model_s'])} | "
+                f"{fmt_s(row['cpu_s'] / row['converged'] if row['converged'] else None)} |",
                 flush=True,
             )
             key = (row["sites"], row["robustness"], row["diversity"])
-            t = totals.setdefault(key, [0, 0, 0.0, 0, 0.0, 0, 0])
+            t = totals.setdefault(key, [0, 0, 0.0, 0, 0.0, 0, 0, 0.0])
             t[0] += row["converged"]
             t[1] += row["planned"]
             t[2] += row["total_s"]
@@ -240,19 +246,21 @@ def main():
             t[4] += row["baseline_s"]
             t[5] += row["distinct_1mm"]
             t[6] += row["distinct_5mm"]
+            t[7] += row["cpu_s"]
         print()
         print(
             "| sites | robustness | diversity | converged | time per converged grasp | "
-            "distinct (1 mm) | distinct (5 mm) | baseline per grasp | ratio |"
+            "distinct (1 mm) | distinct (5 mm) | baseline per grasp | ratio | "
+            "CPU per converged grasp |"
         )
-        print("|---|---|---|---|---|---|---|---|---|")
-        for (n, rob, d), (c, p, s, bf, bs, d1, d5) in sorted(totals.items()):
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for (n, rob, d), (c, p, s, bf, bs, d1, d5, cs) in sorted(totals.items()):
             per = s / c if c else None
             base = bs / bf if bf else None
             ratio = f"{base / per:.1f}x" if per and base else "-"
             print(
                 f"| {n} | {rob:g} | {d} | {c}/{p} ({100 * c / p:.0f} %) | {fmt_s(per)} | "
-                f"{d1} | {d5} | {fmt_s(base)} | {ratio} |"
+                f"{d1} | {d5} | {fmt_s(base)} | {ratio} | {fmt_s(cs / c if c else None)} |"
             )
     if args.no_figure:
         return
