@@ -93,7 +93,16 @@ class Candidate:
     a millisecond a point.
     """
 
-    __slots__ = ("_sites", "_locate", "_closure", "source", "score", "objective", "indices")
+    __slots__ = (
+        "_sites",
+        "_locate",
+        "_closure",
+        "_epsilon",
+        "source",
+        "score",
+        "objective",
+        "indices",
+    )
 
     def __init__(
         self, sites, source: str, score: float, objective: float, locate=None, indices=None
@@ -101,6 +110,7 @@ class Candidate:
         self._sites = None if sites is None else tuple(sites)
         self._locate = locate
         self._closure = None  # memo of meets_in_closure's LP
+        self._epsilon = None  # memo of epsilon_of
         self.source = source
         self.score = score
         self.objective = objective
@@ -129,15 +139,16 @@ def scored(context: PlanContext, sites, source: str) -> Candidate:
 
 
 def guided(
-    context: PlanContext, model, starts, count: int, epsilon: bool = False, keep=None
+    context: PlanContext, model, starts, count: int, keep=None, pull: bool | None = None
 ) -> list[Candidate]:
     """The ``count`` best guided sets of the object model ``model``
     (:class:`dexqp.grasp.object_model.ObjectModel`): the free sites chosen among its
     sample points, the fixed ones at their projected ``starts``. ``keep``: return up to
     that many sets of the same search (its last beam's distinct sets,
-    :func:`dexqp.planning.guidance.select_sets`). With ``epsilon`` (and a task epsilon)
-    the sets are rescored with their epsilon (:func:`with_epsilon`) and ordered by the
-    new key."""
+    :func:`dexqp.planning.guidance.select_sets`). ``pull``: None, the pulled search
+    falling back to the plain one when no pulled set meets the task in closure (module
+    docstring); True, the pulled search's sets (the plain search's without a pull);
+    False, the plain search's."""
     problem = context.problem
     c = problem.contact
     C = model.contributions(
@@ -184,13 +195,10 @@ def guided(
         return locate
 
     def located(sets):
-        found = [
+        return [
             Candidate(None, "guided", s.score, s.objective, locator(s.indices), s.indices)
             for s in sets
         ]
-        if not (epsilon and context.min_epsilon > 0):
-            return found
-        return sorted((with_epsilon(context, model, c, fixed) for c in found), key=Candidate.key)
 
     def plain():
         key = (
@@ -211,9 +219,11 @@ def guided(
         )
         return best_sets(sample.position, lambda: search(None), key)
 
-    if emphasis is None:
+    if emphasis is None or pull is False:
         return located(plain())
     found = located(search(emphasis))
+    if pull:
+        return found
     if not any(meets_in_closure(context, c) for c in found):
         found = located(plain())  # no pulled set meets the task: the best sets
     return found
@@ -222,7 +232,10 @@ def guided(
 def epsilon_of(context: PlanContext, model, c: Candidate, fixed=()) -> float:
     """The signed epsilon e [N] of candidate ``c`` (:func:`dexqp.grasp.epsilon.signed_epsilon`):
     a guided set's from the object model's primitive wrenches at its sample points and
-    the ``fixed`` sites' own (no surface look-up), a user start's at its sites."""
+    the ``fixed`` sites' own (no surface look-up), a user start's at its sites. Memoised
+    on the candidate."""
+    if c._epsilon is not None:
+        return c._epsilon
     if c.indices is None:
         W, _ = context.wrenches(list(c.sites))
     else:
@@ -233,7 +246,8 @@ def epsilon_of(context: PlanContext, model, c: Candidate, fixed=()) -> float:
         W = Wm[list(c.indices)]
         if len(fixed):
             W = np.concatenate([W, context.wrenches(list(fixed))[0]])
-    return signed_epsilon(W)
+    c._epsilon = signed_epsilon(W)
+    return c._epsilon
 
 
 def with_epsilon(context: PlanContext, model, c: Candidate, fixed=()) -> Candidate:
@@ -254,7 +268,7 @@ def with_epsilon(context: PlanContext, model, c: Candidate, fixed=()) -> Candida
         c._locate,
         c.indices,
     )
-    out._closure = c._closure
+    out._closure, out._epsilon = c._closure, e
     return out
 
 
@@ -265,19 +279,35 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     (:func:`closure_first`).
 
     With a task epsilon (``task.min_epsilon = t_e > 0``) the twelve thresholds are not
-    the whole task: when the first candidate's epsilon is below t_e the candidates are
-    chosen again, :data:`EPSILON_POOL` guided sets (the search's wider beam) and the
-    user's, all rescored with their epsilon (:func:`with_epsilon`) and ordered the same
-    way by the new scores (measured: docs/planner.md)."""
-    order = _order(context, user, guided(context, model, starts, count), count)
-    if context.min_epsilon <= 0 or not order:
-        return order
+    the whole task, and the order must find a set that meets both. The searches keep
+    :data:`EPSILON_POOL` sets (their last beam's distinct sets), the pulled search's
+    first, then the plain one's; within each, in the order above and then by key, the
+    first candidate that meets the thresholds (score >= 1) with an epsilon >= t_e
+    (:func:`epsilon_of`, one hull a candidate, stopping at the first) goes first, before
+    the order above. When none does, every candidate is rescored with its epsilon
+    (:func:`with_epsilon`) and ordered the same way by the new scores (measured:
+    docs/planner.md)."""
+    if context.min_epsilon <= 0:
+        return _order(context, user, guided(context, model, starts, count), count)
     fixed = [p for p, free in zip(starts, context.free) if not free]
-    if epsilon_of(context, model, order[0], fixed) >= context.min_epsilon:
-        return order
+    t_e = context.min_epsilon
+    seen: list[Candidate] = []
+    for pull in (True, False):
+        pool = guided(context, model, starts, count, keep=EPSILON_POOL, pull=pull)
+        if pull is False and [c.indices for c in pool] == [c.indices for c in seen]:
+            break  # no pull: the plain search's sets were the first pool
+        seen = seen + pool
+        order = _order(context, user, pool, count)
+        rest = sorted((c for c in pool if all(c is not o for o in order)), key=Candidate.key)
+        for c in order + rest:
+            if c.score >= 1.0 and epsilon_of(context, model, c, fixed) >= t_e:
+                return [c] + [o for o in order if o is not c][: count - 1]
     user = [with_epsilon(context, model, c, fixed) for c in user]
-    pool = guided(context, model, starts, count, epsilon=True, keep=EPSILON_POOL)
-    return _order(context, user, pool, count)
+    unique = {c.indices: c for c in reversed(seen)}  # the first of equal sets
+    rescored = sorted(
+        (with_epsilon(context, model, c, fixed) for c in unique.values()), key=Candidate.key
+    )
+    return _order(context, user, rescored, count)
 
 
 def _order(context: PlanContext, user, guided_sets, count: int) -> list[Candidate]:

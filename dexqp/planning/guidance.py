@@ -299,6 +299,9 @@ def select_sets(
         emphasis: (N,) positive weights m_i (:func:`start_emphasis`): the search runs on
             ``m_i C[i, j]``, and the sets it finds are scored and ordered by the true C.
             None: the search on C itself.
+        keep: return up to this many sets (at least ``count``): the last beam's best
+            distinct sets, only the first ``count`` of them improved by swaps (a pool for
+            :func:`dexqp.planning.candidates.candidate_order` to rescore).
 
     Returns:
         list of :class:`SiteSet`, best first; deterministic (ties by the lower index).
@@ -340,13 +343,15 @@ def select_sets(
         finals = sorted(pool.values(), key=lambda e: (-e[2], e[3], tuple(sorted(e[0]))))
         beam = [(e[0], e[1]) for e in sel.diverse(finals, width)]
     sets = [SiteSet(c, h, float(s), float(p)) for c, h, s, p in finals if len(c) == n_free]
-    count = count if keep is None else max(int(keep), count)
+    total = count if keep is None else max(int(keep), count)
     out: list[SiteSet] = []
-    for s in sel.distinct(sets, count):
-        # a swap that turns the set into a near-duplicate of a better one is not taken
-        t = sel.swapped(s, swap_passes)
+    for i, s in enumerate(sel.distinct(sets, total)):
+        # a swap that turns the set into a near-duplicate of a better one is not taken;
+        # the sets kept beyond ``count`` are not swapped (their swaps would cost more
+        # than the whole search)
+        t = sel.swapped(s, swap_passes) if i < count else s
         for candidate in (t, s):
             if not any(sel.near_duplicate(candidate, o) for o in out):
                 out.append(candidate)
                 break
-    return sel.distinct(out, count)
+    return sel.distinct(out, total)

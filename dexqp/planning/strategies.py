@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from dexqp.errors import SolverFailure
+from dexqp.grasp.epsilon import epsilon_model
+from dexqp.grasp.wrench_set import support
 from dexqp.planning.state import PlanContext, PlanState, evaluate
 from dexqp.planning.step import solve_step
 
@@ -37,6 +39,10 @@ SEARCH_TRIES = 3  # with a hand: pattern-search candidates tried through inverse
 #: the closure phase raises every target by these multiples of the largest threshold, in turn
 CLOSURE_BOOSTS = (0.25, 0.5, 1.0)
 MAX_SOLVER_FAILURES = 5
+#: [N] subtracted from the pattern search's upper bound on a move's epsilon, so that its
+#: round-off (qhull's offsets against the bound's dot products, ~1e-16) never rejects a
+#: move the exact value would keep
+_BOUND_SLACK = 1e-12
 # task met, hand present: stop polishing the manipulability when the last POLISH_WINDOW
 # accepted steps together lowered the merit by less than POLISH_TOL (relative)
 POLISH_WINDOW = 5
@@ -208,33 +214,75 @@ class PatternSearch:
         ang = 2 * np.pi * np.arange(SEARCH_DIRECTIONS) / SEARCH_DIRECTIONS
         self.directions = np.stack([np.cos(ang), np.sin(ang)], axis=1)
 
-    def candidates(self, state: PlanState) -> list[tuple]:
+    def candidates(self, state: PlanState, limit: int | None = None) -> list[tuple]:
         """Moves that lower ``sum_j w_j max(0, t'_j - h_j)^2`` (plus ``w_e max(0, t_e -
         e)^2`` with an epsilon term) below its value at the state, best first: list of
-        (value [N^2], sites, length [m], supports, e or None)."""
+        (value [N^2], sites, length [m], supports, e or None); the best ``limit`` of them
+        (all with None).
+
+        With an epsilon term the exact epsilon of a move needs its hull
+        (:func:`dexqp.grasp.epsilon.signed_epsilon`); it is computed only for the moves
+        that can still be among the best, in the order of a lower bound on their value:
+        when the origin is inside the hull (e >= 0) every unit direction u bounds the
+        inscribed radius, ``e <= h(u) = max_ij u . w_ij``, and when it is not, e < 0;
+        so with the facet normals a_f of the state's hull (a small move keeps the
+        facets near their planes) and the task's unit directions d_j,
+
+            e <= max(0, ub),   ub = min(min_f h(a_f), min_j h(d_j))
+            value >= lb = sum_j w_j max(0, t'_j - h_j)^2 + w_e max(0, t_e - max(0, ub))^2
+
+        and a move whose lb cannot beat phi, or the ``limit``-th exact value found, is
+        not evaluated: the answer is that of evaluating every move (same values, same
+        order, ties by the order of the moves)."""
         ctx = self.context
         phi = float(ctx.weights @ state.deficiency**2)
         w_e = ctx.epsilon_weight if ctx.min_epsilon > 0 else 0.0
         phi += w_e * state.epsilon_deficiency**2
+        bar = phi * (1 - 1e-12) - 1e-300
         step = ctx.settings.stall_step * ctx.rho
         nf = int(ctx.free.sum())
-        found = []
+        normals = self._normals(state) if w_e else None
+        moves = []  # (lower bound, index, sites, length, supports, W, task value)
         for row in range(nf):
             for length in (10 * step, step, 0.1 * step, 0.01 * step):
                 for d in self.directions:
                     ds = np.zeros((nf, 2))
                     ds[row] = length * d
                     cand = ctx.move(state.sites, ds)
-                    h_c = ctx.supports(cand)
+                    W_c, _ = ctx.wrenches(cand)
+                    h_c = support(W_c, ctx.directions)
                     val = float(ctx.weights @ np.maximum(0.0, state.targets - h_c) ** 2)
-                    e_c = None
+                    lb = val
                     if w_e:
-                        e_c, de = ctx.epsilon_term(cand)
-                        val += w_e * de**2
-                    if val < phi * (1 - 1e-12) - 1e-300:
-                        found.append((val, cand, length, h_c, e_c))
-        found.sort(key=lambda c: c[0])
-        return found
+                        ub = float(h_c.min())
+                        if normals.size:
+                            ub = min(ub, float((W_c.reshape(-1, 6) @ normals.T).max(axis=0).min()))
+                        lb += w_e * max(0.0, ctx.min_epsilon - max(ub, 0.0) - _BOUND_SLACK) ** 2
+                    if lb < bar:
+                        moves.append((lb, len(moves), cand, length, h_c, W_c, val))
+        self.evaluated = 0  # hulls built by the last call (for the profile)
+        if not w_e:
+            found = [(m[6], m[1], m[2], m[3], m[4], None) for m in moves]
+            found.sort(key=lambda c: c[:2])
+            return [c[:1] + c[2:] for c in found][:limit]
+        moves.sort(key=lambda m: m[:2])
+        found = []
+        for lb, index, cand, length, h_c, W_c, val in moves:
+            if limit is not None and len(found) >= limit and lb > found[limit - 1][0]:
+                break
+            e_c, de = ctx.epsilon_term(W=W_c)
+            self.evaluated += 1
+            value = val + w_e * de**2
+            if value < bar:
+                found.append((value, index, cand, length, h_c, e_c))
+                found.sort(key=lambda c: c[:2])
+        return [c[:1] + c[2:] for c in found][:limit]
+
+    def _normals(self, state: PlanState) -> np.ndarray:
+        """(F, 6) the unit facet normals of the hull of the state's primitive wrenches
+        (none when they do not span R^6)."""
+        W = state.W if state.W is not None else self.context.wrenches(state.sites)[0]
+        return epsilon_model(W).normals
 
     def step(self, state: PlanState) -> tuple[PlanState, float] | None:
         """The first of the best SEARCH_TRIES candidates that the hand reaches, that keeps
@@ -243,7 +291,7 @@ class PatternSearch:
         ctx = self.context
         tol = ctx.settings.tolerance
         r_min = ctx.settings.trust_region_min * ctx.rho
-        for _, cand, length, h_c, e_c in self.candidates(state)[:SEARCH_TRIES]:
+        for _, cand, length, h_c, e_c in self.candidates(state, SEARCH_TRIES):
             if state.thresholds_met and not np.all(h_c >= ctx.thresholds - tol):
                 continue
             q_c = None if ctx.hand is None else ctx.relax(state.q, cand)
