@@ -254,3 +254,58 @@ def test_a_task_that_asks_nothing_writes_valid_json():
     r = plan(problem)
     out = json.loads(json.dumps(r.to_json(), allow_nan=False))
     assert out["converged"] and out["candidates"][0]["score"] is None
+
+
+def epsilon_problem(min_epsilon: float):
+    from dexqp.geometry.analytic import Ellipsoid
+
+    surface = Ellipsoid((0.05, 0.04, 0.03))
+    rng = np.random.default_rng(4)
+    starts = [
+        tuple(np.ravel(surface.project(0.06 * u / np.linalg.norm(u))))
+        for u in rng.normal(size=(4, 3))
+    ]
+    specs = tuple(SiteSpec(f"s{i}", p) for i, p in enumerate(starts))
+    model = ContactModel(0.5, 4, torque_scale=0.05, center_of_mass=(0.0, 0.0, 0.0))
+    return GraspProblem(surface, Task(0.5, min_epsilon=min_epsilon), model, specs)
+
+
+@pytest.mark.parametrize("min_epsilon", [0.1, 0.6])
+def test_candidate_order_puts_a_set_meeting_the_epsilon_first(min_epsilon):
+    """With a task epsilon the first candidate meets the thresholds and the epsilon
+    whenever a set of the pools does (each set's epsilon from its own hull at the
+    located sites); when none does, the candidates are scored min(score, e / t_e)."""
+    from dexqp.grasp.epsilon import signed_epsilon
+    from dexqp.grasp.object_model import ObjectModel
+    from dexqp.planning import candidates as cands
+    from dexqp.planning.starts import prepare
+    from dexqp.planning.state import PlanContext
+
+    problem = epsilon_problem(min_epsilon)
+    ctx = PlanContext.from_problem(problem)
+    model = ObjectModel.build(problem.surface, 600, 0)
+    starts = prepare(problem)
+    user = [cands.scored(ctx, starts, "user")]
+
+    def true_epsilon(c):
+        return signed_epsilon(ctx.wrenches(list(c.sites))[0])
+
+    pools = [
+        cands.guided(ctx, model, starts, 8, keep=cands.EPSILON_POOL, pull=p) for p in (True, False)
+    ]
+    meeting = [
+        c
+        for c in user + pools[0] + pools[1]
+        if c.score >= 1 and true_epsilon(c) >= min_epsilon + 1e-9
+    ]
+    order = cands.candidate_order(ctx, model, starts, user, 8)
+    assert 1 <= len(order) <= 8
+    first = order[0]
+    if meeting:
+        assert first.score >= 1 and true_epsilon(first) >= min_epsilon - 1e-9
+    else:  # rescored: the score is min(score of the thresholds, e / t_e)
+        for c in order:
+            base = cands.scored(ctx, c.sites, c.source).score
+            assert c.score == pytest.approx(min(base, true_epsilon(c) / min_epsilon), rel=1e-6)
+    assert min_epsilon == 0.6 or meeting  # both branches are exercised
+    assert min_epsilon == 0.1 or not meeting
