@@ -29,6 +29,12 @@ measured there); when none of them meets the task in force closure the plain sea
 best sets are used instead. The plain search is memoised per sample and task
 (:func:`best_sets`): every plan of an object (a batch) asks for the same sets.
 
+With a task epsilon (``task.min_epsilon`` > 0) the thresholds are not the whole task:
+:func:`candidate_order` keeps a pool of :data:`EPSILON_POOL` sets per search and puts a
+set that meets the thresholds and the epsilon first (the epsilon from the object
+model's wrenches at the set's sample points, one hull a set, checked lazily), or, when
+none does, rescores every candidate by ``min(score, e / t_e)`` (:func:`with_epsilon`).
+
 Points of a guided set keep :data:`DIVERSITY_SPACINGS` sample spacings from each other
 and from the fixed sites: closer sites would act as one (their wrenches nearly equal),
 and three spacings still lets two sites share a fingertip-scale feature.

@@ -657,7 +657,9 @@ def guided_plan(problem: GraspProblem, starts=None) -> PlanResult:
        not part of ``timing.total_s``.
     2. The candidates (:mod:`dexqp.planning.candidates`): the user's start, the
        multistart starts and the best guided sets, at most ``planner.candidates``,
-       ordered by score, the first that meets the task in force closure first.
+       ordered by score, the first that meets the task in force closure first (with a
+       task epsilon: a set that also meets the epsilon first, else every candidate
+       rescored with it, :func:`dexqp.planning.candidates.candidate_order`).
     3. Each candidate is planned in turn as a run that stops when its merit stagnates
        or its trust region collapses (:meth:`Planner.run` with ``candidate``); the
        first that converges is the answer.
