@@ -11,7 +11,7 @@ from conftest import random_points
 from dexqp.geometry.analytic import Ellipsoid
 from dexqp.grasp.epsilon import signed_epsilon
 from dexqp.grasp.wrench_set import support
-from dexqp.planning.planner import out_of_reach
+from dexqp.planning.planner import CERTIFICATE_ALLOWANCE, out_of_reach
 from dexqp.planning.problem import ContactModel, GraspProblem, PlannerSettings, SiteSpec, Task
 from dexqp.planning.state import PlanContext, evaluate
 from dexqp.planning.strategies import PatternSearch
@@ -93,8 +93,10 @@ def test_inscribed_radius_is_below_every_support_inside_not_outside():
 
 
 def test_out_of_reach_extrapolates_the_last_round():
-    # lowered 1.0 -> 0.9 in 10 QPs: 0.01 a QP, 0.9 needs 90 more
-    assert out_of_reach(1.0, 0.9, 10, 89)
-    assert not out_of_reach(1.0, 0.9, 10, 91)
+    # lowered 1.0 -> 0.9 in 10 QPs: 0.01 a QP, 0.9 needs 90 more at that rate, or
+    # 90 / A at A times it
+    a = CERTIFICATE_ALLOWANCE
+    assert out_of_reach(1.0, 0.9, 10, 0.99 * 90 / a)
+    assert not out_of_reach(1.0, 0.9, 10, 1.01 * 90 / a)
     assert out_of_reach(1.0, 1.0, 10, 10**6)  # no progress
     assert not out_of_reach(1.0, 0.0, 10, 0)  # met

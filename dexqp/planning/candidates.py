@@ -291,29 +291,40 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     first candidate that meets the thresholds (score >= 1) with an epsilon >= t_e
     (:func:`epsilon_of`, one hull a candidate, stopping at the first) goes first, before
     the order above. When none does, every candidate is rescored with its epsilon
-    (:func:`with_epsilon`) and ordered the same way by the new scores (measured:
-    docs/planner.md)."""
+    (:func:`with_epsilon`) and ordered the same way by the new scores, behind the first
+    candidate of the order above if it meets the thresholds (only its epsilon is
+    missing, and a run from a met set often closes it; measured: docs/planner.md)."""
     if context.min_epsilon <= 0:
         return _order(context, user, guided(context, model, starts, count), count)
     fixed = [p for p, free in zip(starts, context.free) if not free]
     t_e = context.min_epsilon
     seen: list[Candidate] = []
+    first = None  # the first candidate without the epsilon (of the first pool)
     for pull in (True, False):
         pool = guided(context, model, starts, count, keep=EPSILON_POOL, pull=pull)
         if pull is False and [c.indices for c in pool] == [c.indices for c in seen]:
             break  # no pull: the plain search's sets were the first pool
         seen = seen + pool
         order = _order(context, user, pool, count)
+        if first is None and (pull is False or any(meets_in_closure(context, c) for c in pool)):
+            first = order[0]  # where the plan without the epsilon would start
         rest = sorted((c for c in pool if all(c is not o for o in order)), key=Candidate.key)
         for c in order + rest:
             if c.score >= 1.0 and epsilon_of(context, model, c, fixed) >= t_e:
                 return [c] + [o for o in order if o is not c][: count - 1]
-    user = [with_epsilon(context, model, c, fixed) for c in user]
+    given, user = user, [with_epsilon(context, model, c, fixed) for c in user]
     unique = {c.indices: c for c in reversed(seen)}  # the first of equal sets
     rescored = sorted(
         (with_epsilon(context, model, c, fixed) for c in unique.values()), key=Candidate.key
     )
-    return _order(context, user, rescored, count)
+    order = _order(context, user, rescored, count)
+    if first is None:  # no pull: the one pool
+        first = _order(context, given, seen, count)[0]
+    if first.score >= 1.0:  # it meets the thresholds: only the epsilon is missing
+        same = [o for o in order if o.indices == first.indices and o.source == first.source]
+        keep = same[0] if same else with_epsilon(context, model, first, fixed)
+        order = [keep] + [o for o in order if o is not keep][: count - 1]
+    return order
 
 
 def _order(context: PlanContext, user, guided_sets, count: int) -> list[Candidate]:

@@ -720,10 +720,9 @@ def certify(planner: Planner, best: PlanResult) -> tuple[PlanResult, float, list
     The certificate also stops, uncertified, once its rate of progress cannot reach the
     task within what is left of the budget (:func:`out_of_reach`): after a round (a
     search step and the run it started) that lowered the objective by ``g`` at a cost
-    of ``c`` step QPs, a round more is planned only if ``g (budget - spent) / c >=
-    objective``. The objective is squared in the deficiencies, so its decrease slows as
-    they shrink: the extrapolation is optimistic, and a plan it gives up would not have
-    converged within the budget at its rate (measured: docs/planner.md)."""
+    of ``c`` step QPs, a round more is planned only if ``A g (budget - spent) / c >=
+    objective``, with an allowance A = :data:`CERTIFICATE_ALLOWANCE` for rounds that go
+    faster than the last (measured: docs/planner.md)."""
     ctx = planner.context
     search = PatternSearch(ctx)
     budget = planner.settings.max_iterations
@@ -773,12 +772,19 @@ def certify(planner: Planner, best: PlanResult) -> tuple[PlanResult, float, list
             return replace(result, message=msg), certificate_s, extra
 
 
+#: how much faster than its last round the stall certificate's progress may become before
+#: :func:`out_of_reach` gives up: a round's gain is not a bound on the next (on blob_119,
+#: a certificate whose last round projected to 0.85 of the objective within the budget
+#: converged in the rounds after it)
+CERTIFICATE_ALLOWANCE = 4.0
+
+
 def out_of_reach(before: float, after: float, cost: float, left: float) -> bool:
     """Whether an objective that fell from ``before`` to ``after`` [N^2] in ``cost`` step
-    QPs cannot reach 0 within ``left`` more at that rate: ``(before - after) left / cost
-    < after`` (:func:`certify`)."""
+    QPs cannot reach 0 within ``left`` more even at :data:`CERTIFICATE_ALLOWANCE` times
+    that rate: ``A (before - after) left / cost < after`` (:func:`certify`)."""
     gain = max(before - after, 0.0)
-    return gain * max(left, 0.0) < after * max(cost, 1)
+    return CERTIFICATE_ALLOWANCE * gain * max(left, 0.0) < after * max(cost, 1)
 
 
 def analysed(result: PlanResult) -> PlanResult:
