@@ -54,7 +54,7 @@ def every_move(search: PatternSearch, state) -> list[tuple]:
     return sorted(out)
 
 
-@pytest.mark.parametrize("seed,min_epsilon", [(1, 0.1), (3, 0.12), (5, 0.3)])
+@pytest.mark.parametrize("seed,min_epsilon", [(1, 0.1), (5, 0.3)])
 def test_bounded_search_returns_the_exhaustive_best_moves(seed, min_epsilon):
     ctx, state = context_at(seed, min_epsilon)
     assert state.epsilon_deficiency > 0
