@@ -29,6 +29,12 @@ measured there); when none of them meets the task in force closure the plain sea
 best sets are used instead. The plain search is memoised per sample and task
 (:func:`best_sets`): every plan of an object (a batch) asks for the same sets.
 
+With a task epsilon (``task.min_epsilon`` > 0) the thresholds are not the whole task:
+:func:`candidate_order` keeps a pool of :data:`EPSILON_POOL` sets per search and puts a
+set that meets the thresholds and the epsilon first (the epsilon from the object
+model's wrenches at the set's sample points, one hull a set, checked lazily), or, when
+none does, rescores every candidate by ``min(score, e / t_e)`` (:func:`with_epsilon`).
+
 Points of a guided set keep :data:`DIVERSITY_SPACINGS` sample spacings from each other
 and from the fixed sites: closer sites would act as one (their wrenches nearly equal),
 and three spacings still lets two sites share a fingertip-scale feature.
@@ -41,6 +47,7 @@ from collections import OrderedDict
 import numpy as np
 
 from dexqp.geometry.surface import SurfacePoint
+from dexqp.grasp.epsilon import signed_epsilon
 from dexqp.planning.guidance import (
     START_PULL_LENGTH,
     order_key,
@@ -56,6 +63,9 @@ DIVERSITY_SPACINGS = 3.0
 #: score is tried before every guided set (module docstring)
 USER_FRACTION = 0.9
 SOURCES = ("user", "multistart", "guided")
+#: with a task epsilon, how many guided sets are rescored by it when the first candidate
+#: misses the target (:func:`candidate_order`; measured: docs/planner.md)
+EPSILON_POOL = 32
 #: how many plain (unpulled) searches :func:`best_sets` keeps
 BEST_SETS_MEMO_SIZE = 16
 _BEST_SETS: OrderedDict[tuple, tuple] = OrderedDict()
@@ -89,15 +99,28 @@ class Candidate:
     a millisecond a point.
     """
 
-    __slots__ = ("_sites", "_locate", "_closure", "source", "score", "objective")
+    __slots__ = (
+        "_sites",
+        "_locate",
+        "_closure",
+        "_epsilon",
+        "source",
+        "score",
+        "objective",
+        "indices",
+    )
 
-    def __init__(self, sites, source: str, score: float, objective: float, locate=None):
+    def __init__(
+        self, sites, source: str, score: float, objective: float, locate=None, indices=None
+    ):
         self._sites = None if sites is None else tuple(sites)
         self._locate = locate
         self._closure = None  # memo of meets_in_closure's LP
+        self._epsilon = None  # memo of epsilon_of
         self.source = source
         self.score = score
         self.objective = objective
+        self.indices = indices  # a guided set's sample points (free sites, in order)
 
     @property
     def sites(self) -> tuple[SurfacePoint, ...]:
@@ -121,10 +144,17 @@ def scored(context: PlanContext, sites, source: str) -> Candidate:
     return Candidate(tuple(sites), source, float(s[0]), float(phi[0]))
 
 
-def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
+def guided(
+    context: PlanContext, model, starts, count: int, keep=None, pull: bool | None = None
+) -> list[Candidate]:
     """The ``count`` best guided sets of the object model ``model``
     (:class:`dexqp.grasp.object_model.ObjectModel`): the free sites chosen among its
-    sample points, the fixed ones at their projected ``starts``."""
+    sample points, the fixed ones at their projected ``starts``. ``keep``: return up to
+    that many sets of the same search (its last beam's distinct sets,
+    :func:`dexqp.planning.guidance.select_sets`). ``pull``: None, the pulled search
+    falling back to the plain one when no pulled set meets the task in closure (module
+    docstring); True, the pulled search's sets (the plain search's without a pull);
+    False, the plain search's."""
     problem = context.problem
     c = problem.contact
     C = model.contributions(
@@ -157,6 +187,7 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
             fixed_positions=np.stack([p.position for p in fixed]) if fixed else None,
             min_distance=DIVERSITY_SPACINGS * sample.spacing,
             emphasis=emphasis,
+            keep=keep,
         )
 
     # a surface whose sample points carry more than their position (the offset surface of
@@ -176,7 +207,10 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
         return locate
 
     def located(sets):
-        return [Candidate(None, "guided", s.score, s.objective, locator(s.indices)) for s in sets]
+        return [
+            Candidate(None, "guided", s.score, s.objective, locator(s.indices), s.indices)
+            for s in sets
+        ]
 
     def plain():
         key = (
@@ -191,17 +225,119 @@ def guided(context: PlanContext, model, starts, count: int) -> list[Candidate]:
             np.asarray(base, dtype=float).tobytes(),
             int(context.free.sum()),
             int(count),
+            keep,
             b"" if not fixed else np.stack([p.position for p in fixed]).tobytes(),
             float(DIVERSITY_SPACINGS * sample.spacing),
         )
         return best_sets(sample.position, lambda: search(None), key)
 
-    if emphasis is None:
+    if emphasis is None or pull is False:
         return located(plain())
     found = located(search(emphasis))
+    if pull:
+        return found
     if not any(meets_in_closure(context, c) for c in found):
         found = located(plain())  # no pulled set meets the task: the best sets
     return found
+
+
+def epsilon_of(context: PlanContext, model, c: Candidate, fixed=()) -> float:
+    """The signed epsilon e [N] of candidate ``c`` (:func:`dexqp.grasp.epsilon.signed_epsilon`):
+    a guided set's from the object model's primitive wrenches at its sample points and
+    the ``fixed`` sites' own (no surface look-up), a user start's at its sites. Memoised
+    on the candidate."""
+    if c._epsilon is not None:
+        return c._epsilon
+    if c.indices is None:
+        W, _ = context.wrenches(list(c.sites))
+    else:
+        k = context.problem.contact
+        Wm = model.wrenches(
+            k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction
+        )
+        W = Wm[list(c.indices)]
+        if len(fixed):
+            W = np.concatenate([W, context.wrenches(list(fixed))[0]])
+    c._epsilon = signed_epsilon(W)
+    return c._epsilon
+
+
+def with_epsilon(context: PlanContext, model, c: Candidate, fixed=()) -> Candidate:
+    """``c`` rescored with the task's epsilon target t_e (``task.min_epsilon``): its
+    epsilon e (:func:`epsilon_of`) is one more ratio of the score and one more term of
+    Phi, as in the planner's objective::
+
+        score_e = min(score, e / t_e),   Phi_e = Phi + w_e max(0, t_e - e)^2
+
+    so that score_e >= 1 says the set meets the thresholds and the epsilon target."""
+    e = epsilon_of(context, model, c, fixed)
+    t = context.min_epsilon
+    out = Candidate(
+        c._sites,
+        c.source,
+        min(c.score, e / t),
+        c.objective + context.epsilon_weight * max(0.0, t - e) ** 2,
+        c._locate,
+        c.indices,
+    )
+    out._closure, out._epsilon = c._closure, e
+    return out
+
+
+def candidate_order(context: PlanContext, model, starts, user: list[Candidate], count: int):
+    """The candidates a guided plan tries, in order (module docstring): the user's
+    ``user`` candidates and the ``count`` best guided sets, ordered by :func:`ordered`
+    behind the good user starts, the first met one in closure first
+    (:func:`closure_first`).
+
+    With a task epsilon (``task.min_epsilon = t_e > 0``) the twelve thresholds are not
+    the whole task, and the order must find a set that meets both. The searches keep
+    :data:`EPSILON_POOL` sets (their last beam's distinct sets), the pulled search's
+    first, then the plain one's; within each, in the order above and then by key, the
+    first candidate that meets the thresholds (score >= 1) with an epsilon >= t_e
+    (:func:`epsilon_of`, one hull a candidate, stopping at the first) goes first, before
+    the order above. When none does, every candidate is rescored with its epsilon
+    (:func:`with_epsilon`) and ordered the same way by the new scores, behind the first
+    candidate of the order above if it meets the thresholds (only its epsilon is
+    missing, and a run from a met set often closes it; measured: docs/planner.md)."""
+    if context.min_epsilon <= 0:
+        return _order(context, user, guided(context, model, starts, count), count)
+    fixed = [p for p, free in zip(starts, context.free) if not free]
+    t_e = context.min_epsilon
+    seen: list[Candidate] = []
+    first = None  # the first candidate without the epsilon (of the first pool)
+    for pull in (True, False):
+        pool = guided(context, model, starts, count, keep=EPSILON_POOL, pull=pull)
+        if pull is False and [c.indices for c in pool] == [c.indices for c in seen]:
+            break  # no pull: the plain search's sets were the first pool
+        seen = seen + pool
+        order = _order(context, user, pool, count)
+        if first is None and (pull is False or any(meets_in_closure(context, c) for c in pool)):
+            first = order[0]  # where the plan without the epsilon would start
+        rest = sorted((c for c in pool if all(c is not o for o in order)), key=Candidate.key)
+        for c in order + rest:
+            if c.score >= 1.0 and epsilon_of(context, model, c, fixed) >= t_e:
+                return [c] + [o for o in order if o is not c][: count - 1]
+    given, user = user, [with_epsilon(context, model, c, fixed) for c in user]
+    unique = {c.indices: c for c in reversed(seen)}  # the first of equal sets
+    rescored = sorted(
+        (with_epsilon(context, model, c, fixed) for c in unique.values()), key=Candidate.key
+    )
+    order = _order(context, user, rescored, count)
+    if first is None:  # no pull: the one pool
+        first = _order(context, given, seen, count)[0]
+    if first.score >= 1.0:  # it meets the thresholds: only the epsilon is missing
+        same = [o for o in order if o.indices == first.indices and o.source == first.source]
+        keep = same[0] if same else with_epsilon(context, model, first, fixed)
+        order = [keep] + [o for o in order if o is not keep][: count - 1]
+    return order
+
+
+def _order(context: PlanContext, user, guided_sets, count: int) -> list[Candidate]:
+    """:func:`ordered`, the good user starts first, then :func:`closure_first`."""
+    order = ordered(user, guided_sets, count)
+    good = len(good_user(user, guided_sets[: max(0, count - len(user))]))
+    return order[:good] + closure_first(context, order[good:])
 
 
 def meets_in_closure(context: PlanContext, c: Candidate) -> bool:

@@ -681,7 +681,9 @@ def guided_plan(problem: GraspProblem, starts=None) -> PlanResult:
        not part of ``timing.total_s``.
     2. The candidates (:mod:`dexqp.planning.candidates`): the user's start, the
        multistart starts and the best guided sets, at most ``planner.candidates``,
-       ordered by score, the first that meets the task in force closure first.
+       ordered by score, the first that meets the task in force closure first (with a
+       task epsilon: a set that also meets the epsilon first, else every candidate
+       rescored with it, :func:`dexqp.planning.candidates.candidate_order`).
     3. Each candidate is planned in turn as a run that stops when its merit stagnates
        or its trust region collapses (:meth:`Planner.run` with ``candidate``); the
        first that converges is the answer.
@@ -705,10 +707,7 @@ def guided_plan(problem: GraspProblem, starts=None) -> PlanResult:
     user = [cands.scored(ctx, starts, "user")]
     for extra in extra_starts(problem, st.multistart, st.seed):
         user.append(cands.scored(ctx, project_starts(problem, extra), "multistart"))
-    guided_sets = cands.guided(ctx, model, starts, st.candidates)
-    order = cands.ordered(user, guided_sets, st.candidates)
-    good = len(cands.good_user(user, guided_sets[: max(0, st.candidates - len(user))]))
-    order = order[:good] + cands.closure_first(ctx, order[good:])
+    order = cands.candidate_order(ctx, model, starts, user, st.candidates)
     selection_s = time.perf_counter() - t0
     runs = []
     for c in order:
@@ -740,7 +739,14 @@ SEARCH_STEP_COST = 20
 def certify(planner: Planner, best: PlanResult) -> tuple[PlanResult, float, list[PlanResult]]:
     """The stall certificate on the best candidate (:func:`guided_plan`, step 4): (the
     final result, the pattern search's time [s], the runs it started). Its budget is
-    ``planner.max_iterations`` step QPs, a search step counting SEARCH_STEP_COST."""
+    ``planner.max_iterations`` step QPs, a search step counting SEARCH_STEP_COST.
+
+    The certificate also stops, uncertified, once its rate of progress cannot reach the
+    task within what is left of the budget (:func:`out_of_reach`): after a round (a
+    search step and the run it started) that lowered the objective by ``g`` at a cost
+    of ``c`` step QPs, a round more is planned only if ``A g (budget - spent) / c >=
+    objective``, with an allowance A = :data:`CERTIFICATE_ALLOWANCE` for rounds that go
+    faster than the last (measured: docs/planner.md)."""
     ctx = planner.context
     search = PatternSearch(ctx)
     budget = planner.settings.max_iterations
@@ -769,8 +775,40 @@ def certify(planner: Planner, best: PlanResult) -> tuple[PlanResult, float, list
             return result, certificate_s, extra
         run = planner.run(found[0].sites, candidate=True)
         extra.append(run)
-        spent += SEARCH_STEP_COST + run.iterations
-        result = result.continued(run)
+        cost = SEARCH_STEP_COST + run.iterations
+        spent += cost
+        before, result = result, result.continued(run)
+        if result.status == "stalled" and out_of_reach(
+            before.objective, result.objective, cost, budget - spent
+        ):
+            note = (
+                f"the stall certificate's last round lowered the objective by "
+                f"{before.objective - result.objective:.3g} in {cost} step QPs, too slow to "
+                f"meet the task within the remaining {max(budget - spent, 0)} of "
+                f"planner.max_iterations (not certified)"
+            )
+            delta = np.concatenate(
+                [result.deficiency_plus, result.deficiency_minus, result.direction_deficiency]
+            )
+            msg = planner._message(
+                "stalled", note, result.iterations, delta, result.epsilon_deficiency
+            )
+            return replace(result, message=msg), certificate_s, extra
+
+
+#: how much faster than its last round the stall certificate's progress may become before
+#: :func:`out_of_reach` gives up: a round's gain is not a bound on the next (on blob_119,
+#: a certificate whose last round projected to 0.85 of the objective within the budget
+#: converged in the rounds after it)
+CERTIFICATE_ALLOWANCE = 4.0
+
+
+def out_of_reach(before: float, after: float, cost: float, left: float) -> bool:
+    """Whether an objective that fell from ``before`` to ``after`` [N^2] in ``cost`` step
+    QPs cannot reach 0 within ``left`` more even at :data:`CERTIFICATE_ALLOWANCE` times
+    that rate: ``A (before - after) left / cost < after`` (:func:`certify`)."""
+    gain = max(before - after, 0.0)
+    return CERTIFICATE_ALLOWANCE * gain * max(left, 0.0) < after * max(cost, 1)
 
 
 def analysed(result: PlanResult) -> PlanResult:
