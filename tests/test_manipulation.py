@@ -111,6 +111,23 @@ def test_bad_input_is_one_line():
 # -- the sphere, state by state -------------------------------------------------------------
 
 
+def pad_contact(hand, q, finger, normal):
+    """(3,) [m] the point of ``finger``'s pad whose outward normal is -normal, computed here
+    from forward kinematics alone: the tip frame's position x and pad axis a (the
+    description's pad_normal turned by the frame's rotation), the centre
+    ``c = x - rho a`` and the contact ``c - rho n``; x itself when rho = 0."""
+    import pinocchio as pin
+
+    i = hand.finger_names.index(finger)
+    desc = {fd.name: fd for fd in hand.description.fingers}[finger]
+    rho = desc.pad_radius
+    pin.forwardKinematics(hand.model, hand.data, q)
+    pin.updateFramePlacements(hand.model, hand.data)
+    M = hand.data.oMf[hand.fingers[i].frame_id]
+    a = M.rotation @ np.asarray(desc.pad_normal, float)
+    return M.translation - rho * a - rho * np.asarray(normal, float)
+
+
 def contacts_of(state):
     from dexqp.grasp.contact import Contacts
 
@@ -172,10 +189,11 @@ def test_fingertips_on_the_surface_and_joints_within_limits(run):
         theta = np.array([st.q[n] for n in hand.joint_names])
         assert np.all(theta >= hand.lower - 1e-9) and np.all(theta <= hand.upper + 1e-9)
         q = hand.configuration(st.palm_position, st.palm_quaternion_xyzw, theta)
-        tips = dict(zip(hand.finger_names, hand.fingertip_positions(q)))
         R, p = st.object.matrix(), st.object.position
         for c in st.contacts:
-            x_obj = R.T @ (tips[c.site] - p)  # the fingertip in the object frame
+            # the pad's contact point: its centre by forward kinematics less rho n (base
+            # frame), in the object frame on the site (the fingertip itself when rho = 0)
+            x_obj = R.T @ (pad_contact(hand, q, c.site, R @ c.normal) - p)
             assert np.linalg.norm(x_obj - c.position) < 1e-4, (st.index, c.site)
             assert problem.surface.distance(c.position[None])[0] < 1e-6
     palms = {tuple(np.round(s.palm_position, 12)) for s in result.states}
@@ -257,10 +275,10 @@ def test_without_a_grasp_rule_1_migrates_every_site(planned, monkeypatch):
     hand = problem.hand.hand
     for st in result.states:
         theta = np.array([st.q[n] for n in hand.joint_names])
-        tips = dict(zip(hand.finger_names, hand.fingertip_positions(
-            hand.configuration(st.palm_position, st.palm_quaternion_xyzw, theta))))  # fmt: skip
-        for c in st.contacts:  # the fingertips pushed along with the object
-            assert np.linalg.norm(tips[c.site] - (c.position + st.object.position)) < 1e-4
+        q = hand.configuration(st.palm_position, st.palm_quaternion_xyzw, theta)
+        for c in st.contacts:  # the pads' contact points pushed along with the object
+            tip = pad_contact(hand, q, c.site, c.normal)
+            assert np.linalg.norm(tip - (c.position + st.object.position)) < 1e-4
 
 
 def test_no_rule_improves_names_the_requirement(planned):

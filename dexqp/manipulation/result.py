@@ -123,8 +123,10 @@ class ManipulationState:
         q: the hand's joint angles [rad] by joint name.
         palm_position: (3,) [m] and palm_quaternion_xyzw (4,): the palm in the base frame.
         m_space: the state in M.
-        fingertips: (site name -> (3,) [m]) every site-making fingertip in the base frame,
-            lifted or not (for drawing and checks).
+        fingertips: (site name -> (3,) [m]) every site-making finger in the base frame,
+            lifted or not (for drawing and checks): a finger in contact by its pad's contact
+            point ``c - rho n`` (pad centre c, the site's normal n), a lifted one by its
+            fingertip frame; with pad radius 0 both are the fingertip frame.
     """
 
     index: int

@@ -9,12 +9,20 @@ the palm's pose ``(x_palm, R_palm)`` is given in it and held fixed. At object po
 so that every computation on the object (its surface, the planner, the grasp metrics) is
 done in the current object frame, where the contacts do not move.
 
+The contact model (:meth:`Context.pad_target`): a finger whose pad has a radius rho_f
+(``pad_radius``, :meth:`dexqp.hand.model.Hand.pad_centres`) touches its site p (outward
+normal n, object frame) when its pad centre ``c_f = x_f - rho_f a_f`` is at ``p + rho_f n``;
+the pad's point of contact is then ``c_f - rho_f n``. With rho_f = 0 both are the
+fingertip frame on the site (a point contact).
+
 Rule 2 (:func:`move`): the object advances one step ``s -> s + ds`` along the command; the
-fingertips are rigidly attached to the object at their sites (sticking contacts, object
-frame: *no rolling, no sliding is modelled*), and the fingers follow by inverse kinematics
-(:func:`dexqp.hand.ik.solve_ik`, palm fixed, within the joint limits, fingertip frames
-only: the link clearance of :mod:`dexqp.hand.clearance` is not enforced while the object
-moves) onto the sites seen from the new palm pose.
+contact points stay fixed on the object at their sites (sticking on the object, object
+frame), the pad centres at ``p_i + rho_f n_i``, and the fingers follow by inverse
+kinematics (:func:`dexqp.hand.ik.solve_ik` with ``pads=True``, palm fixed, within the joint
+limits: the link clearance of :mod:`dexqp.hand.clearance` is not enforced while the object
+moves) onto the targets ``R (p_i + rho_f n_i) + p`` seen from the fixed palm (computed in
+the current object frame). The pad turns with its finger while its centre follows the
+site: *rolling of the pad on the object is modelled; sliding is not*.
 
 Rule 1 (:func:`relocations`, :func:`hold`): a finger may be lifted only if the contacts left
 *alone* meet the hold requirement (:func:`hold`: force closure by the exact LP of
@@ -44,14 +52,16 @@ from dexqp.manipulation import m_space
 from dexqp.manipulation.motion import Motion, MSpaceWeights
 from dexqp.manipulation.result import MSpacePoint
 
-#: [m] a fingertip farther than this from its site has left it
+#: [m] a pad's contact point (the fingertip where rho = 0) farther than this from its site
+#: has left it
 REACH = 1e-4
 #: [m] rule 2's IK tolerance: the planner's (0.1 hand.reach_tolerance), so that a moved
 #: grip is one the planner accepts as a start
 TIP_TOLERANCE = 1e-5
 #: Gauss-Newton iterations of rule 2's IK (a 5 degree step takes a handful)
 MOVE_ITERATIONS = 50
-#: [m] the lifted fingertip hovers this far out along the new site's normal (relocate state)
+#: [m] the lifted pad hovers this far out along the new site's normal (relocate state): its
+#: centre at ``p + (rho + HOVER) n``
 HOVER = 0.005
 
 
@@ -127,8 +137,9 @@ class Grip:
         s: the fraction of the motion done.
         sites: ``{finger: SurfacePoint}`` of the fingers in contact, in the hand's order.
         theta: (m,) joint angles [rad].
-        placed: ``{finger: (3,)}`` base-frame fingertip positions at their last placement.
-        tips: ``{finger: (3,)}`` object-frame fingertip positions (lifted fingers too).
+        placed: ``{finger: (3,)}`` base-frame contact points at their last placement.
+        tips: ``{finger: (3,)}`` object-frame contact points (:meth:`Context.tips`; the
+            fingertip frames of lifted fingers).
     """
 
     s: float
@@ -151,6 +162,7 @@ class Context:
         self.setup = replace(problem.hand, palm="fixed", clearance=None)
         self.hand = self.setup.hand
         self.fingers = tuple(self.setup.fingers)
+        self.pad_radius = dict(zip(self.hand.finger_names, map(float, self.hand.pad_radii)))
         pose = self.hand.palm_pose(palm_q)
         self.palm_position = np.asarray(pose.position, dtype=float)
         self.palm_rotation = np.asarray(pose.rotation, dtype=float)
@@ -178,10 +190,35 @@ class Context:
             self.palm_position, joints=np.asarray(theta, float), palm_rotation=self.palm_rotation
         )
 
-    def tips(self, s: float, theta) -> dict:
-        """``{finger: (3,)}`` fingertips in the object frame at fraction s."""
-        X = self.setup.fingertips(self.q(s, theta))
-        return {f: X[i].copy() for i, f in enumerate(self.fingers)}
+    # -- the contact model (module docstring) -------------------------------------------
+    def pad_target(self, finger: str, site, offset: float = 0.0) -> np.ndarray:
+        """(3,) [m] where ``finger``'s pad centre touches ``site`` (object frame):
+        ``p + (rho_f + offset) n`` (the fingertip on the site where rho_f = offset = 0)."""
+        r = self.pad_radius[finger] + float(offset)
+        return np.asarray(site.position, float) + r * np.asarray(site.normal, float)
+
+    def tips(self, s: float, theta, sites=None) -> dict:
+        """``{finger: (3,)}`` [m] object frame at fraction s: for a finger on a site of
+        ``sites`` (``{finger: SurfacePoint}``) the pad's contact point ``c_f - rho_f n``
+        (c_f the pad centre by forward kinematics, n the site's normal), for the others
+        the fingertip frame (the pad's apex ``c_f + rho_f a_f``). Where rho_f = 0 all are
+        the fingertips."""
+        q = self.q(s, theta)
+        X = self.hand.fingertip_positions(q)
+        C = self.hand.pad_centres(q)
+        out = {}
+        for f in self.fingers:
+            i = self.hand.finger_names.index(f)
+            if sites and f in sites:
+                out[f] = C[i] - self.pad_radius[f] * np.asarray(sites[f].normal, float)
+            else:
+                out[f] = X[i].copy()
+        return out
+
+    def off_site(self, s: float, theta, sites) -> float:
+        """[m] the largest distance of a contact point (:meth:`tips`) from its site."""
+        tips = self.tips(s, theta, sites)
+        return max((float(np.linalg.norm(tips[f] - sites[f].position)) for f in sites), default=0.0)
 
     def wrench(self, s: float) -> np.ndarray | None:
         """(6,) the wrench the contacts must resist at fraction s, object frame [N, N m]:
@@ -214,12 +251,15 @@ class Context:
             errors = {f: res.error for f, res in zip(hm.fingers, hm.residuals)}
         except DexqpError:
             errors = {f: np.inf for f in names}
+        kin = self.hand.kinematics(q)
         out = []
         for f in names:
             fin = self.hand.finger(f)
             idx = list(fin.joint_indices)
-            J = self.hand.finger_jacobian(q, f)  # (3, m_f), object frame
-            v = site_velocity(self.motion, self.center, grip.sites[f].position, R)
+            # the pad centre's Jacobian (3, m_f), object frame, and the velocity of its
+            # target p + rho n (a point of the object)
+            J = kin.centre_jacobians[self.hand.finger_names.index(f)][:, list(fin.v_indices)]
+            v = site_velocity(self.motion, self.center, self.pad_target(f, grip.sites[f]), R)
             rates = joint_rates(J, v, grip.theta[idx], self.hand.lower[idx], self.hand.upper[idx])
             out.append(
                 m_space.finger_conditioning(
@@ -355,7 +395,7 @@ def move(ctx: Context, grip: Grip, ds: float) -> Move:
     s = float(np.clip(grip.s + ds, -1.0, 2.0))
     names = [f for f in ctx.fingers if f in grip.sites]
     q0 = ctx.q(s, grip.theta)
-    targets = {f: grip.sites[f].position for f in names}
+    targets = {f: ctx.pad_target(f, grip.sites[f]) for f in names}
     try:
         ik = solve_ik(
             ctx.hand,
@@ -365,6 +405,7 @@ def move(ctx: Context, grip: Grip, ds: float) -> Move:
             solver=ctx.setup.ik_solver,
             tolerance=TIP_TOLERANCE,
             max_iterations=MOVE_ITERATIONS,
+            pads=True,
         )
     except (DexqpError, ValueError, np.linalg.LinAlgError):  # a failed IK QP: cannot follow
         return Move(None, tuple(names), {f: np.inf for f in names})
@@ -373,7 +414,7 @@ def move(ctx: Context, grip: Grip, ds: float) -> Move:
     if bad:
         return Move(None, bad, res)
     theta = ctx.hand.joints(ik.q)
-    return Move(replace(grip, s=s, theta=theta, tips=ctx.tips(s, theta)), (), res)
+    return Move(replace(grip, s=s, theta=theta, tips=ctx.tips(s, theta, grip.sites)), (), res)
 
 
 def reset_point(ctx: Context, grip: Grip, finger: str) -> np.ndarray:
@@ -453,8 +494,8 @@ def relocate(ctx: Context, grip: Grip, finger: str, start, fingers=None, task=No
     sites_all = {f: new[f] for f in ctx.fingers if f in new}
     theta = ctx.hand.joints(result.q)
     # the fixed sites' fingers may have moved in their null space: they stay on their sites
-    tips = ctx.tips(grip.s, theta)
-    off = max(float(np.linalg.norm(tips[f] - sites_all[f].position)) for f in sites_all)
+    tips = ctx.tips(grip.s, theta, sites_all)
+    off = ctx.off_site(grip.s, theta, sites_all)
     if off > REACH:
         return Relocation(None, None, f"{finger}: a fingertip left its site by {off:.2g} m")
     if not ctx.meets_task(list(sites_all.values())):
@@ -468,11 +509,13 @@ def relocate(ctx: Context, grip: Grip, finger: str, start, fingers=None, task=No
 
 
 def _hover(ctx: Context, s: float, theta, finger: str, site) -> np.ndarray | None:
-    """Joints with ``finger``'s fingertip HOVER out along the site's normal (the others
-    unchanged), or None when the finger cannot get there."""
-    target = site.position + HOVER * site.normal
+    """Joints with ``finger``'s pad HOVER out along the site's normal (its centre at
+    ``p + (rho + HOVER) n``, the others unchanged), or None when the finger cannot get
+    there."""
+    target = ctx.pad_target(finger, site, HOVER)
+    q0 = ctx.q(s, theta)
     try:
-        ik = solve_ik(ctx.hand, ctx.q(s, theta), {finger: target}, palm="fixed", tolerance=1e-5)
+        ik = solve_ik(ctx.hand, q0, {finger: target}, palm="fixed", tolerance=1e-5, pads=True)
     except (DexqpError, NumericalError):
         return None
     return ctx.hand.joints(ik.q) if ik.residual(finger) <= REACH else None

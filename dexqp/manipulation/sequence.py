@@ -66,7 +66,7 @@ class _Recorder:
         theta = grip.theta if theta is None else theta
         R, p = ctx.pose(grip.s)
         point, _ = ctx.evaluate(replace(grip, theta=np.asarray(theta)))
-        tips = ctx.tips(grip.s, theta)
+        tips = ctx.tips(grip.s, theta, grip.sites)
         pose = ctx.hand.palm_pose(ctx.q_base(theta))
         st = ManipulationState(
             index=len(self.states),
@@ -166,7 +166,7 @@ def manipulate(
     theta = ctx.hand.joints(grasp.q)
     sites = {f: sp for f, sp in zip(ctx.fingers, grasp.sites)}
     grip = rules.Grip(0.0, sites, theta, {f: sp.position.copy() for f, sp in sites.items()})
-    grip = replace(grip, tips=ctx.tips(0.0, theta))
+    grip = replace(grip, tips=ctx.tips(0.0, theta, sites))
     rec = _Recorder(ctx, progress)
 
     def finish(status, message, relax=None):
