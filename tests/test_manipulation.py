@@ -260,8 +260,12 @@ def test_without_a_grasp_rule_1_migrates_every_site(planned, monkeypatch):
     from dexqp import manipulate
 
     problem, grasp = planned
-    calls = []
-    monkeypatch.setattr(planner, "plan", lambda p: calls.append(p) or grasp)
+    calls, real_plan = [], planner.plan
+
+    def first_plan(p, **options):  # the initial grasp given; rule 1's relocations planned
+        return real_plan(p, **options) if options else calls.append(p) or grasp
+
+    monkeypatch.setattr(planner, "plan", first_plan)
     motion = Motion(translation=(0.01, 0.0, 0.0), step_m=0.005)
     result = manipulate(problem, motion)
     assert calls == [problem]
