@@ -14,15 +14,17 @@ from dexqp.manipulation import m_space
 from dexqp.manipulation.motion import Motion, MSpaceWeights, rotation_matrix
 from dexqp.manipulation.rules import palm_in_object, site_velocity, to_base
 
-SPHERE_TASK = EXAMPLES / "tasks" / "utah_mit_sphere.toml"
+ROTATE_TASK = EXAMPLES / "tasks" / "utah_mit_rotate_sphere.toml"
 
 
 def sphere_problem():
-    """The sphere example with the approach search's seed 3 (its palm pose leaves the
-    index as the only finger that runs out of range under +z, and it can be lifted)."""
-    from dexqp.io.taskfile import load_task
+    """The rotate-sphere example's grasp problem: the sphere example with point-contact
+    fingertips (examples/hands/utah_mit_point_contact.toml) and the approach search's seed
+    3 (its palm pose leaves the index as the only finger that runs out of range under +z,
+    and it can be lifted)."""
+    from dexqp.io.motion_file import load_manipulation
 
-    return load_task(SPHERE_TASK).with_settings(seed=3)
+    return load_manipulation(ROTATE_TASK)[0]
 
 
 def rotate_sphere_motion() -> Motion:

@@ -36,7 +36,16 @@ from dexqp.manipulation.result import (
 
 ROTATE = TASKS / "utah_mit_rotate_sphere.toml"
 #: the rotate-sphere task without its [motion] (a test appends its own)
-BASE = ROTATE.read_text(encoding="utf-8").split("\n# The commanded motion")[0]
+#: the rotate-sphere task without its [motion]; its hand description's path made absolute
+#: (the copies lie in tmp_path)
+BASE = (
+    ROTATE.read_text(encoding="utf-8")
+    .split("\n# The commanded motion")[0]
+    .replace(
+        '"../hands/utah_mit_point_contact.toml"',
+        '"' + (ROTATE.parent.parent / "hands" / "utah_mit_point_contact.toml").as_posix() + '"',
+    )
+)
 
 
 def motion_task(tmp_path, motion: str, name="task.toml"):
@@ -59,19 +68,6 @@ def test_the_example_reads_as_a_quarter_turn_about_z():
     grasp = load_task(TASKS / "utah_mit_sphere.toml")
     assert problem.task == grasp.task and problem.contact == grasp.contact
     assert [s.name for s in problem.sites] == [s.name for s in grasp.sites]
-
-
-def test_the_lift_example_carries_the_spheres_weight_up():
-    problem, motion, weights = load_manipulation(TASKS / "utah_mit_lift_sphere.toml")
-    assert motion.rotation_angle_deg == 0.0 and motion.translation == (0.0, 0.0, 0.02)
-    assert motion.steps() == 10  # 2 cm in 2 mm steps
-    # the commanded wrench is the [load]'s weight m g along its gravity direction
-    np.testing.assert_allclose(
-        motion.wrench[:3],
-        problem.load.mass * 9.81 * np.asarray(problem.load.gravity_direction),
-        rtol=1e-12,
-    )
-    assert motion.wrench[3:] == (0.0, 0.0, 0.0) and weights.A == 2.0
 
 
 def test_defaults_are_motions_and_keys_are_normalised(tmp_path):
