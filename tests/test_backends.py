@@ -314,6 +314,9 @@ EXPECTED_DISAGREEMENT = {
     },
 }
 EXAMPLES = ("fig3_1_single_site", "fig3_2_two_sites", "utah_mit_sphere", "utah_mit_mesh")
+#: the hand examples' whole plans on every backend take minutes (the egg's plan is about
+#: 20 s with clarabel): marked slow, run by ``python -m pytest -q -m slow`` (README)
+HAND_EXAMPLES = ("utah_mit_sphere", "utah_mit_mesh")
 
 
 @pytest.fixture(scope="module")
@@ -335,9 +338,12 @@ def _reference(cache, example):
         pytest.param(
             e,
             b,
-            marks=pytest.mark.xfail(strict=True, reason=EXPECTED_DISAGREEMENT[e, b])
-            if (e, b) in EXPECTED_DISAGREEMENT
-            else (),
+            marks=(
+                [pytest.mark.xfail(strict=True, reason=EXPECTED_DISAGREEMENT[e, b])]
+                if (e, b) in EXPECTED_DISAGREEMENT
+                else []
+            )
+            + ([pytest.mark.slow] if e in HAND_EXAMPLES else []),
         )
         for e in EXAMPLES
         for b in ALL
