@@ -178,21 +178,7 @@ def valid_motions(draw):
 def mutated_motions(draw):
     """``{"motion": a valid [motion]}`` with 1 to 3 mutations inside it (replace, delete,
     add a key), as :func:`mutated_tables` does to a whole table."""
-    table = {"motion": draw(valid_motions())}
-    for _ in range(draw(st.integers(1, 3))):
-        paths = [p for p in _paths(table) if p]
-        if not paths:
-            break
-        path = draw(st.sampled_from(paths))
-        parent = _parent(table, path)
-        action = draw(st.sampled_from(["replace", "replace", "delete", "add"]))
-        if action == "replace":
-            parent[path[-1]] = draw(weird_values)
-        elif action == "delete":
-            del parent[path[-1]]
-        elif isinstance(parent, dict):
-            parent[draw(texts.filter(bool))] = draw(weird_values)
-    return table
+    return mutate(draw, {"motion": draw(valid_motions())})
 
 
 # -- formats ----------------------------------------------------------------------------------
