@@ -127,19 +127,7 @@ def _parent(table, path):
 @st.composite
 def mutated_tables(draw):
     """A valid table with 1 to 3 mutations (replace, delete, add a key)."""
-    table = copy.deepcopy(draw(valid_tables()))
-    for _ in range(draw(st.integers(1, 3))):
-        paths = [p for p in _paths(table) if p]
-        path = draw(st.sampled_from(paths))
-        parent = _parent(table, path)
-        action = draw(st.sampled_from(["replace", "replace", "delete", "add"]))
-        if action == "replace":
-            parent[path[-1]] = draw(weird_values)
-        elif action == "delete":
-            del parent[path[-1]]
-        elif isinstance(parent, dict):
-            parent[draw(texts.filter(bool))] = draw(weird_values)
-    return table
+    return mutate(draw, draw(valid_tables()))
 
 
 @st.composite
