@@ -7,8 +7,9 @@ of radius 3 cm) and every seed s, four free sites start at the closest surface p
 extent, 4 cm for the ellipsoid and the cylinder, 3 cm for the sphere), mu 0.5, k 4, with
 ``planner.seed = s``; the task is ``[task] robustness = R`` plus the variant's keys.
 Every converged grasp is validated in fingertips mode (``dexqp.validation.validate``,
-grip 3 N, the object 0.15 kg). Printed: one JSON line per plan and a summary line per
-variant (converged, held 6/6, distinct grasps, plan time).
+at each ``--grip`` [N] (default 3), the object 0.15 kg, ``--squeeze`` loads by
+default). Printed: one JSON line per plan and a summary line per variant (converged,
+held 6/6 at each grip, distinct grasps, plan time, validation CPU time).
 
     python benchmarks/bench_hold.py --objects DIR --seeds 3 \\
         --variant 'axes:{"min_epsilon": 0}' --variant 'auto:{}' \\
@@ -56,7 +57,9 @@ def starts(a: float, seed: int, n: int = 4) -> list[list[float]]:
     return (a * u).tolist()
 
 
-def run_variant(label, task_keys, cases, seeds, robustness, grip, collision="auto"):
+def run_variant(
+    label, task_keys, cases, seeds, robustness, grips, collision="auto", squeeze="loads"
+):
     from dexqp.validation import validate
 
     rows = []
@@ -81,19 +84,34 @@ def run_variant(label, task_keys, cases, seeds, robustness, grip, collision="aut
                 "sites_mm": sorted(np.round(r.positions() * 1e3).astype(int).tolist()),
             }
             if r.converged:
-                v = validate(r.to_json(), mode="fingertips", grip=grip, collision=collision)
-                row.update(held=v.held, directions="".join("H."[not d.held] for d in v.directions))
-                row["reason"] = v.reason
+                row["hold_margin"] = (r.hold_json() or {}).get("margin")
+                for g in grips:
+                    t1 = time.process_time()
+                    v = validate(
+                        r.to_json(), mode="fingertips", grip=g, collision=collision, squeeze=squeeze
+                    )
+                    tag = "" if g == grips[0] else f"@{g:g}"
+                    row[f"held{tag}"] = v.held
+                    row[f"directions{tag}"] = "".join("H."[not d.held] for d in v.directions)
+                    row[f"reason{tag}"] = v.reason
+                    row[f"validate_cpu_s{tag}"] = time.process_time() - t1
             rows.append(row)
             print(json.dumps(row), flush=True)
     conv = [x for x in rows if x["status"] == "converged"]
-    held = [x for x in conv if x["held"]]
     distinct = {(x["object"], str(x["sites_mm"])) for x in conv}
     times = [x["plan_s"] for x in rows]
+    held = []
+    for g in grips:
+        tag = "" if g == grips[0] else f"@{g:g}"
+        count = sum(1 for x in conv if x[f"held{tag}"])
+        held.append(f"{count}/{len(conv)} at {g:g} N")
+    vcpu = [x["validate_cpu_s"] for x in conv]
     print(
-        f"SUMMARY {label} (robustness {robustness}): converged {len(conv)}/{len(rows)}, "
-        f"held 6/6 {len(held)}/{len(conv)}, distinct converged {len(distinct)}; plan time "
-        f"median {np.median(times):.2f} s, total {np.sum(times):.1f} s",
+        f"SUMMARY {label} (robustness {robustness}, squeeze {squeeze}): converged "
+        f"{len(conv)}/{len(rows)}, held 6/6 {', '.join(held)}, distinct converged "
+        f"{len(distinct)}; plan time median {np.median(times):.2f} s, total "
+        f"{np.sum(times):.1f} s; validation CPU per grasp median "
+        f"{np.median(vcpu) if vcpu else float('nan'):.2f} s",
         flush=True,
     )
 
@@ -102,7 +120,12 @@ def main():
     ap = parser(__doc__, 1, objects=True)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--robustness", type=float, default=0.5)
-    ap.add_argument("--grip", type=float, default=3.0)
+    ap.add_argument(
+        "--grip",
+        default="3",
+        help="grip forces [N] to validate every converged grasp at, comma-separated (3)",
+    )
+    ap.add_argument("--squeeze", default="loads", choices=("loads", "reserve"))
     ap.add_argument(
         "--variant",
         action="append",
@@ -133,8 +156,9 @@ def main():
             cases,
             args.seeds,
             args.robustness,
-            args.grip,
+            [float(g) for g in args.grip.split(",")],
             args.collision,
+            args.squeeze,
         )
 
 

@@ -183,7 +183,7 @@ def test_closure_phase_reaches_closure(kind):
     )
     problem = GraspProblem(
         surface,
-        Task(0.5, min_epsilon=0.0),  # the closure phase alone
+        Task(0.5, min_epsilon=0.0, hold=0.0),  # the closure phase alone
         ContactModel(0.5, 4),
         sites,
         PlannerSettings(max_start_distance=1.0, guidance="off"),  # the local closure phase
@@ -249,6 +249,7 @@ def test_result_constructors_build_the_same_values():
         "direction_thresholds": [],
         "ellipsoid": None,
         "min_epsilon": 0.0,
+        "hold": problem.task.hold,
     }
     assert out["model"]["friction"] == problem.contact.friction
     rec = r.start_record(2, True)

@@ -174,8 +174,11 @@ def test_a_grasp_weak_between_the_axes_converges_under_axes_only():
     settings = PlannerSettings(
         guidance="off", max_iterations=2, trust_region=1e-5, trust_region_min=1e-6
     )
-    axes = plan(GraspProblem(surface, Task(t), model, specs, settings))
-    sphere = plan(GraspProblem(surface, Task(t, directions="sphere"), model, specs, settings))
+    # (no passive hold: the grasp's weakness between the axes is the point)
+    axes = plan(GraspProblem(surface, Task(t, hold=0.0), model, specs, settings))
+    sphere = plan(
+        GraspProblem(surface, Task(t, directions="sphere", hold=0.0), model, specs, settings)
+    )
     assert axes.converged and np.all(axes.deficiency == 0.0)
     assert not sphere.converged
     assert sphere.direction_deficiency.max() > 0.05 * t

@@ -43,10 +43,11 @@ def test_mesh_and_analytic_sphere_agree(mesh, case):
     starts, fixed, robustness = CASES[case]
     results = []
     for surface in (Sphere(R), mesh):
-        # c and rho given, so that both use the same normalisation
+        # c and rho given, so that both use the same normalisation; no passive hold,
+        # which may raise the targets (the closure phase) differently on the two
         problem = GraspProblem(
             surface,
-            Task(robustness),
+            Task(robustness, hold=0.0),
             ContactModel(0.5, 4, torque_scale=R, center_of_mass=(0, 0, 0)),
             tuple(SiteSpec(f"s{i}", tuple(x), f) for i, (x, f) in enumerate(zip(starts, fixed))),
         )

@@ -177,14 +177,20 @@ def test_radius_checked():
 def test_task_file_key_and_result_record(tmp_path):
     """object.fingertip_radius builds the offset surface (0: the smooth mesh), the result's
     object block records it, and bad values are one-line errors naming the key."""
-    from dexqp.io.taskfile import build_surface
+    from dexqp.io.taskfile import DEFAULT_FINGERTIP_RADIUS, build_surface
 
     mesh = tmp_path / "box.stl"
     trimesh.creation.box(extents=[0.04] * 3).export(mesh)
     s = build_surface({"type": "mesh", "file": "box.stl", "fingertip_radius": 0.006}, tmp_path)
     assert isinstance(s, OffsetMeshSurface) and s.describe()["fingertip_radius"] == 0.006
-    plain = build_surface({"type": "mesh", "file": "box.stl"}, tmp_path)
+    plain = build_surface({"type": "mesh", "file": "box.stl", "fingertip_radius": 0}, tmp_path)
     assert isinstance(plain, MeshSurface) and "fingertip_radius" not in plain.describe()
+    # "auto" (the default): the validation's fingertip without a hand, none with one
+    auto = build_surface({"type": "mesh", "file": "box.stl"}, tmp_path)
+    assert isinstance(auto, OffsetMeshSurface) and auto.radius == DEFAULT_FINGERTIP_RADIUS
+    assert isinstance(
+        build_surface({"type": "mesh", "file": "box.stl"}, tmp_path, True), MeshSurface
+    )
     for bad in (-0.001, "x", 0.5):
         with pytest.raises(InputError, match="object.fingertip_radius"):
             build_surface({"type": "mesh", "file": "box.stl", "fingertip_radius": bad}, tmp_path)

@@ -47,6 +47,24 @@ two active contacts means the grasp has no internal force (a single contact, all
 contacts on one side): status ``"none"``, a finding, not an error.
 
 Soft contacts' torsional moments are not used: a squeeze is made of forces.
+
+Squeezes that carry loads. A squeeze held by position servos does not choose its forces
+when a load comes: the contacts share the load as sticking springs
+(:mod:`dexqp.grasp.load_share`), contact i's force changing by ``g_ki`` [N] under load
+``w_k`` (linear in the load, independent of the squeeze). Given loads ``w_1..w_D`` at c,
+the squeeze is the one whose weakest contact keeps the largest reserve in every loaded
+state, with every normal force at most ``grip``::
+
+    maximise   r + REGULARISATION * mean_i r_i(f_i)
+    subject to G f = 0,   0 <= f_n,i <= grip,   r_i(f_i) >= max(r, 0),
+               r_i(f_i + g_ki) >= r          (every active contact i, every load k)
+
+(each reserve is concave along the segment from no load to ``w_k``, so the end points
+bound it), and ``load_reserve`` is the smallest reserve over every contact and load,
+idle contacts included (their reserve under load is their share's alone). A
+non-negative ``load_reserve`` predicts that the squeeze holds every load without a slip
+(measured in MuJoCo: docs/validation.md). :func:`passive_hold_margin` is this program at
+``grip = 1`` for the six axis loads, the planner's ``task.hold`` criterion.
 """
 
 from __future__ import annotations
@@ -84,6 +102,10 @@ class InternalForces:
         message: one line: what was found.
         reserve: the smallest friction reserve ``min_i r_i`` [N] over the active contacts
             (0 for status "none").
+        loads: (D, 3) [N] the loads the squeeze was chosen to carry, or None.
+        load_reserve: the smallest reserve [N] over every contact and load (negative:
+            some contact is predicted to slip under some load), or None (no loads, or
+            contacts that leave a motion free).
     """
 
     forces: np.ndarray
@@ -97,6 +119,8 @@ class InternalForces:
     residual: float
     message: str
     reserve: float = 0.0
+    loads: np.ndarray | None = None
+    load_reserve: float | None = None
 
     @property
     def exists(self) -> bool:
@@ -118,6 +142,8 @@ class InternalForces:
             "max_utilisation": self.max_utilisation if self.exists else None,
             "active": self.active.tolist(),
             "reserve": self.reserve,
+            "loads": None if self.loads is None else self.loads.tolist(),
+            "load_reserve": self.load_reserve,
             "residual": self.residual,
             "message": self.message,
         }
@@ -161,18 +187,23 @@ class _Problem:
         A[:, a], A[:, b] = self.facets[:, 0], self.facets[:, 1]
         return A, clarabel.NonnegativeConeT(self.k)
 
-    def reserve_rows(self, i: int, e: int, nv: int) -> tuple[np.ndarray, object]:
-        """Rows ``A`` (``s = -A x`` in the cone) of ``r_i >= x_e`` over nv variables."""
+    def reserve_rows(
+        self, i: int, e: int, nv: int, offset=None
+    ) -> tuple[np.ndarray, np.ndarray, object]:
+        """Rows ``A, b`` (``s = b - A x`` in the cone) of ``r_i(y_i + h) >= x_e`` over nv
+        variables, h (3,) a constant offset of site i's frame coordinates (default 0)."""
         fn, a, b = 3 * i, 3 * i + 1, 3 * i + 2
-        if self.cone == "soc":  # (mu f_n - x_e, a, b) in the second-order cone
+        h = np.zeros(3) if offset is None else np.asarray(offset, dtype=float)
+        if self.cone == "soc":  # (mu (f_n + h_n) - x_e, a + h_a, b + h_b) in the cone
             A = np.zeros((3, nv))
             A[0, fn], A[0, e], A[1, a], A[2, b] = -self.mu, 1.0, -1.0, -1.0
-            return A, clarabel.SecondOrderConeT(3)
-        A = np.zeros((self.k, nv))  # mu cos(pi/k) f_n - m_j . (a, b) - x_e >= 0
+            return A, np.array([self.mu * h[0], h[1], h[2]]), clarabel.SecondOrderConeT(3)
+        A = np.zeros((self.k, nv))  # mu cos(pi/k) (f_n + h_n) - m_j . (a + h_a, b + h_b) - x_e
         A[:, fn] = -self.mu * self.apothem
         A[:, a], A[:, b] = self.facets[:, 0], self.facets[:, 1]
         A[:, e] = 1.0
-        return A, clarabel.NonnegativeConeT(self.k)
+        off = self.mu * self.apothem * h[0] - self.facets @ h[1:]
+        return A, off, clarabel.NonnegativeConeT(self.k)
 
     def reserve(self, y: np.ndarray) -> np.ndarray:
         """r_i [N per unit of y] of frame coordinates y."""
@@ -236,9 +267,12 @@ def _support(S: _Problem) -> np.ndarray:
     return x[3 * n :] > ACTIVE_THRESHOLD
 
 
-def _max_reserve(S: _Problem) -> np.ndarray | None:
+def _max_reserve(S: _Problem, offsets=None) -> np.ndarray | None:
     """Frame coordinates y (3n,) of the squeeze of largest smallest reserve (module
-    docstring) with ``0 <= f_n,i <= 1``; None when the solver finds none."""
+    docstring) with ``0 <= f_n,i <= 1``; None when the solver finds none. With
+    ``offsets`` (D, n, 3), the loaded states' changes of the frame coordinates, the
+    smallest reserve is taken over the loaded states ``y + h_k`` and the unloaded
+    squeeze is kept in the cones (``r_i(y) >= 0``)."""
     n = S.n
     nv = 4 * n + 1  # y (3n), the reserves' lower bounds e_i (n), r
     ir = nv - 1
@@ -253,10 +287,20 @@ def _max_reserve(S: _Problem) -> np.ndarray | None:
     b = [np.zeros(6), b_lin]
     cones = [clarabel.ZeroConeT(6), clarabel.NonnegativeConeT(3 * n)]
     for i in range(n):
-        A, cone = S.reserve_rows(i, 3 * n + i, nv)
+        A, off, cone = S.reserve_rows(i, 3 * n + i, nv)
         rows.append(A)
-        b.append(np.zeros(A.shape[0]))
+        b.append(off)
         cones.append(cone)
+    if offsets is not None:  # the loaded states: r_i(y_i + h_ki) >= r, and r_i(y_i) >= 0
+        rows.append(np.eye(nv)[3 * n : 4 * n] * -1.0)
+        b.append(np.zeros(n))
+        cones.append(clarabel.NonnegativeConeT(n))
+        for h in offsets:
+            for i in range(n):
+                A, off, cone = S.reserve_rows(i, ir, nv, h[i])
+                rows.append(A)
+                b.append(off)
+                cones.append(cone)
     q = np.zeros(nv)
     q[ir] = -1.0
     q[3 * n : 4 * n] = -REGULARISATION / n
@@ -273,6 +317,8 @@ def internal_forces(
     cone: str = "soc",
     cone_edges: int = 4,
     tangents=None,
+    loads=None,
+    stiffness=None,
 ) -> InternalForces:
     """The internal forces of the grasp at ``positions`` (module docstring).
 
@@ -286,6 +332,11 @@ def internal_forces(
         cone_edges: k for the pyramid.
         tangents: optional ``(t1, t2)``, each (n, 3): the pyramid's orientation (the
             result's site tangents); default :func:`tangent_frames`.
+        loads: optional (D, 3) [N] external forces at c that the squeeze must carry
+            (module docstring, "Squeezes that carry loads"); then every normal force is
+            at most ``grip``.
+        stiffness: the contacts' stiffnesses for the loads' shares
+            (:func:`dexqp.grasp.load_share.load_share`; default equal).
     """
     p = np.asarray(positions, dtype=float).reshape(-1, 3)
     nrm = np.asarray(normals, dtype=float).reshape(-1, 3)
@@ -325,7 +376,9 @@ def internal_forces(
         )
     idx = np.flatnonzero(active)
     S = _Problem(p[idx], nrm[idx], t1[idx], t2[idx], float(friction), c, cone, int(cone_edges))
-    y = _max_reserve(S)
+    shares = None if loads is None else _load_shares(p, nrm, t1, t2, friction, loads, c, stiffness)
+    offsets = None if shares is None else shares[:, idx] / float(grip)
+    y = _max_reserve(S, offsets)
     if y is None or y.reshape(-1, 3)[:, 0].max() <= 0:
         return InternalForces(
             np.zeros((n, 3)),
@@ -340,7 +393,7 @@ def internal_forces(
             "no internal force: the reserve program has no solution",
         )
     Y = y.reshape(-1, 3)
-    scale = grip / Y[:, 0].max()
+    scale = grip if shares is not None else grip / Y[:, 0].max()
     forces = np.zeros((n, 3))
     forces[idx] = (S.T @ y).reshape(-1, 3) * scale
     util = np.zeros(n)
@@ -352,6 +405,13 @@ def internal_forces(
     residual = float(np.linalg.norm(G @ forces.reshape(-1)))
     status = "full" if active.all() else "partial"
     idle = "" if active.all() else f"; idle contacts {np.flatnonzero(~active).tolist()}"
+    loaded = None
+    if shares is not None:
+        frames = np.zeros((n, 3))
+        frames[idx] = Y * scale
+        Sa = _Problem(p, nrm, t1, t2, float(friction), c, cone, int(cone_edges))
+        loaded = float(min(Sa.reserve((frames[None] + h).reshape(-1)).min() for h in shares))
+        idle += f"; smallest reserve under the {len(shares)} loads {loaded:.3g} N"
     return InternalForces(
         forces,
         fn,
@@ -365,4 +425,51 @@ def internal_forces(
         f"internal forces on {len(idx)} of {n} contacts, smallest friction reserve "
         f"{reserve:.3g} N, largest utilisation {util.max():.3g}{idle}",
         reserve,
+        None if shares is None else np.asarray(loads, dtype=float).reshape(-1, 3),
+        loaded,
+    )
+
+
+#: the six force loads of :func:`passive_hold_margin`: +-x, +-y, +-z (object frame)
+AXIS_LOADS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+
+
+def passive_hold_margin(positions, normals, friction: float, load: float, center) -> float:
+    """The passive-hold margin [N per N]: with every normal force at most 1, the largest
+    smallest friction reserve of a squeeze that carries a force ``load`` [N per N] at the
+    centre of mass along each of +-x, +-y, +-z, the contacts sharing it as equal sticking
+    springs (module docstring, "Squeezes that carry loads"; :mod:`dexqp.grasp.load_share`).
+
+    Non-negative: some squeeze of largest normal force G [N] holds a load of ``load * G``
+    [N] along each axis with every contact sticking (the whole model scales with G). The
+    exact circular cone is used. ``-inf`` when the contacts have no internal force or
+    leave a motion of the object free (fewer than three contacts off a line)."""
+    loads = float(load) * AXIS_LOADS
+    squeeze = internal_forces(positions, normals, friction, 1.0, center, "soc", loads=loads)
+    if not squeeze.exists or squeeze.load_reserve is None:
+        return float("-inf")
+    return float(squeeze.load_reserve)
+
+
+def _load_shares(p, nrm, t1, t2, friction, loads, center, stiffness) -> np.ndarray | None:
+    """(D, n, 3) [N]: each load's change of the contact forces, in frame coordinates
+    ``(f_n, a, b)`` (:func:`dexqp.grasp.load_share.load_share`); None when the contacts
+    leave a motion of the object free (no stiffness carries the loads)."""
+    from dexqp.grasp.load_share import load_share
+
+    w = np.asarray(loads, dtype=float).reshape(-1, 3)
+    if not np.all(np.isfinite(w)):
+        raise InputError("loads", "finite forces [N]", w.shape)
+    try:
+        share = load_share(p, nrm, np.zeros_like(p), friction, w, center, stiffness)
+    except InputError:
+        return None
+    g = share.forces  # (D, n, 3): the zero squeeze's loaded forces are the shares
+    return np.stack(
+        [
+            -np.einsum("dia,ia->di", g, nrm),
+            np.einsum("dia,ia->di", g, t1),
+            np.einsum("dia,ia->di", g, t2),
+        ],
+        axis=2,
     )

@@ -61,8 +61,9 @@ OBJECT_KEYS = {"scale", "center_of_mass", "torque_scale"}
 MESH_SUFFIXES = (".stl", ".obj", ".ply", ".glb")
 #: version of the seed formula and of what the settings hash covers; raised whenever a
 #: default changes what a grasp becomes (2: planner.diversity "starts" and
-#: task.min_epsilon "auto"), so that a store begun before is refused, not mixed
-SPEC_FORMAT = 2
+#: task.min_epsilon "auto"; 3: task.hold "auto" and a mesh's fingertip_radius "auto"),
+#: so that a store begun before is refused, not mixed
+SPEC_FORMAT = 3
 
 
 def grasp_seed(spec_seed: int, object_sha256: str, index: int) -> int:

@@ -92,6 +92,13 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument(
         "--grip", type=float, default=3.0, metavar="N", help="largest squeeze force [N] (3)"
     )
+    v.add_argument(
+        "--squeeze",
+        choices=("loads", "reserve"),
+        default="loads",
+        help="the internal forces: the squeeze that carries the six pushes as sticking "
+        "springs (loads, default) or the one of largest smallest friction reserve",
+    )
     v.add_argument("--json", metavar="OUT", help="write dexqp.validation/1 (or _batch/1) here")
     v.add_argument("--plot", metavar="OUT.png", help="draw the object's trajectory (one result)")
     from dexqp.io.manipulate_cli import add_parser as add_manipulate

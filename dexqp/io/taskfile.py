@@ -15,8 +15,9 @@ Layout (every section but ``object`` and ``sites`` is optional)::
     file = "mug.stl"                #       (mesh; relative to the task file)
     scale = 1.0                     #       (mesh: vertices are multiplied by it)
     max_faces = 100000              #       (mesh: decimated above it; docs/mesh.md)
-    fingertip_radius = 0.0          # [m]   (mesh: plan the contact of a ball of this
-                                    #        radius on the faceted mesh; 0: smooth normals)
+    fingertip_radius = "auto"       # [m]   (mesh: plan the contact of a ball of this
+                                    #        radius on the faceted mesh; 0: smooth normals;
+                                    #        "auto": 0.006 without a hand, 0 with one)
     center_of_mass = [0, 0, 0]      # [m]   optional (required for an open mesh)
     torque_scale = 0.05             # [m]   optional (rho)
 
@@ -124,11 +125,19 @@ TASK_KEYS = {
     "ellipsoid",
     "min_epsilon",
     "epsilon_weight",
+    "hold",
 }
 SITE_KEYS = {"name", "start", "fixed"}
-#: ``object.fingertip_radius`` of a mesh when not given [m] (0: plan on the smooth
-#: interpolated normals; docs/mesh.md, "Fingertip contact on a faceted mesh")
-DEFAULT_FINGERTIP_RADIUS = 0.0
+#: ``object.fingertip_radius`` of a mesh when not given (or ``"auto"``) in a problem
+#: without a hand [m]: the fingertip spheres of ``dexqp validate``'s fingertips mode
+#: (docs/mesh.md, "Fingertip contact on a faceted mesh"). A point contact on a faceted mesh
+#: has the normal of whichever face it is on, which the planner's smooth interpolated
+#: normals do not see; a ball of this radius rolls over the edges with a continuous
+#: normal, the one the simulator gives. Measured (docs/validation.md, "Which criterion
+#: makes grasps hold"): with the passive-hold criterion, 24 of 28 converged grasps on
+#: meshes and analytic objects held 6/6 at 3 N against 15 of 30 on the smooth normals.
+#: With a hand the fingers' own pads are the fingertips (``pad_radius``): 0.
+DEFAULT_FINGERTIP_RADIUS = 0.006
 PLANNER_KEYS = {f.name for f in fields(PlannerSettings)}
 
 
@@ -180,7 +189,7 @@ def read_table(path: str | os.PathLike) -> dict:
     return read_document(path, "task file")
 
 
-def build_surface(obj: dict, base_dir: Path):
+def build_surface(obj: dict, base_dir: Path, hand: bool = False):
     """The surface of an ``[object]`` table; mesh paths are relative to ``base_dir``."""
     _check_keys(obj, OBJECT_COMMON | set().union(*OBJECT_TYPES.values()), "object")
     if "type" not in obj:
@@ -220,9 +229,10 @@ def build_surface(obj: dict, base_dir: Path):
     scale = _number(obj.get("scale", 1.0), "object.scale", 0, True)
     budget = _integer(obj["max_faces"], "object.max_faces", 4) if "max_faces" in obj else None
     mesh = MeshSurface.from_file(file, scale=scale, face_budget=budget)
-    radius = _number(
-        obj.get("fingertip_radius", DEFAULT_FINGERTIP_RADIUS), "object.fingertip_radius", 0
-    )
+    radius = obj.get("fingertip_radius", "auto")
+    if isinstance(radius, str) and radius == "auto":
+        radius = 0.0 if hand else DEFAULT_FINGERTIP_RADIUS
+    radius = _number(radius, "object.fingertip_radius", 0)
     if radius == 0:
         return mesh
     from dexqp.geometry.offset import OffsetMeshSurface
@@ -427,7 +437,7 @@ def _problem(data: dict, base: Path, source: str | None) -> GraspProblem:
     if "object" not in data:
         raise InputError("object", "an [object] table", None)
     obj = data["object"]
-    surface = build_surface(obj, base)
+    surface = build_surface(obj, base, hand="hand" in data)
 
     contact = data.get("contact", {})
     _check_keys(contact, CONTACT_KEYS, "contact")

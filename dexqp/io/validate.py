@@ -179,7 +179,7 @@ def run_cli(args, check_outputs) -> int:
         require_matplotlib()
     require_mujoco()
     if len(files) == 1:
-        v = validate(files[0], mode=args.mode, grip=args.grip)
+        v = validate(files[0], mode=args.mode, grip=args.grip, squeeze=args.squeeze)
         if args.json:
             write_json(args.json, v.to_json())
         if args.plot:
@@ -192,7 +192,7 @@ def run_cli(args, check_outputs) -> int:
     outcomes = []
     for f in files:
         try:
-            outcomes.append((f, validate(f, mode=args.mode, grip=args.grip)))
+            outcomes.append((f, validate(f, mode=args.mode, grip=args.grip, squeeze=args.squeeze)))
         except InputError as exc:
             outcomes.append((f, exc.with_file(f)))
     if args.json:

@@ -104,6 +104,7 @@ class Candidate:
         "_locate",
         "_closure",
         "_epsilon",
+        "_hold",
         "source",
         "score",
         "objective",
@@ -117,6 +118,7 @@ class Candidate:
         self._locate = locate
         self._closure = None  # memo of meets_in_closure's LP
         self._epsilon = None  # memo of epsilon_of
+        self._hold = None  # memo of holds
         self.source = source
         self.score = score
         self.objective = objective
@@ -284,6 +286,17 @@ def with_epsilon(context: PlanContext, model, c: Candidate, fixed=()) -> Candida
     return out
 
 
+def holds(context: PlanContext, c: Candidate) -> bool:
+    """Whether candidate ``c``'s sites (the fixed ones included) meet the task's
+    passive-hold criterion (``task.hold``, :meth:`PlanContext.hold_margin`: one small
+    SOCP); True when the task asks none. Memoised on the candidate."""
+    if context.hold <= 0:
+        return True
+    if c._hold is None:
+        c._hold = bool(context.hold_margin(list(c.sites)) >= 0)
+    return c._hold
+
+
 def candidate_order(context: PlanContext, model, starts, user: list[Candidate], count: int):
     """The candidates a guided plan tries, in order (module docstring): the user's
     ``user`` candidates and the ``count`` best guided sets, ordered by :func:`ordered`
@@ -299,13 +312,19 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     the order above. When none does, every candidate is rescored with its epsilon
     (:func:`with_epsilon`) and ordered the same way by the new scores, behind the first
     candidate of the order above if it meets the thresholds (only its epsilon is
-    missing, and a run from a met set often closes it; measured: docs/planner.md)."""
-    if context.min_epsilon <= 0:
+    missing, and a run from a met set often closes it; measured: docs/planner.md).
+
+    With a passive-hold load (``task.hold > 0``) the same pools are searched for the
+    first candidate that meets the thresholds, the epsilon (if asked) and the hold
+    criterion (:func:`holds`, one small SOCP a candidate, stopping at the first); when
+    none does, the order is the one without it (with an epsilon, rescored as above)."""
+    if context.min_epsilon <= 0 and context.hold <= 0:
         return _order(context, user, guided(context, model, starts, count), count)
     fixed = [p for p, free in zip(starts, context.free) if not free]
     t_e = context.min_epsilon
     seen: list[Candidate] = []
     first = None  # the first candidate without the epsilon (of the first pool)
+    plain_order = None  # the first pool's order without the epsilon and the hold
     for pull in (True, False):
         pool = guided(context, model, starts, count, keep=EPSILON_POOL, pull=pull)
         if pull is False and [c.indices for c in pool] == [c.indices for c in seen]:
@@ -314,10 +333,17 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
         order = _order(context, user, pool, count)
         if first is None and (pull is False or any(meets_in_closure(context, c) for c in pool)):
             first = order[0]  # where the plan without the epsilon would start
+            plain_order = order
         rest = sorted((c for c in pool if all(c is not o for o in order)), key=Candidate.key)
         for c in order + rest:
-            if c.score >= 1.0 and epsilon_of(context, model, c, fixed) >= t_e:
+            if (
+                c.score >= 1.0
+                and (t_e <= 0 or epsilon_of(context, model, c, fixed) >= t_e)
+                and holds(context, c)
+            ):
                 return [c] + [o for o in order if o is not c][: count - 1]
+    if t_e <= 0:  # only the hold was asked, and no candidate meets it
+        return plain_order if plain_order is not None else _order(context, user, seen, count)
     given, user = user, [with_epsilon(context, model, c, fixed) for c in user]
     unique = {c.indices: c for c in reversed(seen)}  # the first of equal sets
     rescored = sorted(

@@ -76,6 +76,7 @@ from dexqp.planning.strategies import (
     Stagnation,
     Verdict,
     closure_note,
+    hold_note,
 )
 
 #: the note of a plan that the paper-residual objective cannot take further
@@ -411,6 +412,8 @@ class Planner:
         """Final checks on the decided status: force closure, the fallback note."""
         if progress.status == "converged" and (closure := closure_note(self.context, state.sites)):
             progress.status, progress.note = "stalled", closure
+        if progress.status == "converged" and (hold := hold_note(self.context, state.sites)):
+            progress.status, progress.note = "stalled", hold
         if fallback := run.backend.summary():
             progress.note = (progress.note + "; " if progress.note else "") + fallback
 
@@ -455,6 +458,7 @@ class Planner:
             manipulability_error=None if q is None else state.manipulability_error,
             manipulability=manipulability,
             stagnated=progress.stagnated and status != "converged",
+            hold_margin=ctx.hold_margin(state.sites),
         )
 
     def _message(

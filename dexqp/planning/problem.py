@@ -68,6 +68,18 @@ def _ellipsoid(value) -> tuple[tuple[float, ...], ...]:
 AUTO_MIN_EPSILON = 0.1
 
 
+def auto_hold(problem) -> float:
+    """``task.hold = "auto"``: the task's robustness ``Omega_R`` when the problem has no
+    hand, requires force closure and has at least three sites; else 0 (off). At
+    robustness R the wrench set resists R N per N of normal force along each axis when
+    the contact forces are chosen for the load; "auto" asks the same of a passive squeeze
+    whose contacts share the load as springs (:func:`dexqp.grasp.internal_forces.
+    passive_hold_margin`), which is what a grasp held by position servos does."""
+    if problem.hand is not None or not problem.settings.require_force_closure:
+        return 0.0
+    return float(problem.task.robustness) if len(problem.sites) >= 3 else 0.0
+
+
 def auto_min_epsilon(problem) -> float:
     """``task.min_epsilon = "auto"``: :data:`AUTO_MIN_EPSILON` when the problem has no hand,
     requires force closure and has at least three sites; else 0. With a hand the sites are
@@ -104,6 +116,12 @@ class Task:
             without a hand that requires force closure with at least three sites, else 0;
             :class:`GraspProblem` resolves it (:func:`auto_min_epsilon`).
         epsilon_weight: the weight of its squared deficiency ``max(0, min_epsilon - e)^2``.
+        hold: the passive-hold load L [N per N of the largest normal force] (0: not
+            asked): a converged grasp must have a squeeze, every normal force at most 1,
+            that carries L along each of +-x, +-y, +-z at the centre of mass with every
+            contact sticking, the contacts sharing the load as equal springs
+            (:func:`dexqp.grasp.internal_forces.passive_hold_margin` >= 0). None ("auto"
+            in a task file): :func:`auto_hold`.
     """
 
     robustness: float = 0.5
@@ -117,6 +135,7 @@ class Task:
     direction_weight: float = 1.0
     min_epsilon: float | None = None
     epsilon_weight: float = 1.0
+    hold: float | None = None
 
     def __post_init__(self):
         _set(self, "robustness", L.THRESHOLD.check("task.robustness", self.robustness))
@@ -141,6 +160,10 @@ class Task:
             _set(self, "min_epsilon", None)
         if self.min_epsilon is not None:
             _set(self, "min_epsilon", L.THRESHOLD.check("task.min_epsilon", self.min_epsilon))
+        if isinstance(self.hold, str) and self.hold == "auto":
+            _set(self, "hold", None)
+        if self.hold is not None:
+            _set(self, "hold", L.THRESHOLD.check("task.hold", self.hold))
 
     @property
     def direction_vectors(self) -> np.ndarray:
@@ -201,6 +224,7 @@ class Task:
             "direction_thresholds": extra.tolist(),
             "ellipsoid": None if self.ellipsoid is None else [list(r) for r in self.ellipsoid],
             "min_epsilon": self.min_epsilon,
+            "hold": self.hold,
         }
 
 
@@ -469,6 +493,8 @@ class GraspProblem:
             )
         if self.task.min_epsilon is None:
             _set(self, "task", replace(self.task, min_epsilon=auto_min_epsilon(self)))
+        if self.task.hold is None:
+            _set(self, "task", replace(self.task, hold=auto_hold(self)))
         if self.settings.objective == "paper_residual":
             self._check_paper_residual()
         if self.contact.center_of_mass is None and self.surface.default_center_of_mass() is None:

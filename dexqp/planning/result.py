@@ -169,6 +169,8 @@ class PlanResult:
         bounds: the task's bounds (:class:`dexqp.planning.bounds.TaskBounds`), or None.
         backends: ``{step: [..], ik: [..], forces: method or None}``, the backends that
             ran (set by :func:`dexqp.planning.planner.plan`), or None.
+        hold_margin: the passive-hold margin [N per N] at the final sites
+            (``task.hold``; -inf when no squeeze exists), or None when not asked.
     """
 
     problem: GraspProblem
@@ -200,6 +202,7 @@ class PlanResult:
     epsilon: float | None = None
     epsilon_deficiency: float = 0.0
     paper_residual_rank: int | None = None
+    hold_margin: float | None = None
 
     @property
     def converged(self) -> bool:
@@ -248,7 +251,20 @@ class PlanResult:
         delta = self.all_deficiencies
         names = direction_names(None if delta.size == 12 else self.problem.task.direction_vectors)
         out = [n for n, d in zip(names, delta) if d > tol]
-        return out + ["epsilon"] if self.epsilon_deficiency > tol else out
+        out = out + ["epsilon"] if self.epsilon_deficiency > tol else out
+        return out + ["hold"] if self.hold_margin is not None and self.hold_margin < 0 else out
+
+    def hold_json(self) -> dict | None:
+        """The ``hold`` block: ``{load (task.hold) [N per N], margin [N per N] (null when
+        no squeeze exists), met}``; None when the task asks no passive hold."""
+        if self.hold_margin is None:
+            return None
+        m = self.hold_margin
+        return {
+            "load": self.problem.task.hold,
+            "margin": float(m) if np.isfinite(m) else None,
+            "met": bool(m >= 0),
+        }
 
     def epsilon_json(self) -> dict | None:
         """The ``epsilon`` block: ``{value (the signed L1 epsilon e), target (min_epsilon),
@@ -396,6 +412,7 @@ class PlanResult:
             "direction_support": [float(x) for x in self.direction_support],
             "worst_direction": self.worst_direction(),
             "epsilon": self.epsilon_json(),
+            "hold": self.hold_json(),
             "objective": float(self.objective),
             "planner_objective": p.settings.objective,
             "manipulability_error": self.manipulability_error,

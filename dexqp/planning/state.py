@@ -65,6 +65,7 @@ class PlanContext:
             none).
         objective: ``planner.objective``, "deficiency" or "paper_residual".
         residual_weights: ``(w+, w-)`` of the paper-residual objective.
+        hold: the task's passive-hold load L [N per N] (``task.hold``; 0: none).
     """
 
     problem: GraspProblem
@@ -79,6 +80,7 @@ class PlanContext:
     epsilon_weight: float = 0.0
     objective: str = "deficiency"
     residual_weights: tuple[float, float] = (1.0, 1.0)
+    hold: float = 0.0
 
     @classmethod
     def from_problem(cls, problem: GraspProblem) -> PlanContext:
@@ -96,6 +98,7 @@ class PlanContext:
             epsilon_weight=problem.task.epsilon_weight,
             objective=problem.settings.objective,
             residual_weights=problem.residual_weights,
+            hold=problem.task.hold or 0.0,
         )
 
     @property
@@ -140,6 +143,18 @@ class PlanContext:
             W, _ = self.wrenches(sites)
         e = signed_epsilon(W)
         return e, max(0.0, self.min_epsilon - e)
+
+    def hold_margin(self, sites) -> float | None:
+        """The passive-hold margin [N per N] at the sites
+        (:func:`dexqp.grasp.internal_forces.passive_hold_margin` at the task's load
+        ``hold``), or None when the task asks none."""
+        if self.hold <= 0:
+            return None
+        from dexqp.grasp.internal_forces import passive_hold_margin
+
+        p = np.stack([s.position for s in sites])
+        n = np.stack([s.normal for s in sites])
+        return passive_hold_margin(p, n, self.mu, self.hold, self.center)
 
     @property
     def paper_objective(self) -> bool:

@@ -79,6 +79,19 @@ def closure_note(context: PlanContext, sites) -> str:
     )
 
 
+def hold_note(context: PlanContext, sites) -> str:
+    """Why the sites fail the task's passive-hold criterion (``task.hold``), or "" if they
+    pass (or the task asks none)."""
+    margin = context.hold_margin(sites)
+    if margin is None or margin >= 0:
+        return ""
+    how = "no squeeze exists" if margin == float("-inf") else f"margin {margin:.3g} N per N"
+    return (
+        f"the task is met but no squeeze of normal forces at most 1 N carries "
+        f"{context.hold:g} N along every axis with the contacts sticking ({how}, task.hold)"
+    )
+
+
 def rank_reason(n_sites: int, rank: int, soft: bool) -> str:
     """What a grasp of ``n_sites`` contacts that is not in force closure lacks, and what
     to change. A hard point contact transmits forces only (3 per site, through its
@@ -150,13 +163,22 @@ class ClosurePhase:
         self.boost = 0.0  # [N] added to every threshold
 
     def reached_note(self) -> str:
-        return f"force closure reached after raising every threshold by {self.boost:.3g} N"
+        note = f"force closure reached after raising every threshold by {self.boost:.3g} N"
+        return note + " (and the passive hold, task.hold)" if self.context.hold > 0 else note
+
+    def unmet(self, sites) -> str:
+        """Why the sites fail force closure or the task's passive hold (``task.hold``;
+        :func:`closure_note`, :func:`hold_note`), or "" when they pass both. A grasp
+        whose wrench set is larger along every axis is stronger however its forces
+        come, so the same raises serve the hold: its margin has no derivative in the
+        step QP (docs/definitions.md, "Passive hold")."""
+        return closure_note(self.context, sites) or hold_note(self.context, sites)
 
     def finish(self, state: PlanState) -> PlanState | Verdict:
-        """The targets are met: converged if in force closure; else the state against
-        raised targets (with the initial trust radius), or stalled when every raise
-        has been tried."""
-        closure = closure_note(self.context, state.sites)
+        """The targets are met: converged if in force closure (and the passive hold is
+        met); else the state against raised targets (with the initial trust radius), or
+        stalled when every raise has been tried."""
+        closure = self.unmet(state.sites)
         if not closure:
             return Verdict("converged", self.reached_note() if self.boost else None)
         if self.stage >= len(CLOSURE_BOOSTS):
@@ -170,18 +192,14 @@ class ClosurePhase:
 
     def reached_on_the_way(self, state: PlanState) -> bool:
         """Targets raised, thresholds met and the sites already in closure."""
-        return (
-            bool(self.boost)
-            and state.thresholds_met
-            and not closure_note(self.context, state.sites)
-        )
+        return bool(self.boost) and state.thresholds_met and not self.unmet(state.sites)
 
     def search_exhausted(self, state: PlanState) -> Verdict | None:
         """The raised targets cannot be met (no search step): converged if closure was
         reached on the way, else stalled with the reason; None outside the phase."""
         if not (self.boost and state.thresholds_met):
             return None
-        closure = closure_note(self.context, state.sites)
+        closure = self.unmet(state.sites)
         return Verdict("stalled" if closure else "converged", closure or self.reached_note())
 
 

@@ -19,6 +19,7 @@ from dexqp.errors import InputError
 #: the largest normal force of the internal forces [N] (the issue's measured squeeze)
 DEFAULT_GRIP = 3.0
 MODES = ("fingertips", "hand")
+SQUEEZES = ("loads", "reserve")
 RESULT_SCHEMA = "dexqp.result/1"
 
 
@@ -108,6 +109,7 @@ def validate(
     contact=None,
     normals: str = "surface",
     collision: str = "auto",
+    squeeze: str = "loads",
 ):
     """Squeeze and push a result's grasp in MuJoCo.
 
@@ -129,6 +131,12 @@ def validate(
             the ball of radius r at the planned centre touching the mesh, and the
             fingertips have radius r.
 
+        squeeze: the internal forces (:mod:`dexqp.grasp.internal_forces`): "loads"
+            (default) the squeeze whose weakest contact keeps the largest friction
+            reserve under each of the protocol's six pushes (m g along +-x, +-y, +-z),
+            the contacts sharing a push as equal sticking springs, every normal force at
+            most ``grip``; "reserve" the squeeze of largest smallest reserve at rest,
+            scaled so that its largest normal force is ``grip``.
         collision: a mesh's collision shape: "auto" (its convex hull when convex, else
             CoACD's convex parts) or "facets" (one thin prism per face: the faceted mesh
             itself, :func:`dexqp.validation.sim_object.facet_prisms`).
@@ -181,7 +189,14 @@ def validate(
     cos = np.clip((n_surface * n_planned).sum(axis=1), -1.0, 1.0)
     deviation = np.degrees(np.arccos(cos))  # simulated surface vs planned normal
     n = n_surface if normals == "surface" else n_planned
-    squeeze = internal_forces(p, n, mu, grip, c, "soc", k)
+    if squeeze not in SQUEEZES:
+        raise InputError("--squeeze", " or ".join(SQUEEZES), squeeze, file)
+    from dexqp.validation.protocol import DIRECTIONS
+
+    loads = None
+    if squeeze == "loads":
+        loads = obj.mass * GRAVITY * np.array([d for _, d in DIRECTIONS])
+    squeeze = internal_forces(p, n, mu, grip, c, "soc", k, loads=loads)
     forces = squeeze.forces if squeeze.exists else -grip * n
     settings = ContactSettings(mu, gamma, **(contact or {}))
     protocol = protocol or ProtocolSettings()

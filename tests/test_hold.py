@@ -1,0 +1,148 @@
+"""The passive-hold criterion (``task.hold``): squeezes that carry loads as sticking springs.
+
+Checked against a closed form (a regular tetrahedron of contacts squeezing a sphere
+symmetrically), against the independent load-share code (:mod:`dexqp.grasp.load_share`:
+the loaded reserves of the returned forces, the load capacity along each axis), and
+end to end through the planner and the task file.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dexqp import plan
+from dexqp.errors import InputError
+from dexqp.grasp.internal_forces import AXIS_LOADS, internal_forces, passive_hold_margin
+from dexqp.grasp.load_share import load_capacity, load_share
+from dexqp.io.taskfile import problem_from_table
+
+TETRA = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float) / np.sqrt(3)
+
+
+def symmetric_margin(normals, mu: float, load: float) -> float:
+    """The smallest reserve of the symmetric squeeze ``f_i = -n_i`` (normal force 1) of
+    four contacts around the centre, each taking a quarter of every axis load: the load
+    ``w`` adds ``-w / 4`` to each contact force (no rotation, by symmetry), so that
+    ``r_i = mu (1 + |w|/4 cos a_i) - |w|/4 sin a_i``, ``a_i`` the angle of n_i to w."""
+    worst = mu  # the unloaded reserve
+    for w in AXIS_LOADS * load:
+        for n in normals:
+            c = float(n @ w) / np.linalg.norm(w)
+            s = np.sqrt(max(0.0, 1.0 - c * c))
+            worst = min(worst, mu * (1 + load / 4 * c) - load / 4 * s)
+    return worst
+
+
+@pytest.mark.parametrize("load", [0.1, 0.5, 1.0, 2.0])
+@pytest.mark.parametrize("mu", [0.3, 0.5, 1.0])
+def test_tetrahedron_margin_is_the_symmetric_squeeze(load, mu):
+    p, n = 0.03 * TETRA, TETRA
+    got = passive_hold_margin(p, n, mu, load, np.zeros(3))
+    assert got == pytest.approx(symmetric_margin(n, mu, load), abs=1e-6)
+
+
+def test_loaded_reserve_agrees_with_load_share():
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        n = TETRA + 0.15 * rng.normal(size=(4, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        p = 0.04 * n + 0.002 * rng.normal(size=(4, 3))
+        c = 0.001 * rng.normal(size=3)
+        grip, mu, m_g = 3.0, 0.6, 1.2
+        sq = internal_forces(p, n, mu, grip, c, "soc", loads=m_g * AXIS_LOADS)
+        assert sq.exists and sq.load_reserve is not None
+        # zero net wrench, normal forces within the grip
+        assert np.abs(sq.forces.sum(axis=0)).max() < 1e-6
+        assert np.abs(np.cross(p - c, sq.forces).sum(axis=0)).max() < 1e-6
+        assert sq.normal_forces.max() <= grip * (1 + 1e-6)
+        # the independent load share of these forces: the same smallest reserve
+        share = load_share(p, n, sq.forces, mu, m_g * AXIS_LOADS, c)
+        unloaded = load_share(p, n, sq.forces, mu, np.zeros((1, 3)), c)
+        worst = min(share.reserves.min(), unloaded.reserves.min())
+        assert worst == pytest.approx(sq.load_reserve, abs=1e-5)
+        # held without a slip exactly when each axis' capacity reaches the load
+        cap = load_capacity(p, n, sq.forces, mu, AXIS_LOADS, c)
+        assert bool(np.all(cap >= m_g * (1 - 1e-6))) == (sq.load_reserve >= -1e-7)
+
+
+def test_load_squeeze_carries_more_than_the_rest_squeeze():
+    """The squeeze chosen for the loads keeps at least the loaded reserve of the squeeze
+    chosen at rest (the latter is feasible for the former's program)."""
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        n = TETRA + 0.3 * rng.normal(size=(4, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        p = 0.04 * n
+        loads = 1.0 * AXIS_LOADS
+        rest = internal_forces(p, n, 0.5, 3.0, np.zeros(3), "soc")
+        if not rest.exists:
+            continue
+        carried = internal_forces(p, n, 0.5, 3.0, np.zeros(3), "soc", loads=loads)
+        share = load_share(p, n, rest.forces, 0.5, loads)
+        rest_worst = min(share.reserves.min(), rest.reserve)
+        assert carried.load_reserve >= rest_worst - 1e-5
+
+
+def test_margin_scales_with_the_grip():
+    """Holding L G at grip G is holding L at grip 1: the loaded reserve scales with G."""
+    p, n = 0.03 * TETRA, TETRA
+    one = internal_forces(p, n, 0.5, 1.0, np.zeros(3), loads=0.4 * AXIS_LOADS).load_reserve
+    five = internal_forces(p, n, 0.5, 5.0, np.zeros(3), loads=2.0 * AXIS_LOADS).load_reserve
+    assert five == pytest.approx(5.0 * one, rel=1e-5)
+
+
+def test_contacts_that_leave_a_motion_free_have_no_margin():
+    n = np.array([[1.0, 0, 0], [-1.0, 0, 0]])  # an antipodal pair turns about its line
+    assert passive_hold_margin(0.03 * n, n, 0.5, 0.1, np.zeros(3)) == float("-inf")
+    one_side = np.array([[0, 0, 1.0], [0.1, 0, 1.0], [0, 0.1, 1.0]])
+    one_side /= np.linalg.norm(one_side, axis=1, keepdims=True)
+    assert passive_hold_margin(0.03 * one_side, one_side, 0.5, 0.1, np.zeros(3)) == float("-inf")
+
+
+def sphere_table(hold, robustness=0.5, friction=0.5):
+    return {
+        "name": "hold",
+        "object": {"type": "sphere", "radius": 0.03},
+        "contact": {"friction": friction},
+        "task": {"robustness": robustness, "hold": hold},
+        "planner": {"metrics_linf": "never"},
+        "sites": [{"name": f"s{i}", "start": (0.03 * v).tolist()} for i, v in enumerate(TETRA)],
+    }
+
+
+def test_planner_meets_the_hold_and_the_result_says_so():
+    r = plan(problem_from_table(sphere_table(0.5), "."))
+    assert r.converged
+    js = r.to_json()
+    assert js["task"]["hold"] == 0.5
+    assert js["hold"]["met"] and js["hold"]["load"] == 0.5
+    p = np.array([s["position"] for s in js["sites"]])
+    n = np.array([s["normal"] for s in js["sites"]])
+    c = np.asarray(js["model"]["center_of_mass"])
+    again = passive_hold_margin(p, n, 0.5, 0.5, c)
+    assert again >= 0 and again == pytest.approx(js["hold"]["margin"], abs=1e-6)
+
+
+def test_a_hold_no_grasp_can_meet_stalls_and_names_it():
+    # every contact carries a quarter of the load at least in its tangent plane; with
+    # mu 0.2 and load 3 N per N of normal force no squeeze keeps them all sticking
+    r = plan(problem_from_table(sphere_table(3.0, friction=0.2, robustness=0.1), "."))
+    assert r.status == "stalled"
+    assert "hold" in r.deficient()
+    assert "task.hold" in r.message
+    assert r.to_json()["hold"]["met"] is False
+
+
+def test_auto_hold_is_the_robustness_for_free_sites_only():
+    auto = problem_from_table(sphere_table("auto", robustness=0.7), ".")
+    assert auto.task.hold == pytest.approx(0.7)
+    two = sphere_table("auto")
+    two["sites"] = two["sites"][:2]
+    assert problem_from_table(two, ".").task.hold == 0.0
+
+
+@pytest.mark.parametrize("bad", [-1.0, "much", [0.5], float("nan")])
+def test_bad_hold_is_one_input_error(bad):
+    with pytest.raises(InputError, match="task.hold"):
+        problem_from_table(sphere_table(bad), ".")
