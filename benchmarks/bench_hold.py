@@ -142,8 +142,9 @@ def main():
     ap.add_argument(
         "--collision",
         default="auto",
-        choices=("auto", "facets"),
-        help="the meshes' collision shape in the validation (default auto: hull or CoACD)",
+        choices=("auto", "facets", "decomposition"),
+        help="the meshes' collision shape in the validation (default auto: the hull of a "
+        "convex mesh, else its facets, or CoACD's parts above 2000 faces)",
     )
     args = ap.parse_args()
     print(f"# {machine()}")

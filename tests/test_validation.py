@@ -205,17 +205,20 @@ def test_a_non_convex_mesh_is_decomposed_once_and_read_from_the_cache(tmp_path, 
     # sites across the long arm: on the faces y = 0 and y = w at x = 0.05
     p = np.array([[0.05, 0.0, 0.01], [0.05, 0.02, 0.01]])
     data = result_dict(p, [[0, -1, 0], [0, 1, 0]], 0.5, mesh_block(path), center=(0.02, 0.02, 0.01))
-    first = sim_object(data)
+    # "auto" simulates a small non-convex mesh as its facets, a large one decomposed
+    auto = sim_object(data)
+    assert auto.shape == "facets" and len(auto.parts) == len(shape.faces)
+    first = sim_object(data, collision="decomposition")
     assert first.shape == "decomposition" and len(first.parts) >= 2
     assert first.cache_source == "built"
-    second = sim_object(data)
+    second = sim_object(data, collision="decomposition")
     assert second.cache_source == "disk" and len(second.parts) == len(first.parts)
     for p1, p2 in zip(first.parts, second.parts):
         np.testing.assert_array_equal(p1.vertices, p2.vertices)
     # the decomposition keeps the notch: the inner corner's neighbourhood is outside
     assert first.site_distances([[0.04, 0.04, 0.01]])[0] > 0.005
     np.testing.assert_allclose(check_sites(first, p, ["s0", "s1"]), 0.0, atol=SITE_TOLERANCE)
-    v = validate(data)  # the decomposition simulates
+    v = validate(data, collision="decomposition")  # the decomposition simulates
     assert v.object["shape"] == "decomposition" and v.object["cache_source"] == "disk"
     json.dumps(v.to_json(), allow_nan=False)
 

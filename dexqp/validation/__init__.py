@@ -137,9 +137,11 @@ def validate(
             the contacts sharing a push as equal sticking springs, every normal force at
             most ``grip``; "reserve" the squeeze of largest smallest reserve at rest,
             scaled so that its largest normal force is ``grip``.
-        collision: a mesh's collision shape: "auto" (its convex hull when convex, else
-            CoACD's convex parts) or "facets" (one thin prism per face: the faceted mesh
-            itself, :func:`dexqp.validation.sim_object.facet_prisms`).
+        collision: a mesh's collision shape: "auto" (its convex hull when convex; else
+            its facets up to :data:`dexqp.validation.sim_object.FACETS_MAX_FACES` faces
+            and CoACD's convex parts above), "facets" (one thin prism per face: the
+            faceted mesh itself, :func:`dexqp.validation.sim_object.facet_prisms`) or
+            "decomposition" (CoACD's parts).
 
     Returns:
         :class:`dexqp.validation.protocol.Validation`.

@@ -12,7 +12,9 @@ Collision shape (docs/validation.md):
 - ``mesh``: the mesh file (absolute ``file``, multiplied by ``scale``). It is convex when
   ``volume / hull volume > CONVEX_RATIO`` (a watertight mesh; 0.99: a dent of 1% of the
   volume is below what a 6 mm fingertip resolves on a 3-12 cm object), and then its convex
-  hull is the collision shape; otherwise an approximate convex decomposition by CoACD
+  hull is the collision shape; otherwise, up to ``FACETS_MAX_FACES`` faces, its facets
+  (one thin convex prism per face, :func:`facet_prisms`: the faceted surface itself), and
+  above that (or with ``collision = "decomposition"``) an approximate convex decomposition by CoACD
   (Wei et al. 2022, threshold ``COACD_THRESHOLD`` = 0.05, CoACD's default concavity), whose
   parts are cached by content (:mod:`dexqp.cache`, kind ``"coacd"``: the parts' vertices
   and faces concatenated, with offsets). MuJoCo collides mesh geoms through their convex
@@ -57,9 +59,17 @@ CONVEX_RATIO = 0.99
 COACD_THRESHOLD = 0.05
 SITE_TOLERANCE = 2e-3  # [m]
 CYLINDER_EXTENSION = 0.03  # [m] beyond the outermost site, each way
-#: a mesh's collision shapes: "auto" (the hull of a convex mesh, else CoACD's parts) or
-#: "facets" (one thin prism per face: the faceted surface itself, :func:`facet_prisms`)
-COLLISION_SHAPES = ("auto", "facets")
+#: a mesh's collision shapes: "auto" (the hull of a convex mesh; else the facets up to
+#: FACETS_MAX_FACES faces, CoACD's parts above), "facets" (one thin prism per face: the
+#: faceted surface itself, :func:`facet_prisms`) or "decomposition" (CoACD's parts)
+COLLISION_SHAPES = ("auto", "facets", "decomposition")
+#: "auto" simulates a non-convex mesh of at most this many faces as its facets: the
+#: surface the planner planned on (the fingertip's offset model is exact on it), where
+#: CoACD's parts add volume and turn the normals (measured: docs/validation.md, "Which
+#: criterion makes grasps hold"). The facets cost more to simulate as the faces grow
+#: (one validation, 2-core machine under load: 0.9 s of CPU at 296 faces, 1.7 s at 1184,
+#: 3.8 s at 4736), so larger meshes keep CoACD's handful of cached parts.
+FACETS_MAX_FACES = 2000
 #: depth of the facet prisms below the surface [m]
 FACET_DEPTH = 3e-3
 CACHE_KIND = "coacd"
@@ -386,12 +396,14 @@ def _mesh_object(
     tm = _load_mesh(block, file)
     hull = tm.convex_hull
     convex = tm.is_watertight and tm.volume > CONVEX_RATIO * hull.volume
+    if collision == "auto" and not convex:
+        collision = "facets" if len(tm.faces) <= FACETS_MAX_FACES else "decomposition"
     if collision == "facets":
         parts = tuple(
             Part("mesh", vertices=v, faces=f) for v, f in facet_prisms(tm.vertices, tm.faces)
         )
         shape, cache = "facets", ""
-    elif convex:
+    elif convex and collision == "auto":
         v, f = _hull_arrays(tm.vertices, tm.faces)
         parts, shape, cache = (Part("mesh", vertices=v, faces=f),), "hull", ""
     else:
