@@ -9,6 +9,7 @@ import trimesh
 from dexqp.errors import InputError
 from dexqp.geometry import mesh as meshmod
 from dexqp.geometry.analytic import Ellipsoid, Sphere
+from dexqp.geometry.closest import closest_bary
 from dexqp.geometry.mesh import CACHE_STATS, MeshSurface, MeshWarning, clear_memory_cache
 from dexqp.geometry.surface import UMBILIC_TOL
 from dexqp.grasp.contact import primitive_wrench_derivatives, primitive_wrenches
@@ -68,7 +69,7 @@ def test_projection_lies_on_mesh_and_is_closest():
     xs = x[:80]
     tri_all = np.broadcast_to(m.vertices[m.faces], (len(xs),) + m.faces.shape + (3,))
     xb = np.repeat(xs, len(m.faces), axis=0)
-    bb = meshmod._closest_bary(tri_all.reshape(-1, 3, 3), xb)
+    bb = closest_bary(tri_all.reshape(-1, 3, 3), xb)
     qb = np.einsum("ck,ckx->cx", bb, tri_all.reshape(-1, 3, 3))
     brute = np.linalg.norm(xb - qb, axis=1).reshape(len(xs), -1).min(axis=1)
     assert np.allclose(mine[:80], brute, rtol=0, atol=1e-15)
@@ -82,7 +83,7 @@ def test_closest_point_on_a_triangle_beats_dense_sampling():
     rng = np.random.default_rng(10)
     tri = rng.normal(size=(40, 3, 3))
     x = rng.normal(scale=2.0, size=(40, 3))
-    b = meshmod._closest_bary(tri, x)
+    b = closest_bary(tri, x)
     assert np.all(b >= 0) and np.allclose(b.sum(axis=1), 1.0)
     best = np.linalg.norm(x - np.einsum("mk,mkx->mx", b, tri), axis=1)
     g = np.linspace(0.0, 1.0, 61)

@@ -59,10 +59,10 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 
 from dexqp.cache import cache_directory, load_arrays, save_arrays
 from dexqp.errors import InputError
+from dexqp.geometry.closest import TriangleIndex
 from dexqp.geometry.mesh_file import as_trimesh, read_mesh_file
 from dexqp.geometry.sampling import SurfaceSample, check_count, kronecker_sequence, triangle_points
 from dexqp.geometry.surface import POLE_TOL, REFERENCE_AXES, Surface, SurfacePoint, build_point
@@ -876,41 +876,34 @@ class MeshSurface(Surface):
 
     # -- closest points -------------------------------------------------------------------
 
-    def _trees(self):
-        """KD-trees of the vertices and of the face centroids, and the faces' bounding radii."""
+    def _index(self) -> TriangleIndex:
+        """The closest-point search structures (:class:`dexqp.geometry.closest.TriangleIndex`),
+        built on first use."""
         if self._tree is None:
-            tri = self.vertices[self.faces]  # (F, 3, 3)
-            cen = tri.mean(axis=1)  # (F, 3)
-            rad = np.linalg.norm(tri - cen[:, None], axis=2).max(axis=1)  # (F,) [m]
-            self._tree = (cKDTree(self.vertices), cKDTree(cen), cen, rad)
+            self._tree = TriangleIndex(self.vertices, self.faces, self._length_scale)
         return self._tree
 
     def closest(self, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest mesh points of points (m, 3) [m]: (q (m, 3) [m], face (m,), bary (m, 3)).
 
-        Exact, by bounds: the nearest vertex (KD-tree) is at distance ``u`` >= the
-        distance to the mesh; a face with centroid c and bounding radius r can only
-        be closer if ``|x - c| - r <= u``, and the centroid KD-tree lists those.
-        The candidates' closest points are computed in closed form (in-plane foot
+        Exact, by bounds (:mod:`dexqp.geometry.closest`): the nearest vertex (KD-tree) is
+        at distance ``u`` >= the distance to the mesh; a face with centroid c and bounding
+        radius r can only be closer if ``|x - c| - r <= u``, and the centroid KD-tree lists
+        those. The candidates' closest points are computed in closed form (in-plane foot
         or clamped edge projections); ``q = sum_k b_k V_k`` lies on its face.
         """
+        return self._index().closest(points)
+
+    def outside_bound(self, points) -> np.ndarray:
+        """(m,) [m] a lower bound on the signed distance of points (m, 3) that holds where
+        it is positive, or -inf everywhere for a mesh that is not closed: the largest
+        excess ``a_i . x - h_i`` over the mesh's bounding half-spaces
+        (:meth:`dexqp.geometry.closest.TriangleIndex.outside_bound`). A point with a
+        positive bound is outside the solid by at least the bound."""
         x = np.atleast_2d(np.asarray(points, dtype=float)).reshape(-1, 3)
-        vtree, ctree, cen, rad = self._trees()
-        ub, _ = vtree.query(x)  # (m,) [m]
-        slack = 1e-12 * self._length_scale
-        lists = ctree.query_ball_point(x, ub + rad.max() + slack)
-        counts = np.fromiter((len(c) for c in lists), dtype=np.int64, count=len(x))
-        cand = np.fromiter((f for c in lists for f in c), dtype=np.int64, count=int(counts.sum()))
-        owner = np.repeat(np.arange(len(x)), counts)  # (c,)
-        keep = np.linalg.norm(x[owner] - cen[cand], axis=1) - rad[cand] <= ub[owner] + slack
-        cand, owner = cand[keep], owner[keep]
-        tri = self.vertices[self.faces[cand]]  # (c, 3, 3)
-        b = _closest_bary(tri, x[owner])
-        q = np.einsum("ck,ckx->cx", b, tri)
-        d2 = np.sum((x[owner] - q) ** 2, axis=1)
-        order = np.lexsort((d2, owner))  # by point, then by distance
-        first = order[np.searchsorted(owner[order], np.arange(len(x)))]
-        return q[first], cand[first], b[first]
+        if not self._watertight:
+            return np.full(len(x), -np.inf)
+        return self._index().outside_bound(x)
 
     def project(self, points) -> np.ndarray:
         return self.closest(points)[0]
@@ -1294,38 +1287,3 @@ def _clip_bary(b: np.ndarray) -> np.ndarray:
     """Barycentric coordinates clipped to >= 0 and renormalised to sum 1."""
     b = np.maximum(b, 0.0)
     return b / b.sum()
-
-
-def _closest_bary(tri: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """(m, 3) barycentric coordinates of the points of triangles tri (m, 3, 3) closest to x (m, 3).
-
-    Solves the 2 x 2 normal equations in the triangle's plane; when the plane's
-    foot lies outside the triangle, the best of the three clamped edge projections.
-    """
-    a, b_, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    e1, e2 = b_ - a, c - a  # (m, 3)
-    w = x - a
-    d11, d12, d22 = np.sum(e1 * e1, 1), np.sum(e1 * e2, 1), np.sum(e2 * e2, 1)
-    r1, r2 = np.sum(w * e1, 1), np.sum(w * e2, 1)
-    det = d11 * d22 - d12 * d12
-    s = (d22 * r1 - d12 * r2) / det
-    t = (d11 * r2 - d12 * r1) / det
-    bary = np.stack([1.0 - s - t, s, t], axis=1)
-    inside = np.all(bary >= 0.0, axis=1)
-    if not inside.all():
-        o = ~inside
-        best = np.full(o.sum(), np.inf)
-        out = np.zeros((o.sum(), 3))
-        for i0, i1 in ((0, 1), (1, 2), (2, 0)):
-            p0, p1 = tri[o, i0], tri[o, i1]
-            e = p1 - p0
-            u = np.clip(np.sum((x[o] - p0) * e, 1) / np.sum(e * e, 1), 0.0, 1.0)
-            q = p0 + u[:, None] * e
-            dist = np.sum((x[o] - q) ** 2, 1)
-            better = dist < best
-            cand = np.zeros((o.sum(), 3))
-            cand[:, i0], cand[:, i1] = 1.0 - u, u
-            out[better] = cand[better]
-            best[better] = dist[better]
-        bary[o] = out
-    return bary / bary.sum(axis=1, keepdims=True)

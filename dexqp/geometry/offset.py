@@ -56,7 +56,7 @@ import hashlib
 import numpy as np
 
 from dexqp.errors import InputError, NumericalError
-from dexqp.geometry.mesh import _closest_bary
+from dexqp.geometry.closest import closest_bary
 from dexqp.geometry.sampling import SurfaceSample, check_count, kronecker_sequence, triangle_points
 from dexqp.geometry.surface import Surface, SurfacePoint, build_point
 
@@ -209,7 +209,7 @@ class OffsetMeshSurface(Surface):
 
     def _face_distance(self, f: int, c: np.ndarray):
         """(signed distance [m], unit gradient) of c to the triangle f (negative below it)."""
-        b = _closest_bary(self.vertices[self.faces[f]][None], c[None])[0]
+        b = closest_bary(self.vertices[self.faces[f]][None], c[None])[0]
         v = c - b @ self.vertices[self.faces[f]]
         d = float(np.sqrt(v @ v))
         if self._inside(v[None], np.array([f]), b[None])[0]:
@@ -335,7 +335,7 @@ class OffsetMeshSurface(Surface):
             q0, f0, b0 = self.base.closest(x)
             n0 = self.base.normal_at(int(f0[0]), b0[0])
             k = min(16, len(self.vertices))
-            _, near = self.base._trees()[0].query(x[0], k=k)
+            _, near = self.base._index().vertex_tree.query(x[0], k=k)
             near = np.atleast_1d(near)
             starts = np.vstack(
                 [

@@ -312,15 +312,26 @@ def sphere_kinematics(hand: Hand, cover: HandSpheres, q: np.ndarray, jacobians: 
     return C, J
 
 
-def signed_distance(surface, points) -> tuple[np.ndarray, np.ndarray]:
+def signed_distance(surface, points, beyond=None) -> tuple[np.ndarray, np.ndarray]:
     """Signed distance [m] of points (N, 3) to the surface (positive outside) and its
     gradient (N, 3), the unit vector from the closest point, signed by the outward
     normal there (the normal itself for a point on the surface).
 
     A mesh uses its closest points and the interpolated vertex normal of the closest
     face; a quadric its projection and gradient normal; other surfaces ``locate``.
+
+    ``beyond`` (N,) [m], or None: a point that a surface with ``outside_bound`` (a closed
+    mesh, :meth:`dexqp.geometry.mesh.MeshSurface.outside_bound`) shows to be outside by
+    more than its ``beyond`` is not located: its distance is +inf and its gradient 0 (for
+    callers that only use distances up to ``beyond``; every other point is exact).
     """
     x = np.atleast_2d(np.asarray(points, dtype=float)).reshape(-1, 3)
+    if beyond is not None and hasattr(surface, "outside_bound") and len(x):
+        near = np.flatnonzero(~(surface.outside_bound(x) > np.asarray(beyond, dtype=float)))
+        dist, grad = np.full(len(x), np.inf), np.zeros_like(x)
+        if near.size:
+            dist[near], grad[near] = signed_distance(surface, x[near])
+        return dist, grad
     if hasattr(surface, "closest") and hasattr(surface, "vertex_normals"):
         p, face, bary = surface.closest(x)
         n = np.einsum("nk,nkx->nx", bary, surface.vertex_normals[surface.faces[face]])
@@ -488,6 +499,8 @@ class HandClearance:
                 near = on_pad[np.argmin(np.linalg.norm(cover.centre[on_pad] - tip, axis=1))]
                 allowance = float(cover.radius[near]) * (1.0 - self.cos_cone)
             self.sphere_margin[on_pad] = -allowance
+        #: [m] per sphere: the distance of its centre beyond which g_k > activation
+        self.beyond = cover.radius + self.sphere_margin + st.activation
         empty = (np.zeros(0, int), np.zeros(0, int))
         self.pairs = empty
         self.box_pairs = [np.zeros(0, int) for _ in self.boxes]
@@ -524,14 +537,17 @@ class HandClearance:
 
     def _parts(self, q) -> tuple[list[_Part], np.ndarray, np.ndarray]:
         """Every constraint's values at q (memoised for the last q), the sphere centres
-        and their clearances ``d - r``."""
+        and their clearances ``d - r`` (+inf for a sphere whose centre is farther out than
+        :attr:`beyond`, whose value is then above ``activation``: :func:`signed_distance`)."""
         q = np.asarray(q, dtype=float)
         if self._memo is not None and np.array_equal(self._memo[0], q):
             self.hand._forward(q, jacobians=True)  # the parts' Jacobians read hand.data
             return self._memo[1]
         st, cover, hand = self.settings, self.cover, self.hand
         C, _ = sphere_kinematics(hand, cover, q, jacobians=False)
-        d, grad = signed_distance(self.surface, C)
+        # a sphere farther out than radius + margin + activation has g > activation: no
+        # row, no penalty, no violation; its distance is not needed (+inf)
+        d, grad = signed_distance(self.surface, C, self.beyond)
         clear = d - cover.radius
         jac_c = {}
 
@@ -653,7 +669,8 @@ class HandClearance:
 
     def values(self, q) -> list[tuple[str, np.ndarray]]:
         """``(kind, g)`` of every part at q (a box part's g over the whole object sample,
-        indexed as :attr:`ClearanceRows.index`)."""
+        indexed as :attr:`ClearanceRows.index`; a sphere's g is +inf where it is known to
+        be above ``activation``, :meth:`_parts`)."""
         parts, _, _ = self._parts(q)
         out = []
         box_parts = iter(self.boxes)
@@ -682,8 +699,9 @@ class HandClearance:
         ``palm_clearance_m`` (the boxes' smallest distance to the object sample, negative
         inside) and ``self_clearance_m`` (smallest distance between two digits, or palm
         and digit; None without such pairs)."""
-        parts, C, clear = self._parts(q)
+        parts, C, _ = self._parts(q)
         cover, st = self.cover, self.settings
+        clear = signed_distance(self.surface, C)[0] - cover.radius  # every sphere, exact
         angles = None
         if self.normals is not None:
             angles = np.degrees(np.arccos(np.clip(self.pad_cosines(q), -1.0, 1.0)))
