@@ -116,6 +116,44 @@ def test_matrices_follow_qpsolvers_lists(solver):
     assert matrix_format(solver, 10_000) == ("sparse" if fmt == "both" else fmt)
 
 
+def test_clarabel_route_answers_as_qpsolvers_bit_for_bit():
+    """dexqp.solvers.clarabel_route builds the problem qpsolvers builds for Clarabel
+    (bounds appended as rows) in one conversion: the same x and multipliers, exactly, with
+    and without G, equalities, lower and upper bounds (some infinite)."""
+    if "clarabel" not in BACKENDS:
+        pytest.skip("needs clarabel")
+    import scipy.sparse as sp
+
+    from dexqp.solvers import clarabel_route
+
+    rng = np.random.default_rng(7)
+    for trial in range(40):
+        n, m, me = int(rng.integers(2, 20)), int(rng.integers(0, 12)), int(rng.integers(0, 3))
+        L = rng.normal(size=(n, n))
+        G = rng.normal(size=(m, n)) * (rng.random((m, n)) > 0.3)
+        ub = rng.random(n) + 0.1
+        ub[rng.random(n) < 0.3] = np.inf
+        problem = qpsolvers.Problem(
+            sp.csc_matrix(L @ L.T + 1e-3 * np.eye(n)),
+            rng.normal(size=n),
+            sp.csc_matrix(G) if m else None,
+            rng.random(m) + 0.1 if m else None,
+            sp.csc_matrix(rng.normal(size=(me, n))) if me else None,
+            np.zeros(me) if me else None,
+            -rng.random(n) - 0.1 if trial % 3 else None,
+            ub if trial % 4 else None,
+        )
+        ref = qpsolvers.solve_problem(problem, solver="clarabel", tol_feas=1e-9)
+        got = clarabel_route.solve_problem(problem, tol_feas=1e-9)
+        assert got.found == ref.found and got.obj == ref.obj
+        for key in ("x", "y", "z", "z_box"):
+            np.testing.assert_array_equal(getattr(got, key), getattr(ref, key), err_msg=key)
+        assert (got.primal_residual(), got.dual_residual()) == (
+            ref.primal_residual(),
+            ref.dual_residual(),
+        )
+
+
 def test_backend_warnings_reach_the_caller():
     """Clarabel's wrapper warns on an infeasible QP; the gateway does not filter it."""
     if "clarabel" not in BACKENDS:

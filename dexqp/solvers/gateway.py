@@ -308,6 +308,8 @@ def _solve_qpsolvers(
 ) -> QPResult:
     import qpsolvers
 
+    from dexqp.solvers import clarabel_route
+
     t0 = time.perf_counter()
     n = q.shape[0]
     fmt = matrix_format(solver, n)
@@ -325,9 +327,12 @@ def _solve_qpsolvers(
         _prime_highs()
     t1 = time.perf_counter()
     try:
-        sol = qpsolvers.solve_problem(
-            problem, solver=solver, initvals=initvals if warm else None, **opts
-        )
+        if solver == "clarabel":  # the same problem and answer, without the sparse stacks
+            sol = clarabel_route.solve_problem(problem, **opts)
+        else:
+            sol = qpsolvers.solve_problem(
+                problem, solver=solver, initvals=initvals if warm else None, **opts
+            )
     except Exception as exc:  # a backend may raise anything; report it as a failure
         raise SolverFailure(
             f"QP backend {solver} raised {type(exc).__name__}: {_one_line(exc)}"
