@@ -399,6 +399,8 @@ SAMPLE_SPACING = 2.5e-3
 BOX_ROWS = 4
 
 _SAMPLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+#: configurations whose constraint values :meth:`HandClearance._parts` keeps
+MEMO_SIZE = 2
 
 
 def object_sample(surface) -> np.ndarray:
@@ -420,16 +422,28 @@ def object_sample(surface) -> np.ndarray:
     return pts
 
 
-def _point_jacobians(hand: Hand, joint: int, points: np.ndarray) -> np.ndarray:
+def _point_jacobians(hand: Hand, joint: int, points: np.ndarray, memo=None) -> np.ndarray:
     """(k, 3, nv) Jacobians of world points (k, 3) moving with ``joint`` (kinematics of
-    ``hand.data`` current): ``J_v - [x - o_j]x J_w``."""
+    ``hand.data`` current): ``J_v - [x - o_j]x J_w``, the cross product of each column of
+    ``J_w`` written out (``(r x w)_0 = r_1 w_2 - r_2 w_1``, ...). ``memo``: a dict that
+    keeps the joint's Jacobian and origin for further calls at the same kinematics."""
     import pinocchio as pin
 
-    J6 = np.array(pin.getJointJacobian(hand.model, hand.data, int(joint), pin.LOCAL_WORLD_ALIGNED))
-    r = np.asarray(points, dtype=float).reshape(-1, 3) - np.array(
-        hand.data.oMi[int(joint)].translation
-    )
-    return J6[:3][None] - np.cross(r[:, None, :], J6[3:].T[None, :, :]).transpose(0, 2, 1)
+    joint = int(joint)
+    hit = None if memo is None else memo.get(joint)
+    if hit is None:
+        J6 = np.array(pin.getJointJacobian(hand.model, hand.data, joint, pin.LOCAL_WORLD_ALIGNED))
+        hit = (J6[:3], J6[3:], np.array(hand.data.oMi[joint].translation))
+        if memo is not None:
+            memo[joint] = hit
+    Jv, Jw, o = hit
+    r = np.asarray(points, dtype=float).reshape(-1, 3) - o
+    r0, r1, r2 = r[:, 0:1], r[:, 1:2], r[:, 2:3]
+    out = np.empty((r.shape[0], 3, Jv.shape[1]))
+    out[:, 0] = Jv[0] - (r1 * Jw[2] - r2 * Jw[1])
+    out[:, 1] = Jv[1] - (r2 * Jw[0] - r0 * Jw[2])
+    out[:, 2] = Jv[2] - (r0 * Jw[1] - r1 * Jw[0])
+    return out
 
 
 @dataclass(frozen=True)
@@ -512,7 +526,7 @@ class HandClearance:
                 np.flatnonzero(self._apart(bx.digit, bx.depth, cover.digit, cover.depth))
                 for bx in self.boxes
             ]
-        self._memo = None
+        self._memo: list = []  # (q, parts) of the last MEMO_SIZE configurations
 
     @staticmethod
     def _apart(da, ea, db, eb):
@@ -536,13 +550,17 @@ class HandClearance:
         return R, t
 
     def _parts(self, q) -> tuple[list[_Part], np.ndarray, np.ndarray]:
-        """Every constraint's values at q (memoised for the last q), the sphere centres
+        """Every constraint's values at q (memoised for the last :data:`MEMO_SIZE`
+        configurations: the inverse kinematics evaluates a trial q and, when it rejects
+        it, asks for the rows at the previous q again), the sphere centres
         and their clearances ``d - r`` (+inf for a sphere whose centre is farther out than
         :attr:`beyond`, whose value is then above ``activation``: :func:`signed_distance`)."""
         q = np.asarray(q, dtype=float)
-        if self._memo is not None and np.array_equal(self._memo[0], q):
-            self.hand._forward(q, jacobians=True)  # the parts' Jacobians read hand.data
-            return self._memo[1]
+        for i, (q_memo, hit) in enumerate(self._memo):
+            if np.array_equal(q_memo, q):
+                self.hand._forward(q, jacobians=True)  # the parts' Jacobians read hand.data
+                self._memo.insert(0, self._memo.pop(i))
+                return hit
         st, cover, hand = self.settings, self.cover, self.hand
         C, _ = sphere_kinematics(hand, cover, q, jacobians=False)
         # a sphere farther out than radius + margin + activation has g > activation: no
@@ -550,6 +568,7 @@ class HandClearance:
         d, grad = signed_distance(self.surface, C, self.beyond)
         clear = d - cover.radius
         jac_c = {}
+        joints = {}  # joint -> (J_v, J_w, origin) at q (filled on first use)
 
         def centre_jac(k):
             out = np.empty((len(k), 3, hand.nv))
@@ -557,7 +576,7 @@ class HandClearance:
                 sel = cover.joint[k] == j
                 miss = [kk for kk in k[sel] if kk not in jac_c]
                 if miss:
-                    for kk, J in zip(miss, _point_jacobians(hand, j, C[miss])):
+                    for kk, J in zip(miss, _point_jacobians(hand, j, C[miss], joints)):
                         jac_c[kk] = J
                 out[sel] = np.array([jac_c[kk] for kk in k[sel]])
             return out
@@ -601,7 +620,7 @@ class HandClearance:
             pts, gw = self.samples[deep], gb[deep] @ R.T
 
             def box_jac(k, box=box, pts=pts, gw=gw):
-                J = _point_jacobians(hand, box.joint, pts[k])
+                J = _point_jacobians(hand, box.joint, pts[k], joints)
                 return -np.einsum("kx,kxv->kv", gw[k], J)
 
             parts.append(_Part("object", db[deep] - st.margin, box_jac, ids=deep))
@@ -610,7 +629,7 @@ class HandClearance:
                 gsw = gs @ R.T
 
                 def pair_jac(k, box=box, others=others, gsw=gsw):
-                    Jb = _point_jacobians(hand, box.joint, C[others[k]])
+                    Jb = _point_jacobians(hand, box.joint, C[others[k]], joints)
                     return np.einsum("kx,kxv->kv", gsw[k], centre_jac(others[k]) - Jb)
 
                 parts.append(
@@ -623,7 +642,7 @@ class HandClearance:
                 )
         hand._forward(q, jacobians=True)
         out = (parts, C, clear)
-        self._memo = (q.copy(), out)
+        self._memo = [(q.copy(), out)] + self._memo[: MEMO_SIZE - 1]
         return out
 
     def violation(self, q) -> float:
