@@ -62,6 +62,11 @@ def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
+def _dot3(a, b):
+    """Per-column dot products of (e, 3, m) arrays over their coordinate axis, (e, m)."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
 def _closest_bary_columns(T: np.ndarray, X: np.ndarray) -> np.ndarray:
     """Barycentric coordinates (3, m) of the closest points of triangles T (3 corners, 3
     coordinates, m) to points X (3, m) (:func:`closest_bary`'s arithmetic, per column)."""
@@ -77,20 +82,24 @@ def _closest_bary_columns(T: np.ndarray, X: np.ndarray) -> np.ndarray:
     outside = np.flatnonzero(~((bary[0] >= 0.0) & (bary[1] >= 0.0) & (bary[2] >= 0.0)))
     if outside.size:
         Xo, To = np.take(X, outside, axis=1), np.take(T, outside, axis=2)
-        best = np.full(outside.size, np.inf)
-        out = np.zeros((3, outside.size))
-        for i0, i1 in ((0, 1), (1, 2), (2, 0)):
-            p0 = To[i0]
-            e = To[i1] - p0
-            u = np.clip(_dot(Xo - p0, e) / _dot(e, e), 0.0, 1.0)
-            r = Xo - (p0 + u * e)
-            dist = _dot(r, r)
-            better = dist < best
-            out[i0] = np.where(better, 1.0 - u, out[i0])
-            out[i1] = np.where(better, u, out[i1])
-            out[3 - i0 - i1] = np.where(better, 0.0, out[3 - i0 - i1])
-            best = np.where(better, dist, best)
-        bary[:, outside] = out
+        # the three edges (0, 1), (1, 2), (2, 0) at once: (edge, coordinate, point)
+        P0 = To
+        E = To[[1, 2, 0]] - P0
+        W = Xo[None] - P0
+        u = np.clip(_dot3(W, E) / _dot3(E, E), 0.0, 1.0)  # (3, k)
+        R = Xo[None] - (P0 + u[:, None] * E)
+        dist = _dot3(R, R)
+        # the first of the nearest edges (a NaN of a degenerate edge never wins)
+        k = np.argmin(np.where(np.isnan(dist), np.inf, dist), axis=0)
+        U = u[k, np.arange(outside.size)]
+        V = 1.0 - U
+        bary[:, outside] = np.stack(
+            [
+                np.where(k == 0, V, np.where(k == 2, U, 0.0)),
+                np.where(k == 0, U, np.where(k == 1, V, 0.0)),
+                np.where(k == 1, U, np.where(k == 2, V, 0.0)),
+            ]
+        )
     return bary / ((bary[0] + bary[1]) + bary[2])
 
 

@@ -270,15 +270,17 @@ def boxes(hand: Hand) -> tuple[HandBox, ...]:
     return tuple(out)
 
 
-def box_signed_distance(half: np.ndarray, points: np.ndarray):
+def box_signed_distance(half: np.ndarray, points: np.ndarray, gradient: bool = True):
     """Signed distance [m] of points (N, 3), in the box's frame, to the box of half sizes
-    ``half`` (positive outside) and its gradient (N, 3) in that frame: with
-    ``e = |p| - half``, ``d = |max(e, 0)| + min(max_a e_a, 0)``."""
+    ``half`` (positive outside) and its gradient (N, 3) in that frame (None without
+    ``gradient``): with ``e = |p| - half``, ``d = |max(e, 0)| + min(max_a e_a, 0)``."""
     p = np.asarray(points, dtype=float).reshape(-1, 3)
     e = np.abs(p) - half
     out = np.maximum(e, 0.0)
     norm = np.linalg.norm(out, axis=1)
     inside = np.minimum(e.max(axis=1), 0.0)
+    if not gradient:
+        return norm + inside, None
     grad = np.where(norm[:, None] > 0, out * np.sign(p) / np.maximum(norm, 1e-300)[:, None], 0.0)
     face = e.argmax(axis=1)
     inner = np.zeros_like(p)
@@ -615,9 +617,10 @@ class HandClearance:
             )
         for box, others in zip(self.boxes, self.box_pairs):
             R, t = self._box_frame(box)
-            db, gb = box_signed_distance(box.half, (self.samples - t) @ R)
+            local = (self.samples - t) @ R
+            db, _ = box_signed_distance(box.half, local, gradient=False)
             deep = np.argsort(db)[:BOX_ROWS]
-            pts, gw = self.samples[deep], gb[deep] @ R.T
+            pts, gw = self.samples[deep], box_signed_distance(box.half, local[deep])[1] @ R.T
 
             def box_jac(k, box=box, pts=pts, gw=gw):
                 J = _point_jacobians(hand, box.joint, pts[k], joints)
@@ -702,7 +705,8 @@ class HandClearance:
             out.append(
                 (
                     p.kind,
-                    box_signed_distance(box.half, (self.samples - t) @ R)[0] - self.settings.margin,
+                    box_signed_distance(box.half, (self.samples - t) @ R, gradient=False)[0]
+                    - self.settings.margin,
                 )
             )
         return out
