@@ -45,7 +45,11 @@ different digits, or of the palm and a digit's third or later link
 with u = unit(c_k - c_l).
 
 Rows are built only for values below ``activation`` [m] (the classic velocity damper's
-activation distance); :meth:`HandClearance.violation` measures every sphere.
+activation distance); :meth:`HandClearance.violation` measures every sphere. A sphere
+whose centre a closed mesh shows to be farther out than ``r_k + m_k + activation``
+(:meth:`dexqp.geometry.mesh.MeshSurface.outside_bound`: the mesh's bounding half-spaces)
+has ``g_k > activation``: no row, no penalty, no violation, and its closest point is not
+computed (:func:`signed_distance` with ``beyond``).
 """
 
 from __future__ import annotations
