@@ -314,9 +314,12 @@ EXPECTED_DISAGREEMENT = {
     },
 }
 EXAMPLES = ("fig3_1_single_site", "fig3_2_two_sites", "utah_mit_sphere", "utah_mit_mesh")
-#: the hand examples' whole plans on every backend take minutes (the egg's plan is about
-#: 20 s with clarabel): marked slow, run by ``python -m pytest -q -m slow`` (README)
-HAND_EXAMPLES = ("utah_mit_sphere", "utah_mit_mesh")
+#: the egg hand example's whole plans on every backend take minutes (its plan is about
+#: 10 s with clarabel, 17-47 s on most backends and 5 min with cvxpy-osqp, which finds
+#: another approach candidate): marked slow, run by ``python -m pytest -q -m slow``
+#: (README). The sphere hand example's plans (2-10 s each, about 50 s for all eleven
+#: with the reference, measured on the shared 2-core machine) stay in the default run.
+SLOW_EXAMPLES = ("utah_mit_mesh",)
 
 
 @pytest.fixture(scope="module")
@@ -343,7 +346,7 @@ def _reference(cache, example):
                 if (e, b) in EXPECTED_DISAGREEMENT
                 else []
             )
-            + ([pytest.mark.slow] if e in HAND_EXAMPLES else []),
+            + ([pytest.mark.slow] if e in SLOW_EXAMPLES else []),
         )
         for e in EXAMPLES
         for b in ALL

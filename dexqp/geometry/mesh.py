@@ -938,6 +938,12 @@ class MeshSurface(Surface):
         _, fid, b = self.closest(np.asarray(point, dtype=float).reshape(1, 3))
         return self.point_at(int(fid[0]), b[0])
 
+    def locate_points(self, points) -> list[SurfacePoint]:
+        """:meth:`locate` of each of points (m, 3): one :meth:`closest` query for all (the
+        same answers: each point's candidates and nearest face are its own)."""
+        _, fid, b = self.closest(np.asarray(points, dtype=float).reshape(-1, 3))
+        return [self.point_at(int(f), bb) for f, bb in zip(fid, b)]
+
     # -- local geometry -------------------------------------------------------------------
 
     def position_at(self, face: int, bary) -> np.ndarray:

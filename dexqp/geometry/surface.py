@@ -197,6 +197,11 @@ class Surface(ABC):
     def locate(self, point) -> SurfacePoint:
         """Local geometry at the surface point closest to ``point`` (3,)."""
 
+    def locate_points(self, points) -> list[SurfacePoint]:
+        """:meth:`locate` of each of points (m, 3), in order (a surface may answer them
+        in one batch; the answers are each point's own)."""
+        return [self.locate(x) for x in np.asarray(points, dtype=float).reshape(-1, 3)]
+
     @abstractmethod
     def move(self, site: SurfacePoint, ds) -> SurfacePoint:
         """Retraction: the site moved by the tangent displacement ``ds = (du, dv)`` [m].

@@ -56,7 +56,8 @@ failed); 64 rays x 8 rolls x 3 stand-offs: 7 of 8 at four times the search time 
 6 s on a mesh instead of 1.2-1.6 s; 0.2-0.5 s on the sphere). Both stand-offs are
 chosen on the meshes (about half the 50 best poses each). ``reach_weight`` 0, 1 and 4
 gave the same 7 of 8: the objective decides, the reach term breaks near-ties.
-Most of the search time is the surface projection (``locate``) of 4 x 384 fingertips.
+Most of the search time is the surface projection of 4 x 384 fingertips (one
+``Surface.locate_points`` batch: a mesh answers them with one closest-point query).
 """
 
 from __future__ import annotations
@@ -306,9 +307,9 @@ def approach_search(
 
     tips = np.stack([pose[4] + tips_palm @ pose[3].T for pose in poses])  # (P, n, 3)
     n = tips.shape[1]
-    points = [
-        surface.locate(fixed_starts[f] if fixed[f] else xf) for x in tips for f, xf in enumerate(x)
-    ]
+    points = surface.locate_points(
+        [fixed_starts[f] if fixed[f] else xf for x in tips for f, xf in enumerate(x)]
+    )
     sites = np.stack([sp.position for sp in points]).reshape(tips.shape)  # (P, n, 3)
     reach = np.linalg.norm(tips - sites, axis=2)  # (P, n) [m]
     W = ctx.wrenches(points)[0]  # (P n, k, 6): every site of every pose in one batch
