@@ -45,7 +45,11 @@ different digits, or of the palm and a digit's third or later link
 with u = unit(c_k - c_l).
 
 Rows are built only for values below ``activation`` [m] (the classic velocity damper's
-activation distance); :meth:`HandClearance.violation` measures every sphere.
+activation distance); :meth:`HandClearance.violation` measures every sphere. A sphere
+whose centre a closed mesh shows to be farther out than ``r_k + m_k + activation``
+(:meth:`dexqp.geometry.mesh.MeshSurface.outside_bound`: the mesh's bounding half-spaces)
+has ``g_k > activation``: no row, no penalty, no violation, and its closest point is not
+computed (:func:`signed_distance` with ``beyond``).
 """
 
 from __future__ import annotations
@@ -270,15 +274,17 @@ def boxes(hand: Hand) -> tuple[HandBox, ...]:
     return tuple(out)
 
 
-def box_signed_distance(half: np.ndarray, points: np.ndarray):
+def box_signed_distance(half: np.ndarray, points: np.ndarray, gradient: bool = True):
     """Signed distance [m] of points (N, 3), in the box's frame, to the box of half sizes
-    ``half`` (positive outside) and its gradient (N, 3) in that frame: with
-    ``e = |p| - half``, ``d = |max(e, 0)| + min(max_a e_a, 0)``."""
+    ``half`` (positive outside) and its gradient (N, 3) in that frame (None without
+    ``gradient``): with ``e = |p| - half``, ``d = |max(e, 0)| + min(max_a e_a, 0)``."""
     p = np.asarray(points, dtype=float).reshape(-1, 3)
     e = np.abs(p) - half
     out = np.maximum(e, 0.0)
     norm = np.linalg.norm(out, axis=1)
     inside = np.minimum(e.max(axis=1), 0.0)
+    if not gradient:
+        return norm + inside, None
     grad = np.where(norm[:, None] > 0, out * np.sign(p) / np.maximum(norm, 1e-300)[:, None], 0.0)
     face = e.argmax(axis=1)
     inner = np.zeros_like(p)
@@ -312,15 +318,26 @@ def sphere_kinematics(hand: Hand, cover: HandSpheres, q: np.ndarray, jacobians: 
     return C, J
 
 
-def signed_distance(surface, points) -> tuple[np.ndarray, np.ndarray]:
+def signed_distance(surface, points, beyond=None) -> tuple[np.ndarray, np.ndarray]:
     """Signed distance [m] of points (N, 3) to the surface (positive outside) and its
     gradient (N, 3), the unit vector from the closest point, signed by the outward
     normal there (the normal itself for a point on the surface).
 
     A mesh uses its closest points and the interpolated vertex normal of the closest
     face; a quadric its projection and gradient normal; other surfaces ``locate``.
+
+    ``beyond`` (N,) [m], or None: a point that a surface with ``outside_bound`` (a closed
+    mesh, :meth:`dexqp.geometry.mesh.MeshSurface.outside_bound`) shows to be outside by
+    more than its ``beyond`` is not located: its distance is +inf and its gradient 0 (for
+    callers that only use distances up to ``beyond``; every other point is exact).
     """
     x = np.atleast_2d(np.asarray(points, dtype=float)).reshape(-1, 3)
+    if beyond is not None and hasattr(surface, "outside_bound") and len(x):
+        near = np.flatnonzero(~(surface.outside_bound(x) > np.asarray(beyond, dtype=float)))
+        dist, grad = np.full(len(x), np.inf), np.zeros_like(x)
+        if near.size:
+            dist[near], grad[near] = signed_distance(surface, x[near])
+        return dist, grad
     if hasattr(surface, "closest") and hasattr(surface, "vertex_normals"):
         p, face, bary = surface.closest(x)
         n = np.einsum("nk,nkx->nx", bary, surface.vertex_normals[surface.faces[face]])
@@ -388,6 +405,8 @@ SAMPLE_SPACING = 2.5e-3
 BOX_ROWS = 4
 
 _SAMPLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+#: configurations whose constraint values :meth:`HandClearance._parts` keeps
+MEMO_SIZE = 2
 
 
 def object_sample(surface) -> np.ndarray:
@@ -409,16 +428,28 @@ def object_sample(surface) -> np.ndarray:
     return pts
 
 
-def _point_jacobians(hand: Hand, joint: int, points: np.ndarray) -> np.ndarray:
+def _point_jacobians(hand: Hand, joint: int, points: np.ndarray, memo=None) -> np.ndarray:
     """(k, 3, nv) Jacobians of world points (k, 3) moving with ``joint`` (kinematics of
-    ``hand.data`` current): ``J_v - [x - o_j]x J_w``."""
+    ``hand.data`` current): ``J_v - [x - o_j]x J_w``, the cross product of each column of
+    ``J_w`` written out (``(r x w)_0 = r_1 w_2 - r_2 w_1``, ...). ``memo``: a dict that
+    keeps the joint's Jacobian and origin for further calls at the same kinematics."""
     import pinocchio as pin
 
-    J6 = np.array(pin.getJointJacobian(hand.model, hand.data, int(joint), pin.LOCAL_WORLD_ALIGNED))
-    r = np.asarray(points, dtype=float).reshape(-1, 3) - np.array(
-        hand.data.oMi[int(joint)].translation
-    )
-    return J6[:3][None] - np.cross(r[:, None, :], J6[3:].T[None, :, :]).transpose(0, 2, 1)
+    joint = int(joint)
+    hit = None if memo is None else memo.get(joint)
+    if hit is None:
+        J6 = np.array(pin.getJointJacobian(hand.model, hand.data, joint, pin.LOCAL_WORLD_ALIGNED))
+        hit = (J6[:3], J6[3:], np.array(hand.data.oMi[joint].translation))
+        if memo is not None:
+            memo[joint] = hit
+    Jv, Jw, o = hit
+    r = np.asarray(points, dtype=float).reshape(-1, 3) - o
+    r0, r1, r2 = r[:, 0:1], r[:, 1:2], r[:, 2:3]
+    out = np.empty((r.shape[0], 3, Jv.shape[1]))
+    out[:, 0] = Jv[0] - (r1 * Jw[2] - r2 * Jw[1])
+    out[:, 1] = Jv[1] - (r2 * Jw[0] - r0 * Jw[2])
+    out[:, 2] = Jv[2] - (r0 * Jw[1] - r1 * Jw[0])
+    return out
 
 
 @dataclass(frozen=True)
@@ -488,6 +519,8 @@ class HandClearance:
                 near = on_pad[np.argmin(np.linalg.norm(cover.centre[on_pad] - tip, axis=1))]
                 allowance = float(cover.radius[near]) * (1.0 - self.cos_cone)
             self.sphere_margin[on_pad] = -allowance
+        #: [m] per sphere: the distance of its centre beyond which g_k > activation
+        self.beyond = cover.radius + self.sphere_margin + st.activation
         empty = (np.zeros(0, int), np.zeros(0, int))
         self.pairs = empty
         self.box_pairs = [np.zeros(0, int) for _ in self.boxes]
@@ -499,7 +532,7 @@ class HandClearance:
                 np.flatnonzero(self._apart(bx.digit, bx.depth, cover.digit, cover.depth))
                 for bx in self.boxes
             ]
-        self._memo = None
+        self._memo: list = []  # (q, parts) of the last MEMO_SIZE configurations
 
     @staticmethod
     def _apart(da, ea, db, eb):
@@ -523,17 +556,25 @@ class HandClearance:
         return R, t
 
     def _parts(self, q) -> tuple[list[_Part], np.ndarray, np.ndarray]:
-        """Every constraint's values at q (memoised for the last q), the sphere centres
-        and their clearances ``d - r``."""
+        """Every constraint's values at q (memoised for the last :data:`MEMO_SIZE`
+        configurations: the inverse kinematics evaluates a trial q and, when it rejects
+        it, asks for the rows at the previous q again), the sphere centres
+        and their clearances ``d - r`` (+inf for a sphere whose centre is farther out than
+        :attr:`beyond`, whose value is then above ``activation``: :func:`signed_distance`)."""
         q = np.asarray(q, dtype=float)
-        if self._memo is not None and np.array_equal(self._memo[0], q):
-            self.hand._forward(q, jacobians=True)  # the parts' Jacobians read hand.data
-            return self._memo[1]
+        for i, (q_memo, hit) in enumerate(self._memo):
+            if np.array_equal(q_memo, q):
+                self.hand._forward(q, jacobians=True)  # the parts' Jacobians read hand.data
+                self._memo.insert(0, self._memo.pop(i))
+                return hit
         st, cover, hand = self.settings, self.cover, self.hand
         C, _ = sphere_kinematics(hand, cover, q, jacobians=False)
-        d, grad = signed_distance(self.surface, C)
+        # a sphere farther out than radius + margin + activation has g > activation: no
+        # row, no penalty, no violation; its distance is not needed (+inf)
+        d, grad = signed_distance(self.surface, C, self.beyond)
         clear = d - cover.radius
         jac_c = {}
+        joints = {}  # joint -> (J_v, J_w, origin) at q (filled on first use)
 
         def centre_jac(k):
             out = np.empty((len(k), 3, hand.nv))
@@ -541,7 +582,7 @@ class HandClearance:
                 sel = cover.joint[k] == j
                 miss = [kk for kk in k[sel] if kk not in jac_c]
                 if miss:
-                    for kk, J in zip(miss, _point_jacobians(hand, j, C[miss])):
+                    for kk, J in zip(miss, _point_jacobians(hand, j, C[miss], joints)):
                         jac_c[kk] = J
                 out[sel] = np.array([jac_c[kk] for kk in k[sel]])
             return out
@@ -580,12 +621,13 @@ class HandClearance:
             )
         for box, others in zip(self.boxes, self.box_pairs):
             R, t = self._box_frame(box)
-            db, gb = box_signed_distance(box.half, (self.samples - t) @ R)
+            local = (self.samples - t) @ R
+            db, _ = box_signed_distance(box.half, local, gradient=False)
             deep = np.argsort(db)[:BOX_ROWS]
-            pts, gw = self.samples[deep], gb[deep] @ R.T
+            pts, gw = self.samples[deep], box_signed_distance(box.half, local[deep])[1] @ R.T
 
             def box_jac(k, box=box, pts=pts, gw=gw):
-                J = _point_jacobians(hand, box.joint, pts[k])
+                J = _point_jacobians(hand, box.joint, pts[k], joints)
                 return -np.einsum("kx,kxv->kv", gw[k], J)
 
             parts.append(_Part("object", db[deep] - st.margin, box_jac, ids=deep))
@@ -594,7 +636,7 @@ class HandClearance:
                 gsw = gs @ R.T
 
                 def pair_jac(k, box=box, others=others, gsw=gsw):
-                    Jb = _point_jacobians(hand, box.joint, C[others[k]])
+                    Jb = _point_jacobians(hand, box.joint, C[others[k]], joints)
                     return np.einsum("kx,kxv->kv", gsw[k], centre_jac(others[k]) - Jb)
 
                 parts.append(
@@ -607,7 +649,7 @@ class HandClearance:
                 )
         hand._forward(q, jacobians=True)
         out = (parts, C, clear)
-        self._memo = (q.copy(), out)
+        self._memo = [(q.copy(), out)] + self._memo[: MEMO_SIZE - 1]
         return out
 
     def violation(self, q) -> float:
@@ -653,7 +695,8 @@ class HandClearance:
 
     def values(self, q) -> list[tuple[str, np.ndarray]]:
         """``(kind, g)`` of every part at q (a box part's g over the whole object sample,
-        indexed as :attr:`ClearanceRows.index`)."""
+        indexed as :attr:`ClearanceRows.index`; a sphere's g is +inf where it is known to
+        be above ``activation``, :meth:`_parts`)."""
         parts, _, _ = self._parts(q)
         out = []
         box_parts = iter(self.boxes)
@@ -666,7 +709,8 @@ class HandClearance:
             out.append(
                 (
                     p.kind,
-                    box_signed_distance(box.half, (self.samples - t) @ R)[0] - self.settings.margin,
+                    box_signed_distance(box.half, (self.samples - t) @ R, gradient=False)[0]
+                    - self.settings.margin,
                 )
             )
         return out
@@ -682,8 +726,9 @@ class HandClearance:
         ``palm_clearance_m`` (the boxes' smallest distance to the object sample, negative
         inside) and ``self_clearance_m`` (smallest distance between two digits, or palm
         and digit; None without such pairs)."""
-        parts, C, clear = self._parts(q)
+        parts, C, _ = self._parts(q)
         cover, st = self.cover, self.settings
+        clear = signed_distance(self.surface, C)[0] - cover.radius  # every sphere, exact
         angles = None
         if self.normals is not None:
             angles = np.degrees(np.arccos(np.clip(self.pad_cosines(q), -1.0, 1.0)))
