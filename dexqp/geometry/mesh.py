@@ -895,6 +895,15 @@ class MeshSurface(Surface):
         or clamped edge projections); ``q = sum_k b_k V_k`` lies on its face.
         """
         x = np.atleast_2d(np.asarray(points, dtype=float)).reshape(-1, 3)
+        owner, cand, b, q, d2 = self._near_faces(x)
+        order = np.lexsort((d2, owner))  # by point, then by distance
+        first = order[np.searchsorted(owner[order], np.arange(len(x)))]
+        return q[first], cand[first], b[first]
+
+    def _near_faces(self, x: np.ndarray):
+        """The faces that can hold the closest point of each of the points x (m, 3) (the
+        bounds of :meth:`closest`): (owner (c,) the point's row, face (c,), bary (c, 3),
+        closest point on the face (c, 3) [m], squared distance (c,) [m^2])."""
         vtree, ctree, cen, rad = self._trees()
         ub, _ = vtree.query(x)  # (m,) [m]
         slack = 1e-12 * self._length_scale
@@ -908,9 +917,34 @@ class MeshSurface(Surface):
         b = _closest_bary(tri, x[owner])
         q = np.einsum("ck,ckx->cx", b, tri)
         d2 = np.sum((x[owner] - q) ** 2, axis=1)
-        order = np.lexsort((d2, owner))  # by point, then by distance
+        return owner, cand, b, q, d2
+
+    def locate_samples(self, positions, normals) -> list[SurfacePoint]:
+        """The SurfacePoints of sample points (:meth:`sample`) at ``positions`` (m, 3) [m]
+        with their unit ``normals`` (m, 3), in one closest-point query: of the faces
+        whose closest point is within round-off (1e-9 of the length scale) of the
+        nearest, the one whose interpolated normal (:meth:`normal_at`) is nearest the
+        sample's. Where faces coincide (a sheet of zero thickness: two faces at the same
+        place, opposite normals) :meth:`locate` may take the other face than the one the
+        point was drawn on, and the site would not be the sample point the object model
+        scored; elsewhere the nearest face is the only one and this is :meth:`locate`."""
+        x = np.atleast_2d(np.asarray(positions, dtype=float)).reshape(-1, 3)
+        nrm = np.atleast_2d(np.asarray(normals, dtype=float)).reshape(-1, 3)
+        owner, cand, b, _, d2 = self._near_faces(x)
+        best = np.full(len(x), np.inf)
+        np.minimum.at(best, owner, d2)
+        tied = d2 <= best[owner] + (1e-9 * self._length_scale) ** 2
+        nt = np.einsum("ck,ckx->cx", b, self.vertex_normals[self.faces[cand]])
+        nt /= np.linalg.norm(nt, axis=1, keepdims=True)
+        # by point, then the nearest normal (largest n . n_sample), then the distance
+        align = np.where(tied, -np.einsum("cx,cx->c", nt, nrm[owner]), np.inf)
+        order = np.lexsort((d2, align, owner))
         first = order[np.searchsorted(owner[order], np.arange(len(x)))]
-        return q[first], cand[first], b[first]
+        return [self.point_at(int(cand[i]), b[i]) for i in first]
+
+    def locate_sample(self, position, normal) -> SurfacePoint:
+        """:meth:`locate_samples` of one sample point."""
+        return self.locate_samples(position, normal)[0]
 
     def project(self, points) -> np.ndarray:
         return self.closest(points)[0]

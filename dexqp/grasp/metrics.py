@@ -82,6 +82,7 @@ __all__ = [
     "deficiency",
     "epsilon_l1",
     "epsilon_linf",
+    "epsilon_proves_closure",
     "force_closure",
     "grasp_matrix",
     "grasp_metrics",
@@ -297,6 +298,28 @@ def force_closure(W, tol: MetricTolerances = TOL, distance: bool = True) -> Clos
     else:
         distance = float(np.linalg.norm(min_norm_point(V))) if distance else None
     return Closure(force_closure=bool(closed), margin=margin, rank=rank, distance=distance)
+
+
+def epsilon_proves_closure(W, epsilon: float, tol: MetricTolerances = TOL) -> bool:
+    """Whether the signed L1 epsilon ``epsilon`` [N] of the wrenches ``W`` (n, m, 6) or
+    (N, 6) (their :func:`dexqp.grasp.epsilon.signed_epsilon`, the hull's own value)
+    proves the force closure of :func:`force_closure` without its LP.
+
+    With e > 0 the ball of radius e about the origin lies in ``P = conv{w_l}`` (N
+    wrenches), so P spans R^6 (rank 6); with the mean wrench ``m = (1/N) sum_l w_l`` and
+    ``alpha = e / (e + |m|)`` the point ``y = -alpha m / (1 - alpha)`` has ``|y| = e``,
+    so y is in P and
+
+        0 = alpha m + (1 - alpha) y
+
+    is a convex combination of the w_l with every weight >= alpha / N: the LP's margin
+    ``N t* >= alpha``. True when alpha exceeds the closure tolerance a hundredfold (room
+    for the LP's own tolerance); False proves nothing (the LP decides)."""
+    if not epsilon > 0:
+        return False
+    V = _as_sets(W).reshape(-1, 6)
+    alpha = float(epsilon) / (float(epsilon) + float(np.linalg.norm(V.mean(axis=0))))
+    return alpha > 100.0 * tol.closure_margin
 
 
 # --------------------------------------------------------------------------- hulls and epsilon

@@ -21,7 +21,10 @@ for every surface (keyed by ``surface.describe()``, ``count``, ``seed`` and
 mesh model (:func:`dexqp.cache.cache_directory`, ``$DEXQP_CACHE_DIR``), in
 ``object-model-<sha256>.npz`` keyed by the mesh's content key
 (:attr:`~dexqp.geometry.mesh.MeshSurface.cache_key`), ``count``, ``seed`` and the sampling
-version. :data:`CACHE_STATS` counts builds and hits.
+version. :data:`CACHE_STATS` counts builds and hits. Every model built on a sample held in
+memory shares its :class:`~dexqp.grasp.contact.Contacts` and its memo of wrenches and
+contributions (:meth:`ObjectModel.wrenches`, :meth:`ObjectModel.contributions`): the
+plans of one object compute them once.
 
 Per-vertex table. :func:`vertex_wrenches` keeps the older per-vertex form of the model for
 a mesh: for every vertex ``v`` at its smooth vertex frame
@@ -75,11 +78,15 @@ CACHE_KIND = "object-model"
 CACHE_STATS = {"builds": 0, "memory_hits": 0, "disk_hits": 0, "disk_writes": 0}
 _MEMORY_CACHE: OrderedDict[str, SurfaceSample] = OrderedDict()
 _MEMORY_CACHE_SIZE = 32
+#: per sample in memory: its Contacts and the memo of its wrenches and contributions,
+#: shared by every model built on it (a batch of plans of one object computes them once)
+_DERIVED: OrderedDict[str, tuple] = OrderedDict()
 
 
 def clear_memory_cache() -> None:
     """Forget every sample held in memory (the disk cache is left alone)."""
     _MEMORY_CACHE.clear()
+    _DERIVED.clear()
 
 
 def _sample_key(surface, count: int, seed: int) -> tuple[str, bool]:
@@ -116,14 +123,15 @@ def _save_disk(key: str, sample: SurfaceSample) -> None:
         CACHE_STATS["disk_writes"] += 1
 
 
-def _sample_for(surface, count: int, seed: int) -> tuple[SurfaceSample, str]:
-    """(sample, source) with source "memory", "disk" or "built"."""
+def _sample_for(surface, count: int, seed: int) -> tuple[SurfaceSample, str, str]:
+    """(sample, source, key) with source "memory", "disk" or "built" and the sample's
+    cache key (:func:`_sample_key`)."""
     key, on_disk = _sample_key(surface, count, seed)
     sample = _MEMORY_CACHE.get(key)
     if sample is not None:
         _MEMORY_CACHE.move_to_end(key)
         CACHE_STATS["memory_hits"] += 1
-        return sample, "memory"
+        return sample, "memory", key
     sample = _load_disk(key) if on_disk else None
     if sample is not None:
         CACHE_STATS["disk_hits"] += 1
@@ -137,7 +145,7 @@ def _sample_for(surface, count: int, seed: int) -> tuple[SurfaceSample, str]:
     _MEMORY_CACHE[key] = sample
     while len(_MEMORY_CACHE) > _MEMORY_CACHE_SIZE:
         _MEMORY_CACHE.popitem(last=False)
-    return sample, source
+    return sample, source, key
 
 
 def _parameters(mu, k, center, rho, gamma) -> tuple:
@@ -175,14 +183,21 @@ class ObjectModel:
         :data:`DEFAULT_COUNT`), drawn with ``seed``; cached (module docstring)."""
         t0 = time.perf_counter()
         count = check_count(DEFAULT_COUNT if count is None else count)
-        sample, source = _sample_for(surface, count, int(seed))
-        contacts = Contacts.from_arrays(sample.arrays())
+        sample, source, key = _sample_for(surface, count, int(seed))
+        derived = _DERIVED.get(key)
+        if derived is None or derived[0] is not sample:
+            derived = (sample, Contacts.from_arrays(sample.arrays()), {})
+        _DERIVED[key] = derived
+        _DERIVED.move_to_end(key)
+        while len(_DERIVED) > _MEMORY_CACHE_SIZE:
+            _DERIVED.popitem(last=False)
         return cls(
             surface=surface,
             sample=sample,
-            contacts=contacts,
+            contacts=derived[1],
             build_s=time.perf_counter() - t0,
             source=source,
+            _memo=derived[2],
         )
 
     @classmethod

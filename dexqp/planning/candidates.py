@@ -43,6 +43,7 @@ and three spacings still lets two sites share a fingertip-scale feature.
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -190,19 +191,24 @@ def guided(
             keep=keep,
         )
 
-    # a surface whose sample points carry more than their position (the offset surface of
-    # dexqp.geometry.offset: the contact normal at an edge) locates them by (p, n)
+    # a surface whose sample points carry more than their position locates them by (p, n):
+    # the offset surface of dexqp.geometry.offset (the contact normal at an edge), a mesh
+    # (the face the point was drawn on where faces coincide), all of a set's at once
+    at_samples = getattr(problem.surface, "locate_samples", None)
     at_sample = getattr(problem.surface, "locate_sample", None)
 
-    def site_at(i: int):
+    def sites_at(indices) -> list:
+        idx = list(indices)
+        if at_samples is not None:
+            return at_samples(sample.position[idx], sample.normal[idx])
         if at_sample is not None:
-            return at_sample(sample.position[i], sample.normal[i])
-        return problem.surface.locate(sample.position[i])
+            return [at_sample(sample.position[i], sample.normal[i]) for i in idx]
+        return [problem.surface.locate(sample.position[i]) for i in idx]
 
     def locator(indices):
         def locate():
-            chosen = iter(indices)
-            return [site_at(next(chosen)) if free else p for p, free in zip(starts, context.free)]
+            chosen = iter(sites_at(indices))
+            return [next(chosen) if free else p for p, free in zip(starts, context.free)]
 
         return locate
 
@@ -299,25 +305,43 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     the order above. When none does, every candidate is rescored with its epsilon
     (:func:`with_epsilon`) and ordered the same way by the new scores, behind the first
     candidate of the order above if it meets the thresholds (only its epsilon is
-    missing, and a run from a met set often closes it; measured: docs/planner.md)."""
+    missing, and a run from a met set often closes it; measured: docs/planner.md).
+
+    The search for the set that meets both runs over the order without the closure-first
+    move, with no closure LP: a set with e >= t_e > 0 is in force closure
+    (:func:`dexqp.grasp.metrics.epsilon_proves_closure`), so the first such set is at or
+    behind the first met set in closure, and every set the move would have put before it
+    is either that set or one without the epsilon; the same set is found. (A guided
+    set's e is the model's, whose sample frames are those its sites are located with.)
+    The candidates behind it are ordered only when the plan asks for them
+    (:class:`CandidateOrder`): a plan that converges from the first pays for no other."""
     if context.min_epsilon <= 0:
         return _order(context, user, guided(context, model, starts, count), count)
     fixed = [p for p, free in zip(starts, context.free) if not free]
     t_e = context.min_epsilon
     seen: list[Candidate] = []
-    first = None  # the first candidate without the epsilon (of the first pool)
+    pools: list[tuple[bool, list[Candidate]]] = []
     for pull in (True, False):
         pool = guided(context, model, starts, count, keep=EPSILON_POOL, pull=pull)
         if pull is False and [c.indices for c in pool] == [c.indices for c in seen]:
             break  # no pull: the plain search's sets were the first pool
         seen = seen + pool
-        order = _order(context, user, pool, count)
-        if first is None and (pull is False or any(meets_in_closure(context, c) for c in pool)):
-            first = order[0]  # where the plan without the epsilon would start
-        rest = sorted((c for c in pool if all(c is not o for o in order)), key=Candidate.key)
-        for c in order + rest:
+        pools.append((pull, pool))
+        listed = _order(context, user, pool, count, closure=False)
+        rest = sorted((c for c in pool if all(c is not o for o in listed)), key=Candidate.key)
+        for c in listed + rest:
             if c.score >= 1.0 and epsilon_of(context, model, c, fixed) >= t_e:
-                return [c] + [o for o in order if o is not c][: count - 1]
+
+                def tail(c=c, pool=pool):
+                    order = _order(context, user, pool, count)
+                    return [o for o in order if o is not c][: count - 1]
+
+                return CandidateOrder([c], tail)
+    first = None  # where the plan without the epsilon would start: the first pool's
+    for pull, pool in pools:  # first candidate, from the pulled pool if one of it is met
+        if pull is False or any(meets_in_closure(context, c) for c in pool):
+            first = _order(context, user, pool, count)[0]
+            break
     given, user = user, [with_epsilon(context, model, c, fixed) for c in user]
     unique = {c.indices: c for c in reversed(seen)}  # the first of equal sets
     rescored = sorted(
@@ -333,9 +357,48 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     return order
 
 
-def _order(context: PlanContext, user, guided_sets, count: int) -> list[Candidate]:
-    """:func:`ordered`, the good user starts first, then :func:`closure_first`."""
+class CandidateOrder(Sequence):
+    """The candidates in the order they are tried: the first ones known, the rest
+    (``tail()``) computed when first asked for (iterating past the known ones, indexing
+    beyond them, ``len``). A plan that converges from its first candidate never orders
+    the others (their closure LPs, :func:`closure_first`)."""
+
+    def __init__(self, head, tail=None):
+        self._items = list(head)
+        self._tail = tail
+
+    def _all(self) -> list[Candidate]:
+        if self._tail is not None:
+            tail, self._tail = self._tail, None
+            self._items.extend(tail())
+        return self._items
+
+    def __iter__(self):
+        i = 0
+        while i < len(self._items) or self._tail is not None:
+            if i == len(self._items):
+                self._all()
+                continue
+            yield self._items[i]
+            i += 1
+
+    def __getitem__(self, i):
+        if isinstance(i, int) and 0 <= i < len(self._items):
+            return self._items[i]
+        return self._all()[i]
+
+    def __len__(self) -> int:
+        return len(self._all())
+
+
+def _order(
+    context: PlanContext, user, guided_sets, count: int, closure: bool = True
+) -> list[Candidate]:
+    """:func:`ordered`, the good user starts first, then (with ``closure``)
+    :func:`closure_first`."""
     order = ordered(user, guided_sets, count)
+    if not closure:
+        return order
     good = len(good_user(user, guided_sets[: max(0, count - len(user))]))
     return order[:good] + closure_first(context, order[good:])
 

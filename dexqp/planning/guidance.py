@@ -150,20 +150,19 @@ def evaluate_set(indices, C, thresholds, weights, base=None) -> SiteSet:
     return SiteSet(idx, h, float(s[0]), float(phi[0]))
 
 
-def _best_rows(score: np.ndarray, phi: np.ndarray, allowed: np.ndarray, m: int) -> np.ndarray:
-    """Indices of the m best allowed rows by (-score, Phi), best first."""
-    rows = np.flatnonzero(allowed)
-    if rows.size > m:
-        # only rows scoring at least the m-th best can be among the m best (ties kept, so
-        # the answer is that of the full sort)
-        s = score[rows]
-        rows = rows[s >= np.partition(s, rows.size - m)[rows.size - m]]
-    order = np.lexsort((phi[rows], -score[rows]))
-    return rows[order[:m]]
-
-
 class _Selector:
-    """The shared arrays of one selection: C, t, w, b, the positions and the distance."""
+    """The shared arrays of one selection: C, t, w, b, the positions and the distance.
+
+    Cost. Every extension and every swap asks for the best allowed rows of ``h + C`` for
+    one vector h. The scores are computed on the transposed columns with t_j > 0,
+    ``(h_j + C[i, j]) / t_j`` (the same operations, so the same numbers, as
+    :func:`scores`), in one reused (P, N) buffer (a fresh array that size is mapped and
+    unmapped by the allocator on every call, and costs five times the arithmetic), and
+    reduced over the P directions; Phi only for the rows that can be among the best
+    (those scoring at least the m-th best score, ties kept, so the answer is that of
+    the full sort). The near-duplicate tests of a ranked list take one matrix of the
+    distances between the points its sets use (:meth:`near_matrix`: the distance of
+    :meth:`far`, ``|p_a - p_b|^2 < min_distance^2``)."""
 
     def __init__(self, C, thresholds, weights, base, positions, fixed_positions, min_distance):
         self.C = np.asarray(C, dtype=float)
@@ -175,6 +174,10 @@ class _Selector:
         self.d2 = float(min_distance) ** 2
         self.free_mask = np.ones(n_pts, dtype=bool)
         self._far: dict[int, np.ndarray] = {}
+        self._pos = self.t > 0
+        self._CT = np.ascontiguousarray(self.C[:, self._pos].T)  # (P, N)
+        self._tp = self.t[self._pos][:, None]  # (P, 1)
+        self._buffer = np.empty_like(self._CT)
         if self.positions is not None and self.d2 > 0 and fixed_positions is not None:
             for p in np.asarray(fixed_positions, dtype=float).reshape(-1, 3):
                 self.free_mask &= self.far(p)
@@ -201,12 +204,33 @@ class _Selector:
                 mask &= self.far_from(i)
         return mask
 
+    def best(self, h: np.ndarray, allowed: np.ndarray, m: int):
+        """The m best allowed rows i of ``h + C`` by (-score, Phi), best first: (rows,
+        supports (m, D), scores, Phi)."""
+        rows = np.flatnonzero(allowed)
+        if self._CT.shape[0]:
+            S = self._buffer  # (P, N), reused: a fresh array this size costs 5x the sums
+            np.add(h[self._pos][:, None], self._CT, out=S)
+            np.divide(S, self._tp, out=S)
+            score = S.min(axis=0)[rows]
+        else:
+            score = np.full(rows.size, np.inf)
+        if rows.size > m:
+            keep = score >= np.partition(score, rows.size - m)[rows.size - m]
+            rows, score = rows[keep], score[keep]
+        H = np.take(self.C, rows, axis=0)
+        H += h
+        gap = np.subtract(self.t, H)
+        np.maximum(gap, 0.0, out=gap)
+        np.square(gap, out=gap)
+        phi = gap @ self.w
+        order = np.lexsort((phi, -score))[:m]
+        return rows[order], H[order], score[order], phi[order]
+
     def extensions(self, chosen: tuple[int, ...], h: np.ndarray, m: int):
         """The m best (chosen + (i,), h + C[i]) over the allowed points i."""
-        H = h + self.C
-        score, phi = scores(H, self.t, self.w)
-        rows = _best_rows(score, phi, self.allowed(chosen), m)
-        return [(chosen + (int(i),), H[i], score[i], phi[i]) for i in rows]
+        rows, H, score, phi = self.best(h, self.allowed(chosen), m)
+        return [(chosen + (int(i),), H[r], score[r], phi[r]) for r, i in enumerate(rows)]
 
     def swapped(self, s: SiteSet, passes: int) -> SiteSet:
         """``s`` after up to ``passes`` 1-swap passes (module docstring)."""
@@ -217,15 +241,12 @@ class _Selector:
             for r in range(len(idx)):
                 others = idx[:r] + idx[r + 1 :]
                 h_rest = best.supports - self.C[idx[r]]
-                H = h_rest + self.C
-                score, phi = scores(H, self.t, self.w)
-                rows = _best_rows(score, phi, self.allowed(others), 1)
+                rows, H, score, phi = self.best(h_rest, self.allowed(others), 1)
                 if rows.size == 0:
                     continue
-                i = int(rows[0])
-                if order_key(score[i], phi[i]) < best.key:
-                    idx[r] = i
-                    best = SiteSet(tuple(idx), H[i], float(score[i]), float(phi[i]))
+                if order_key(score[0], phi[0]) < best.key:
+                    idx[r] = int(rows[0])
+                    best = SiteSet(tuple(idx), H[0], float(score[0]), float(phi[0]))
                     improved = True
             if not improved:
                 break
@@ -233,17 +254,58 @@ class _Selector:
 
     def distinct(self, sets, count: int) -> list[SiteSet]:
         """The first ``count`` sets, best first, none a near-duplicate of a better one."""
-        out: list[SiteSet] = []
-        for s in sorted(sets, key=lambda s: (s.key, tuple(sorted(s.indices)))):
-            if not any(self.near_duplicate(s, o) for o in out):
-                out.append(s)
-            if len(out) == count:
-                break
-        return out
+        ranked = sorted(sets, key=lambda s: (s.key, tuple(sorted(s.indices))))
+        kept = self.greedy([s.indices for s in ranked], count)
+        return [ranked[a] for a in kept]
+
+    def greedy(self, ranked: list[tuple[int, ...]], count: int) -> list[int]:
+        """The positions in ``ranked`` (index sets, best first) of the first ``count`` of
+        them that are no near-duplicate of an earlier kept one."""
+        near = self.near_matrix(ranked, ranked)
+        kept: list[int] = []
+        for a in range(len(ranked)):
+            if not near[a, kept].any():
+                kept.append(a)
+                if len(kept) == count:
+                    break
+        return kept
+
+    def near_matrix(self, A: list[tuple[int, ...]], B: list[tuple[int, ...]]) -> np.ndarray:
+        """(len(A), len(B)) bool: whether index set ``A[a]`` is a near-duplicate of
+        ``B[b]`` (:meth:`near_duplicate`), from the distances of the points they use."""
+        if not A or not B:
+            return np.zeros((len(A), len(B)), dtype=bool)
+        if (
+            self.positions is None
+            or self.d2 == 0
+            or len({len(a) for a in A}) > 1
+            or len({len(b) for b in B}) > 1
+        ):
+            return np.array([[self._near(a, b) for b in B] for a in A], dtype=bool)
+        IA, IB = np.asarray(A), np.asarray(B)
+        used, inverse = np.unique(np.concatenate([IA.ravel(), IB.ravel()]), return_inverse=True)
+        P = self.positions[used]
+        diff = P[:, None, :] - P[None, :, :]
+        close = np.einsum("ijk,ijk->ij", diff, diff) < self.d2  # (U, U)
+        ia = inverse[: IA.size].reshape(IA.shape)
+        ib = inverse[IA.size :].reshape(IB.shape)
+        return close[ia[:, None, :, None], ib[None, :, None, :]].any(axis=3).all(axis=2)
 
     def near_duplicate(self, a: SiteSet, b: SiteSet) -> bool:
         """Every point of a lies within min_distance of a point of b (or a == b as sets)."""
-        return self._near(a.indices, b.indices)
+        return self.near_any(a.indices, [b.indices])
+
+    def near_any(self, a: tuple[int, ...], others: list[tuple[int, ...]]) -> bool:
+        """Whether ``a`` is a near-duplicate of one of the index sets ``others``: every
+        i of a closer than min_distance to some j of it (a == b as sets counts)."""
+        if not others:
+            return False
+        if self.positions is None or self.d2 == 0 or len({len(b) for b in others}) > 1:
+            return any(self._near(a, b) for b in others)
+        Pa = self.positions[list(a)]  # (na, 3)
+        diff = Pa[None, :, None, :] - self.positions[np.asarray(others)][:, None, :, :]
+        d2 = np.einsum("...k,...k->...", diff, diff)  # (K, na, nb)
+        return bool(np.any(np.all(np.any(d2 < self.d2, axis=2), axis=1)))
 
     def _near(self, a: tuple[int, ...], b: tuple[int, ...]) -> bool:
         if set(a) == set(b):
@@ -258,12 +320,10 @@ class _Selector:
         first), none a near-duplicate of a better kept one, filled up with the best of
         the rest when fewer remain. Without this the beam fills with one partial set's
         neighbours, and the final sets collapse into one after the swaps."""
-        kept: list = []
-        for e in ranked:
-            if not any(self._near(e[0], k[0]) for k in kept):
-                kept.append(e)
-                if len(kept) == width:
-                    return kept
+        chosen = self.greedy([e[0] for e in ranked], width)
+        kept = [ranked[a] for a in chosen]
+        if len(kept) == width:
+            return kept
         rest = [e for e in ranked if all(e is not k for k in kept)]
         return kept + rest[: width - len(kept)]
 
@@ -351,7 +411,7 @@ def select_sets(
         # than the whole search)
         t = sel.swapped(s, swap_passes) if i < count else s
         for candidate in (t, s):
-            if not any(sel.near_duplicate(candidate, o) for o in out):
+            if not sel.near_any(candidate.indices, [o.indices for o in out]):
                 out.append(candidate)
                 break
     return sel.distinct(out, total)

@@ -76,6 +76,7 @@ from dexqp.planning.strategies import (
     Stagnation,
     Verdict,
     closure_note,
+    known_epsilon,
 )
 
 #: the note of a plan that the paper-residual objective cannot take further
@@ -409,7 +410,10 @@ class Planner:
 
     def conclude(self, state: PlanState, run: Strategies, progress: Progress) -> None:
         """Final checks on the decided status: force closure, the fallback note."""
-        if progress.status == "converged" and (closure := closure_note(self.context, state.sites)):
+        closure = ""
+        if progress.status == "converged":
+            closure = closure_note(self.context, state.sites, known_epsilon(state))
+        if closure:
             progress.status, progress.note = "stalled", closure
         if fallback := run.backend.summary():
             progress.note = (progress.note + "; " if progress.note else "") + fallback

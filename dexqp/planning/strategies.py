@@ -58,16 +58,20 @@ class Verdict:
     note: str | None = None
 
 
-def closure_note(context: PlanContext, sites) -> str:
+def closure_note(context: PlanContext, sites, epsilon: float | None = None) -> str:
     """Why the sites fail the force-closure requirement, or "" if they pass (or the
     requirement is off): the rank of the primitive wrenches, the closure margin and what
     the rank deficiency means for this number of sites and contact model
-    (:func:`rank_reason`)."""
+    (:func:`rank_reason`). ``epsilon``: the signed epsilon of these sites' wrenches, if
+    known; a positive one proves closure without the LP
+    (:func:`dexqp.grasp.metrics.epsilon_proves_closure`)."""
     if not context.settings.require_force_closure:
         return ""
-    from dexqp.grasp.metrics import force_closure
+    from dexqp.grasp.metrics import epsilon_proves_closure, force_closure
 
     W, _ = context.wrenches(sites)
+    if epsilon is not None and epsilon_proves_closure(W, epsilon):
+        return ""
     c = force_closure(W, distance=False)
     if c.force_closure:
         return ""
@@ -77,6 +81,12 @@ def closure_note(context: PlanContext, sites) -> str:
         f"(rank {c.rank} of 6, closure margin {c.margin:.3g}); "
         f"{rank_reason(len(sites), c.rank, soft)}"
     )
+
+
+def known_epsilon(state: PlanState) -> float | None:
+    """The state's signed epsilon when the task asks one (then it is the hull's value at
+    the state's sites, :func:`dexqp.planning.state.evaluate`), else None."""
+    return state.epsilon if state.context.min_epsilon > 0 else None
 
 
 def rank_reason(n_sites: int, rank: int, soft: bool) -> str:
@@ -156,7 +166,7 @@ class ClosurePhase:
         """The targets are met: converged if in force closure; else the state against
         raised targets (with the initial trust radius), or stalled when every raise
         has been tried."""
-        closure = closure_note(self.context, state.sites)
+        closure = closure_note(self.context, state.sites, known_epsilon(state))
         if not closure:
             return Verdict("converged", self.reached_note() if self.boost else None)
         if self.stage >= len(CLOSURE_BOOSTS):
@@ -173,7 +183,7 @@ class ClosurePhase:
         return (
             bool(self.boost)
             and state.thresholds_met
-            and not closure_note(self.context, state.sites)
+            and not closure_note(self.context, state.sites, known_epsilon(state))
         )
 
     def search_exhausted(self, state: PlanState) -> Verdict | None:
@@ -181,7 +191,7 @@ class ClosurePhase:
         reached on the way, else stalled with the reason; None outside the phase."""
         if not (self.boost and state.thresholds_met):
             return None
-        closure = closure_note(self.context, state.sites)
+        closure = closure_note(self.context, state.sites, known_epsilon(state))
         return Verdict("stalled" if closure else "converged", closure or self.reached_note())
 
 
