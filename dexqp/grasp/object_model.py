@@ -229,6 +229,13 @@ class ObjectModel:
             self._memo[key] = W
         return W
 
+    def memo(self, name: str, mu: float, k: int, center, rho: float, gamma: float = 0.0) -> dict:
+        """A dict kept with the model's sample for the quantities its users derive from
+        the wrenches at these parameters (``name`` tells them apart), shared like the
+        wrenches by every model of the sample (module docstring)."""
+        key = (name,) + _parameters(mu, k, center, rho, gamma)
+        return self._memo.setdefault(key, {})
+
     def contributions(
         self, mu: float, k: int, center, rho: float, gamma: float = 0.0, directions=None
     ) -> np.ndarray:

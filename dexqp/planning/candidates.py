@@ -67,6 +67,8 @@ SOURCES = ("user", "multistart", "guided")
 #: with a task epsilon, how many guided sets are rescored by it when the first candidate
 #: misses the target (:func:`candidate_order`; measured: docs/planner.md)
 EPSILON_POOL = 32
+#: how many guided sets' epsilons an object model keeps (:func:`epsilon_of`; one float each)
+EPSILON_MEMO_SIZE = 1 << 16
 #: how many plain (unpulled) searches :func:`best_sets` keeps
 BEST_SETS_MEMO_SIZE = 16
 _BEST_SETS: OrderedDict[tuple, tuple] = OrderedDict()
@@ -251,20 +253,34 @@ def epsilon_of(context: PlanContext, model, c: Candidate, fixed=()) -> float:
     """The signed epsilon e [N] of candidate ``c`` (:func:`dexqp.grasp.epsilon.signed_epsilon`):
     a guided set's from the object model's primitive wrenches at its sample points and
     the ``fixed`` sites' own (no surface look-up), a user start's at its sites. Memoised
-    on the candidate."""
+    on the candidate, and a guided set without fixed sites also in the object model
+    (:meth:`dexqp.grasp.object_model.ObjectModel.memo`, by its sample points in order:
+    the same points in the same order give qhull the same input, so the same value),
+    since the plans of one object meet the same good sets again."""
     if c._epsilon is not None:
         return c._epsilon
     if c.indices is None:
         W, _ = context.wrenches(list(c.sites))
-    else:
-        k = context.problem.contact
-        Wm = model.wrenches(
-            k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction
-        )
-        W = Wm[list(c.indices)]
-        if len(fixed):
-            W = np.concatenate([W, context.wrenches(list(fixed))[0]])
+        c._epsilon = signed_epsilon(W)
+        return c._epsilon
+    k = context.problem.contact
+    params = (k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction)
+    Wm = model.wrenches(*params)
+    memo = None
+    if not len(fixed):  # a set of sample points alone: the same hull on every plan
+        memo = model.memo("epsilon", *params)
+        if len(memo) > EPSILON_MEMO_SIZE:
+            memo.clear()
+        e = memo.get(c.indices)
+        if e is not None:
+            c._epsilon = e
+            return e
+    W = Wm[list(c.indices)]
+    if len(fixed):
+        W = np.concatenate([W, context.wrenches(list(fixed))[0]])
     c._epsilon = signed_epsilon(W)
+    if memo is not None:
+        memo[c.indices] = c._epsilon
     return c._epsilon
 
 
