@@ -196,3 +196,52 @@ def test_converged_plans_are_within_their_bounds():
             assert np.all(h <= r.bounds.upper + 1e-9)
             assert not r.bounds.infeasible
     assert converged >= 3
+
+
+def _fx_both_ways(t: float):
+    """One free site on a sphere (R 5 cm, rho = R), a task of t [N] along Fx+ and Fx-."""
+    return GraspProblem(
+        surface=Sphere(0.05),
+        task=Task(robustness=0.0, positive=(t, 0, 0, 0, 0, 0), negative=(t, 0, 0, 0, 0, 0)),
+        contact=ContactModel(friction=MU, torque_scale=0.05, center_of_mass=(0, 0, 0)),
+        sites=(SiteSpec("s0", (0.05, 0.0, 0.0)),),
+    )
+
+
+def test_joint_bound_of_one_contact_pushing_both_ways():
+    """On a sphere one contact with normal n pushes at most c+ = -n_x + mu s along +x and
+    c- = n_x + mu s along -x (s = |P_n x|): both positive only where their sum is 2 mu s
+    <= 2 mu, else one of them alone, at most sqrt(1 + mu^2). So with mu = 0.5
+    max (c+ + c-) = sqrt(1 + mu^2): with t = 0.8 each axis alone is within its bound
+    (sqrt(1 + mu^2) = 1.118) but the weights (1/2, 1/2) give at most sqrt(1 + mu^2) / 1.6
+    = 0.699 < 1: no placement meets both."""
+    from dexqp.grasp.object_model import ObjectModel
+    from dexqp.planning.bounds import joint_bound, task_bounds
+    from dexqp.planning.starts import prepare
+
+    p = _fx_both_ways(0.8)
+    assert not task_bounds(p, prepare(p)).infeasible  # each axis alone: not excluded
+    C = ObjectModel.build(p.surface, 2000, 0).contributions(MU, 4, p.center, p.rho)
+    jb = joint_bound(p, C, np.zeros(12), 1)
+    np.testing.assert_allclose(jb.weights[[0, 6]], 0.5, atol=1e-3)  # by symmetry (sampled)
+    # with weights (w, 1 - w) the largest w c+ / t + (1 - w) c- / t is max(w, 1 - w) times
+    # sqrt(1 + mu^2) / t (one of them alone; both positive gives 2 mu s <= 1 < 1.118)
+    exact = jb.weights[[0, 6]].max() * np.sqrt(1 + MU**2) / 0.8
+    assert exact <= jb.bound <= 1.1 * exact and exact * (1 - 1e-3) <= jb.reached <= exact
+    assert jb.certified and jb.needed == pytest.approx(1.0, abs=1e-4)
+    feasible = joint_bound(_fx_both_ways(0.5), C, np.zeros(12), 1)
+    assert not feasible.certified  # 2 mu s = 1 at the equator: t = 0.5 is met there
+
+
+def test_joint_bound_ends_a_guided_plan():
+    """The guided plan of the task above stops as "infeasible" with the joint bound in
+    its message and its bounds; a task of 0.45 is met (at the equator c+ = c- = mu; one
+    site is never in force closure, so closure is not asked)."""
+    r = plan(_fx_both_ways(0.8))
+    assert r.status == "infeasible" and r.iterations == 0
+    assert "no placement meets every axis at once" in r.message
+    joint = r.to_json()["bounds"]["joint"]
+    assert joint["certified"] and joint["bound"] < joint["needed"]
+    assert joint["weights"]["Fx+"] == pytest.approx(0.5, abs=1e-3)
+    met = plan(_fx_both_ways(0.45).with_settings(require_force_closure=False))
+    assert met.converged and met.bounds.joint is None

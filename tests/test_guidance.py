@@ -309,3 +309,50 @@ def test_candidate_order_puts_a_set_meeting_the_epsilon_first(min_epsilon):
             assert c.score == pytest.approx(min(base, true_epsilon(c) / min_epsilon), rel=1e-6)
     assert min_epsilon == 0.6 or meeting  # both branches are exercised
     assert min_epsilon == 0.1 or not meeting
+
+
+def test_near_matrix_is_the_pairwise_rule():
+    """near_matrix[a, b] is "every point of A[a] within min_distance of some point of
+    B[b]" (sets equal as sets included), computed here point by point."""
+    from dexqp.planning.guidance import _Selector
+
+    rng = np.random.default_rng(5)
+    P = rng.uniform(-0.03, 0.03, size=(300, 3))
+    d = 0.012
+    sel = _Selector(np.ones((300, 12)), np.ones(12), np.ones(12), None, P, None, d)
+    A = [tuple(rng.choice(300, 3, replace=False)) for _ in range(40)]
+    B = (
+        A[:10]
+        + [tuple(reversed(a)) for a in A[:5]]
+        + [tuple(rng.choice(300, 3)) for _ in range(20)]
+    )
+    M = sel.near_matrix(A, B)
+
+    def near(a, b):
+        return all(any(np.linalg.norm(P[i] - P[j]) < d for j in b) for i in a)
+
+    expected = np.array([[near(a, b) for b in B] for a in A])
+    np.testing.assert_array_equal(M, expected)
+    assert M.any() and not M.all()
+    assert all(M[i, i] and M[i, 10 + i] for i in range(5))  # itself, in any order
+
+
+def test_candidate_order_computes_its_tail_only_when_asked():
+    """CandidateOrder: the known head is iterated and indexed without the tail; the tail
+    is computed once, by iterating past the head, indexing beyond it or len."""
+    from dexqp.planning.candidates import CandidateOrder
+
+    calls = []
+
+    def tail():
+        calls.append(1)
+        return ["b", "c"]
+
+    order = CandidateOrder(["a"], tail)
+    for c in order:
+        assert c == "a"
+        break
+    assert order[0] == "a" and not calls
+    assert list(zip(["run"], order)) == [("run", "a")] and not calls
+    assert list(order) == ["a", "b", "c"] and len(order) == 3 and order[2] == "c"
+    assert calls == [1]

@@ -515,3 +515,33 @@ def test_vertex_frames_match_the_analytic_ellipsoid():
         err_dt1[-1] /= np.linalg.norm(a.dt1)
     assert len(err_dt1) > 100
     assert np.median(err_dn) < 0.02 and np.median(err_dt1) < 0.05
+
+
+def test_locate_samples_keeps_the_face_a_sample_was_drawn_on():
+    """A box with a sheet of zero thickness (two overlapping triangles in the plane z = 0,
+    vertices of their own, opposite normals): the samples on the sheet keep their own
+    normal, where locate takes one face for both sides; every other sample is located
+    exactly as locate does."""
+    import warnings
+
+    box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
+    n0 = len(box.vertices)
+    front = [[0.03, -0.01, 0.0], [0.06, -0.01, 0.0], [0.03, 0.02, 0.0]]  # normal +z
+    back = [[0.031, -0.012, 0.0], [0.031, 0.018, 0.0], [0.062, -0.012, 0.0]]  # normal -z
+    v = np.vstack([box.vertices, front, back])
+    faces = np.vstack([box.faces, [[n0, n0 + 1, n0 + 2], [n0 + 3, n0 + 4, n0 + 5]]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # not watertight: beside the point
+        mesh = MeshSurface.from_arrays(v, faces)
+    sample = mesh.sample(4000, 0)
+    sheet = (np.abs(sample.position[:, 2]) < 1e-15) & (sample.position[:, 0] > 0.03)
+    assert sheet.sum() >= 100
+    located = mesh.locate_samples(sample.position, sample.normal)
+    np.testing.assert_allclose([p.normal for p in located], sample.normal, atol=1e-9)
+    np.testing.assert_allclose([p.position for p in located], sample.position, atol=1e-12)
+    plain = [mesh.locate(x) for x in sample.position[sheet]]
+    assert any(np.dot(p.normal, n) < 0 for p, n in zip(plain, sample.normal[sheet]))
+    for i in np.flatnonzero(~sheet)[::40]:
+        q = mesh.locate(sample.position[i])
+        np.testing.assert_array_equal(q.normal, located[i].normal)
+        np.testing.assert_array_equal(q.t1, located[i].t1)

@@ -449,3 +449,31 @@ def test_closure_margin_of_the_infinite_cylinder_pair_solves():
     V = Contacts.from_points(pts, derivatives=False).wrenches(0.375, 7, np.zeros(3), 0.125)
     c = M.force_closure(np.asarray(V).reshape(-1, 6))
     assert c.rank == 5 and not c.force_closure and 0.0 <= c.margin <= 1.0
+
+
+def test_a_positive_epsilon_proves_closure_as_the_lp_does():
+    """Random grasps of 3-4 sites on a sphere: whenever the signed epsilon proves closure
+    (epsilon_proves_closure) the LP test agrees; every grasp with e > 0 is proved; e <= 0
+    proves nothing. The margin the proof gives (alpha = e / (e + |mean w|)) is never
+    above the LP's."""
+    from dexqp.grasp.epsilon import signed_epsilon
+
+    rng = np.random.default_rng(3)
+    proved = 0
+    for _ in range(60):
+        n = rng.integers(3, 5)
+        nrm = rng.normal(size=(n, 3))
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        t1 = np.cross(nrm, rng.normal(size=(n, 3)))
+        t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+        W = Contacts(0.05 * nrm, nrm, t1, np.cross(nrm, t1)).wrenches(0.5, 4, np.zeros(3), 0.05)
+        e = signed_epsilon(W)
+        fc = M.force_closure(W, distance=False)
+        claim = M.epsilon_proves_closure(W, e)
+        assert claim == (e > 0)
+        if claim:
+            proved += 1
+            assert fc.force_closure
+            alpha = e / (e + np.linalg.norm(W.reshape(-1, 6).mean(axis=0)))
+            assert alpha <= fc.margin + 1e-9
+    assert 5 <= proved <= 55  # both cases occur

@@ -175,3 +175,21 @@ def test_a_corrupt_cache_file_is_rebuilt(tmp_path):
     b = ObjectModel.build(mesh, 200)
     assert b.source == "built"
     assert np.array_equal(a.sample.position, b.sample.position)
+
+
+def test_models_of_one_sample_share_their_wrenches_and_contributions():
+    """Two builds of the same surface and sample share the contributions (the very
+    array: computed once); another contact model or a cleared cache computes anew, and
+    the values equal the plain loops'."""
+    s = Ellipsoid((0.05, 0.04, 0.03))
+    a = ObjectModel.build(s, 300, 0)
+    b = ObjectModel.build(s, 300, 0)
+    Ca = a.contributions(MU, K, CENTER, 0.04)
+    assert b.contributions(MU, K, CENTER, 0.04) is Ca
+    assert b.contributions(2 * MU, K, CENTER, 0.04) is not Ca
+    memo = a.memo("epsilon", MU, K, CENTER, 0.04)
+    memo[(1, 2, 3)] = 0.5
+    assert b.memo("epsilon", MU, K, CENTER, 0.04) == {(1, 2, 3): 0.5}
+    np.testing.assert_allclose(Ca, loop_contributions(a.wrenches(MU, K, CENTER, 0.04)))
+    object_model.clear_memory_cache()
+    assert ObjectModel.build(s, 300, 0).contributions(MU, K, CENTER, 0.04) is not Ca

@@ -84,6 +84,8 @@ __all__ = [
     "Cells",
     "SingleContactBound",
     "cell_excess",
+    "WeightedBound",
+    "weighted_bound",
     "rotation_max_contributions",
     "single_contact_bound",
     "surface_cells",
@@ -455,3 +457,80 @@ def _single_contact_bound(
     return SingleContactBound(
         best, sampled, best - sampled, len(cells), cells.method, time.perf_counter() - t0
     )
+
+
+#: refinement of :func:`weighted_bound` on a mesh: at most this many halvings of a face,
+#: and this many cells in all
+WEIGHTED_LEVELS, WEIGHTED_MAX_CELLS = 12, 400_000
+
+
+@dataclass(frozen=True)
+class WeightedBound:
+    """A bound of ``max_p sum_j w_j c*_j(p)`` over a surface (:func:`weighted_bound`).
+
+    Attributes:
+        upper: no contact of the surface has ``sum_j w_j c_j(p)`` above it (+inf without
+            a cover).
+        lower: the best reference point's ``sum_j w_j c*_j(q)`` (a value reached, for
+            the rotation-maximised contribution).
+        cells: cells evaluated.
+    """
+
+    upper: float
+    lower: float
+    cells: int
+
+
+def weighted_bound(
+    surface,
+    weights,
+    mu: float,
+    center,
+    rho: float,
+    gamma: float = 0.0,
+    target=None,
+    count: int = DEFAULT_CELLS,
+    seed: int = 0,
+) -> WeightedBound:
+    """An upper bound of one contact's weighted contribution ``sum_j w_j c_j(p)`` over
+    the twelve axes (``weights`` (12,) >= 0), anywhere on ``surface``: ``max_Z
+    sum_j w_j (c*_j(q_Z) + e_Zj)`` over a cover (module docstring; every point of cell Z
+    has ``c_j <= c*_j(q_Z) + e_Zj`` along all twelve at once). On a mesh the faces are
+    refined by branch and bound against ``target``: a cell whose bound is above it is
+    split in four, until every cell is below it (then ``upper < target``), a reference
+    point reaches it (``lower >= target``: the target is reached, up to the rotation
+    relaxation), or :data:`WEIGHTED_LEVELS` / :data:`WEIGHTED_MAX_CELLS` is reached;
+    without a target, the faces' own cells. The analytic surfaces use their fixed
+    cells (:func:`surface_cells`)."""
+    w = np.asarray(weights, dtype=float).reshape(12)
+    if getattr(surface, "kind", None) != "mesh":
+        cells = surface_cells(surface, count, seed)
+        if cells is None:
+            return WeightedBound(np.inf, 0.0, 0)
+        c = rotation_max_contributions(cells.position, cells.normal, mu, center, rho, gamma)
+        ub = (c + cell_excess(cells, mu, center, rho, gamma)) @ w
+        return WeightedBound(float(ub.max()), float((c @ w).max()), len(cells))
+    V = np.asarray(surface.vertices, dtype=float)
+    F = np.asarray(surface.faces)
+    P, Nt = V[F], np.asarray(surface.vertex_normals, dtype=float)[F]
+    settled, lower, used = 0.0, 0.0, 0
+    goal = np.inf if target is None else float(target)
+    for level in range(WEIGHTED_LEVELS + 1):
+        ref, nref, theta, d = _triangle_cells(P, Nt)
+        cells = Cells(ref, nref, theta, d, "mesh-refinement")
+        c = rotation_max_contributions(ref, nref, mu, center, rho, gamma)
+        ub = (c + cell_excess(cells, mu, center, rho, gamma)) @ w
+        used += len(ref)
+        lower = max(lower, float((c @ w).max()))
+        open_ = ub >= goal
+        settled = max(settled, float(ub[~open_].max(initial=0.0)))
+        stop = (
+            not open_.any()
+            or lower >= goal
+            or level == WEIGHTED_LEVELS
+            or used + 4 * int(open_.sum()) > WEIGHTED_MAX_CELLS
+        )
+        if stop:
+            return WeightedBound(max(settled, float(ub[open_].max(initial=0.0))), lower, used)
+        P, Nt = _split(P[open_]), _split(Nt[open_])
+    raise AssertionError("unreachable")

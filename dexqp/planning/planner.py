@@ -553,10 +553,10 @@ def _plan(problem: GraspProblem, analyse: bool = True, bounds: bool = True) -> P
     if approached(problem):
         chosen = approach_plan(problem)
     elif guided(problem):
-        chosen = guided_plan(problem, starts)
+        chosen = guided_plan(problem, starts, certified if bounds else None)
     else:
         chosen = local_plan(problem, starts)
-    if bounds:
+    if bounds and chosen.bounds is None:
         chosen = chosen.with_bounds(certified)
     return analysed(chosen) if analyse else chosen
 
@@ -676,9 +676,11 @@ def local_plan(problem: GraspProblem, starts=None) -> PlanResult:
     return runs[best].with_starts(records, timing)
 
 
-def guided_plan(problem: GraspProblem, starts=None) -> PlanResult:
+def guided_plan(problem: GraspProblem, starts=None, bounds=None) -> PlanResult:
     """Global guidance, then the local migration from the best start sets (``starts``:
-    the problem's starts already projected, :func:`dexqp.planning.starts.prepare`).
+    the problem's starts already projected, :func:`dexqp.planning.starts.prepare`;
+    ``bounds``: the task's :class:`dexqp.planning.bounds.TaskBounds`, None when not
+    asked for).
 
     1. The object model (:class:`dexqp.grasp.object_model.ObjectModel`, N =
        ``planner.sample_points``, cached) is built; its time is ``timing.model_s``,
@@ -688,6 +690,10 @@ def guided_plan(problem: GraspProblem, starts=None) -> PlanResult:
        ordered by score, the first that meets the task in force closure first (with a
        task epsilon: a set that also meets the epsilon first, else every candidate
        rescored with it, :func:`dexqp.planning.candidates.candidate_order`).
+       When no candidate (the plain search's sets and the user's starts included) meets
+       the thresholds, the joint bound of the axes is computed
+       (:func:`dexqp.planning.bounds.joint_bound`); a certified one ends the plan,
+       status "infeasible", with it in the result's bounds (only with ``bounds``).
     3. Each candidate is planned in turn as a run that stops when its merit stagnates
        or its trust region collapses (:meth:`Planner.run` with ``candidate``); the
        first that converges is the answer.
@@ -712,6 +718,17 @@ def guided_plan(problem: GraspProblem, starts=None) -> PlanResult:
     for extra in extra_starts(problem, st.multistart, st.seed):
         user.append(cands.scored(ctx, project_starts(problem, extra), "multistart"))
     order = cands.candidate_order(ctx, model, starts, user, st.candidates)
+    if bounds is not None and order[0].score < 1.0:
+        joint = unmet_joint_bound(ctx, model, starts, user)
+        if joint is not None and joint.certified:
+            out = infeasible_result(problem, replace(bounds, joint=joint))
+            timing = replace(
+                out.timing,
+                total_s=out.timing.total_s + time.perf_counter() - t0,
+                model_s=model_s,
+                selection_s=time.perf_counter() - t0,
+            )
+            return replace(out, timing=timing)
     selection_s = time.perf_counter() - t0
     runs = []
     for c in order:
@@ -729,6 +746,28 @@ def guided_plan(problem: GraspProblem, starts=None) -> PlanResult:
     timing = Timing.combined(time.perf_counter() - t0, (r.timing for r in runs + extra_runs))
     timing = replace(timing, model_s=model_s, selection_s=selection_s, certificate_s=certificate_s)
     return chosen.with_candidates(records, len(runs), timing)
+
+
+def unmet_joint_bound(ctx: PlanContext, model, starts, user):
+    """The joint bound of the axes (:func:`dexqp.planning.bounds.joint_bound`) when no
+    set of the plain guided search (memoised: the candidates' own search) and no user
+    candidate meets the thresholds; else None (the task is met somewhere: nothing to
+    prove)."""
+    from dexqp.planning import candidates as cands
+    from dexqp.planning.bounds import joint_bound
+
+    st = ctx.settings
+    keep = cands.EPSILON_POOL if ctx.min_epsilon > 0 else None
+    plain = cands.guided(ctx, model, starts, st.candidates, keep=keep, pull=False)
+    if any(c.score >= 1.0 for c in list(plain) + list(user)):
+        return None
+    k = ctx.problem.contact
+    C = model.contributions(
+        k.friction, k.cone_edges, ctx.center, ctx.rho, k.torsional_friction, ctx.directions
+    )
+    fixed = [p for p, free in zip(starts, ctx.free) if not free]
+    base = ctx.supports(fixed) if fixed else np.zeros(C.shape[1])
+    return joint_bound(ctx.problem, C, base, int(ctx.free.sum()))
 
 
 #: what one pattern-search step of the certificate counts against its budget of
