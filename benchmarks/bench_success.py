@@ -15,8 +15,15 @@ baseline beside it:
 
     baseline: draw n points uniformly on the surface (area-weighted), keep the set if its
     twelve deficiencies are all <= the planner's tolerance and the set is in force closure
-    (the planner's own definition of "converged"); time per grasp found = time spent /
-    grasps found, within ``--baseline-budget`` seconds per case.
+    (the planner's definition of "converged" without the epsilon); time per grasp found =
+    time spent / grasps found, within ``--baseline-budget`` seconds per case. The sets
+    found that also meet the task's epsilon (``task.min_epsilon``, the planner's full
+    definition: signed epsilon >= min_epsilon - tolerance) are counted apart ("baseline
+    with epsilon": the same time over those).
+
+CPU: ``time.process_time()`` around each ``plan()`` call (the whole call: bounds, the
+object model's look-up, planning); "median CPU per converged plan" is the median over
+the converged plans, "CPU per converged grasp" the case's total over its converged ones.
 
 With ``--diversity A,B`` every start set is planned once per ``planner.diversity``
 value, one after the other (so that a busy machine slows both alike), one row each.
@@ -69,9 +76,12 @@ def problem_for(
     return GraspProblem(surface, Task(robustness), ContactModel(0.5, 4), sites, settings)
 
 
-def baseline(problem: GraspProblem, n: int, budget_s: float, seed: int) -> tuple[int, float]:
-    """(grasps found, seconds spent) by random area-weighted n-point sets within budget."""
+def baseline(problem: GraspProblem, n: int, budget_s: float, seed: int) -> tuple[int, float, int]:
+    """(grasps found, seconds spent, of them meeting the task's epsilon) by random
+    area-weighted n-point sets within budget."""
     import trimesh
+
+    from dexqp.grasp.epsilon import signed_epsilon
 
     mesh: trimesh.Trimesh = problem.surface.mesh
     rng = np.random.default_rng(seed)
@@ -84,7 +94,8 @@ def baseline(problem: GraspProblem, n: int, budget_s: float, seed: int) -> tuple
         problem.center,
         problem.rho,
     )
-    found, t0 = 0, time.perf_counter()
+    t_e = problem.task.min_epsilon or 0.0
+    found, with_epsilon, t0 = 0, 0, time.perf_counter()
     while time.perf_counter() - t0 < budget_s:
         pts, _ = trimesh.sample.sample_surface(mesh, n, seed=int(rng.integers(2**31)))
         sites = [problem.surface.locate(p) for p in pts]
@@ -93,7 +104,8 @@ def baseline(problem: GraspProblem, n: int, budget_s: float, seed: int) -> tuple
         h = support(W, DIRECTIONS)
         if np.all(thresholds - h <= tol) and force_closure(W, distance=False).force_closure:
             found += 1
-    return found, time.perf_counter() - t0
+            with_epsilon += t_e <= 0 or signed_epsilon(W) >= t_e - tol
+    return found, time.perf_counter() - t0, with_epsilon
 
 
 def distinct_grasps(sites: list[np.ndarray], tol: float | None = None) -> int:
@@ -127,13 +139,17 @@ def mesh_cases(args):
             for rob in args.robustness:
                 cases = {d: ([], [], [], [], [], []) for d in args.diversity}
                 cpu = {d: 0.0 for d in args.diversity}
+                conv_cpu = {d: [] for d in args.diversity}
                 for starts in start_sets(surface, center, args.starts, n, args.seed):
                     for d in args.diversity:
                         statuses, times, conv_times, model_s, tried, sites = cases[d]
                         problem = problem_for(surface, rob, starts, args.guidance, d)
                         c0 = time.process_time()
                         r = plan(problem, analyse=False)
-                        cpu[d] += time.process_time() - c0
+                        spent_cpu = time.process_time() - c0
+                        cpu[d] += spent_cpu
+                        if r.converged:
+                            conv_cpu[d].append(spent_cpu)
                         statuses.append(r.status)
                         times.append(r.timing.total_s)
                         model_s.append(getattr(r.timing, "model_s", 0.0) or 0.0)
@@ -141,7 +157,7 @@ def mesh_cases(args):
                         if r.converged:
                             conv_times.append(r.timing.total_s)
                             sites.append(r.positions())
-                found, spent = baseline(
+                found, spent, found_e = baseline(
                     problem_for(surface, rob, starts), n, args.baseline_budget, args.seed
                 )
                 for d, (statuses, times, conv_times, model_s, tried, sites) in cases.items():
@@ -168,6 +184,8 @@ def mesh_cases(args):
                             "distinct_5mm": distinct_grasps(sites, 0.005),
                             "baseline_found": found,
                             "baseline_s": spent,
+                            "baseline_found_epsilon": found_e,
+                            "conv_cpu": conv_cpu[d],
                         }
                     )
                     yield rows[-1]
@@ -229,13 +247,16 @@ def main():
             "statuses | median plan | "
             "median per converged | time per converged grasp | distinct (1 mm) | "
             "distinct (5 mm) | baseline: found in | baseline per grasp | model build | "
-            "CPU per converged grasp |"
+            "CPU per converged grasp | median CPU per converged plan | "
+            "baseline with epsilon: found, per grasp |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         totals = {}
         for row in mesh_cases(args):
             per_grasp = row["total_s"] / row["converged"] if row["converged"] else None
             base = row["baseline_s"] / row["baseline_found"] if row["baseline_found"] else None
+            found_e = row["baseline_found_epsilon"]
+            base_e = row["baseline_s"] / found_e if found_e else None
             print(
                 f"| {row['mesh']} | {row['sites']} | {row['robustness']:g} | "
                 f"{row['diversity']} | "
@@ -244,11 +265,13 @@ def main():
                 f"{fmt_s(per_grasp)} | {row['distinct_1mm']} | {row['distinct_5mm']} | "
                 f"{row['baseline_found']} in {row['baseline_s']:.1f} s | "
                 f"{fmt_s(base)} | {fmt_s(row['model_s'])} | "
-                f"{fmt_s(row['cpu_s'] / row['converged'] if row['converged'] else None)} |",
+                f"{fmt_s(row['cpu_s'] / row['converged'] if row['converged'] else None)} | "
+                f"{fmt_s(statistics.median(row['conv_cpu']) if row['conv_cpu'] else None)} | "
+                f"{row['baseline_found_epsilon']}, {fmt_s(base_e)} |",
                 flush=True,
             )
             key = (row["sites"], row["robustness"], row["diversity"])
-            t = totals.setdefault(key, [0, 0, 0.0, 0, 0.0, 0, 0, 0.0])
+            t = totals.setdefault(key, [0, 0, 0.0, 0, 0.0, 0, 0, 0.0, [], 0])
             t[0] += row["converged"]
             t[1] += row["planned"]
             t[2] += row["total_s"]
@@ -257,20 +280,26 @@ def main():
             t[5] += row["distinct_1mm"]
             t[6] += row["distinct_5mm"]
             t[7] += row["cpu_s"]
+            t[8] += row["conv_cpu"]
+            t[9] += row["baseline_found_epsilon"]
         print()
         print(
             "| sites | robustness | diversity | converged | time per converged grasp | "
             "distinct (1 mm) | distinct (5 mm) | baseline per grasp | ratio | "
-            "CPU per converged grasp |"
+            "CPU per converged grasp | median CPU per converged plan | "
+            "mean CPU per converged plan | baseline with epsilon per grasp |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|")
-        for (n, rob, d), (c, p, s, bf, bs, d1, d5, cs) in sorted(totals.items()):
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for (n, rob, d), (c, p, s, bf, bs, d1, d5, cs, cc, be) in sorted(totals.items()):
             per = s / c if c else None
             base = bs / bf if bf else None
             ratio = f"{base / per:.1f}x" if per and base else "-"
             print(
                 f"| {n} | {rob:g} | {d} | {c}/{p} ({100 * c / p:.0f} %) | {fmt_s(per)} | "
-                f"{d1} | {d5} | {fmt_s(base)} | {ratio} | {fmt_s(cs / c if c else None)} |"
+                f"{d1} | {d5} | {fmt_s(base)} | {ratio} | {fmt_s(cs / c if c else None)} | "
+                f"{fmt_s(statistics.median(cc) if cc else None)} | "
+                f"{fmt_s(statistics.mean(cc) if cc else None)} | "
+                f"{fmt_s(bs / be if be else None)} |"
             )
     if args.no_figure:
         return
