@@ -356,3 +356,51 @@ def test_candidate_order_computes_its_tail_only_when_asked():
     assert list(zip(["run"], order)) == [("run", "a")] and not calls
     assert list(order) == ["a", "b", "c"] and len(order) == 3 and order[2] == "c"
     assert calls == [1]
+
+
+def test_epsilon_swaps_are_those_of_building_every_hull(monkeypatch):
+    """epsilon_swapped's bound only skips swaps that cannot win: with an unlimited hull
+    budget its set is that of best-improvement 1-swaps that build every hull (computed
+    here), and its score_e = min(score, e / t_e) is never below the start's."""
+    from dexqp.grasp.epsilon import signed_epsilon
+    from dexqp.grasp.object_model import ObjectModel
+    from dexqp.planning import candidates as cands
+    from dexqp.planning.guidance import scores
+    from dexqp.planning.starts import prepare
+    from dexqp.planning.state import PlanContext
+
+    monkeypatch.setattr(cands, "EPSILON_SWAP_HULLS", 10**6)
+    problem = epsilon_problem(0.6)
+    ctx = PlanContext.from_problem(problem)
+    model = ObjectModel.build(problem.surface, 120, 0)
+    starts = prepare(problem)
+    start = cands.guided(ctx, model, starts, 8, keep=None, pull=False)[1]
+    k = problem.contact
+    params = (k.friction, k.cone_edges, ctx.center, ctx.rho, k.torsional_friction)
+    W, C = model.wrenches(*params), model.contributions(*params, ctx.directions)
+    P, d2 = model.sample.position, (cands.DIVERSITY_SPACINGS * model.sample.spacing) ** 2
+
+    def value(idx):
+        s = scores(C[list(idx)].sum(axis=0)[None], ctx.thresholds, ctx.weights)[0][0]
+        return min(s, signed_epsilon(W[list(idx)]) / 0.6)
+
+    idx, best = list(start.indices), value(start.indices)
+    for _ in range(cands.EPSILON_SWAP_PASSES):
+        improved = False
+        for r in range(len(idx)):
+            if best >= 1.0:
+                break
+            others = idx[:r] + idx[r + 1 :]
+            for i in range(len(P)):
+                if any(np.sum((P[i] - P[o]) ** 2) < d2 for o in others):
+                    continue
+                trial = others[:r] + [i] + others[r:]
+                v = value(trial)
+                if v > best:
+                    best, idx, improved = v, trial, True
+        if not improved or best >= 1.0:
+            break
+    out = cands.epsilon_swapped(ctx, model, starts, start)
+    assert best > value(start.indices)  # the swaps do improve this start
+    assert out is not None and list(out.indices) == idx
+    assert out.score == pytest.approx(best, rel=1e-12)

@@ -48,7 +48,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from dexqp.geometry.surface import SurfacePoint
-from dexqp.grasp.epsilon import signed_epsilon
+from dexqp.grasp.epsilon import epsilon_model, signed_epsilon
 from dexqp.planning.guidance import (
     START_PULL_LENGTH,
     order_key,
@@ -67,6 +67,12 @@ SOURCES = ("user", "multistart", "guided")
 #: with a task epsilon, how many guided sets are rescored by it when the first candidate
 #: misses the target (:func:`candidate_order`; measured: docs/planner.md)
 EPSILON_POOL = 32
+#: at most this many hulls (1-2 ms each with 4 sites) and passes for
+#: :func:`epsilon_swapped`: about the time of one candidate's run that stagnates (0.3-2 s
+#: measured on blob_848), spent on the model before the runs when no set meets the
+#: thresholds and the epsilon
+EPSILON_SWAP_HULLS = 256
+EPSILON_SWAP_PASSES = 3
 #: how many guided sets' epsilons an object model keeps (:func:`epsilon_of`; one float each)
 EPSILON_MEMO_SIZE = 1 << 16
 #: how many plain (unpulled) searches :func:`best_sets` keeps
@@ -193,26 +199,8 @@ def guided(
             keep=keep,
         )
 
-    # a surface whose sample points carry more than their position locates them by (p, n):
-    # the offset surface of dexqp.geometry.offset (the contact normal at an edge), a mesh
-    # (the face the point was drawn on where faces coincide), all of a set's at once
-    at_samples = getattr(problem.surface, "locate_samples", None)
-    at_sample = getattr(problem.surface, "locate_sample", None)
-
-    def sites_at(indices) -> list:
-        idx = list(indices)
-        if at_samples is not None:
-            return at_samples(sample.position[idx], sample.normal[idx])
-        if at_sample is not None:
-            return [at_sample(sample.position[i], sample.normal[i]) for i in idx]
-        return [problem.surface.locate(sample.position[i]) for i in idx]
-
     def locator(indices):
-        def locate():
-            chosen = iter(sites_at(indices))
-            return [next(chosen) if free else p for p, free in zip(starts, context.free)]
-
-        return locate
+        return sample_locator(context, model, starts, indices)
 
     def located(sets):
         return [
@@ -249,6 +237,32 @@ def guided(
     return found
 
 
+def sample_locator(context: PlanContext, model, starts, indices):
+    """A function giving the sites of a guided set: its free sites at the sample points
+    ``indices`` (in order), located all at once, the fixed ones at their ``starts``.
+
+    A surface whose sample points carry more than their position locates them by (p,
+    n): the offset surface of :mod:`dexqp.geometry.offset` (the contact normal at an
+    edge), a mesh (:meth:`~dexqp.geometry.mesh.MeshSurface.locate_samples`: the face the
+    point was drawn on where faces coincide)."""
+    surface, sample = context.problem.surface, model.sample
+    at_samples = getattr(surface, "locate_samples", None)
+    at_sample = getattr(surface, "locate_sample", None)
+
+    def locate():
+        idx = list(indices)
+        if at_samples is not None:
+            sites = at_samples(sample.position[idx], sample.normal[idx])
+        elif at_sample is not None:
+            sites = [at_sample(sample.position[i], sample.normal[i]) for i in idx]
+        else:
+            sites = [surface.locate(sample.position[i]) for i in idx]
+        chosen = iter(sites)
+        return [next(chosen) if free else p for p, free in zip(starts, context.free)]
+
+    return locate
+
+
 def epsilon_of(context: PlanContext, model, c: Candidate, fixed=()) -> float:
     """The signed epsilon e [N] of candidate ``c`` (:func:`dexqp.grasp.epsilon.signed_epsilon`):
     a guided set's from the object model's primitive wrenches at its sample points and
@@ -282,6 +296,92 @@ def epsilon_of(context: PlanContext, model, c: Candidate, fixed=()) -> float:
     if memo is not None:
         memo[c.indices] = c._epsilon
     return c._epsilon
+
+
+def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candidate | None:
+    """The guided set ``c`` after 1-swaps of its sample points that raise
+
+        score_e = min(score, e / t_e)
+
+    (:func:`with_epsilon`), best improvement per site, at most :data:`EPSILON_SWAP_PASSES`
+    passes and :data:`EPSILON_SWAP_HULLS` hulls, stopping once score_e >= 1: the swapped
+    set as a rescored candidate, or None when no swap improves it (or ``c`` is a user
+    start, or the task asks no epsilon).
+
+    The thresholds' score of every swap is one row sum (the beam's); its epsilon needs a
+    hull, so the swaps are tried in the order of an upper bound and only while it can
+    beat the best found: with the unit normals a_f of the current set's hull, a swap S'
+    has ``e(S') <= max(0, min_f h_S'(a_f))``, ``h_S'(a) = max over the wrenches of S'
+    (and the fixed sites) of a . w`` (when the origin is inside, each unit direction
+    bounds the inscribed radius; else e < 0), so ``score_e(S') <= min(score(S'),
+    max(0, min_f h_S'(a_f)) / t_e)``: the answer is that of building every hull (the
+    pattern search's bound, :class:`dexqp.planning.strategies.PatternSearch`). Points keep
+    :data:`DIVERSITY_SPACINGS` sample spacings from the others and the fixed sites."""
+    if c.indices is None or context.min_epsilon <= 0:
+        return None
+    k = context.problem.contact
+    params = (k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction)
+    Wm = model.wrenches(*params)
+    C = model.contributions(*params, context.directions)
+    fixed = [p for p, free in zip(starts, context.free) if not free]
+    base = context.supports(fixed) if fixed else np.zeros(C.shape[1])
+    Wf = context.wrenches(fixed)[0].reshape(-1, 6) if fixed else np.zeros((0, 6))
+    P = model.sample.position
+    d2 = (DIVERSITY_SPACINGS * model.sample.spacing) ** 2
+    free_mask = np.ones(len(P), dtype=bool)
+    for p in fixed:
+        free_mask &= np.einsum("ij,ij->i", P - p.position, P - p.position) >= d2
+    t_e, hulls = context.min_epsilon, 0
+
+    def value(idx):
+        h = base + C[list(idx)].sum(axis=0)
+        s, phi = scores(h[None], context.thresholds, context.weights)
+        e = signed_epsilon(np.concatenate([Wm[list(idx)].reshape(-1, 6), Wf]))
+        return min(float(s[0]), e / t_e), float(s[0]), float(phi[0]), e
+
+    idx = list(c.indices)
+    best = value(idx)
+    for _ in range(EPSILON_SWAP_PASSES):
+        improved = False
+        for r in range(len(idx)):
+            if best[0] >= 1.0 or hulls >= EPSILON_SWAP_HULLS:
+                break
+            others = idx[:r] + idx[r + 1 :]
+            normals = epsilon_model(np.concatenate([Wm[idx].reshape(-1, 6), Wf])[None]).normals
+            if normals.shape[0] == 0:
+                continue
+            rest = np.concatenate([Wm[others].reshape(-1, 6), Wf]) @ normals.T  # (m, F)
+            point = (Wm.reshape(-1, 6) @ normals.T).reshape(Wm.shape[0], -1, len(normals))
+            h_e = np.maximum(point.max(axis=1), rest.max(axis=0)).min(axis=1)  # (N,)
+            score, _ = scores(base + C[others].sum(axis=0) + C, context.thresholds, context.weights)
+            ub = np.minimum(score, np.maximum(h_e, 0.0) / t_e)
+            allowed = free_mask.copy()
+            for o in others:
+                allowed &= np.einsum("ij,ij->i", P - P[o], P - P[o]) >= d2
+            ub[~allowed] = -np.inf
+            for i in np.argsort(-ub, kind="stable"):
+                if ub[i] <= best[0] or hulls >= EPSILON_SWAP_HULLS:
+                    break
+                trial = others[:r] + [int(i)] + others[r:]
+                found = value(trial)
+                hulls += 1
+                if found[0] > best[0]:
+                    best, idx, improved = found, trial, True
+        if not improved or best[0] >= 1.0:
+            break
+    if tuple(idx) == tuple(c.indices):
+        return None
+    score_e, _, phi, e = best
+    out = Candidate(
+        None,
+        "guided",
+        score_e,
+        phi + context.epsilon_weight * max(0.0, t_e - e) ** 2,
+        sample_locator(context, model, starts, tuple(idx)),
+        tuple(idx),
+    )
+    out._epsilon = e
+    return out
 
 
 def with_epsilon(context: PlanContext, model, c: Candidate, fixed=()) -> Candidate:
@@ -330,7 +430,14 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     is either that set or one without the epsilon; the same set is found. (A guided
     set's e is the model's, whose sample frames are those its sites are located with.)
     The candidates behind it are ordered only when the plan asks for them
-    (:class:`CandidateOrder`): a plan that converges from the first pays for no other."""
+    (:class:`CandidateOrder`): a plan that converges from the first pays for no other.
+
+    When no set meets both, the first candidate of the rescored order is improved by
+    1-swaps of its sample points for score_e (:func:`epsilon_swapped`, a bounded number
+    of hulls); the swapped set, when better, goes first (it has the best score_e found,
+    the order's own key), the others keep their order behind it. Measured on blob_848 at
+    robustness 1.0 (4 sites, 10 seeded starts): 10 of 10 converge from the first
+    candidate, against 7 of 10 after 2-8 candidates without it (benchmarks/RESULTS.md)."""
     if context.min_epsilon <= 0:
         return _order(context, user, guided(context, model, starts, count), count)
     fixed = [p for p, free in zip(starts, context.free) if not free]
@@ -370,6 +477,9 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
         same = [o for o in order if o.indices == first.indices and o.source == first.source]
         keep = same[0] if same else with_epsilon(context, model, first, fixed)
         order = [keep] + [o for o in order if o is not keep][: count - 1]
+    swapped = epsilon_swapped(context, model, starts, order[0])
+    if swapped is not None:  # the first candidate, swapped until it meets both
+        order = [swapped] + order[: count - 1]
     return order
 
 
