@@ -38,6 +38,7 @@ Prints markdown. Times are wall clock on one core.
 from __future__ import annotations
 
 import itertools
+import json
 import statistics
 import time
 from dataclasses import fields, replace
@@ -227,6 +228,12 @@ def main():
     )
     ap.add_argument("--no-figure", action="store_true", help="skip the Figure 3-1 sweep")
     ap.add_argument(
+        "--json",
+        default=None,
+        help="append every case's row (with the per-plan CPU of the converged plans) to "
+        "this file, one JSON object a line",
+    )
+    ap.add_argument(
         "--fingertip-radius",
         type=float,
         default=0.0,
@@ -253,6 +260,9 @@ def main():
         print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         totals = {}
         for row in mesh_cases(args):
+            if args.json:
+                with open(args.json, "a", encoding="utf-8") as out:
+                    out.write(json.dumps(row, default=float) + "\n")
             per_grasp = row["total_s"] / row["converged"] if row["converged"] else None
             base = row["baseline_s"] / row["baseline_found"] if row["baseline_found"] else None
             found_e = row["baseline_found_epsilon"]
