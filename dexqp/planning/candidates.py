@@ -315,7 +315,10 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
     (and the fixed sites) of a . w`` (when the origin is inside, each unit direction
     bounds the inscribed radius; else e < 0), so ``score_e(S') <= min(score(S'),
     max(0, min_f h_S'(a_f)) / t_e)``: the answer is that of building every hull (the
-    pattern search's bound, :class:`dexqp.planning.strategies.PatternSearch`). Points keep
+    pattern search's bound, :class:`dexqp.planning.strategies.PatternSearch`); only the
+    facets the other sites support below ``best t_e`` are used (the others cannot bound
+    a swap below the best found, and any subset of unit directions still bounds e).
+    Points keep
     :data:`DIVERSITY_SPACINGS` sample spacings from the others and the fixed sites."""
     if c.indices is None or context.min_epsilon <= 0:
         return None
@@ -350,9 +353,16 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
             normals = epsilon_model(np.concatenate([Wm[idx].reshape(-1, 6), Wf])[None]).normals
             if normals.shape[0] == 0:
                 continue
-            rest = np.concatenate([Wm[others].reshape(-1, 6), Wf]) @ normals.T  # (m, F)
-            point = (Wm.reshape(-1, 6) @ normals.T).reshape(Wm.shape[0], -1, len(normals))
-            h_e = np.maximum(point.max(axis=1), rest.max(axis=0)).min(axis=1)  # (N,)
+            rest = (np.concatenate([Wm[others].reshape(-1, 6), Wf]) @ normals.T).max(axis=0)
+            # a facet the other sites already support beyond best t_e cannot bound any
+            # swap below the best: only the others are used (a subset: still a bound)
+            useful = rest <= best[0] * t_e
+            if useful.any():
+                a = normals[useful]
+                point = (Wm.reshape(-1, 6) @ a.T).reshape(Wm.shape[0], -1, len(a)).max(axis=1)
+                h_e = np.maximum(point, rest[useful]).min(axis=1)  # (N,)
+            else:
+                h_e = np.full(Wm.shape[0], np.inf)
             score, _ = scores(base + C[others].sum(axis=0) + C, context.thresholds, context.weights)
             ub = np.minimum(score, np.maximum(h_e, 0.0) / t_e)
             allowed = free_mask.copy()
