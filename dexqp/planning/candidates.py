@@ -33,7 +33,12 @@ With a task epsilon (``task.min_epsilon`` > 0) the thresholds are not the whole 
 :func:`candidate_order` keeps a pool of :data:`EPSILON_POOL` sets per search and puts a
 set that meets the thresholds and the epsilon first (the epsilon from the object
 model's wrenches at the set's sample points, one hull a set, checked lazily), or, when
-none does, rescores every candidate by ``min(score, e / t_e)`` (:func:`with_epsilon`).
+none does, rescores every candidate by ``min(score, e / t_e)`` (:func:`with_epsilon`)
+and improves the first one by 1-swaps of its sample points (:func:`epsilon_swapped`).
+A set meeting the epsilon is in force closure (the epsilon proves it,
+:func:`dexqp.grasp.metrics.epsilon_proves_closure`): no closure LP is needed to put it
+first, and the candidates behind it are ordered only when asked for
+(:class:`CandidateOrder`).
 
 Points of a guided set keep :data:`DIVERSITY_SPACINGS` sample spacings from each other
 and from the fixed sites: closer sites would act as one (their wrenches nearly equal),
