@@ -309,3 +309,98 @@ def test_candidate_order_puts_a_set_meeting_the_epsilon_first(min_epsilon):
             assert c.score == pytest.approx(min(base, true_epsilon(c) / min_epsilon), rel=1e-6)
     assert min_epsilon == 0.6 or meeting  # both branches are exercised
     assert min_epsilon == 0.1 or not meeting
+
+
+def test_near_matrix_is_the_pairwise_rule():
+    """near_matrix[a, b] is "every point of A[a] within min_distance of some point of
+    B[b]" (sets equal as sets included), computed here point by point."""
+    from dexqp.planning.guidance import _Selector
+
+    rng = np.random.default_rng(5)
+    P = rng.uniform(-0.03, 0.03, size=(300, 3))
+    d = 0.012
+    sel = _Selector(np.ones((300, 12)), np.ones(12), np.ones(12), None, P, None, d)
+    A = [tuple(rng.choice(300, 3, replace=False)) for _ in range(40)]
+    B = (
+        A[:10]
+        + [tuple(reversed(a)) for a in A[:5]]
+        + [tuple(rng.choice(300, 3)) for _ in range(20)]
+    )
+    M = sel.near_matrix(A, B)
+
+    def near(a, b):
+        return all(any(np.linalg.norm(P[i] - P[j]) < d for j in b) for i in a)
+
+    expected = np.array([[near(a, b) for b in B] for a in A])
+    np.testing.assert_array_equal(M, expected)
+    assert M.any() and not M.all()
+    assert all(M[i, i] and M[i, 10 + i] for i in range(5))  # itself, in any order
+
+
+def test_candidate_order_computes_its_tail_only_when_asked():
+    """CandidateOrder: the known head is iterated and indexed without the tail; the tail
+    is computed once, by iterating past the head, indexing beyond it or len."""
+    from dexqp.planning.candidates import CandidateOrder
+
+    calls = []
+
+    def tail():
+        calls.append(1)
+        return ["b", "c"]
+
+    order = CandidateOrder(["a"], tail)
+    for c in order:
+        assert c == "a"
+        break
+    assert order[0] == "a" and not calls
+    assert list(zip(["run"], order)) == [("run", "a")] and not calls
+    assert list(order) == ["a", "b", "c"] and len(order) == 3 and order[2] == "c"
+    assert calls == [1]
+
+
+def test_epsilon_swaps_are_those_of_building_every_hull(monkeypatch):
+    """epsilon_swapped's bound only skips swaps that cannot win: with an unlimited hull
+    budget its set is that of best-improvement 1-swaps that build every hull (computed
+    here), and its score_e = min(score, e / t_e) is never below the start's."""
+    from dexqp.grasp.epsilon import signed_epsilon
+    from dexqp.grasp.object_model import ObjectModel
+    from dexqp.planning import candidates as cands
+    from dexqp.planning.guidance import scores
+    from dexqp.planning.starts import prepare
+    from dexqp.planning.state import PlanContext
+
+    monkeypatch.setattr(cands, "EPSILON_SWAP_HULLS", 10**6)
+    problem = epsilon_problem(0.6)
+    ctx = PlanContext.from_problem(problem)
+    model = ObjectModel.build(problem.surface, 120, 0)
+    starts = prepare(problem)
+    start = cands.guided(ctx, model, starts, 8, keep=None, pull=False)[1]
+    k = problem.contact
+    params = (k.friction, k.cone_edges, ctx.center, ctx.rho, k.torsional_friction)
+    W, C = model.wrenches(*params), model.contributions(*params, ctx.directions)
+    P, d2 = model.sample.position, (cands.DIVERSITY_SPACINGS * model.sample.spacing) ** 2
+
+    def value(idx):
+        s = scores(C[list(idx)].sum(axis=0)[None], ctx.thresholds, ctx.weights)[0][0]
+        return min(s, signed_epsilon(W[list(idx)]) / 0.6)
+
+    idx, best = list(start.indices), value(start.indices)
+    for _ in range(cands.EPSILON_SWAP_PASSES):
+        improved = False
+        for r in range(len(idx)):
+            if best >= 1.0:
+                break
+            others = idx[:r] + idx[r + 1 :]
+            for i in range(len(P)):
+                if any(np.sum((P[i] - P[o]) ** 2) < d2 for o in others):
+                    continue
+                trial = others[:r] + [i] + others[r:]
+                v = value(trial)
+                if v > best:
+                    best, idx, improved = v, trial, True
+        if not improved or best >= 1.0:
+            break
+    out = cands.epsilon_swapped(ctx, model, starts, start)
+    assert best > value(start.indices)  # the swaps do improve this start
+    assert out is not None and list(out.indices) == idx
+    assert out.score == pytest.approx(best, rel=1e-12)

@@ -141,6 +141,15 @@ class TriangleIndex:
     def closest(self, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest mesh points of points (m, 3) [m]: (q (m, 3) [m], face (m,), bary (m, 3))."""
         x = np.atleast_2d(np.asarray(points, dtype=float)).reshape(-1, 3)
+        owner, cand, b, q, d2 = self.near_faces(x)
+        order = np.lexsort((d2, owner))  # by point, then distance (then face: cand sorted)
+        first = order[np.searchsorted(owner[order], np.arange(len(x)))]
+        return q[:, first].T, cand[first], b[:, first].T
+
+    def near_faces(self, x: np.ndarray):
+        """The faces that can hold the closest point of each of the points x (m, 3) (the
+        bounds of the module docstring): (owner (c,) the point's row, face (c,), bary
+        (3, c), closest point on the face (3, c) [m], squared distance (c,) [m^2])."""
         m = len(x)
         ub, _ = self.vertex_tree.query(x)  # (m,) [m]
         lists = self.centroid_tree.query_ball_point(
@@ -162,10 +171,7 @@ class TriangleIndex:
         b = _closest_bary_columns(T, X)
         q = (b[0] * T[0] + b[1] * T[1]) + b[2] * T[2]  # (3, c)
         r = X - q
-        d2 = _dot(r, r)
-        order = np.lexsort((d2, owner))  # by point, then distance (then face: cand sorted)
-        first = order[np.searchsorted(owner[order], np.arange(m))]
-        return q[:, first].T, cand[first], b[:, first].T
+        return owner, cand, b, q, _dot(r, r)
 
     def outside_bound(self, points) -> np.ndarray:
         """(m,) ``beta(x) = max_i (a_i . x - h_i)`` [m] (module docstring): where positive,

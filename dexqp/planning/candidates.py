@@ -33,7 +33,12 @@ With a task epsilon (``task.min_epsilon`` > 0) the thresholds are not the whole 
 :func:`candidate_order` keeps a pool of :data:`EPSILON_POOL` sets per search and puts a
 set that meets the thresholds and the epsilon first (the epsilon from the object
 model's wrenches at the set's sample points, one hull a set, checked lazily), or, when
-none does, rescores every candidate by ``min(score, e / t_e)`` (:func:`with_epsilon`).
+none does, rescores every candidate by ``min(score, e / t_e)`` (:func:`with_epsilon`)
+and improves the first one by 1-swaps of its sample points (:func:`epsilon_swapped`).
+A set meeting the epsilon is in force closure (the epsilon proves it,
+:func:`dexqp.grasp.metrics.epsilon_proves_closure`): no closure LP is needed to put it
+first, and the candidates behind it are ordered only when asked for
+(:class:`CandidateOrder`).
 
 Points of a guided set keep :data:`DIVERSITY_SPACINGS` sample spacings from each other
 and from the fixed sites: closer sites would act as one (their wrenches nearly equal),
@@ -43,11 +48,12 @@ and three spacings still lets two sites share a fingertip-scale feature.
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Sequence
 
 import numpy as np
 
 from dexqp.geometry.surface import SurfacePoint
-from dexqp.grasp.epsilon import signed_epsilon
+from dexqp.grasp.epsilon import epsilon_model, signed_epsilon
 from dexqp.planning.guidance import (
     START_PULL_LENGTH,
     order_key,
@@ -66,6 +72,14 @@ SOURCES = ("user", "multistart", "guided")
 #: with a task epsilon, how many guided sets are rescored by it when the first candidate
 #: misses the target (:func:`candidate_order`; measured: docs/planner.md)
 EPSILON_POOL = 32
+#: at most this many hulls (1-2 ms each with 4 sites) and passes for
+#: :func:`epsilon_swapped`: about the time of one candidate's run that stagnates (0.3-2 s
+#: measured on blob_848), spent on the model before the runs when no set meets the
+#: thresholds and the epsilon
+EPSILON_SWAP_HULLS = 256
+EPSILON_SWAP_PASSES = 3
+#: how many guided sets' epsilons an object model keeps (:func:`epsilon_of`; one float each)
+EPSILON_MEMO_SIZE = 1 << 16
 #: how many plain (unpulled) searches :func:`best_sets` keeps
 BEST_SETS_MEMO_SIZE = 16
 _BEST_SETS: OrderedDict[tuple, tuple] = OrderedDict()
@@ -192,21 +206,8 @@ def guided(
             keep=keep,
         )
 
-    # a surface whose sample points carry more than their position (the offset surface of
-    # dexqp.geometry.offset: the contact normal at an edge) locates them by (p, n)
-    at_sample = getattr(problem.surface, "locate_sample", None)
-
-    def site_at(i: int):
-        if at_sample is not None:
-            return at_sample(sample.position[i], sample.normal[i])
-        return problem.surface.locate(sample.position[i])
-
     def locator(indices):
-        def locate():
-            chosen = iter(indices)
-            return [site_at(next(chosen)) if free else p for p, free in zip(starts, context.free)]
-
-        return locate
+        return sample_locator(context, model, starts, indices)
 
     def located(sets):
         return [
@@ -243,25 +244,161 @@ def guided(
     return found
 
 
+def sample_locator(context: PlanContext, model, starts, indices):
+    """A function giving the sites of a guided set: its free sites at the sample points
+    ``indices`` (in order), located all at once, the fixed ones at their ``starts``.
+
+    A surface whose sample points carry more than their position locates them by (p,
+    n): the offset surface of :mod:`dexqp.geometry.offset` (the contact normal at an
+    edge), a mesh (:meth:`~dexqp.geometry.mesh.MeshSurface.locate_samples`: the face the
+    point was drawn on where faces coincide)."""
+    surface, sample = context.problem.surface, model.sample
+    at_samples = getattr(surface, "locate_samples", None)
+    at_sample = getattr(surface, "locate_sample", None)
+
+    def locate():
+        idx = list(indices)
+        if at_samples is not None:
+            sites = at_samples(sample.position[idx], sample.normal[idx])
+        elif at_sample is not None:
+            sites = [at_sample(sample.position[i], sample.normal[i]) for i in idx]
+        else:
+            sites = [surface.locate(sample.position[i]) for i in idx]
+        chosen = iter(sites)
+        return [next(chosen) if free else p for p, free in zip(starts, context.free)]
+
+    return locate
+
+
 def epsilon_of(context: PlanContext, model, c: Candidate, fixed=()) -> float:
     """The signed epsilon e [N] of candidate ``c`` (:func:`dexqp.grasp.epsilon.signed_epsilon`):
     a guided set's from the object model's primitive wrenches at its sample points and
     the ``fixed`` sites' own (no surface look-up), a user start's at its sites. Memoised
-    on the candidate."""
+    on the candidate, and a guided set without fixed sites also in the object model
+    (:meth:`dexqp.grasp.object_model.ObjectModel.memo`, by its sample points in order:
+    the same points in the same order give qhull the same input, so the same value),
+    since the plans of one object meet the same good sets again."""
     if c._epsilon is not None:
         return c._epsilon
     if c.indices is None:
         W, _ = context.wrenches(list(c.sites))
-    else:
-        k = context.problem.contact
-        Wm = model.wrenches(
-            k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction
-        )
-        W = Wm[list(c.indices)]
-        if len(fixed):
-            W = np.concatenate([W, context.wrenches(list(fixed))[0]])
+        c._epsilon = signed_epsilon(W)
+        return c._epsilon
+    k = context.problem.contact
+    params = (k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction)
+    Wm = model.wrenches(*params)
+    memo = None
+    if not len(fixed):  # a set of sample points alone: the same hull on every plan
+        memo = model.memo("epsilon", *params)
+        if len(memo) > EPSILON_MEMO_SIZE:
+            memo.clear()
+        e = memo.get(c.indices)
+        if e is not None:
+            c._epsilon = e
+            return e
+    W = Wm[list(c.indices)]
+    if len(fixed):
+        W = np.concatenate([W, context.wrenches(list(fixed))[0]])
     c._epsilon = signed_epsilon(W)
+    if memo is not None:
+        memo[c.indices] = c._epsilon
     return c._epsilon
+
+
+def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candidate | None:
+    """The guided set ``c`` after 1-swaps of its sample points that raise
+
+        score_e = min(score, e / t_e)
+
+    (:func:`with_epsilon`), best improvement per site, at most :data:`EPSILON_SWAP_PASSES`
+    passes and :data:`EPSILON_SWAP_HULLS` hulls, stopping once score_e >= 1: the swapped
+    set as a rescored candidate, or None when no swap improves it (or ``c`` is a user
+    start, or the task asks no epsilon).
+
+    The thresholds' score of every swap is one row sum (the beam's); its epsilon needs a
+    hull, so the swaps are tried in the order of an upper bound and only while it can
+    beat the best found: with the unit normals a_f of the current set's hull, a swap S'
+    has ``e(S') <= max(0, min_f h_S'(a_f))``, ``h_S'(a) = max over the wrenches of S'
+    (and the fixed sites) of a . w`` (when the origin is inside, each unit direction
+    bounds the inscribed radius; else e < 0), so ``score_e(S') <= min(score(S'),
+    max(0, min_f h_S'(a_f)) / t_e)``: the answer is that of building every hull (the
+    pattern search's bound, :class:`dexqp.planning.strategies.PatternSearch`); only the
+    facets the other sites support below ``best t_e`` are used (the others cannot bound
+    a swap below the best found, and any subset of unit directions still bounds e).
+    Points keep
+    :data:`DIVERSITY_SPACINGS` sample spacings from the others and the fixed sites."""
+    if c.indices is None or context.min_epsilon <= 0:
+        return None
+    k = context.problem.contact
+    params = (k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction)
+    Wm = model.wrenches(*params)
+    C = model.contributions(*params, context.directions)
+    fixed = [p for p, free in zip(starts, context.free) if not free]
+    base = context.supports(fixed) if fixed else np.zeros(C.shape[1])
+    Wf = context.wrenches(fixed)[0].reshape(-1, 6) if fixed else np.zeros((0, 6))
+    P = model.sample.position
+    d2 = (DIVERSITY_SPACINGS * model.sample.spacing) ** 2
+    free_mask = np.ones(len(P), dtype=bool)
+    for p in fixed:
+        free_mask &= np.einsum("ij,ij->i", P - p.position, P - p.position) >= d2
+    t_e, hulls = context.min_epsilon, 0
+
+    def value(idx):
+        h = base + C[list(idx)].sum(axis=0)
+        s, phi = scores(h[None], context.thresholds, context.weights)
+        e = signed_epsilon(np.concatenate([Wm[list(idx)].reshape(-1, 6), Wf]))
+        return min(float(s[0]), e / t_e), float(s[0]), float(phi[0]), e
+
+    idx = list(c.indices)
+    best = value(idx)
+    for _ in range(EPSILON_SWAP_PASSES):
+        improved = False
+        for r in range(len(idx)):
+            if best[0] >= 1.0 or hulls >= EPSILON_SWAP_HULLS:
+                break
+            others = idx[:r] + idx[r + 1 :]
+            normals = epsilon_model(np.concatenate([Wm[idx].reshape(-1, 6), Wf])[None]).normals
+            if normals.shape[0] == 0:
+                continue
+            rest = (np.concatenate([Wm[others].reshape(-1, 6), Wf]) @ normals.T).max(axis=0)
+            # a facet the other sites already support beyond best t_e cannot bound any
+            # swap below the best: only the others are used (a subset: still a bound)
+            useful = rest <= best[0] * t_e
+            if useful.any():
+                a = normals[useful]
+                point = (Wm.reshape(-1, 6) @ a.T).reshape(Wm.shape[0], -1, len(a)).max(axis=1)
+                h_e = np.maximum(point, rest[useful]).min(axis=1)  # (N,)
+            else:
+                h_e = np.full(Wm.shape[0], np.inf)
+            score, _ = scores(base + C[others].sum(axis=0) + C, context.thresholds, context.weights)
+            ub = np.minimum(score, np.maximum(h_e, 0.0) / t_e)
+            allowed = free_mask.copy()
+            for o in others:
+                allowed &= np.einsum("ij,ij->i", P - P[o], P - P[o]) >= d2
+            ub[~allowed] = -np.inf
+            for i in np.argsort(-ub, kind="stable"):
+                if ub[i] <= best[0] or hulls >= EPSILON_SWAP_HULLS:
+                    break
+                trial = others[:r] + [int(i)] + others[r:]
+                found = value(trial)
+                hulls += 1
+                if found[0] > best[0]:
+                    best, idx, improved = found, trial, True
+        if not improved or best[0] >= 1.0:
+            break
+    if tuple(idx) == tuple(c.indices):
+        return None
+    score_e, _, phi, e = best
+    out = Candidate(
+        None,
+        "guided",
+        score_e,
+        phi + context.epsilon_weight * max(0.0, t_e - e) ** 2,
+        sample_locator(context, model, starts, tuple(idx)),
+        tuple(idx),
+    )
+    out._epsilon = e
+    return out
 
 
 def with_epsilon(context: PlanContext, model, c: Candidate, fixed=()) -> Candidate:
@@ -314,6 +451,22 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     candidate of the order above if it meets the thresholds (only its epsilon is
     missing, and a run from a met set often closes it; measured: docs/planner.md).
 
+    The search for the set that meets both runs over the order without the closure-first
+    move, with no closure LP: a set with e >= t_e > 0 is in force closure
+    (:func:`dexqp.grasp.metrics.epsilon_proves_closure`), so the first such set is at or
+    behind the first met set in closure, and every set the move would have put before it
+    is either that set or one without the epsilon; the same set is found. (A guided
+    set's e is the model's, whose sample frames are those its sites are located with.)
+    The candidates behind it are ordered only when the plan asks for them
+    (:class:`CandidateOrder`): a plan that converges from the first pays for no other.
+
+    When no set meets both, the first candidate of the rescored order is improved by
+    1-swaps of its sample points for score_e (:func:`epsilon_swapped`, a bounded number
+    of hulls); the swapped set, when better, goes first (it has the best score_e found,
+    the order's own key), the others keep their order behind it. Measured on blob_848 at
+    robustness 1.0 (4 sites, 10 seeded starts): 10 of 10 converge from the first
+    candidate, against 7 of 10 after 2-8 candidates without it (benchmarks/RESULTS.md).
+
     With a passive-hold load (``task.hold > 0``) the same pools are searched for the
     first candidate that meets the thresholds, the epsilon (if asked) and the hold
     criterion (:func:`holds`, one small SOCP a candidate, stopping at the first); when
@@ -323,27 +476,35 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     fixed = [p for p, free in zip(starts, context.free) if not free]
     t_e = context.min_epsilon
     seen: list[Candidate] = []
-    first = None  # the first candidate without the epsilon (of the first pool)
-    plain_order = None  # the first pool's order without the epsilon and the hold
+    pools: list[tuple[bool, list[Candidate]]] = []
     for pull in (True, False):
         pool = guided(context, model, starts, count, keep=EPSILON_POOL, pull=pull)
         if pull is False and [c.indices for c in pool] == [c.indices for c in seen]:
             break  # no pull: the plain search's sets were the first pool
         seen = seen + pool
-        order = _order(context, user, pool, count)
-        if first is None and (pull is False or any(meets_in_closure(context, c) for c in pool)):
-            first = order[0]  # where the plan without the epsilon would start
-            plain_order = order
-        rest = sorted((c for c in pool if all(c is not o for o in order)), key=Candidate.key)
-        for c in order + rest:
+        pools.append((pull, pool))
+        listed = _order(context, user, pool, count, closure=False)
+        rest = sorted((c for c in pool if all(c is not o for o in listed)), key=Candidate.key)
+        for c in listed + rest:
             if (
                 c.score >= 1.0
                 and (t_e <= 0 or epsilon_of(context, model, c, fixed) >= t_e)
                 and holds(context, c)
             ):
-                return [c] + [o for o in order if o is not c][: count - 1]
-    if t_e <= 0:  # only the hold was asked, and no candidate meets it
-        return plain_order if plain_order is not None else _order(context, user, seen, count)
+
+                def tail(c=c, pool=pool):
+                    order = _order(context, user, pool, count)
+                    return [o for o in order if o is not c][: count - 1]
+
+                return CandidateOrder([c], tail)
+    first = None  # where the plan without the epsilon would start: the first pool's
+    for pull, pool in pools:  # first candidate, from the pulled pool if one of it is met
+        if pull is False or any(meets_in_closure(context, c) for c in pool):
+            first = _order(context, user, pool, count)
+            break
+    if t_e <= 0:  # only the hold was asked, and no candidate meets it: the plain order
+        return first if first is not None else _order(context, user, seen, count)
+    first = None if first is None else first[0]
     given, user = user, [with_epsilon(context, model, c, fixed) for c in user]
     unique = {c.indices: c for c in reversed(seen)}  # the first of equal sets
     rescored = sorted(
@@ -356,12 +517,54 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
         same = [o for o in order if o.indices == first.indices and o.source == first.source]
         keep = same[0] if same else with_epsilon(context, model, first, fixed)
         order = [keep] + [o for o in order if o is not keep][: count - 1]
+    swapped = epsilon_swapped(context, model, starts, order[0])
+    if swapped is not None:  # the first candidate, swapped until it meets both
+        order = [swapped] + order[: count - 1]
     return order
 
 
-def _order(context: PlanContext, user, guided_sets, count: int) -> list[Candidate]:
-    """:func:`ordered`, the good user starts first, then :func:`closure_first`."""
+class CandidateOrder(Sequence):
+    """The candidates in the order they are tried: the first ones known, the rest
+    (``tail()``) computed when first asked for (iterating past the known ones, indexing
+    beyond them, ``len``). A plan that converges from its first candidate never orders
+    the others (their closure LPs, :func:`closure_first`)."""
+
+    def __init__(self, head, tail=None):
+        self._items = list(head)
+        self._tail = tail
+
+    def _all(self) -> list[Candidate]:
+        if self._tail is not None:
+            tail, self._tail = self._tail, None
+            self._items.extend(tail())
+        return self._items
+
+    def __iter__(self):
+        i = 0
+        while i < len(self._items) or self._tail is not None:
+            if i == len(self._items):
+                self._all()
+                continue
+            yield self._items[i]
+            i += 1
+
+    def __getitem__(self, i):
+        if isinstance(i, int) and 0 <= i < len(self._items):
+            return self._items[i]
+        return self._all()[i]
+
+    def __len__(self) -> int:
+        return len(self._all())
+
+
+def _order(
+    context: PlanContext, user, guided_sets, count: int, closure: bool = True
+) -> list[Candidate]:
+    """:func:`ordered`, the good user starts first, then (with ``closure``)
+    :func:`closure_first`."""
     order = ordered(user, guided_sets, count)
+    if not closure:
+        return order
     good = len(good_user(user, guided_sets[: max(0, count - len(user))]))
     return order[:good] + closure_first(context, order[good:])
 

@@ -58,16 +58,20 @@ class Verdict:
     note: str | None = None
 
 
-def closure_note(context: PlanContext, sites) -> str:
+def closure_note(context: PlanContext, sites, epsilon: float | None = None) -> str:
     """Why the sites fail the force-closure requirement, or "" if they pass (or the
     requirement is off): the rank of the primitive wrenches, the closure margin and what
     the rank deficiency means for this number of sites and contact model
-    (:func:`rank_reason`)."""
+    (:func:`rank_reason`). ``epsilon``: the signed epsilon of these sites' wrenches, if
+    known; a positive one proves closure without the LP
+    (:func:`dexqp.grasp.metrics.epsilon_proves_closure`)."""
     if not context.settings.require_force_closure:
         return ""
-    from dexqp.grasp.metrics import force_closure
+    from dexqp.grasp.metrics import epsilon_proves_closure, force_closure
 
     W, _ = context.wrenches(sites)
+    if epsilon is not None and epsilon_proves_closure(W, epsilon):
+        return ""
     c = force_closure(W, distance=False)
     if c.force_closure:
         return ""
@@ -90,6 +94,12 @@ def hold_note(context: PlanContext, sites) -> str:
         f"the task is met but no squeeze of normal forces at most 1 N carries "
         f"{context.hold:g} N along every axis with the contacts sticking ({how}, task.hold)"
     )
+
+
+def known_epsilon(state: PlanState) -> float | None:
+    """The state's signed epsilon when the task asks one (then it is the hull's value at
+    the state's sites, :func:`dexqp.planning.state.evaluate`), else None."""
+    return state.epsilon if state.context.min_epsilon > 0 else None
 
 
 def rank_reason(n_sites: int, rank: int, soft: bool) -> str:
@@ -166,19 +176,19 @@ class ClosurePhase:
         note = f"force closure reached after raising every threshold by {self.boost:.3g} N"
         return note + " (and the passive hold, task.hold)" if self.context.hold > 0 else note
 
-    def unmet(self, sites) -> str:
+    def unmet(self, sites, epsilon: float | None = None) -> str:
         """Why the sites fail force closure or the task's passive hold (``task.hold``;
         :func:`closure_note`, :func:`hold_note`), or "" when they pass both. A grasp
         whose wrench set is larger along every axis is stronger however its forces
         come, so the same raises serve the hold: its margin has no derivative in the
         step QP (docs/definitions.md, "Passive hold")."""
-        return closure_note(self.context, sites) or hold_note(self.context, sites)
+        return closure_note(self.context, sites, epsilon) or hold_note(self.context, sites)
 
     def finish(self, state: PlanState) -> PlanState | Verdict:
         """The targets are met: converged if in force closure (and the passive hold is
         met); else the state against raised targets (with the initial trust radius), or
         stalled when every raise has been tried."""
-        closure = self.unmet(state.sites)
+        closure = self.unmet(state.sites, known_epsilon(state))
         if not closure:
             return Verdict("converged", self.reached_note() if self.boost else None)
         if self.stage >= len(CLOSURE_BOOSTS):
@@ -192,14 +202,18 @@ class ClosurePhase:
 
     def reached_on_the_way(self, state: PlanState) -> bool:
         """Targets raised, thresholds met and the sites already in closure."""
-        return bool(self.boost) and state.thresholds_met and not self.unmet(state.sites)
+        return (
+            bool(self.boost)
+            and state.thresholds_met
+            and not self.unmet(state.sites, known_epsilon(state))
+        )
 
     def search_exhausted(self, state: PlanState) -> Verdict | None:
         """The raised targets cannot be met (no search step): converged if closure was
         reached on the way, else stalled with the reason; None outside the phase."""
         if not (self.boost and state.thresholds_met):
             return None
-        closure = self.unmet(state.sites)
+        closure = self.unmet(state.sites, known_epsilon(state))
         return Verdict("stalled" if closure else "converged", closure or self.reached_note())
 
 
