@@ -263,6 +263,7 @@ def test_bad_hand_keys_exit_2(tmp_path, capsys):
     for extra, key in (
         ("colour = 1\n", "hand.colour"),
         ("manipulability_weight = -1\n", "hand.manipulability_weight"),
+        ("joint_margin = -0.1\n", "hand.joint_margin"),
         ('fingers = ["pinky"]\n', "hand.fingers"),
         ("[hand.preshape]\nno_joint = 0.1\n", "hand.preshape.no_joint"),
     ):

@@ -357,3 +357,33 @@ def test_a_failed_initial_plan_is_reported(planned, monkeypatch):
     result = manipulate(problem, motion)
     assert (result.status, result.relax) == ("relax_task", "task.robustness")
     assert [e.kind for e in result.events] == ["migrate"] and len(result.states) == 1
+
+
+def test_relax_names_the_joint_when_relocations_meet_the_task_but_do_not_help(planned, monkeypatch):
+    """The index cannot follow any step and every relocation of it meets the task without
+    changing anything: the stop names the index joint nearest its limit (not
+    task.robustness, which is for relocations that do not meet the task)."""
+    from dataclasses import replace
+
+    from dexqp import manipulate
+    from dexqp.manipulation import rules
+
+    problem, grasp = planned
+    hand = problem.hand.hand
+    full = dict(zip(problem.hand.fingers, grasp.sites))
+
+    stuck = rules.Move(None, ("index",), {"index": 1e-3})
+    monkeypatch.setattr(rules, "move", lambda ctx, grip, ds: stuck)
+
+    def relocate(ctx, grip, finger, start, *args, **kw):
+        return rules.Relocation(replace(grip, sites=dict(full)), None, "")
+
+    monkeypatch.setattr(rules, "relocate", relocate)
+    result = manipulate(problem, rotate_sphere_motion(), grasp=grasp)
+    theta = hand.joints(grasp.q)
+    idx = list(hand.finger("index").joint_indices)
+    gap = np.minimum(theta[idx] - hand.lower[idx], hand.upper[idx] - theta[idx])
+    nearest = hand.joint_names[idx[int(np.argmin(gap))]]
+    assert (result.status, result.relax) == ("relax_task", f"joint limit {nearest}")
+    assert "relocations of index meet the task" in result.message
+    assert [e.kind for e in result.events] == []

@@ -323,3 +323,62 @@ def test_default_terms_follow_the_settings(hand_point):
         "Regularisation",
         "TrustRegion",
     ]
+
+
+def test_joint_margin_residual_against_its_formula_and_finite_differences():
+    """l_k = max(0, g - d_k) / g, d_k the distance to the nearer limit; dl/dtheta by central
+    differences away from the kinks (d_k = g and the range's middle)."""
+    from dexqp.hand.joint_margin import joint_margin_residual
+
+    lower, upper, g = np.array([-1.0, 0.0, 0.0, -0.5]), np.array([1.0, 2.0, 1.0, 0.5]), 0.2
+    theta = np.array([-0.95, 1.9, 0.5, 0.5])  # 0.05 off lower, 0.1 off upper, middle, at upper
+    value, slope = joint_margin_residual(theta, lower, upper, g)
+    np.testing.assert_allclose(value, [0.75, 0.5, 0.0, 1.0], rtol=1e-12)
+    h = 1e-7
+    fd = (
+        joint_margin_residual(theta + h, lower, upper, g)[0]
+        - joint_margin_residual(theta - h, lower, upper, g)[0]
+    ) / (2 * h)
+    np.testing.assert_allclose(slope[:3], fd[:3], rtol=1e-6, atol=1e-9)
+    assert slope[3] == pytest.approx(1 / g)  # at the upper limit: grows towards it
+
+
+def test_joint_margin_rows_in_the_manipulability_residual(hand_point):
+    """With hand.joint_margin the finger's residual r gets the rows l of its joints: the
+    term's rows match the residual, and their Jacobian matches finite differences."""
+    from dataclasses import replace
+
+    from dexqp.hand.joint_margin import joint_margin_residual
+
+    point = hand_point
+    base = point.context.hand
+    hand = base.hand
+    g = 0.6  # wide enough that the start's joints are inside the band (rows not all 0)
+    setup = replace(base, joint_margin=g)
+    mu = point.context.mu
+    q, pts = point.state.q, list(point.state.sites)
+    plain = base.finger_terms(q, pts, mu)
+    terms = setup.finger_terms(q, pts, mu)
+    theta = hand.joints(q)
+    inside = 0
+    for (_, _, r0), (_, _, r1), f in zip(plain, terms, setup.fingers):
+        idx = list(hand.finger(f).joint_indices)
+        expect, _ = joint_margin_residual(theta[idx], hand.lower[idx], hand.upper[idx], g)
+        np.testing.assert_allclose(r1.r, np.concatenate([r0.r, expect]), rtol=1e-12)
+        inside += int(np.count_nonzero(expect))
+    assert inside > 0
+    assert setup.error(q, pts, mu) == pytest.approx(
+        base.error(q, pts, mu)
+        + setup.manipulability_weight * sum(float(r.r[-4:] @ r.r[-4:]) for _, _, r in terms)
+    )
+
+    def rows(qq, pp):
+        return np.concatenate([r.r for _, _, r in setup.finger_terms(qq, list(pp), mu)])
+
+    dr = np.concatenate([r.dr_dq for _, _, r in terms])
+    u = np.random.default_rng(11).normal(size=dr.shape[1])
+    eps = 1e-6
+    fd = (rows(hand.integrate(q, eps * u), pts) - rows(hand.integrate(q, -eps * u), pts)) / (
+        2 * eps
+    )
+    np.testing.assert_allclose(fd, dr @ u, rtol=1e-4, atol=1e-5 * abs(dr @ u).max())

@@ -40,9 +40,11 @@ from dexqp import limits as L
 from dexqp.errors import InputError, SingularJacobian
 from dexqp.hand.clearance import ClearanceSettings, HandClearance, Seating, seat_hand
 from dexqp.hand.ik import DEFAULT_IK_SOLVER, IKResult, solve_ik
+from dexqp.hand.joint_margin import joint_margin_residual
 from dexqp.hand.manipulability import (
     FingerDemand,
     HandManipulability,
+    ManipulabilityResidual,
     hand_manipulability,
     manipulability_residual,
 )
@@ -88,6 +90,10 @@ class HandSetup:
         clearance: what a valid configuration keeps (pads facing the object, links
             outside it: :mod:`dexqp.hand.clearance`), or None to plan with the fingertip
             frames only.
+        joint_margin: g [rad] of :mod:`dexqp.hand.joint_margin` (>= 0, default 0: off):
+            each finger's manipulability residual gets the rows
+            ``max(0, g - d_k) / g`` of its joints (d_k the distance to the nearer limit),
+            so that the planner keeps the joints at least g off their limits where it can.
     """
 
     hand: Hand
@@ -108,6 +114,7 @@ class HandSetup:
     approach_axis: tuple[float, float, float] | None = None
     approach_candidates: int = 4
     clearance: ClearanceSettings | None = field(default_factory=ClearanceSettings)
+    joint_margin: float = 0.0
 
     def __post_init__(self):
         fingers = self.hand.finger_names if self.fingers is None else tuple(self.fingers)
@@ -147,7 +154,7 @@ class HandSetup:
             object.__setattr__(
                 self, "approach_axis", tuple(float(x) for x in a / np.linalg.norm(a))
             )
-        for key in ("manipulability_weight", "task_priority"):
+        for key in ("manipulability_weight", "task_priority", "joint_margin"):
             v = getattr(self, key)
             if not np.isfinite(v) or v < 0:
                 raise InputError(f"hand.{key}", "a finite number >= 0", v)
@@ -360,6 +367,8 @@ class HandSetup:
                     )
                 except SingularJacobian as exc:
                     raise SingularJacobian(f"finger {f}: {exc}") from None
+                if self.joint_margin > 0:
+                    res = _with_joint_margin(res, q, hand, fin, self.joint_margin)
             out.append((J, dJ, res))
         if len(memo) >= 4:
             memo.pop(next(iter(memo)))
@@ -376,6 +385,30 @@ class HandSetup:
     def manipulability(self, q, points, mu: float, derivatives: bool = False) -> HandManipulability:
         """The hand's manipulability residual at q for the sites ``points``."""
         return hand_manipulability(self.hand, q, self.demands(points, mu), derivatives)
+
+
+def _with_joint_margin(res: ManipulabilityResidual, q, hand: Hand, fin, margin: float):
+    """The finger's residual with the joint-margin rows l (m_f,) of
+    :func:`dexqp.hand.joint_margin.joint_margin_residual` appended: ``dl/dq`` on the joints'
+    tangent columns (``fin.v_indices``), no dependence on the site's frame."""
+    jidx = list(fin.joint_indices)
+    theta = hand.joints(q)[jidx]
+    value, slope = joint_margin_residual(theta, hand.lower[jidx], hand.upper[jidx], margin)
+    m = len(jidx)
+    dl_dq = None
+    if res.dr_dq is not None:
+        dl_dq = np.zeros((m, res.dr_dq.shape[1]))
+        dl_dq[np.arange(m), list(fin.v_indices)] = slope
+        dl_dq = np.concatenate([res.dr_dq, dl_dq], axis=0)
+    zeros = np.zeros((m, 3))
+    return replace(
+        res,
+        r=np.concatenate([res.r, value]),
+        dr_dq=dl_dq,
+        dr_dn=np.concatenate([res.dr_dn, zeros]),
+        dr_dt1=np.concatenate([res.dr_dt1, zeros]),
+        dr_dt2=np.concatenate([res.dr_dt2, zeros]),
+    )
 
 
 def finger_report(setup: HandSetup, q: np.ndarray, points, mu: float) -> dict:

@@ -110,6 +110,7 @@ HAND_KEYS = {
     "clearance",
     "pad_cone",
     "clearance_margin",
+    "joint_margin",
 }
 CONTACT_KEYS = {"friction", "cone_edges", "torsional_friction"}
 TASK_KEYS = {
@@ -356,6 +357,7 @@ def build_hand(table: dict, base: Path, solver: str):
         approach_axis=axis,
         approach_candidates=count,
         clearance=clearance,
+        joint_margin=_number(table.get("joint_margin", 0.0), "hand.joint_margin", 0),
     )
 
 

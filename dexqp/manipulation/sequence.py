@@ -208,9 +208,9 @@ def manipulate(
             gaits_in_a_row = 0
             rec.event(2, "move", None, grip, f"s = {grip.s:.4f}")
             continue
-        gait = None
+        gait, placed = None, set()
         if gaits_in_a_row < 2 * len(ctx.fingers):
-            gait = _rule1(ctx, grip, ds, trial, why)
+            gait = _rule1(ctx, grip, ds, trial, why, placed)
         if gait is not None:
             gaits_in_a_row += 1
             for kind, finger, g, th, note in gait:
@@ -228,7 +228,7 @@ def manipulate(
         if moved:
             gaits_in_a_row = 0
             continue
-        relax, reason = _relax(ctx, grip, trial, why)
+        relax, reason = _relax(ctx, grip, trial, why, placed)
         return finish("relax_task", _summary(rec, f"no rule improves the state: {reason}"), relax)
 
 
@@ -286,9 +286,11 @@ def _gait_events(ctx, grip, finger, rel: rules.Relocation, note: str):
     return out
 
 
-def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, why):
+def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, why, placed=None):
     """A gait that restores the conditioning, as ``[(kind, finger, grip, theta, note)]``
-    for the lift, relocate and place events; None when no gait improves the state."""
+    for the lift, relocate and place events; None when no gait improves the state.
+    ``placed`` (a set) collects the fingers with a relocation that met the task."""
+    placed = set() if placed is None else placed
     T0 = ctx.evaluate(grip)[0].T
     blocking = _blocking(ctx, grip, trial, why)
     in_contact = [f for f in ctx.fingers if f in grip.sites]
@@ -305,6 +307,7 @@ def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, w
             rel = rules.relocate(ctx, lifted, f, grip.sites[f].position)  # from where it is
         if rel.grip is None:
             continue
+        placed.add(f)
         passes = _envelope(ctx, rules.move(ctx, rel.grip, ds)) is None
         T = ctx.evaluate(rel.grip)[0].T
         key = (passes, T)
@@ -338,8 +341,10 @@ def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, w
     return None
 
 
-def _relax(ctx: rules.Context, grip: rules.Grip, trial: rules.Move, why) -> tuple[str, str]:
-    """The requirement the task must relax, and why (one line each)."""
+def _relax(ctx: rules.Context, grip: rules.Grip, trial: rules.Move, why, placed=()):
+    """The requirement the task must relax, and why (one line each); ``placed``: the
+    fingers of which rule 1 found a relocation that meets the task (none let the step
+    pass)."""
     kind, note = why
     if kind == "manipulability":
         return "motion.min_manipulability", note
@@ -359,11 +364,13 @@ def _relax(ctx: rules.Context, grip: rules.Grip, trial: rules.Move, why) -> tupl
     lo, hi = ctx.hand.lower, ctx.hand.upper
     for b in blocking:
         idx = list(ctx.hand.finger(b).joint_indices)
-        at = [
-            ctx.hand.joint_names[i] for i in idx if min(theta[i] - lo[i], hi[i] - theta[i]) < 1e-3
-        ]
-        if at:
-            return f"joint limit {at[0]}", f"{note}; no relocation of {b} lets the step pass"
+        gap = {ctx.hand.joint_names[i]: min(theta[i] - lo[i], hi[i] - theta[i]) for i in idx}
+        near = min(gap, key=gap.get)
+        if gap[near] < 1e-3 or b in placed:
+            head = f"relocations of {b} meet the task but none" if b in placed else "no relocation"
+            return f"joint limit {near}", (
+                f"{note}; {head} lets the step pass ({near} {gap[near]:.3g} rad from its limit)"
+            )
     return "task.robustness", f"{note}; no relocation of {', '.join(blocking)} meets the task"
 
 
