@@ -387,3 +387,57 @@ def test_relax_names_the_joint_when_relocations_meet_the_task_but_do_not_help(pl
     assert (result.status, result.relax) == ("relax_task", f"joint limit {nearest}")
     assert "relocations of index meet the task" in result.message
     assert [e.kind for e in result.events] == []
+
+
+# -- the second example: a commanded push -----------------------------------------------------
+
+PUSH_TASK = EXAMPLES / "tasks" / "utah_mit_push_sphere.toml"
+
+
+@pytest.fixture(scope="module")
+def push_run():
+    from dexqp import manipulate
+    from dexqp.io.motion_file import load_manipulation
+
+    problem, motion, weights = load_manipulation(PUSH_TASK)
+    return problem, manipulate(problem, motion, weights)
+
+
+def test_the_sphere_is_pushed_1_cm_with_gaits(push_run):
+    """examples/tasks/utah_mit_push_sphere.toml: the centre of mass moves 1 cm along +y
+    (within the file's 0.2 mm), the object does not turn, at least one lift-relocate-place
+    gait, and every state checked here: force closure by the LP, joints within limits, the
+    contact points (forward kinematics) on their sites, a lifted subset in force closure, the
+    final grip meeting the task."""
+    from dexqp.grasp.metrics import wrench_points
+    from dexqp.grasp.wrench_set import deficiency
+
+    problem, result = push_run
+    assert result.status == "reached", result.message
+    assert result.gaits() >= 1
+    kinds = [e.kind for e in result.events]
+    for i, k in enumerate(kinds):
+        if k == "lift":
+            assert kinds[i : i + 3] == ["lift", "relocate", "place"]
+    final = result.states[-1]
+    assert final.object.matrix() == pytest.approx(np.eye(3), abs=1e-12)
+    assert np.linalg.norm(final.object.position - [0.0, 0.01, 0.0]) <= 2e-4
+    hand = problem.hand.hand
+    for st in result.states:
+        assert closure_of(problem, st), f"state {st.index}: not in force closure"
+        theta = np.array([st.q[n] for n in hand.joint_names])
+        assert np.all(theta >= hand.lower - 1e-9) and np.all(theta <= hand.upper + 1e-9)
+        q = hand.configuration(st.palm_position, st.palm_quaternion_xyzw, theta)
+        for c in st.contacts:  # no rotation: object frame = base frame less the shift
+            tip = pad_contact(hand, q, c.site, c.normal) - st.object.position
+            assert np.linalg.norm(tip - c.position) < 1e-4, (st.index, c.site)
+    for e in result.events:
+        if e.kind == "lift":
+            assert len(result.states[e.state].contacts) == len(problem.hand.fingers) - 1
+    assert len(final.contacts) == len(problem.hand.fingers)
+    W = wrench_points(
+        contacts_of(final), problem.contact.friction, problem.contact.cone_edges,
+        problem.center, problem.rho,
+    )  # fmt: skip
+    dp, dm = deficiency(W, problem.task.t_plus, problem.task.t_minus)
+    assert max(dp.max(), dm.max()) <= 1e-6
