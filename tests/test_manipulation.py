@@ -404,15 +404,16 @@ def push_run():
 
 
 def test_the_sphere_is_pushed_1_cm_with_gaits(push_run):
-    """examples/tasks/utah_mit_push_sphere.toml: the centre of mass moves 1 cm along +y
-    (within the file's 0.2 mm), the object does not turn, at least one lift-relocate-place
-    gait, and every state checked here: force closure by the LP, joints within limits, the
-    contact points (forward kinematics) on their sites, a lifted subset in force closure, the
-    final grip meeting the task."""
+    """examples/tasks/utah_mit_push_sphere.toml, the shipped hand with rolling pads (0.01 m):
+    the centre of mass moves 1 cm along +y (within the file's 0.2 mm), the object does not
+    turn, at least one lift-relocate-place gait, and every state checked here: force
+    closure by the LP, joints within limits, the pads' contact points (forward kinematics)
+    on their sites, a lifted subset in force closure, the final grip meeting the task."""
     from dexqp.grasp.metrics import wrench_points
     from dexqp.grasp.wrench_set import deficiency
 
     problem, result = push_run
+    assert min(problem.hand.hand.pad_radii) == pytest.approx(0.01)  # the rolling pads
     assert result.status == "reached", result.message
     assert result.gaits() >= 1
     kinds = [e.kind for e in result.events]
