@@ -134,9 +134,13 @@ def test_a_hold_no_grasp_can_meet_stalls_and_names_it():
     assert r.to_json()["hold"]["met"] is False
 
 
-def test_auto_hold_is_the_robustness_for_free_sites_only():
-    auto = problem_from_table(sphere_table("auto", robustness=0.7), ".")
-    assert auto.task.hold == pytest.approx(0.7)
+def test_auto_hold_is_the_robustness_up_to_the_validation_load():
+    from dexqp.planning.problem import AUTO_HOLD_MAX
+
+    low = problem_from_table(sphere_table("auto", robustness=0.3), ".")
+    assert low.task.hold == pytest.approx(0.3)
+    high = problem_from_table(sphere_table("auto", robustness=1.4), ".")
+    assert high.task.hold == pytest.approx(AUTO_HOLD_MAX)
     two = sphere_table("auto")
     two["sites"] = two["sites"][:2]
     assert problem_from_table(two, ".").task.hold == 0.0

@@ -68,16 +68,27 @@ def _ellipsoid(value) -> tuple[tuple[float, ...], ...]:
 AUTO_MIN_EPSILON = 0.1
 
 
+#: the largest passive-hold load [N per N] that ``task.hold = "auto"`` asks: ``dexqp
+#: validate``'s default protocol pushes m g = 1.47 N (0.15 kg) against a 3 N grip, 0.49 N
+#: per N. Measured (docs/validation.md, "Which criterion makes grasps hold"; 7 meshes, 20
+#: seeds, 4 free sites): at robustness 1.0 a hold of 1.0 converged in 93 of 120 feasible
+#: plans, 0.5 in 119 of 120, and both held 6/6 in 99 % at 4 N.
+AUTO_HOLD_MAX = 0.5
+
+
 def auto_hold(problem) -> float:
-    """``task.hold = "auto"``: the task's robustness ``Omega_R`` when the problem has no
+    """``task.hold = "auto"``: ``min(Omega_R, AUTO_HOLD_MAX)`` when the problem has no
     hand, requires force closure and has at least three sites; else 0 (off). At
     robustness R the wrench set resists R N per N of normal force along each axis when
     the contact forces are chosen for the load; "auto" asks the same of a passive squeeze
     whose contacts share the load as springs (:func:`dexqp.grasp.internal_forces.
-    passive_hold_margin`), which is what a grasp held by position servos does."""
+    passive_hold_margin`), which is what a grasp held by position servos does, up to the
+    load the default validation applies (:data:`AUTO_HOLD_MAX`)."""
     if problem.hand is not None or not problem.settings.require_force_closure:
         return 0.0
-    return float(problem.task.robustness) if len(problem.sites) >= 3 else 0.0
+    if len(problem.sites) < 3:
+        return 0.0
+    return min(float(problem.task.robustness), AUTO_HOLD_MAX)
 
 
 def auto_min_epsilon(problem) -> float:
