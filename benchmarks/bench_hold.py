@@ -95,6 +95,7 @@ def run_variant(
                     row[f"directions{tag}"] = "".join("H."[not d.held] for d in v.directions)
                     row[f"reason{tag}"] = v.reason
                     row[f"validate_cpu_s{tag}"] = time.process_time() - t1
+                    row[f"penetration_mm{tag}"] = 1e3 * v.penetration_m
             rows.append(row)
             print(json.dumps(row), flush=True)
     conv = [x for x in rows if x["status"] == "converged"]
@@ -106,12 +107,14 @@ def run_variant(
         count = sum(1 for x in conv if x[f"held{tag}"])
         held.append(f"{count}/{len(conv)} at {g:g} N")
     vcpu = [x["validate_cpu_s"] for x in conv]
+    depth = [x[f"penetration_mm{'' if g == grips[0] else f'@{g:g}'}"] for x in conv for g in grips]
     print(
         f"SUMMARY {label} (robustness {robustness}, squeeze {squeeze}): converged "
         f"{len(conv)}/{len(rows)}, held 6/6 {', '.join(held)}, distinct converged "
         f"{len(distinct)}; plan time median {np.median(times):.2f} s, total "
         f"{np.sum(times):.1f} s; validation CPU per grasp median "
-        f"{np.median(vcpu) if vcpu else float('nan'):.2f} s",
+        f"{np.median(vcpu) if vcpu else float('nan'):.2f} s; penetration at rest max "
+        f"{max(depth) if depth else float('nan'):.2f} mm",
         flush=True,
     )
 

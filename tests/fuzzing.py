@@ -405,11 +405,12 @@ def mutated_hand_tables(draw):
 
 def assert_cli_contract(status, out: str, err: str, command: str = "check") -> None:
     """Any input: valid (0), a computation that failed (1, one stderr line), a plan that
-    finished without converging (1, ``solve``: its status line on stdout, nothing on
-    stderr) or bad input (2, :func:`assert_one_error_line`); never a traceback."""
+    finished without converging (1, ``solve``: its status line on stdout, only warnings
+    on stderr) or bad input (2, :func:`assert_one_error_line`); never a traceback."""
+    warnings_only = all(line.startswith("dexqp: warning:") for line in err.splitlines())
     if status == 2:
         assert_one_error_line(status, out, err)
-    elif status == 1 and command == "solve" and not err:
+    elif status == 1 and command == "solve" and out and warnings_only:
         assert out.count("\n") == 1 and ": " in out, out
     elif status == 1:
         assert err.count("\n") == 1 and err.startswith("dexqp: "), err
