@@ -203,10 +203,16 @@ def test_fingertips_on_the_surface_and_joints_within_limits(run):
 
 
 def test_final_state_meets_the_task(run):
+    problem, result, _ = run
+    assert_final_state_meets_the_task(problem, result)
+
+
+def assert_final_state_meets_the_task(problem, result):
+    """Every finger on the object in the last state, its wrench set meeting the twelve
+    thresholds (an independent deficiency computation) and the contacts in closure."""
     from dexqp.grasp.metrics import wrench_points
     from dexqp.grasp.wrench_set import deficiency
 
-    problem, result, _ = run
     final = result.states[-1]
     assert len(final.contacts) == len(problem.hand.fingers)
     W = wrench_points(
@@ -409,9 +415,6 @@ def test_the_sphere_is_pushed_1_cm_with_gaits(push_run):
     turn, at least one lift-relocate-place gait, and every state checked here: force
     closure by the LP, joints within limits, the pads' contact points (forward kinematics)
     on their sites, a lifted subset in force closure, the final grip meeting the task."""
-    from dexqp.grasp.metrics import wrench_points
-    from dexqp.grasp.wrench_set import deficiency
-
     problem, result = push_run
     assert min(problem.hand.hand.pad_radii) == pytest.approx(0.01)  # the rolling pads
     assert result.status == "reached", result.message
@@ -435,10 +438,4 @@ def test_the_sphere_is_pushed_1_cm_with_gaits(push_run):
     for e in result.events:
         if e.kind == "lift":
             assert len(result.states[e.state].contacts) == len(problem.hand.fingers) - 1
-    assert len(final.contacts) == len(problem.hand.fingers)
-    W = wrench_points(
-        contacts_of(final), problem.contact.friction, problem.contact.cone_edges,
-        problem.center, problem.rho,
-    )  # fmt: skip
-    dp, dm = deficiency(W, problem.task.t_plus, problem.task.t_minus)
-    assert max(dp.max(), dm.max()) <= 1e-6
+    assert_final_state_meets_the_task(problem, result)
