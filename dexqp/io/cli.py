@@ -140,6 +140,13 @@ def summary(result) -> str:
             f"  epsilon L1 target {eps['target']:.4g} (task.min_epsilon): e = "
             f"{eps['value']:.4g}, {verdict}"
         )
+    hold = result.hold_json()
+    if hold is not None:
+        margin = "none (no squeeze)" if hold["margin"] is None else f"{hold['margin']:.4g} N per N"
+        lines.append(
+            f"  passive hold {hold['load']:.4g} N per N (task.hold): margin {margin}, "
+            f"{'met' if hold['met'] else 'short'}"
+        )
     if p.contact.center_of_mass is None and getattr(p.surface, "kind", "") == "mesh":
         lines.append("  centre of mass: computed from the closed mesh (uniform density)")
     lines.append("  sites:")

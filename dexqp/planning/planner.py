@@ -480,6 +480,8 @@ class Planner:
             msg = f"task met: all {count} deficiencies <= {st.tolerance:g} after {iterations} steps"
             if self.context.min_epsilon > 0:
                 msg += f", epsilon >= {self.context.min_epsilon:g}"
+            if self.context.hold > 0:
+                msg += f", passive hold {self.context.hold:g} N per N"
             return msg + f" ({note})" if note else msg
         if status == "stalled":
             if note and names:
