@@ -135,8 +135,10 @@ SITE_KEYS = {"name", "start", "fixed"}
 #: has the normal of whichever face it is on, which the planner's smooth interpolated
 #: normals do not see; a ball of this radius rolls over the edges with a continuous
 #: normal, the one the simulator gives. Measured (docs/validation.md, "Which criterion
-#: makes grasps hold"): with the passive-hold criterion, 24 of 28 converged grasps on
-#: meshes and analytic objects held 6/6 at 3 N against 15 of 30 on the smooth normals.
+#: makes grasps hold"): with the passive-hold criterion (3 seeds, 3 N), 24 of 28
+#: converged grasps on meshes and analytic objects held 6/6 against 15 of 30 on the
+#: smooth normals. From Python, ``MeshSurface`` is the smooth model and
+#: ``OffsetMeshSurface(mesh, r)`` the fingertip's: the default applies to task files.
 #: With a hand the fingers' own pads are the fingertips (``pad_radius``): 0.
 DEFAULT_FINGERTIP_RADIUS = 0.006
 PLANNER_KEYS = {f.name for f in fields(PlannerSettings)}
