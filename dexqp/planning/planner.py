@@ -68,6 +68,7 @@ from dexqp.planning.result import HistoryEntry, PlanResult, Timing
 from dexqp.planning.starts import check_backends, extra_starts, prepare, project_starts
 from dexqp.planning.state import PlanContext, PlanState, evaluate
 from dexqp.planning.step import StepProblem, build_step
+from dexqp.planning.terms import default_terms
 from dexqp.planning.strategies import (
     BackendPolicy,
     ClosurePhase,
@@ -79,6 +80,10 @@ from dexqp.planning.strategies import (
     hold_note,
     known_epsilon,
 )
+
+#: step QPs of the task alone that may bring a hold-climb step back to the thresholds
+#: (:meth:`Planner.restored`)
+RESTORATION_STEPS = 2
 
 #: the note of a plan that the paper-residual objective cannot take further
 RESIDUAL_NOTE = (
@@ -243,7 +248,7 @@ class Planner:
         if progress.iterations >= self.settings.max_iterations:
             progress.stop(self.iteration_limit(state, run))
             return state
-        state, qp = self.build(state, progress)
+        state, qp = self.build(state, progress, self.climbing(state, run))
         if qp is None:
             return state
         progress.iterations += 1
@@ -271,11 +276,19 @@ class Planner:
         return bool(np.any(state.deficiency > tol))
 
     def finishes(self, state: PlanState, run: Strategies) -> bool:
-        """The targets are met (and the hand is not polishing), or the closure phase has
-        reached closure on its way."""
+        """The targets are met (and the hand is not polishing, and the hold is not being
+        climbed), or the closure phase has reached closure on its way."""
         if run.polishing.active:
             return False
-        return state.targets_met or run.closure.reached_on_the_way(state)
+        if run.closure.reached_on_the_way(state):
+            return True
+        return state.targets_met and not self.climbing(state, run)
+
+    def climbing(self, state: PlanState, run: Strategies) -> bool:
+        """Whether the step climbs the passive hold (the hold row of
+        :class:`dexqp.planning.terms.HoldMargin`): no hand, the thresholds met, the hold
+        margin ``-inf < m < 0``, and the climb has not collapsed before in this run."""
+        return self.hand is None and state.hold_deficient and not run.closure.hold_exhausted
 
     def iteration_limit(self, state: PlanState, run: Strategies) -> Verdict:
         if not state.thresholds_met:
@@ -294,13 +307,16 @@ class Planner:
             return state
         return result
 
-    def build(self, state: PlanState, progress: Progress) -> tuple[PlanState, StepProblem | None]:
-        """The state with its wrench derivatives and the step QP there (timed); None for
-        the QP, with the run stopped, when the hand's terms cannot be built."""
+    def build(
+        self, state: PlanState, progress: Progress, hold: bool = False
+    ) -> tuple[PlanState, StepProblem | None]:
+        """The state with its wrench derivatives and the step QP there (timed; with the
+        hold row when ``hold``); None for the QP, with the run stopped, when the hand's
+        terms cannot be built."""
         t0 = time.perf_counter()
         state = state.with_derivatives()
         try:
-            qp = build_step(state)
+            qp = build_step(state, default_terms(state, hold))
         except SingularJacobian as exc:
             status = "converged" if state.thresholds_met else "stalled"
             progress.stop(
@@ -349,9 +365,14 @@ class Planner:
                 return None
         return evaluate(ctx, sites, q, state.targets, state.radius, "qp", bound=state.merit)
 
-    def accepts(self, state: PlanState, new: PlanState | None) -> bool:
-        """The merit decreased, and met thresholds stay met."""
-        if new is None or not new.merit < state.merit:
+    def accepts(self, state: PlanState, new: PlanState | None, climbing: bool = False) -> bool:
+        """The merit decreased, and met thresholds stay met; while the hold is climbed
+        (``climbing``): the thresholds stay met and the hold margin increases."""
+        if new is None:
+            return False
+        if climbing:
+            return new.thresholds_met and new.hold_margin > state.hold_margin
+        if not new.merit < state.merit:
             return False
         return not state.thresholds_met or new.thresholds_met
 
@@ -362,13 +383,18 @@ class Planner:
         if not self.moves(outcome):
             return state.with_radius(0.0), False  # the model sees no descent: search
         new = self.candidate(state, outcome)
-        if not self.accepts(state, new):
+        climbing = self.climbing(state, run)
+        if climbing and new is not None and not new.thresholds_met:
+            new = self.restored(new, run)
+        if not self.accepts(state, new, climbing):
             progress.rejected += 1
             step = outcome.step_norm
             return state.with_radius(0.25 * max(step, state.radius if step == 0 else 0.0)), False
         progress.record(new, outcome.step_norm, outcome.solve_time_s)
         if state.targets_met and run.polishing.done(progress.history):
             return self.apply(run.closure.finish(new), new, progress), True
+        if climbing:  # no stagnation rule: the climb ends when its trust region collapses
+            return new.with_radius(self.hold_radius(state, new, outcome)), True
         if run.stagnation is not None and run.stagnation.stagnated(new) and not new.targets_met:
             progress.stagnated = True
             progress.stop(
@@ -390,9 +416,42 @@ class Planner:
             return radius * 0.5
         return radius
 
+    def restored(self, new: PlanState, run: Strategies) -> PlanState | None:
+        """A hold-climb step's candidate that lost the thresholds, brought back by at most
+        :data:`RESTORATION_STEPS` step QPs of the task alone (no hold row; the
+        thresholds' curvature, which the climb's linear model misses, is what they lose
+        to); None when the thresholds stay unmet."""
+        ctx = self.context
+        for _ in range(RESTORATION_STEPS):
+            new = new.with_derivatives()
+            try:
+                ds, _ = run.backend.solve(build_step(new, default_terms(new)))
+            except (SolverFailure, SingularJacobian):
+                return None
+            new = evaluate(ctx, ctx.move(new.sites, ds), None, new.targets, new.radius, "qp")
+            if new.thresholds_met:
+                return new
+        return None
+
+    def hold_radius(self, state: PlanState, new: PlanState, outcome: StepOutcome) -> float:
+        """The trust region after an accepted step of the hold climb: as
+        :meth:`updated_radius`, with the ratio of the hold margin's gain to its
+        linearised gain ``g . y``."""
+        predicted = outcome.problem.predicted_hold(outcome.ds) - state.hold_margin
+        ratio = (new.hold_margin - state.hold_margin) / max(predicted, 1e-300)
+        radius = state.radius
+        if ratio > 0.75 and outcome.step_norm > 0.9 * radius:
+            return min(2.0 * radius, self.settings.trust_region_max * self.rho)
+        if ratio < 0.25:
+            return radius * 0.5
+        return radius
+
     def collapsed(self, state: PlanState, run: Strategies, progress: Progress) -> PlanState:
         """The trust region is below its minimum: finish if the targets are met, else the
-        pattern search; stalled when it finds nothing."""
+        pattern search; stalled when it finds nothing. A collapsed hold climb ends for
+        the run (the closure phase's raised targets follow, as without the climb)."""
+        if self.climbing(state, run):
+            run.closure.hold_exhausted = True
         if state.targets_met:
             return self.apply(run.closure.finish(state), state, progress)
         if run.stagnation is not None:  # a candidate: no search, the plan certifies later

@@ -156,6 +156,24 @@ class PlanContext:
         n = np.stack([s.normal for s in sites])
         return passive_hold_margin(p, n, self.mu, self.hold, self.center)
 
+    def hold_gradient(self, sites, step: float) -> np.ndarray:
+        """(2 n_free,) the gradient of the passive-hold margin m [N per N] with respect to
+        the free sites' tangent displacements in the step's units ``y = ds / rho``, by
+        central differences: ``dm/dy_(i,a) = (m(s + h rho e_ia) - m(s - h rho e_ia)) /
+        (2 h)``, each site moved along the surface by :meth:`move` (``step`` = h,
+        dimensionless). A component whose difference meets a set with no squeeze (m =
+        -inf) is 0. Costs 4 n_free SOCPs; needs ``hold > 0``."""
+        nf = int(self.free.sum())
+        g = np.zeros(2 * nf)
+        for col in range(2 * nf):
+            ds = np.zeros(2 * nf)
+            ds[col] = step * self.rho
+            up = self.hold_margin(self.move(sites, ds.reshape(nf, 2)))
+            down = self.hold_margin(self.move(sites, -ds.reshape(nf, 2)))
+            if np.isfinite(up) and np.isfinite(down):
+                g[col] = (up - down) / (2.0 * step)
+        return g
+
     @property
     def paper_objective(self) -> bool:
         """Whether the steps minimise the paper's residual (``planner.objective``)."""
@@ -236,6 +254,9 @@ class PlanState:
         radius: the trust-region radius [m] of the next step from this state.
         epsilon: the signed L1 epsilon e [N] (0 when the task asks none).
         epsilon_deficiency: ``max(0, t_e - e)`` [N] (0 when the task asks none).
+        hold_margin: the passive-hold margin m [N per N] (:meth:`PlanContext.hold_margin`)
+            when the task asks a hold and the state meets the thresholds, else None (not
+            computed: one SOCP).
         residual: ``w+ |E(T+)|^2 + w- |E(T-)|^2`` [N^2] against the targets with the
             paper-residual objective (0 with the deficiency objective: not computed).
         origin: what produced the state: "start", "qp" or "search".
@@ -262,6 +283,14 @@ class PlanState:
     epsilon: float = 0.0
     epsilon_deficiency: float = 0.0
     residual: float = 0.0
+    hold_margin: float | None = None
+
+    @property
+    def hold_deficient(self) -> bool:
+        """The thresholds are met, the hold is not, and a squeeze exists: ``-inf < m < 0``
+        (the hold can be climbed, :class:`dexqp.planning.terms.HoldMargin`)."""
+        m = self.hold_margin
+        return m is not None and np.isfinite(m) and m < 0
 
     @property
     def positions(self) -> np.ndarray:
@@ -290,6 +319,7 @@ class PlanState:
             supports=self.supports,
             manipulability_error=self.manipulability_error,
             epsilon=self.epsilon,
+            hold_margin=self.hold_margin,
         )
 
     def history_entry(self, iteration: int, step_norm: float, solve_time_s: float):
@@ -319,6 +349,7 @@ def evaluate(
     bound: float = np.inf,
     strict: bool = False,
     epsilon: float | None = None,
+    hold_margin: float | None = None,
 ) -> PlanState:
     """The state at ``sites`` (and q) against ``targets``: supports, deficiencies, Phi,
     the hand's error and the merit (module docstring).
@@ -327,6 +358,8 @@ def evaluate(
         supports: the supports if already known (the search computes them), else computed.
         manipulability_error: lambda_m |r|^2 if already known, else computed.
         epsilon: the signed epsilon e if already known, else computed (when asked).
+        hold_margin: the passive-hold margin if already known, else computed when the
+            task asks a hold and the thresholds are met.
         bound: a merit to beat: when the task part of the merit is already >= bound the
             hand's error (>= 0) is not computed and the merit is inf. A singular posture
             also gives inf (never move there), unless ``strict``: then
@@ -372,6 +405,9 @@ def evaluate(
                 if strict:
                     raise
                 manip = np.inf
+    thresholds_met = bool(np.all(supports >= context.thresholds - tol)) and de <= tol
+    if context.hold > 0 and thresholds_met and hold_margin is None:
+        hold_margin = context.hold_margin(sites)
     return PlanState(
         sites=sites,
         q=q,
@@ -382,7 +418,7 @@ def evaluate(
         + eps_objective,
         manipulability_error=manip,
         merit=task_merit + manip,
-        thresholds_met=bool(np.all(supports >= context.thresholds - tol)) and de <= tol,
+        thresholds_met=thresholds_met,
         targets_met=bool(np.all(delta <= tol)) and de <= tol,
         radius=radius,
         origin=origin,
@@ -391,4 +427,5 @@ def evaluate(
         epsilon=e,
         epsilon_deficiency=de,
         residual=residual,
+        hold_margin=hold_margin if thresholds_met else None,
     )

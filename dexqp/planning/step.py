@@ -63,7 +63,7 @@ from pathlib import Path
 import numpy as np
 
 from dexqp.planning.state import PlanState
-from dexqp.planning.terms import StepPoint, default_terms
+from dexqp.planning.terms import HoldMargin, StepPoint, default_terms
 from dexqp.solvers import QPResult, solve_with_policy
 
 
@@ -93,6 +93,9 @@ class StepProblem:
         epsilon_offsets, epsilon_slope: (F,) and (F, 2 n_free): the epsilon facets'
             linearised offsets ``b_f + slope_f . y`` [N] (``task.min_epsilon > 0``), or None.
         epsilon_target, epsilon_weight: t_e [N] and w_e (0 without an epsilon term).
+        hold_value, hold_slope: the passive-hold margin m [N per N] at the state and its
+            gradient (2 n_free,) in y (:class:`dexqp.planning.terms.HoldMargin`), or None
+            without the hold row.
     """
 
     P: np.ndarray
@@ -121,6 +124,13 @@ class StepProblem:
     epsilon_slope: np.ndarray | None = None
     epsilon_target: float = 0.0
     epsilon_weight: float = 0.0
+    hold_value: float | None = None
+    hold_slope: np.ndarray | None = None
+
+    def predicted_hold(self, ds: np.ndarray) -> float:
+        """The linearised hold margin ``m + g . (ds / rho)`` [N per N] (needs the row)."""
+        y = np.asarray(ds, dtype=float).reshape(-1) / self.rho
+        return float(self.hold_value + self.hold_slope @ y)
 
     def displacements(self, x: np.ndarray) -> np.ndarray:
         """(n_free, 2) tangent displacements ds [m] from a QP solution x."""
@@ -179,6 +189,7 @@ class StepProblem:
                     "linear_weight",
                     "epsilon_target",
                     "epsilon_weight",
+                    "hold_value",
                 ):
                     v = float(v)
                 elif f.name == "formulation":
@@ -201,7 +212,7 @@ def build_step(state: PlanState, terms=None) -> StepProblem:
     """
     if terms is None:
         terms = default_terms(state)
-    point = StepPoint.at(state)
+    point = StepPoint.at(state, hold=any(isinstance(t, HoldMargin) for t in terms))
     lay = point.layout
     nx, nz = lay.nx, lay.nz
     parts = [t.contribute(point) for t in terms]
@@ -264,6 +275,8 @@ def build_step(state: PlanState, terms=None) -> StepProblem:
         epsilon_slope=model.get("epsilon_slope"),
         epsilon_target=model.get("epsilon_target", 0.0),
         epsilon_weight=model.get("epsilon_weight", 0.0),
+        hold_value=model.get("hold_value"),
+        hold_slope=model.get("hold_slope"),
     )
 
 

@@ -171,6 +171,7 @@ class ClosurePhase:
         self.context = context
         self.stage = 0
         self.boost = 0.0  # [N] added to every threshold
+        self.hold_exhausted = False  # the run's hold climb has collapsed (planner)
 
     def reached_note(self) -> str:
         note = f"force closure reached after raising every threshold by {self.boost:.3g} N"

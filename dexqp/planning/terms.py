@@ -11,6 +11,8 @@ The step's variable is ``x = [y ; u ; lambda ; sigma]`` (:class:`StepLayout`):
                         with ``planner.objective = "paper_residual"`` D = 4 r, the
                         deficiencies along +-b of E(T+) and E(T-), :class:`PaperResidual`)
     sigma_e (0 or 1)    the slack of the epsilon deficiency (``task.min_epsilon > 0``) [N]
+    sigma_h (0 or 1)    the slack of the passive-hold deficiency (:class:`HoldMargin`,
+                        only while the thresholds are met and the hold is not) [N per N]
 
 and ``z = [y ; u]`` the motion variables. A term's :class:`Contribution` may hold
 
@@ -66,6 +68,14 @@ EPSILON_BAND = 0.5
 TRACK_WEIGHT = 1e2  # w_track of the fingertip coupling
 DAMPING = 1e-4  # weight of |u|^2 (u = dq / scale): keeps the redundant hand's QP well posed
 JOINT_STEP = 0.3  # [rad] trust box on joint steps and palm rotation in one QP
+#: h, the central-difference step of the hold margin's gradient in y = ds / rho
+#: (:class:`HoldMargin`)
+HOLD_FD_STEP = 1e-3
+#: the hold row aims at m = HOLD_AIM * L (L = task.hold) [N per N], above 0 so that the
+#: climb's last steps are not vanishingly short
+HOLD_AIM = 0.05
+#: w_h, the weight of the hold slack's square (:class:`HoldMargin`)
+HOLD_WEIGHT = 1e3
 
 
 @dataclass(frozen=True)
@@ -76,8 +86,9 @@ class StepLayout:
         n_free, nv, n_lambda: numbers of free sites, hand variables, pyramid weights.
         directions: D, the number of task directions (of slacks sigma).
         epsilon: 1 with the epsilon slack sigma_e (after sigma), else 0.
+        hold: 1 with the hold slack sigma_h (last), else 0.
         nz, nx: sizes of z = [y ; u] and of x.
-        y, u, lam, sigma: the slices of each block in x.
+        y, u, lam, sigma, eps, sigma_h: the slices of each block in x.
     """
 
     n_free: int
@@ -85,6 +96,7 @@ class StepLayout:
     n_lambda: int = 0
     directions: int = 12
     epsilon: int = 0
+    hold: int = 0
     nz: int = field(init=False)
     nx: int = field(init=False)
     y: slice = field(init=False)
@@ -92,20 +104,22 @@ class StepLayout:
     lam: slice = field(init=False)
     sigma: slice = field(init=False)
     eps: slice = field(init=False)
+    sigma_h: slice = field(init=False)
 
     def __post_init__(self):
         nz = 2 * self.n_free + self.nv
         m = self.directions
-        ne = self.epsilon
-        nx = nz + self.n_lambda + m + ne
+        ne, nh = self.epsilon, self.hold
+        nx = nz + self.n_lambda + m + ne + nh
         for name, value in (
             ("nz", nz),
             ("nx", nx),
             ("y", slice(0, 2 * self.n_free)),
             ("u", slice(2 * self.n_free, nz)),
             ("lam", slice(nz, nz + self.n_lambda)),
-            ("sigma", slice(nx - ne - m, nx - ne)),
-            ("eps", slice(nx - ne, nx)),
+            ("sigma", slice(nx - nh - ne - m, nx - nh - ne)),
+            ("eps", slice(nx - nh - ne, nx - nh)),
+            ("sigma_h", slice(nx - nh, nx)),
         ):
             object.__setattr__(self, name, value)
 
@@ -162,9 +176,10 @@ class StepPoint:
     residual_models: tuple | None = None
 
     @classmethod
-    def at(cls, state: PlanState) -> StepPoint:
+    def at(cls, state: PlanState, hold: bool = False) -> StepPoint:
         """The point of a state, with the layout its context asks for (pyramid
-        variables in the ``forces`` formulation, the hand's nv with a hand).
+        variables in the ``forces`` formulation, the hand's nv with a hand; the hold
+        slack with ``hold``).
 
         Raises :class:`dexqp.errors.SingularJacobian` when the hand's manipulability
         residual cannot be built."""
@@ -188,7 +203,9 @@ class StepPoint:
             D = ctx.directions
         m = D.shape[0]
         t_e = ctx.min_epsilon
-        layout = StepLayout(int(idx.size), nv, m * n * k if forces else 0, m, int(t_e > 0))
+        layout = StepLayout(
+            int(idx.size), nv, m * n * k if forces else 0, m, int(t_e > 0), int(hold)
+        )
         proj = np.einsum("jd,nkd->jnk", D, state.W)  # (m, n, k)
         if models is None:
             active = proj.argmax(axis=2)  # (m, n)
@@ -550,6 +567,41 @@ class EpsilonDeficiency:
 
 
 @dataclass(frozen=True)
+class HoldMargin:
+    """The slack sigma_h [N per N] of the passive-hold deficiency, while the state meets
+    the thresholds and its hold margin m < 0 (``task.hold``,
+    :meth:`dexqp.planning.state.PlanContext.hold_margin`), one row::
+
+        sigma_h >= margin - (m + g . y),    sigma_h >= 0,    cost w_h sigma_h^2
+
+    with g = dm/dy the margin's gradient by central differences of step
+    :data:`HOLD_FD_STEP` (:meth:`dexqp.planning.state.PlanContext.hold_gradient`, 4
+    n_free SOCPs). The margin is a max-min (piecewise smooth), so the row is a local
+    model only; the planner accepts a step of the climb only if the thresholds stay met
+    and m increases (:mod:`dexqp.planning.planner`)."""
+
+    weight: float = HOLD_WEIGHT
+    margin: float = 0.0
+    step: float = 0.0
+
+    def contribute(self, point: StepPoint) -> Contribution:
+        lay = point.layout
+        state = point.state
+        m = float(state.hold_margin)
+        g = point.context.hold_gradient(state.sites, self.step or HOLD_FD_STEP)
+        G = np.zeros((1, lay.nx))
+        G[0, lay.y] = -g
+        G[0, lay.sigma_h] = -1.0
+        return Contribution(
+            diagonal=_full(lay, lay.sigma_h, 2.0 * self.weight),
+            G=G,
+            h=np.array([m - self.margin]),
+            lb=_full(lay, lay.sigma_h, 0.0, -np.inf),
+            model={"hold_value": m, "hold_slope": g},
+        )
+
+
+@dataclass(frozen=True)
 class FrictionPyramid:
     """The ``forces`` formulation's pyramid weights: for every direction j and site i a
     contact force in the friction pyramid with normal force <= 1::
@@ -804,12 +856,14 @@ class LinkClearance:
         return _clearance_contribution(point, pad=False)
 
 
-def default_terms(state: PlanState) -> list:
+def default_terms(state: PlanState, hold: bool = False) -> list:
     """The planner's terms at a state, in the order the step stacks them: the task
     (:class:`TaskDeficiency`, or :class:`PaperResidual` with that objective), the
     pyramid (``forces``), regularisation, trust region, and with a hand the fingertip
     coupling, the manipulability residual (lambda_m > 0), damping, joint and torque
-    limits. keep_met is on when the state meets the thresholds."""
+    limits; with ``hold`` (the planner's hold climb: thresholds met, hold margin < 0)
+    the hold row (:class:`HoldMargin`). keep_met is on when the state meets the
+    thresholds."""
     ctx = state.context
     st = ctx.settings
     forces = st.formulation == "forces"
@@ -823,6 +877,8 @@ def default_terms(state: PlanState) -> list:
                 ctx.epsilon_weight, ctx.min_epsilon, st.margin, ctx.kappa, state.thresholds_met
             )
         )
+    if hold:
+        terms.append(HoldMargin(margin=max(st.margin, HOLD_AIM * ctx.hold)))
     if forces:
         terms.append(FrictionPyramid())
     terms += [Regularisation(st.regularization), TrustRegion()]
