@@ -68,7 +68,6 @@ from dexqp.planning.result import HistoryEntry, PlanResult, Timing
 from dexqp.planning.starts import check_backends, extra_starts, prepare, project_starts
 from dexqp.planning.state import PlanContext, PlanState, evaluate
 from dexqp.planning.step import StepProblem, build_step
-from dexqp.planning.terms import default_terms
 from dexqp.planning.strategies import (
     BackendPolicy,
     ClosurePhase,
@@ -80,6 +79,7 @@ from dexqp.planning.strategies import (
     hold_note,
     known_epsilon,
 )
+from dexqp.planning.terms import default_terms
 
 #: step QPs of the task alone that may bring a hold-climb step back to the thresholds
 #: (:meth:`Planner.restored`)
