@@ -150,3 +150,55 @@ def test_auto_hold_is_the_robustness_up_to_the_validation_load():
 def test_bad_hold_is_one_input_error(bad):
     with pytest.raises(InputError, match="task.hold"):
         problem_from_table(sphere_table(bad), ".")
+
+
+def perturbed_tetra_table(hold=1.5, robustness=0.3):
+    """Four sites on the 3 cm sphere near a regular tetrahedron (normals TETRA + 0.3 N(0,
+    I), seed 2): they meet the thresholds of robustness 0.3 but not a hold of 1.5 N per N
+    (the regular tetrahedron's margin there is +0.086, these sites' -0.28)."""
+    n = TETRA + 0.3 * np.random.default_rng(2).normal(size=(4, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    table = sphere_table(hold, robustness)
+    table["planner"]["guidance"] = "off"
+    table["sites"] = [{"name": f"s{i}", "start": (0.03 * v).tolist()} for i, v in enumerate(n)]
+    return table
+
+
+def start_state(problem):
+    from dexqp.planning.starts import prepare
+    from dexqp.planning.state import PlanContext, evaluate
+
+    ctx = PlanContext.from_problem(problem)
+    return ctx, evaluate(ctx, prepare(problem), None, ctx.thresholds, 1.0, "start")
+
+
+def test_hold_gradient_agrees_with_independent_differences():
+    ctx, state = start_state(problem_from_table(perturbed_tetra_table(), "."))
+    assert state.thresholds_met and state.hold_deficient
+    g = ctx.hold_gradient(state.sites, 1e-3)
+    assert np.linalg.norm(g) > 0.1  # the margin does change with the sites
+    # a second central difference at a third of the step
+    np.testing.assert_allclose(ctx.hold_gradient(state.sites, 3e-4), g, atol=0.02 * np.abs(g).max())
+    # the directional derivative along random moves of all four sites at once
+    rng = np.random.default_rng(0)
+    for _ in range(2):
+        d = rng.normal(size=g.size)
+        h = 5e-4 * ctx.rho
+        up = ctx.hold_margin(ctx.move(state.sites, (h * d).reshape(-1, 2)))
+        down = ctx.hold_margin(ctx.move(state.sites, (-h * d).reshape(-1, 2)))
+        assert (up - down) / (2 * 5e-4) == pytest.approx(g @ d, abs=0.03 * np.abs(g).sum())
+
+
+def test_planner_climbs_the_hold_from_sites_that_meet_the_thresholds():
+    problem = problem_from_table(perturbed_tetra_table(), ".")
+    _, state = start_state(problem)
+    assert state.thresholds_met and state.hold_margin < -0.1
+    r = plan(problem)
+    assert r.converged and r.iterations > 0
+    js = r.to_json()
+    p = np.array([s["position"] for s in js["sites"]])
+    n = np.array([s["normal"] for s in js["sites"]])
+    c = np.asarray(js["model"]["center_of_mass"])
+    again = passive_hold_margin(p, n, 0.5, 1.5, c)
+    assert again >= 0 and again == pytest.approx(js["hold"]["margin"], abs=1e-6)
+    assert max(r.deficiency_plus.max(), r.deficiency_minus.max()) <= 1e-6
