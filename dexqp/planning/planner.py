@@ -30,6 +30,14 @@ and climbs on towards the raised targets, never letting a met threshold fall bac
 until the sites are in closure (converged) or the raised targets cannot be met
 (stalled, with the reason).
 
+Hold climb. With a passive-hold load (``task.hold``) and no hand, a state that meets
+the thresholds with hold margin ``-inf < m < 0`` adds the hold row to its step QP
+(:class:`dexqp.planning.terms.HoldMargin`: ``m + g . y`` with g by central
+differences); such a step is accepted only if the thresholds stay met and m increases
+(a candidate that lost the thresholds is first restored by at most
+:data:`RESTORATION_STEPS` task-only step QPs), with no stagnation rule; when the
+climb's trust region collapses it ends for the run and the closure phase follows.
+
 A step QP the backend cannot solve quarters the trust radius (with
 ``planner.fallback_solver`` a second backend is tried first); five failures in a row
 stop the plan with the backend's message.

@@ -181,8 +181,9 @@ class ClosurePhase:
         """Why the sites fail force closure or the task's passive hold (``task.hold``;
         :func:`closure_note`, :func:`hold_note`), or "" when they pass both. A grasp
         whose wrench set is larger along every axis is stronger however its forces
-        come, so the same raises serve the hold: its margin has no derivative in the
-        step QP (docs/definitions.md, "Passive hold")."""
+        come, so the same raises serve the hold once the planner's hold climb (the hold
+        row of :class:`dexqp.planning.terms.HoldMargin`) has collapsed
+        (docs/definitions.md, "Passive hold")."""
         return closure_note(self.context, sites, epsilon) or hold_note(self.context, sites)
 
     def finish(self, state: PlanState) -> PlanState | Verdict:
