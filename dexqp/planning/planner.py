@@ -417,8 +417,13 @@ class Planner:
         it predicted badly."""
         predicted = outcome.problem.predicted_objective(outcome.ds, outcome.dq)
         ratio = (state.merit - new.merit) / max(state.merit - predicted, 1e-300)
-        radius = state.radius
-        if ratio > 0.75 and outcome.step_norm > 0.9 * radius:
+        return self.resized(state.radius, ratio, outcome.step_norm)
+
+    def resized(self, radius: float, ratio: float, step_norm: float) -> float:
+        """The trust radius [m] after an accepted step whose actual gain was ``ratio``
+        times the model's: doubled (up to ``planner.trust_region_max``) when the ratio is
+        above 0.75 and the step reached the boundary, halved below 0.25, else kept."""
+        if ratio > 0.75 and step_norm > 0.9 * radius:
             return min(2.0 * radius, self.settings.trust_region_max * self.rho)
         if ratio < 0.25:
             return radius * 0.5
@@ -447,12 +452,7 @@ class Planner:
         linearised gain ``g . y``."""
         predicted = outcome.problem.predicted_hold(outcome.ds) - state.hold_margin
         ratio = (new.hold_margin - state.hold_margin) / max(predicted, 1e-300)
-        radius = state.radius
-        if ratio > 0.75 and outcome.step_norm > 0.9 * radius:
-            return min(2.0 * radius, self.settings.trust_region_max * self.rho)
-        if ratio < 0.25:
-            return radius * 0.5
-        return radius
+        return self.resized(state.radius, ratio, outcome.step_norm)
 
     def collapsed(self, state: PlanState, run: Strategies, progress: Progress) -> PlanState:
         """The trust region is below its minimum: finish if the targets are met, else the
