@@ -33,7 +33,7 @@ class here with a ``contribute(point)`` method, added to :func:`default_terms`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -407,41 +407,20 @@ class TaskDeficiency:
         base, slope = point.support_model
         w = np.asarray(self.weights, dtype=float)
         t = np.asarray(point.state.targets, dtype=float)
-        m = lay.directions
-        G = np.zeros((m, lay.nx))
-        G[:, lay.y] = -slope
-        G[:, lay.sigma] = -np.eye(m)
+        G, h, sigma_ub = _deficiency_rows(lay, t, base, slope, self.margin, self.keep_met)
         plateau, p_base, p_slope, p_eps = point.plateau_model
         G[plateau, lay.y] = -p_slope[plateau]
+        sigma_ub[plateau] = np.inf
         if self.forces:
             proj = point.projections
             n, k = proj.shape[1:]
-            for j in range(m):  # lambda index (j, i, kk) -> nz + (j n + i) k + kk
+            for j in range(lay.directions):  # lambda index (j, i, kk) -> nz + (j n + i) k + kk
                 cols = lay.nz + (j * n + np.arange(n)[:, None]) * k + np.arange(k)[None, :]
                 if not plateau[j]:
                     G[j, cols.ravel()] = -proj[j].ravel()
-            h = -(t + self.margin - np.where(plateau, p_base, 0.0))
-        else:
-            h = -(t + self.margin - np.where(plateau, p_base, base))
-        sigma_ub = _filled(m, np.inf)
-        if self.keep_met:
-            sigma_ub = np.maximum(t + self.margin - np.minimum(base, t + 10.0 * self.margin), 0.0)
-            sigma_ub[plateau] = np.inf
+        h = -(t + self.margin - np.where(plateau, p_base, 0.0 if self.forces else base))
         w_row = np.where(plateau, PLATEAU_WEIGHT * p_eps * w, w)
-        return Contribution(
-            diagonal=_full(lay, lay.sigma, 2.0 * w_row),
-            linear=_full(lay, lay.sigma, self.kappa * w_row),
-            G=G,
-            h=h,
-            lb=_full(lay, lay.sigma, 0.0, -np.inf),
-            ub=_full(lay, lay.sigma, sigma_ub, np.inf),
-            model={
-                "thresholds": t,
-                "weights": w,
-                "margin": self.margin,
-                "linear_weight": self.kappa,
-            },
-        )
+        return _slack_contribution(lay, t, w_row, w, self.margin, self.kappa, G, h, sigma_ub)
 
 
 @dataclass(frozen=True)
@@ -479,16 +458,7 @@ class PaperResidual:
         w = np.concatenate(
             [np.full(mod.targets.size, float(ws)) for mod, ws in zip(models, self.weights)]
         )
-        m = lay.directions
-        G = np.zeros((m, lay.nx))
-        G[:, lay.y] = -slope
-        G[:, lay.sigma] = -np.eye(m)
-        h = -(tau + self.margin - base)
-        sigma_ub = _filled(m, np.inf)
-        if self.keep_met:
-            sigma_ub = np.maximum(
-                tau + self.margin - np.minimum(base, tau + 10.0 * self.margin), 0.0
-            )
+        G, h, sigma_ub = _deficiency_rows(lay, tau, base, slope, self.margin, self.keep_met)
         A_rows, b_rows = [], []
         idx = point.free_index
         for mod, ws in zip(models, self.weights):
@@ -496,22 +466,38 @@ class PaperResidual:
             A[:, lay.y] = np.sqrt(ws) * point.rho * mod.d_outside[:, idx].reshape(6, -1)
             A_rows.append(A)
             b_rows.append(-np.sqrt(ws) * mod.outside)
-        return Contribution(
-            diagonal=_full(lay, lay.sigma, 2.0 * w),
-            linear=_full(lay, lay.sigma, self.kappa * w),
-            A=np.concatenate(A_rows),
-            b=np.concatenate(b_rows),
-            G=G,
-            h=h,
-            lb=_full(lay, lay.sigma, 0.0, -np.inf),
-            ub=_full(lay, lay.sigma, sigma_ub, np.inf),
-            model={
-                "thresholds": tau,
-                "weights": w,
-                "margin": self.margin,
-                "linear_weight": self.kappa,
-            },
-        )
+        out = _slack_contribution(lay, tau, w, w, self.margin, self.kappa, G, h, sigma_ub)
+        return replace(out, A=np.concatenate(A_rows), b=np.concatenate(b_rows))
+
+
+def _deficiency_rows(lay, targets, base, slope, margin: float, keep_met: bool):
+    """The support rows of :class:`TaskDeficiency` and :class:`PaperResidual` over the
+    layout's D slacks: ``sigma_j >= t_j + margin - (h_j + slope_j . y)`` as ``G x <= h``,
+    and the slacks' upper bounds (infinite; with ``keep_met`` ``max(0, t_j + margin -
+    min(h_j, t_j + 10 margin))``, so a met row stays met). Returns (G, h, sigma_ub)."""
+    m = lay.directions
+    G = np.zeros((m, lay.nx))
+    G[:, lay.y] = -slope
+    G[:, lay.sigma] = -np.eye(m)
+    h = -(targets + margin - base)
+    sigma_ub = _filled(m, np.inf)
+    if keep_met:
+        sigma_ub = np.maximum(targets + margin - np.minimum(base, targets + 10.0 * margin), 0.0)
+    return G, h, sigma_ub
+
+
+def _slack_contribution(lay, targets, w_row, w, margin, kappa, G, h, sigma_ub) -> Contribution:
+    """The slacks' cost ``w_row sigma^2 + kappa w_row sigma`` (``sigma >= 0``, at most
+    ``sigma_ub``) with the rows (G, h), and the model record (targets [N], weights w)."""
+    return Contribution(
+        diagonal=_full(lay, lay.sigma, 2.0 * w_row),
+        linear=_full(lay, lay.sigma, kappa * w_row),
+        G=G,
+        h=h,
+        lb=_full(lay, lay.sigma, 0.0, -np.inf),
+        ub=_full(lay, lay.sigma, sigma_ub, np.inf),
+        model={"thresholds": targets, "weights": w, "margin": margin, "linear_weight": kappa},
+    )
 
 
 @dataclass(frozen=True)
