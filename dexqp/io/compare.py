@@ -25,7 +25,7 @@ import numpy as np
 
 from dexqp import limits as L
 from dexqp.errors import InputError, SolverFailure, SolverNotFound
-from dexqp.io.output import check_output, write_atomic, write_json_atomic
+from dexqp.io.output import check_output, write_json_atomic
 from dexqp.solvers import all_solvers, check_solver, recording
 
 SCHEMA = "dexqp.compare/1"
@@ -293,7 +293,7 @@ def compare(
 
 def plot_compare(result: CompareResult, path) -> None:
     """Box plot of every step QP's backend solve time [ms] per backend (log scale)."""
-    from dexqp.io.plotting import require_matplotlib
+    from dexqp.io.plotting import require_matplotlib, save_figure
 
     plt = require_matplotlib()
     recs = [r for r in result.records if r.step_solve_times_s]
@@ -308,11 +308,7 @@ def plot_compare(result: CompareResult, path) -> None:
     ax.set_ylabel("backend time per step QP [ms]")
     ax.set_title(f"{Path(result.task).name}: time per step per backend")
     ax.grid(True, axis="y", which="both", alpha=0.3)
-    fig.tight_layout()
-    try:
-        write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=120), "--plot")
-    finally:
-        plt.close(fig)
+    save_figure(fig, path, 120)
 
 
 def run_cli(args) -> int:

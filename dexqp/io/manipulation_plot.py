@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from dexqp.io.output import write_atomic
-from dexqp.io.plotting import require_matplotlib, set_equal, surface_grid
+from dexqp.io.plotting import require_matplotlib, save_figure, set_equal, surface_grid
 from dexqp.limits import shorten
 
 #: how each kind of event is drawn: (marker, colour, label)
@@ -109,11 +109,7 @@ def plot_m_space(result, path, title: str | None = None) -> None:
     ax2.legend(fontsize=7)
     ax2.set_title(f"{len(result.events)} events, {result.gaits()} gaits", fontsize=10)
     fig.suptitle(f"{title or 'manipulation'}: {result.status}")
-    fig.tight_layout()
-    try:
-        write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=100), "--plot")
-    finally:
-        plt.close(fig)
+    save_figure(fig, path, 100)
 
 
 def frame_states(n: int, max_frames: int) -> list[int]:

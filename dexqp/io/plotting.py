@@ -14,6 +14,18 @@ from dexqp.io.output import check_output, write_atomic
 from dexqp.limits import shorten
 
 
+def save_figure(fig, path: str, dpi: int) -> None:
+    """Lay out ``fig``, write it to ``path`` atomically (a PNG, ``--plot``'s file) at
+    ``dpi``, and close it whatever happens."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    try:
+        write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=dpi), "--plot")
+    finally:
+        plt.close(fig)
+
+
 def require_matplotlib():
     """Import matplotlib with the non-interactive Agg backend, or a clear InputError."""
     try:
@@ -167,11 +179,7 @@ def plot_result(result, path, title: str | None = None):
     ax2.set_ylabel("objective  sum w delta^2  [N^2]  (0 drawn at 1e-16)")
     ax2.grid(True, which="both", alpha=0.3)
     ax2.set_title(f"final objective {result.objective:.3g}")
-    fig.tight_layout()
-    try:
-        write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110), "--plot")
-    finally:
-        plt.close(fig)
+    save_figure(fig, path, 110)
 
 
 def plot_validation(validation, path: str) -> None:
@@ -196,8 +204,4 @@ def plot_validation(validation, path: str) -> None:
         f"{validation.result or 'result'}: {validation.held_count}/6 held "
         f"({validation.mode}, grip {validation.grip_force:g} N)"
     )
-    fig.tight_layout()
-    try:
-        write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110), "--plot")
-    finally:
-        plt.close(fig)
+    save_figure(fig, path, 110)
