@@ -483,7 +483,9 @@ class Planner:
             closure = closure_note(self.context, state.sites, known_epsilon(state))
         if closure:
             progress.status, progress.note = "stalled", closure
-        if progress.status == "converged" and (hold := hold_note(self.context, state.sites)):
+        if progress.status == "converged" and (
+            hold := hold_note(self.context, state.sites, state.hold_margin)
+        ):
             progress.status, progress.note = "stalled", hold
         if fallback := run.backend.summary():
             progress.note = (progress.note + "; " if progress.note else "") + fallback
@@ -529,7 +531,9 @@ class Planner:
             manipulability_error=None if q is None else state.manipulability_error,
             manipulability=manipulability,
             stagnated=progress.stagnated and status != "converged",
-            hold_margin=ctx.hold_margin(state.sites),
+            hold_margin=(
+                state.hold_margin if state.hold_margin is not None else ctx.hold_margin(state.sites)
+            ),
         )
 
     def _message(

@@ -83,10 +83,12 @@ def closure_note(context: PlanContext, sites, epsilon: float | None = None) -> s
     )
 
 
-def hold_note(context: PlanContext, sites) -> str:
+def hold_note(context: PlanContext, sites, margin: float | None = None) -> str:
     """Why the sites fail the task's passive-hold criterion (``task.hold``), or "" if they
-    pass (or the task asks none)."""
-    margin = context.hold_margin(sites)
+    pass (or the task asks none). ``margin``: the sites' passive-hold margin if known
+    (a state meeting the thresholds carries it), else computed (one SOCP)."""
+    if margin is None:
+        margin = context.hold_margin(sites)
     if margin is None or margin >= 0:
         return ""
     how = "no squeeze exists" if margin == float("-inf") else f"margin {margin:.3g} N per N"
@@ -177,20 +179,20 @@ class ClosurePhase:
         note = f"force closure reached after raising every threshold by {self.boost:.3g} N"
         return note + " (and the passive hold, task.hold)" if self.context.hold > 0 else note
 
-    def unmet(self, sites, epsilon: float | None = None) -> str:
+    def unmet(self, sites, epsilon: float | None = None, margin: float | None = None) -> str:
         """Why the sites fail force closure or the task's passive hold (``task.hold``;
         :func:`closure_note`, :func:`hold_note`), or "" when they pass both. A grasp
         whose wrench set is larger along every axis is stronger however its forces
         come, so the same raises serve the hold once the planner's hold climb (the hold
         row of :class:`dexqp.planning.terms.HoldMargin`) has collapsed
         (docs/definitions.md, "Passive hold")."""
-        return closure_note(self.context, sites, epsilon) or hold_note(self.context, sites)
+        return closure_note(self.context, sites, epsilon) or hold_note(self.context, sites, margin)
 
     def finish(self, state: PlanState) -> PlanState | Verdict:
         """The targets are met: converged if in force closure (and the passive hold is
         met); else the state against raised targets (with the initial trust radius), or
         stalled when every raise has been tried."""
-        closure = self.unmet(state.sites, known_epsilon(state))
+        closure = self.unmet(state.sites, known_epsilon(state), state.hold_margin)
         if not closure:
             return Verdict("converged", self.reached_note() if self.boost else None)
         if self.stage >= len(CLOSURE_BOOSTS):
@@ -207,7 +209,7 @@ class ClosurePhase:
         return (
             bool(self.boost)
             and state.thresholds_met
-            and not self.unmet(state.sites, known_epsilon(state))
+            and not self.unmet(state.sites, known_epsilon(state), state.hold_margin)
         )
 
     def search_exhausted(self, state: PlanState) -> Verdict | None:
@@ -215,7 +217,7 @@ class ClosurePhase:
         reached on the way, else stalled with the reason; None outside the phase."""
         if not (self.boost and state.thresholds_met):
             return None
-        closure = self.unmet(state.sites, known_epsilon(state))
+        closure = self.unmet(state.sites, known_epsilon(state), state.hold_margin)
         return Verdict("stalled" if closure else "converged", closure or self.reached_note())
 
 
