@@ -346,11 +346,12 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
     def value(idx):
         h = base + C[list(idx)].sum(axis=0)
         s, phi = scores(h[None], context.thresholds, context.weights)
-        e = signed_epsilon(np.concatenate([Wm[list(idx)].reshape(-1, 6), Wf]))
-        return min(float(s[0]), e / t_e), float(s[0]), float(phi[0]), e
+        hull = epsilon_model(np.concatenate([Wm[list(idx)].reshape(-1, 6), Wf])[None], level=t_e)
+        e = hull.value
+        return (min(float(s[0]), e / t_e), float(s[0]), float(phi[0]), e), hull.normals
 
     idx = list(c.indices)
-    best = value(idx)
+    best, _ = value(idx)
     for _ in range(EPSILON_SWAP_PASSES):
         improved = False
         for r in range(len(idx)):
@@ -376,12 +377,16 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
             for o in others:
                 allowed &= np.einsum("ij,ij->i", P - P[o], P - P[o]) >= d2
             ub[~allowed] = -np.inf
+            seen = SwapBound(np.concatenate([Wm[others].reshape(-1, 6), Wf]))
             for i in np.argsort(-ub, kind="stable"):
                 if ub[i] <= best[0] or hulls >= EPSILON_SWAP_HULLS:
                     break
+                if seen.bound(Wm[i]) / t_e <= best[0]:
+                    continue  # the facets of the swaps tried bound it below the best
                 trial = others[:r] + [int(i)] + others[r:]
-                found = value(trial)
+                found, normals_found = value(trial)
                 hulls += 1
+                seen.add(normals_found)
                 if found[0] > best[0]:
                     best, idx, improved = found, trial, True
         if not improved or best[0] >= 1.0:
@@ -399,6 +404,38 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
     )
     out._epsilon = e
     return out
+
+
+class SwapBound:
+    """An upper bound on the signed epsilon of the sets ``R + {i}`` (the rest R of a set
+    with one site replaced by sample point i) from the unit facet normals ``a`` of hulls
+    already built: ``e(R + {i}) <= max(0, min_a max(h_R(a), max_j a . w_ij))`` [N]
+    (the support of a set along a unit direction bounds its inscribed radius when the
+    origin is inside; else e < 0), with ``h_R(a)`` the rest's support along a. The
+    swaps of :func:`epsilon_swapped` are tried in the order of a first bound; each hull
+    built adds its low facets here, and a swap this bound puts at or below the best
+    found is skipped: no hull it would have built could have beaten the best."""
+
+    def __init__(self, rest: np.ndarray):
+        self.rest = np.asarray(rest, dtype=float).reshape(-1, 6)  # (m, 6) R's wrenches
+        self.normals = np.zeros((0, 6))
+        self.support = np.zeros(0)  # h_R(a) of each normal
+
+    def add(self, normals: np.ndarray) -> None:
+        """Keep the unit normals (F, 6) of a hull just built."""
+        a = np.asarray(normals, dtype=float).reshape(-1, 6)
+        if a.shape[0] == 0:
+            return
+        self.normals = np.concatenate([self.normals, a])
+        self.support = np.concatenate([self.support, (self.rest @ a.T).max(axis=0)])
+
+    def bound(self, W: np.ndarray) -> float:
+        """The bound [N] on ``e(R + {i})`` with ``W`` (k, 6) point i's wrenches (inf
+        before any hull)."""
+        if self.normals.shape[0] == 0:
+            return np.inf
+        h = np.maximum(self.support, (np.asarray(W).reshape(-1, 6) @ self.normals.T).max(axis=0))
+        return max(float(h.min()), 0.0)
 
 
 def with_epsilon(context: PlanContext, model, c: Candidate, fixed=()) -> Candidate:
