@@ -342,6 +342,21 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
     for p in fixed:
         free_mask &= np.einsum("ij,ij->i", P - p.position, P - p.position) >= d2
     t_e, hulls = context.min_epsilon, 0
+    memo, memo_key = None, None
+    if not fixed:  # sample points alone: the same swaps on every plan of the object
+        memo = model.memo("epsilon swaps", *params)
+        if len(memo) > EPSILON_MEMO_SIZE:
+            memo.clear()
+        memo_key = (
+            tuple(c.indices),
+            context.thresholds.tobytes(),
+            context.weights.tobytes(),
+            np.asarray(context.directions, dtype=float).tobytes(),
+            float(t_e),
+            float(d2),
+        )
+        if memo_key in memo:
+            return _swapped_candidate(context, model, starts, c, *memo[memo_key])
 
     def value(idx):
         h = base + C[list(idx)].sum(axis=0)
@@ -391,6 +406,14 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
                     best, idx, improved = found, trial, True
         if not improved or best[0] >= 1.0:
             break
+    if memo is not None:
+        memo[memo_key] = (tuple(idx), best)
+    return _swapped_candidate(context, model, starts, c, tuple(idx), best)
+
+
+def _swapped_candidate(context, model, starts, c: Candidate, idx: tuple, best) -> Candidate | None:
+    """The candidate of :func:`epsilon_swapped`'s answer: the sample points ``idx`` with
+    ``best`` = (score_e, score, Phi, e); None when they are ``c``'s own."""
     if tuple(idx) == tuple(c.indices):
         return None
     score_e, _, phi, e = best
@@ -398,7 +421,7 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
         None,
         "guided",
         score_e,
-        phi + context.epsilon_weight * max(0.0, t_e - e) ** 2,
+        phi + context.epsilon_weight * max(0.0, context.min_epsilon - e) ** 2,
         sample_locator(context, model, starts, tuple(idx)),
         tuple(idx),
     )
