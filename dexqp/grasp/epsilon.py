@@ -113,3 +113,42 @@ def epsilon_model(W, dW=None, level: float = np.inf) -> EpsilonModel:
     slopes = np.zeros((F, n, 2))
     np.add.at(slopes, (np.arange(F)[:, None], simplices // k), g)
     return EpsilonModel(value, b, a, slopes)
+
+
+def epsilon_bound(W, normals, rest_support=None) -> float:
+    """An upper bound [N] on the signed epsilon of the wrenches W (.., 6) from unit
+    directions ``normals`` (F, 6) (any unit vectors; the facet normals of hulls of
+    similar sets make it tight):
+
+        e(W) <= max(0, min_a h(a)),   h(a) = max_w a . w
+
+    (when the origin is inside the hull, e is its inscribed radius, at most the support
+    along any unit direction; else e < 0). ``rest_support``: (F,) supports along the
+    normals of wrenches taken together with W (the max is over both). inf without
+    normals."""
+    a = np.asarray(normals, dtype=float).reshape(-1, 6)
+    if a.shape[0] == 0:
+        return np.inf
+    h = (np.asarray(W, dtype=float).reshape(-1, 6) @ a.T).max(axis=0)
+    if rest_support is not None:
+        h = np.maximum(h, rest_support)
+    return max(float(h.min()), 0.0)
+
+
+class FacetStore:
+    """Unit facet normals (F, 6) of the hulls built so far, the most recent ``limit``
+    kept, for :func:`epsilon_bound` (a planner's pool of directions: the low facets of
+    one set of contacts often bound another's epsilon exactly)."""
+
+    def __init__(self, limit: int = 4096):
+        self.limit = int(limit)
+        self.normals = np.zeros((0, 6))
+
+    def add(self, normals) -> None:
+        a = np.asarray(normals, dtype=float).reshape(-1, 6)
+        if a.shape[0]:
+            self.normals = np.concatenate([self.normals, a])[-self.limit :]
+
+    def bound(self, W) -> float:
+        """:func:`epsilon_bound` of W with the stored normals."""
+        return epsilon_bound(W, self.normals)

@@ -53,7 +53,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from dexqp.geometry.surface import SurfacePoint
-from dexqp.grasp.epsilon import epsilon_model, signed_epsilon
+from dexqp.grasp.epsilon import FacetStore, epsilon_bound, epsilon_model, signed_epsilon
 from dexqp.planning.guidance import (
     START_PULL_LENGTH,
     order_key,
@@ -80,6 +80,9 @@ EPSILON_SWAP_HULLS = 256
 EPSILON_SWAP_PASSES = 3
 #: how many guided sets' epsilons an object model keeps (:func:`epsilon_of`; one float each)
 EPSILON_MEMO_SIZE = 1 << 16
+#: how many facet normals of the candidates' hulls an object model keeps for the epsilon
+#: bounds (:func:`facet_store`; a bound costs about 2 F k n flops: 0.1 ms at 4096)
+FACET_STORE_SIZE = 4096
 #: how many plain (unpulled) searches :func:`best_sets` keeps
 BEST_SETS_MEMO_SIZE = 16
 _BEST_SETS: OrderedDict[tuple, tuple] = OrderedDict()
@@ -270,39 +273,86 @@ def sample_locator(context: PlanContext, model, starts, indices):
     return locate
 
 
-def epsilon_of(context: PlanContext, model, c: Candidate, fixed=()) -> float:
+def candidate_wrenches(context: PlanContext, model, c: Candidate, fixed=()) -> np.ndarray:
+    """(m, 6) the primitive wrenches [N] of candidate ``c``: a guided set's from the
+    object model at its sample points and the ``fixed`` sites' own, a user start's at its
+    sites."""
+    if c.indices is None:
+        return context.wrenches(list(c.sites))[0].reshape(-1, 6)
+    k = context.problem.contact
+    params = (k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction)
+    W = model.wrenches(*params)[list(c.indices)].reshape(-1, 6)
+    if len(fixed):
+        W = np.concatenate([W, context.wrenches(list(fixed))[0].reshape(-1, 6)])
+    return W
+
+
+def facet_store(context: PlanContext, model) -> FacetStore:
+    """The object model's :class:`dexqp.grasp.epsilon.FacetStore` at the problem's
+    contact parameters and epsilon target: the facets ``b_f <= t_e`` of every hull the
+    candidates built (:func:`epsilon_of`, :func:`epsilon_swapped`), shared by the plans
+    of the object."""
+    k = context.problem.contact
+    params = (k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction)
+    memo = model.memo("epsilon facets", *params)
+    store = memo.get(float(context.min_epsilon))
+    if store is None:
+        store = memo[float(context.min_epsilon)] = FacetStore(FACET_STORE_SIZE)
+    return store
+
+
+def _known_epsilon(context: PlanContext, model, c: Candidate, fixed=()):
+    """(the model's memo of ``c``'s epsilon or None when it has none to keep, the
+    cached value or None)."""
+    if c._epsilon is not None:
+        return None, c._epsilon
+    if c.indices is None or len(fixed):
+        return None, None
+    k = context.problem.contact
+    params = (k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction)
+    memo = model.memo("epsilon", *params)
+    if len(memo) > EPSILON_MEMO_SIZE:
+        memo.clear()
+    e = memo.get(c.indices)
+    if e is not None:
+        c._epsilon = e
+    return memo, e
+
+
+def epsilon_of(context: PlanContext, model, c: Candidate, fixed=(), store=None) -> float:
     """The signed epsilon e [N] of candidate ``c`` (:func:`dexqp.grasp.epsilon.signed_epsilon`):
     a guided set's from the object model's primitive wrenches at its sample points and
     the ``fixed`` sites' own (no surface look-up), a user start's at its sites. Memoised
     on the candidate, and a guided set without fixed sites also in the object model
     (:meth:`dexqp.grasp.object_model.ObjectModel.memo`, by its sample points in order:
     the same points in the same order give qhull the same input, so the same value),
-    since the plans of one object meet the same good sets again."""
-    if c._epsilon is not None:
-        return c._epsilon
-    if c.indices is None:
-        W, _ = context.wrenches(list(c.sites))
+    since the plans of one object meet the same good sets again. ``store``: a
+    :class:`dexqp.grasp.epsilon.FacetStore` that keeps the hull's facets ``b_f <= t_e``."""
+    memo, e = _known_epsilon(context, model, c, fixed)
+    if e is not None:
+        return e
+    W = candidate_wrenches(context, model, c, fixed)
+    if store is None:
         c._epsilon = signed_epsilon(W)
-        return c._epsilon
-    k = context.problem.contact
-    params = (k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction)
-    Wm = model.wrenches(*params)
-    memo = None
-    if not len(fixed):  # a set of sample points alone: the same hull on every plan
-        memo = model.memo("epsilon", *params)
-        if len(memo) > EPSILON_MEMO_SIZE:
-            memo.clear()
-        e = memo.get(c.indices)
-        if e is not None:
-            c._epsilon = e
-            return e
-    W = Wm[list(c.indices)]
-    if len(fixed):
-        W = np.concatenate([W, context.wrenches(list(fixed))[0]])
-    c._epsilon = signed_epsilon(W)
+    else:
+        hull = epsilon_model(W[None], level=context.min_epsilon)
+        store.add(hull.normals)
+        c._epsilon = hull.value
     if memo is not None:
         memo[c.indices] = c._epsilon
     return c._epsilon
+
+
+def epsilon_upper(context: PlanContext, model, c: Candidate, fixed=(), store=None) -> float:
+    """An upper bound [N] on :func:`epsilon_of` without a hull: the value itself when it
+    is memoised, else the ``store``'s facet bound (:func:`dexqp.grasp.epsilon.
+    epsilon_bound`; inf without a store)."""
+    _, e = _known_epsilon(context, model, c, fixed)
+    if e is not None:
+        return e
+    if store is None:
+        return np.inf
+    return store.bound(candidate_wrenches(context, model, c, fixed))
 
 
 def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candidate | None:
@@ -342,6 +392,7 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
     for p in fixed:
         free_mask &= np.einsum("ij,ij->i", P - p.position, P - p.position) >= d2
     t_e, hulls = context.min_epsilon, 0
+    store = facet_store(context, model)
     memo, memo_key = None, None
     if not fixed:  # sample points alone: the same swaps on every plan of the object
         memo = model.memo("epsilon swaps", *params)
@@ -392,6 +443,8 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
             for o in others:
                 allowed &= np.einsum("ij,ij->i", P - P[o], P - P[o]) >= d2
             ub[~allowed] = -np.inf
+            # only this search's own hulls bound the swaps: what the budget of hulls buys
+            # must not depend on the plans before (the store's facets would skip more)
             seen = SwapBound(np.concatenate([Wm[others].reshape(-1, 6), Wf]))
             for i in np.argsort(-ub, kind="stable"):
                 if ub[i] <= best[0] or hulls >= EPSILON_SWAP_HULLS:
@@ -402,6 +455,7 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
                 found, normals_found = value(trial)
                 hulls += 1
                 seen.add(normals_found)
+                store.add(normals_found)
                 if found[0] > best[0]:
                     best, idx, improved = found, trial, True
         if not improved or best[0] >= 1.0:
@@ -431,45 +485,47 @@ def _swapped_candidate(context, model, starts, c: Candidate, idx: tuple, best) -
 
 class SwapBound:
     """An upper bound on the signed epsilon of the sets ``R + {i}`` (the rest R of a set
-    with one site replaced by sample point i) from the unit facet normals ``a`` of hulls
-    already built: ``e(R + {i}) <= max(0, min_a max(h_R(a), max_j a . w_ij))`` [N]
-    (the support of a set along a unit direction bounds its inscribed radius when the
-    origin is inside; else e < 0), with ``h_R(a)`` the rest's support along a. The
-    swaps of :func:`epsilon_swapped` are tried in the order of a first bound; each hull
-    built adds its low facets here, and a swap this bound puts at or below the best
+    with one site replaced by sample point i) from unit facet normals ``a`` of hulls
+    already built (:func:`dexqp.grasp.epsilon.epsilon_bound`): ``e(R + {i}) <= max(0,
+    min_a max(h_R(a), max_j a . w_ij))`` [N], ``h_R(a)`` the rest's support along a.
+    The swaps of :func:`epsilon_swapped` are tried in the order of a first bound; each
+    hull built adds its low facets here, and a swap this bound puts at or below the best
     found is skipped: no hull it would have built could have beaten the best."""
 
-    def __init__(self, rest: np.ndarray):
+    def __init__(self, rest: np.ndarray, normals=None):
         self.rest = np.asarray(rest, dtype=float).reshape(-1, 6)  # (m, 6) R's wrenches
         self.normals = np.zeros((0, 6))
         self.support = np.zeros(0)  # h_R(a) of each normal
+        if normals is not None:
+            self.add(normals)
 
     def add(self, normals: np.ndarray) -> None:
-        """Keep the unit normals (F, 6) of a hull just built."""
+        """Keep unit normals (F, 6)."""
         a = np.asarray(normals, dtype=float).reshape(-1, 6)
         if a.shape[0] == 0:
             return
         self.normals = np.concatenate([self.normals, a])
-        self.support = np.concatenate([self.support, (self.rest @ a.T).max(axis=0)])
+        if self.rest.shape[0]:
+            self.support = np.concatenate([self.support, (self.rest @ a.T).max(axis=0)])
+        else:
+            self.support = np.concatenate([self.support, np.full(a.shape[0], -np.inf)])
 
     def bound(self, W: np.ndarray) -> float:
         """The bound [N] on ``e(R + {i})`` with ``W`` (k, 6) point i's wrenches (inf
-        before any hull)."""
-        if self.normals.shape[0] == 0:
-            return np.inf
-        h = np.maximum(self.support, (np.asarray(W).reshape(-1, 6) @ self.normals.T).max(axis=0))
-        return max(float(h.min()), 0.0)
+        before any normal)."""
+        return epsilon_bound(W, self.normals, self.support)
 
 
-def with_epsilon(context: PlanContext, model, c: Candidate, fixed=()) -> Candidate:
+def with_epsilon(context: PlanContext, model, c: Candidate, fixed=(), store=None) -> Candidate:
     """``c`` rescored with the task's epsilon target t_e (``task.min_epsilon``): its
     epsilon e (:func:`epsilon_of`) is one more ratio of the score and one more term of
     Phi, as in the planner's objective::
 
         score_e = min(score, e / t_e),   Phi_e = Phi + w_e max(0, t_e - e)^2
 
-    so that score_e >= 1 says the set meets the thresholds and the epsilon target."""
-    e = epsilon_of(context, model, c, fixed)
+    so that score_e >= 1 says the set meets the thresholds and the epsilon target
+    (``store``: :func:`epsilon_of`'s)."""
+    e = epsilon_of(context, model, c, fixed, store)
     t = context.min_epsilon
     out = Candidate(
         c._sites,
@@ -481,6 +537,33 @@ def with_epsilon(context: PlanContext, model, c: Candidate, fixed=()) -> Candida
     )
     out._closure, out._epsilon = c._closure, e
     return out
+
+
+#: relative margin of the bounds that let a hull be skipped (:func:`rescored_best`,
+#: :func:`candidate_order`): a bound equal to the value up to round-off never decides
+BOUND_MARGIN = 1e-9
+
+
+def rescored_best(context: PlanContext, model, sets, room: int, fixed=(), store=None):
+    """The first ``room`` of ``sorted((with_epsilon(c) for c in sets), key=Candidate.key)``
+    (:func:`with_epsilon`), with a hull only for the sets that can be among them: the
+    sets are taken in the order of the bound ``min(score, u / t_e)`` on score_e (u:
+    :func:`epsilon_upper`), and the rest is skipped once the bound of the next is below
+    the ``room``-th best score_e found (it sorts behind them whatever its epsilon)."""
+    sets = list(sets)
+    if room <= 0:
+        return []
+    t_e = context.min_epsilon
+    bounds = [min(c.score, epsilon_upper(context, model, c, fixed, store) / t_e) for c in sets]
+    done: list[tuple[int, Candidate]] = []
+    for j in sorted(range(len(sets)), key=lambda j: -bounds[j]):
+        if len(done) >= room:
+            kth = sorted(done, key=lambda d: (d[1].key(), d[0]))[room - 1][1].score
+            if bounds[j] < kth - BOUND_MARGIN * abs(kth):
+                break
+        done.append((j, with_epsilon(context, model, sets[j], fixed, store)))
+    done.sort(key=lambda d: (d[1].key(), d[0]))
+    return [c for _, c in done[:room]]
 
 
 def holds(context: PlanContext, c: Candidate) -> bool:
@@ -535,6 +618,13 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
         return _order(context, user, guided(context, model, starts, count), count)
     fixed = [p for p, free in zip(starts, context.free) if not free]
     t_e = context.min_epsilon
+    store = facet_store(context, model) if t_e > 0 else None
+
+    def meets_epsilon(c: Candidate) -> bool:  # the facet bound first: a hull only if it may
+        if epsilon_upper(context, model, c, fixed, store) < t_e * (1.0 - BOUND_MARGIN):
+            return False
+        return epsilon_of(context, model, c, fixed, store) >= t_e
+
     seen: list[Candidate] = []
     pools: list[tuple[bool, list[Candidate]]] = []
     for pull in (True, False):
@@ -546,11 +636,7 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
         listed = _order(context, user, pool, count, closure=False)
         rest = sorted((c for c in pool if all(c is not o for o in listed)), key=Candidate.key)
         for c in listed + rest:
-            if (
-                c.score >= 1.0
-                and (t_e <= 0 or epsilon_of(context, model, c, fixed) >= t_e)
-                and holds(context, c)
-            ):
+            if c.score >= 1.0 and (t_e <= 0 or meets_epsilon(c)) and holds(context, c):
 
                 def tail(c=c, pool=pool):
                     order = _order(context, user, pool, count)
@@ -565,17 +651,16 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     if t_e <= 0:  # only the hold was asked, and no candidate meets it: the plain order
         return first if first is not None else _order(context, user, seen, count)
     first = None if first is None else first[0]
-    given, user = user, [with_epsilon(context, model, c, fixed) for c in user]
+    given, user = user, [with_epsilon(context, model, c, fixed, store) for c in user]
     unique = {c.indices: c for c in reversed(seen)}  # the first of equal sets
-    rescored = sorted(
-        (with_epsilon(context, model, c, fixed) for c in unique.values()), key=Candidate.key
-    )
+    room = max(0, count - len(user))  # how many guided sets the order takes (:func:`ordered`)
+    rescored = rescored_best(context, model, unique.values(), room, fixed, store)
     order = _order(context, user, rescored, count)
     if first is None:  # no pull: the one pool
         first = _order(context, given, seen, count)[0]
     if first.score >= 1.0:  # it meets the thresholds: only the epsilon is missing
         same = [o for o in order if o.indices == first.indices and o.source == first.source]
-        keep = same[0] if same else with_epsilon(context, model, first, fixed)
+        keep = same[0] if same else with_epsilon(context, model, first, fixed, store)
         order = [keep] + [o for o in order if o is not keep][: count - 1]
     swapped = epsilon_swapped(context, model, starts, order[0])
     if swapped is not None:  # the first candidate, swapped until it meets both
