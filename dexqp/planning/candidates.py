@@ -80,6 +80,9 @@ EPSILON_SWAP_HULLS = 256
 EPSILON_SWAP_PASSES = 3
 #: how many guided sets' epsilons an object model keeps (:func:`epsilon_of`; one float each)
 EPSILON_MEMO_SIZE = 1 << 16
+#: a known signed epsilon below minus this [N] says the origin is outside the hull (no
+#: force closure, :func:`meets_in_closure`; round-off is far below it)
+EPSILON_OUTSIDE = 1e-9
 #: how many facet normals of the candidates' hulls an object model keeps for the epsilon
 #: bounds (:func:`facet_store`; a bound costs about 2 F k n flops: 0.1 ms at 4096)
 FACET_STORE_SIZE = 4096
@@ -723,10 +726,16 @@ def meets_in_closure(context: PlanContext, c: Candidate) -> bool:
     if not context.settings.require_force_closure:
         return True
     if c._closure is None:
-        from dexqp.grasp.metrics import force_closure
+        from dexqp.grasp.metrics import epsilon_proves_closure, force_closure
 
         W, _ = context.wrenches(list(c.sites))
-        c._closure = bool(force_closure(W, distance=False).force_closure)
+        e = c._epsilon  # a known epsilon decides without the LP when it can
+        if e is not None and epsilon_proves_closure(W, e):
+            c._closure = True
+        elif e is not None and e < -EPSILON_OUTSIDE:
+            c._closure = False  # the origin lies outside the hull: no closure
+        else:
+            c._closure = bool(force_closure(W, distance=False).force_closure)
     return c._closure
 
 
