@@ -12,7 +12,7 @@ from conftest import random_points
 
 from dexqp.geometry.analytic import Ellipsoid, Sphere
 from dexqp.grasp.contact import Contacts
-from dexqp.grasp.epsilon import epsilon_model, signed_epsilon
+from dexqp.grasp.epsilon import FacetStore, epsilon_bound, epsilon_model, signed_epsilon
 from dexqp.grasp.metrics import epsilon_l1, force_closure
 from dexqp.planning.planner import plan
 from dexqp.planning.problem import ContactModel, GraspProblem, PlannerSettings, SiteSpec, Task
@@ -91,6 +91,49 @@ def test_level_keeps_the_facets_below_it():
     part = epsilon_model(W, dW, level=full.value + 0.1)
     assert part.offsets.size == np.sum(full.offsets <= full.value + 0.1) < full.offsets.size
     assert part.value == full.value
+
+
+def test_facet_bound_is_above_the_epsilon_and_tight_with_its_own_facets():
+    """epsilon_bound: the support along unit directions bounds the signed epsilon from
+    above (checked against each set's own hull, in closure and outside), reaches it with
+    the set's own lowest facet among the directions, and with ``rest_support`` is the
+    bound of the union (the rest's wrenches stacked in)."""
+    surface = Ellipsoid((0.05, 0.04, 0.03))
+    rng = np.random.default_rng(7)
+    sets = [wrenches(random_points(surface, 4, seed), np.zeros(3), 0.05) for seed in range(16)]
+    pool = np.concatenate([epsilon_model(W).normals for W in sets[8:]])
+    random = rng.normal(size=(200, 6))
+    random /= np.linalg.norm(random, axis=1, keepdims=True)
+    signs = set()
+    for W in sets[:8]:
+        e = signed_epsilon(W)
+        signs.add(e > 0)
+        for normals in (pool, random, pool[:5]):
+            assert epsilon_bound(W, normals) >= e - 1e-12
+        own = epsilon_model(W)
+        lowest = own.normals[np.argmin(own.offsets)][None]
+        assert epsilon_bound(W, np.concatenate([random, lowest])) == pytest.approx(
+            max(e, 0.0), rel=1e-9, abs=1e-12
+        )
+        V = W.reshape(-1, 6)
+        rest, point = V[:12], V[12:]
+        support = (rest @ pool.T).max(axis=0)
+        assert epsilon_bound(point, pool, support) == pytest.approx(
+            epsilon_bound(V, pool), rel=1e-12
+        )
+    assert signs == {True, False}  # sets in closure and not
+    assert epsilon_bound(sets[0], np.zeros((0, 6))) == np.inf
+
+
+def test_facet_store_keeps_the_most_recent_normals():
+    store = FacetStore(limit=5)
+    a = np.eye(6)
+    store.add(a[:3])
+    store.add(np.zeros((0, 6)))
+    store.add(a[3:])
+    np.testing.assert_array_equal(store.normals, a[1:])
+    W = np.array([[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], [-1.0, 0.5, 0.0, 0.0, 0.0, 0.0]])
+    assert store.bound(W) == pytest.approx(2.0)  # the least of the supports along e_2..e_6
 
 
 def problem_of(pts, surface, min_epsilon, **settings):

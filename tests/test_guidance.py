@@ -404,3 +404,119 @@ def test_epsilon_swaps_are_those_of_building_every_hull(monkeypatch):
     assert best > value(start.indices)  # the swaps do improve this start
     assert out is not None and list(out.indices) == idx
     assert out.score == pytest.approx(best, rel=1e-12)
+
+
+def epsilon_pools():
+    """(context, model, starts, user, the two pools' distinct sets) of the 4-site
+    ellipsoid with a task epsilon no set of the pools meets."""
+    from dexqp.grasp.object_model import ObjectModel
+    from dexqp.planning import candidates as cands
+    from dexqp.planning.starts import prepare
+    from dexqp.planning.state import PlanContext
+
+    problem = epsilon_problem(0.6)
+    ctx = PlanContext.from_problem(problem)
+    model = ObjectModel.build(problem.surface, 600, 0)
+    starts = prepare(problem)
+    user = [cands.scored(ctx, starts, "user")]
+    pools = [
+        cands.guided(ctx, model, starts, 8, keep=cands.EPSILON_POOL, pull=p) for p in (True, False)
+    ]
+    unique = {c.indices: c for c in reversed(pools[0] + pools[1])}
+    return ctx, model, starts, user, list(unique.values())
+
+
+def fresh(c):
+    """A copy of candidate c without its memos."""
+    from dexqp.planning.candidates import Candidate
+
+    return Candidate(c._sites, c.source, c.score, c.objective, c._locate, c.indices)
+
+
+@pytest.mark.parametrize("room", [1, 7])
+def test_rescored_best_is_the_head_of_the_full_sort(room, monkeypatch):
+    """rescored_best: the first ``room`` of every set rescored with its own hull and
+    sorted (computed here without a store or memo), while building fewer hulls when its
+    facet store bounds the others."""
+    from dexqp.grasp import epsilon as eps
+    from dexqp.grasp.epsilon import FacetStore, epsilon_model
+    from dexqp.planning import candidates as cands
+
+    ctx, model, starts, user, sets = epsilon_pools()
+    k = ctx.problem.contact
+    params = (k.friction, k.cone_edges, ctx.center, ctx.rho, k.torsional_friction)
+    model.memo("epsilon", *params).clear()
+    Wm = model.wrenches(*params)
+    full = sorted(
+        (
+            cands.Candidate(
+                c._sites,
+                c.source,
+                min(c.score, signed(Wm[list(c.indices)]) / 0.6),
+                c.objective + ctx.epsilon_weight * max(0.0, 0.6 - signed(Wm[list(c.indices)])) ** 2,
+                c._locate,
+                c.indices,
+            )
+            for c in sets
+        ),
+        key=cands.Candidate.key,
+    )
+    store = FacetStore()
+    for c in sets[::2]:  # the facets of half the sets' hulls, as earlier plans leave them
+        store.add(epsilon_model(Wm[list(c.indices)], level=0.6).normals)
+    model.memo("epsilon", *params).clear()
+    built = []
+    hull = eps._hull
+    monkeypatch.setattr(eps, "_hull", lambda V: built.append(1) or hull(V))
+    got = cands.rescored_best(ctx, model, [fresh(c) for c in sets], room, (), store)
+    assert [c.indices for c in got] == [c.indices for c in full[:room]]
+    assert [c.score for c in got] == pytest.approx([c.score for c in full[:room]], rel=1e-12)
+    assert len(built) < len(sets)
+
+
+def signed(W):
+    from dexqp.grasp.epsilon import signed_epsilon
+
+    return signed_epsilon(W)
+
+
+def test_a_known_epsilon_decides_closure_as_the_lp_does():
+    """meets_in_closure with the candidate's epsilon known (proof of closure, or the
+    origin outside the hull) gives the LP's verdict on the located sites."""
+    from dexqp.grasp.metrics import force_closure
+    from dexqp.planning import candidates as cands
+
+    ctx, model, starts, user, sets = epsilon_pools()
+    met = [c for c in sets if c.score >= 1.0]
+    verdicts = set()
+    for c in met:
+        a = fresh(c)
+        cands.epsilon_of(ctx, model, a)
+        lp = force_closure(ctx.wrenches(list(c.sites))[0], distance=False).force_closure
+        assert cands.meets_in_closure(ctx, a) == lp
+        verdicts.add((lp, a._epsilon > 0))
+    assert (True, True) in verdicts
+
+
+def test_swap_bound_is_above_the_epsilon_of_every_swap():
+    """SwapBound: with the facets of some swaps' hulls, its bound on e(R + {i}) is at
+    least the epsilon of that set's own hull, for every sample point i."""
+    from dexqp.grasp.epsilon import epsilon_model, signed_epsilon
+    from dexqp.planning import candidates as cands
+
+    ctx, model, starts, user, sets = epsilon_pools()
+    k = ctx.problem.contact
+    Wm = model.wrenches(k.friction, k.cone_edges, ctx.center, ctx.rho, k.torsional_friction)
+    others = list(sets[0].indices[1:])
+    rest = Wm[others].reshape(-1, 6)
+    bound = cands.SwapBound(rest)
+    assert bound.bound(Wm[0]) == np.inf
+    for i in range(0, len(Wm), 60):
+        bound.add(epsilon_model(np.concatenate([rest, Wm[i]])[None], level=0.6).normals)
+    tight = 0
+    for i in range(len(Wm)):
+        e = signed_epsilon(np.concatenate([rest, Wm[i]]))
+        b = bound.bound(Wm[i])
+        assert b >= e - 1e-12
+        tight += b < 0.6
+    assert tight  # the bound decides some swaps below the target

@@ -408,6 +408,8 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
             np.asarray(context.directions, dtype=float).tobytes(),
             float(t_e),
             float(d2),
+            EPSILON_SWAP_HULLS,
+            EPSILON_SWAP_PASSES,
         )
         if memo_key in memo:
             return _swapped_candidate(context, model, starts, c, *memo[memo_key])
