@@ -520,3 +520,45 @@ def test_swap_bound_is_above_the_epsilon_of_every_swap():
         assert b >= e - 1e-12
         tight += b < 0.6
     assert tight  # the bound decides some swaps below the target
+
+
+def test_lazy_epsilon_order_is_the_full_rescored_order():
+    """When no candidate meets the thresholds and the epsilon, candidate_order's first
+    candidate comes from the best rescored set alone and the rest when asked for: the
+    whole list is that of rescoring every set and ordering them (computed here as
+    :func:`candidate_order` did it at once), the swapped set first."""
+    from dexqp.planning import candidates as cands
+
+    ctx, model, starts, user, sets = epsilon_pools()
+    count = 8
+    pools = [
+        cands.guided(ctx, model, starts, count, keep=cands.EPSILON_POOL, pull=p)
+        for p in (True, False)
+    ]
+    seen = pools[0] + pools[1]
+    assert not any(
+        c.score >= 1 and cands.epsilon_of(ctx, model, c) >= 0.6 for c in user + seen
+    )  # the branch without a set meeting both
+    first = None
+    for pull, pool in zip((True, False), pools):
+        if not pull or any(cands.meets_in_closure(ctx, c) for c in pool):
+            first = cands._order(ctx, user, pool, count)[0]
+            break
+    rescored_user = [cands.with_epsilon(ctx, model, c) for c in user]
+    unique = {c.indices: c for c in reversed(seen)}
+    rescored = sorted(
+        (cands.with_epsilon(ctx, model, c) for c in unique.values()), key=cands.Candidate.key
+    )
+    expected = cands._order(ctx, rescored_user, rescored, count)
+    if first.score >= 1.0:
+        same = [o for o in expected if o.indices == first.indices and o.source == first.source]
+        keep = same[0] if same else cands.with_epsilon(ctx, model, first)
+        expected = [keep] + [o for o in expected if o is not keep][: count - 1]
+    swapped = cands.epsilon_swapped(ctx, model, starts, expected[0])
+    if swapped is not None:
+        expected = [swapped] + expected[: count - 1]
+    order = cands.candidate_order(ctx, model, starts, user, count)
+    assert isinstance(order, cands.CandidateOrder) and len(order._items) == 1
+    got = list(order)
+    assert [(c.source, c.indices) for c in got] == [(c.source, c.indices) for c in expected]
+    assert [c.score for c in got] == pytest.approx([c.score for c in expected], rel=1e-12)

@@ -625,10 +625,15 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     t_e = context.min_epsilon
     store = facet_store(context, model) if t_e > 0 else None
 
+    met_epsilon = []  # the candidates met the thresholds and the epsilon (not the hold)
+
     def meets_epsilon(c: Candidate) -> bool:  # the facet bound first: a hull only if it may
         if epsilon_upper(context, model, c, fixed, store) < t_e * (1.0 - BOUND_MARGIN):
             return False
-        return epsilon_of(context, model, c, fixed, store) >= t_e
+        if epsilon_of(context, model, c, fixed, store) < t_e:
+            return False
+        met_epsilon.append(c)
+        return True
 
     seen: list[Candidate] = []
     pools: list[tuple[bool, list[Candidate]]] = []
@@ -659,18 +664,33 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     given, user = user, [with_epsilon(context, model, c, fixed, store) for c in user]
     unique = {c.indices: c for c in reversed(seen)}  # the first of equal sets
     room = max(0, count - len(user))  # how many guided sets the order takes (:func:`ordered`)
-    rescored = rescored_best(context, model, unique.values(), room, fixed, store)
-    order = _order(context, user, rescored, count)
     if first is None:  # no pull: the one pool
         first = _order(context, given, seen, count)[0]
-    if first.score >= 1.0:  # it meets the thresholds: only the epsilon is missing
-        same = [o for o in order if o.indices == first.indices and o.source == first.source]
-        keep = same[0] if same else with_epsilon(context, model, first, fixed, store)
-        order = [keep] + [o for o in order if o is not keep][: count - 1]
-    swapped = epsilon_swapped(context, model, starts, order[0])
-    if swapped is not None:  # the first candidate, swapped until it meets both
-        order = [swapped] + order[: count - 1]
-    return order
+
+    def rescored_order(room):
+        rescored = rescored_best(context, model, unique.values(), room, fixed, store)
+        order = _order(context, user, rescored, count)
+        if first.score >= 1.0:  # it meets the thresholds: only the epsilon is missing
+            same = [o for o in order if o.indices == first.indices and o.source == first.source]
+            keep = same[0] if same else with_epsilon(context, model, first, fixed, store)
+            order = [keep] + [o for o in order if o is not keep][: count - 1]
+        return order
+
+    # no candidate meets the thresholds and the epsilon: no score_e reaches 1, the
+    # closure-first move keeps the rescored order, and its first candidate is the best of
+    # the user's and the best rescored set (room 1); the others only when asked for
+    head = rescored_order(min(room, 1) if not met_epsilon else room)
+    swapped = epsilon_swapped(context, model, starts, head[0])
+    if met_epsilon:
+        order = head
+        return [swapped] + order[: count - 1] if swapped is not None else order
+
+    def tail(swapped=swapped):
+        order = rescored_order(room)
+        return order[: count - 1] if swapped is not None else order[1:]
+
+    # the first candidate, swapped until it meets both
+    return CandidateOrder([swapped if swapped is not None else head[0]], tail)
 
 
 class CandidateOrder(Sequence):
