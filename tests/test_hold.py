@@ -189,6 +189,31 @@ def test_hold_gradient_agrees_with_independent_differences():
         assert (up - down) / (2 * 5e-4) == pytest.approx(g @ d, abs=0.03 * np.abs(g).sum())
 
 
+def test_hold_gradient_is_kept_for_the_same_sites(monkeypatch):
+    """The context's hold gradient at sites it has seen is the one computed there (no
+    SOCP), a new step or new sites are computed afresh, and a caller's change to the
+    answer does not change the kept one."""
+    from dexqp.planning import state as st
+
+    ctx, state = start_state(problem_from_table(perturbed_tetra_table(), "."))
+    g = ctx.hold_gradient(state.sites, 1e-3)
+    fresh = st.PlanContext.from_problem(ctx.problem)._hold_gradient(state.sites, 1e-3)
+    np.testing.assert_array_equal(g, fresh)
+    solves = []
+    margin = st.PlanContext.hold_margin
+    monkeypatch.setattr(
+        st.PlanContext, "hold_margin", lambda s, x: solves.append(1) or margin(s, x)
+    )
+    g[:] = 0.0
+    np.testing.assert_array_equal(ctx.hold_gradient(state.sites, 1e-3), fresh)
+    assert not solves
+    ctx.hold_gradient(state.sites, 3e-4)
+    assert len(solves) == 4 * int(ctx.free.sum())
+    moved = ctx.move(state.sites, np.full((int(ctx.free.sum()), 2), 1e-4))
+    ctx.hold_gradient(moved, 1e-3)
+    assert len(solves) == 8 * int(ctx.free.sum())
+
+
 def test_planner_climbs_the_hold_from_sites_that_meet_the_thresholds():
     problem = problem_from_table(perturbed_tetra_table(), ".")
     _, state = start_state(problem)

@@ -140,8 +140,8 @@ class FacetStore:
     kept, for :func:`epsilon_bound` (a planner's pool of directions: the low facets of
     one set of contacts often bound another's epsilon exactly)."""
 
-    def __init__(self, limit: int = 4096):
-        self.limit = int(limit)
+    def __init__(self, limit: int = 1024):
+        self.limit = max(int(limit), 1)
         self.normals = np.zeros((0, 6))
 
     def add(self, normals) -> None:

@@ -84,8 +84,10 @@ EPSILON_MEMO_SIZE = 1 << 16
 #: force closure, :func:`meets_in_closure`; round-off is far below it)
 EPSILON_OUTSIDE = 1e-9
 #: how many facet normals of the candidates' hulls an object model keeps for the epsilon
-#: bounds (:func:`facet_store`; a bound costs about 2 F k n flops: 0.1 ms at 4096)
-FACET_STORE_SIZE = 4096
+#: bounds (:func:`facet_store`). A bound costs about 2 F k n flops (30 us at 1024 for 4
+#: sites); measured over 80 plans (4 meshes, 4 sites, robustness 0.5 and 1.0): 2092 hulls
+#: without the store, 1669 at 512 normals, 1630 at 1024, 1567 at 4096
+FACET_STORE_SIZE = 1024
 #: how many plain (unpulled) searches :func:`best_sets` keeps
 BEST_SETS_MEMO_SIZE = 16
 _BEST_SETS: OrderedDict[tuple, tuple] = OrderedDict()

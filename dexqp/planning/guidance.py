@@ -178,6 +178,11 @@ class _Selector:
         self._CT = np.ascontiguousarray(self.C[:, self._pos].T)  # (P, N)
         self._tp = self.t[self._pos][:, None]  # (P, 1)
         self._buffer = np.empty_like(self._CT)
+        tp = self.t[self._pos]
+        # one threshold for every direction (a uniform robustness): the minimum of the
+        # sums divided once per row is the same number as the minimum of the quotients
+        # (rounding is monotone: a <= b gives fl(a / t) <= fl(b / t) for t > 0)
+        self._t_common = float(tp[0]) if tp.size and np.all(tp == tp[0]) else None
         if self.positions is not None and self.d2 > 0 and fixed_positions is not None:
             for p in np.asarray(fixed_positions, dtype=float).reshape(-1, 3):
                 self.free_mask &= self.far(p)
@@ -211,8 +216,11 @@ class _Selector:
         if self._CT.shape[0]:
             S = self._buffer  # (P, N), reused: a fresh array this size costs 5x the sums
             np.add(h[self._pos][:, None], self._CT, out=S)
-            np.divide(S, self._tp, out=S)
-            score = S.min(axis=0)[rows]
+            if self._t_common is not None:
+                score = S.min(axis=0)[rows] / self._t_common
+            else:
+                np.divide(S, self._tp, out=S)
+                score = S.min(axis=0)[rows]
         else:
             score = np.full(rows.size, np.inf)
         if rows.size > m:

@@ -47,6 +47,8 @@ from dexqp.planning.result import HistoryEntry
 
 #: what produced a state
 ORIGINS = ("start", "qp", "search")
+#: how many hold gradients a plan's context keeps (:meth:`PlanContext.hold_gradient`)
+HOLD_GRADIENT_MEMO = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,6 +83,9 @@ class PlanContext:
     objective: str = "deficiency"
     residual_weights: tuple[float, float] = (1.0, 1.0)
     hold: float = 0.0
+    # the last hold gradients (:meth:`hold_gradient`) by sites and step: a rejected step
+    # of the hold climb builds its next QP at the same sites
+    _hold_gradients: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def from_problem(cls, problem: GraspProblem) -> PlanContext:
@@ -162,7 +167,22 @@ class PlanContext:
         central differences: ``dm/dy_(i,a) = (m(s + h rho e_ia) - m(s - h rho e_ia)) /
         (2 h)``, each site moved along the surface by :meth:`move` (``step`` = h,
         dimensionless). A component whose difference meets a set with no squeeze (m =
-        -inf) is 0. Costs 4 n_free SOCPs; needs ``hold > 0``."""
+        -inf) is 0. Costs 4 n_free SOCPs; needs ``hold > 0``. The last
+        :data:`HOLD_GRADIENT_MEMO` gradients are kept (by the sites' frames and the step):
+        the same sites give the same differences."""
+        key = (float(step),) + tuple(
+            np.concatenate([p.position, p.normal, p.t1, p.t2]).tobytes() for p in sites
+        )
+        memo = self._hold_gradients
+        if key in memo:
+            return memo[key].copy()
+        g = self._hold_gradient(sites, step)
+        memo[key] = g.copy()
+        while len(memo) > HOLD_GRADIENT_MEMO:
+            memo.pop(next(iter(memo)))
+        return g
+
+    def _hold_gradient(self, sites, step: float) -> np.ndarray:
         nf = int(self.free.sum())
         g = np.zeros(2 * nf)
         for col in range(2 * nf):
