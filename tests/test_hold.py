@@ -214,6 +214,27 @@ def test_hold_gradient_is_kept_for_the_same_sites(monkeypatch):
     assert len(solves) == 8 * int(ctx.free.sum())
 
 
+def test_hold_margin_is_kept_for_the_same_sites(monkeypatch):
+    """The context's hold margin at sites it has seen is the SOCP's answer there without
+    a new SOCP; other sites solve their own."""
+    from dexqp.grasp import internal_forces
+    from dexqp.planning import state as st
+
+    first, state = start_state(problem_from_table(perturbed_tetra_table(), "."))
+    ctx = st.PlanContext.from_problem(first.problem)  # contexts that have seen no margin
+    fresh = st.PlanContext.from_problem(first.problem)
+    solves = []
+    margin = internal_forces.passive_hold_margin
+    monkeypatch.setattr(
+        internal_forces, "passive_hold_margin", lambda *a: solves.append(1) or margin(*a)
+    )
+    m = ctx.hold_margin(state.sites)
+    assert ctx.hold_margin(list(state.sites)) == m == fresh.hold_margin(state.sites)
+    assert len(solves) == 2  # ctx once, fresh once
+    moved = ctx.move(state.sites, np.full((int(ctx.free.sum()), 2), 1e-3))
+    assert ctx.hold_margin(moved) != m and len(solves) == 3
+
+
 def test_planner_climbs_the_hold_from_sites_that_meet_the_thresholds():
     problem = problem_from_table(perturbed_tetra_table(), ".")
     _, state = start_state(problem)

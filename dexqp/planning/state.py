@@ -47,8 +47,10 @@ from dexqp.planning.result import HistoryEntry
 
 #: what produced a state
 ORIGINS = ("start", "qp", "search")
-#: how many hold gradients a plan's context keeps (:meth:`PlanContext.hold_gradient`)
+#: how many hold gradients and hold margins a plan's context keeps
+#: (:meth:`PlanContext.hold_gradient`, :meth:`PlanContext.hold_margin`)
 HOLD_GRADIENT_MEMO = 4
+HOLD_MARGIN_MEMO = 8
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,6 +88,9 @@ class PlanContext:
     # the last hold gradients (:meth:`hold_gradient`) by sites and step: a rejected step
     # of the hold climb builds its next QP at the same sites
     _hold_gradients: dict = field(default_factory=dict, repr=False, compare=False)
+    # the last hold margins (:meth:`hold_margin`) by the sites' positions and normals: the
+    # candidate checked for the hold (dexqp.planning.candidates.holds) is the run's start
+    _hold_margins: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def from_problem(cls, problem: GraspProblem) -> PlanContext:
@@ -152,14 +157,22 @@ class PlanContext:
     def hold_margin(self, sites) -> float | None:
         """The passive-hold margin [N per N] at the sites
         (:func:`dexqp.grasp.internal_forces.passive_hold_margin` at the task's load
-        ``hold``), or None when the task asks none."""
+        ``hold``), or None when the task asks none. The last :data:`HOLD_MARGIN_MEMO` are
+        kept by the sites' positions and normals (all the margin depends on)."""
         if self.hold <= 0:
             return None
         from dexqp.grasp.internal_forces import passive_hold_margin
 
         p = np.stack([s.position for s in sites])
         n = np.stack([s.normal for s in sites])
-        return passive_hold_margin(p, n, self.mu, self.hold, self.center)
+        key = p.tobytes() + n.tobytes()
+        memo = self._hold_margins
+        if key in memo:
+            return memo[key]
+        m = memo[key] = passive_hold_margin(p, n, self.mu, self.hold, self.center)
+        while len(memo) > HOLD_MARGIN_MEMO:
+            memo.pop(next(iter(memo)))
+        return m
 
     def hold_gradient(self, sites, step: float) -> np.ndarray:
         """(2 n_free,) the gradient of the passive-hold margin m [N per N] with respect to
