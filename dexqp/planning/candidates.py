@@ -78,6 +78,8 @@ EPSILON_POOL = 32
 #: thresholds and the epsilon
 EPSILON_SWAP_HULLS = 256
 EPSILON_SWAP_PASSES = 3
+#: how many swaps' bounds :func:`epsilon_swapped` computes at once (:class:`SwapBound`)
+SWAP_BOUND_CHUNK = 32
 #: how many guided sets' epsilons an object model keeps (:func:`epsilon_of`; one float each)
 EPSILON_MEMO_SIZE = 1 << 16
 #: a known signed epsilon below minus this [N] says the origin is outside the hull (no
@@ -453,10 +455,15 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
             # only this search's own hulls bound the swaps: what the budget of hulls buys
             # must not depend on the plans before (the store's facets would skip more)
             seen = SwapBound(np.concatenate([Wm[others].reshape(-1, 6), Wf]))
-            for i in np.argsort(-ub, kind="stable"):
+            ranked = np.argsort(-ub, kind="stable")
+            chunk, chunk_at, version = np.zeros(0), 0, -1  # bounds of ranked[chunk_at:]
+            for pos, i in enumerate(ranked):
                 if ub[i] <= best[0] or hulls >= EPSILON_SWAP_HULLS:
                     break
-                if seen.bound(Wm[i]) / t_e <= best[0]:
+                if version != seen.version or pos >= chunk_at + chunk.size:
+                    chunk_at, version = pos, seen.version  # the next points' bounds at once
+                    chunk = seen.bounds(Wm[ranked[pos : pos + SWAP_BOUND_CHUNK]])
+                if chunk[pos - chunk_at] / t_e <= best[0]:
                     continue  # the facets of the swaps tried bound it below the best
                 trial = others[:r] + [int(i)] + others[r:]
                 found, normals_found = value(trial)
@@ -499,12 +506,11 @@ class SwapBound:
     hull built adds its low facets here, and a swap this bound puts at or below the best
     found is skipped: no hull it would have built could have beaten the best."""
 
-    def __init__(self, rest: np.ndarray, normals=None):
+    def __init__(self, rest: np.ndarray):
         self.rest = np.asarray(rest, dtype=float).reshape(-1, 6)  # (m, 6) R's wrenches
         self.normals = np.zeros((0, 6))
         self.support = np.zeros(0)  # h_R(a) of each normal
-        if normals is not None:
-            self.add(normals)
+        self.version = 0  # how many times normals were added
 
     def add(self, normals: np.ndarray) -> None:
         """Keep unit normals (F, 6)."""
@@ -512,6 +518,7 @@ class SwapBound:
         if a.shape[0] == 0:
             return
         self.normals = np.concatenate([self.normals, a])
+        self.version += 1
         if self.rest.shape[0]:
             self.support = np.concatenate([self.support, (self.rest @ a.T).max(axis=0)])
         else:
@@ -521,6 +528,14 @@ class SwapBound:
         """The bound [N] on ``e(R + {i})`` with ``W`` (k, 6) point i's wrenches (inf
         before any normal)."""
         return epsilon_bound(W, self.normals, self.support)
+
+    def bounds(self, W: np.ndarray) -> np.ndarray:
+        """(c,) :meth:`bound` of c points at once, ``W`` (c, k, 6)."""
+        W = np.asarray(W, dtype=float)
+        if self.normals.shape[0] == 0:
+            return np.full(W.shape[0], np.inf)
+        h = np.maximum((W @ self.normals.T).max(axis=1), self.support)  # (c, F)
+        return np.maximum(h.min(axis=1), 0.0)
 
 
 def with_epsilon(context: PlanContext, model, c: Candidate, fixed=(), store=None) -> Candidate:
