@@ -514,9 +514,11 @@ def test_swap_bound_is_above_the_epsilon_of_every_swap():
     for i in range(0, len(Wm), 60):
         bound.add(epsilon_model(np.concatenate([rest, Wm[i]])[None], level=0.6).normals)
     tight = 0
+    at_once = bound.bounds(Wm)  # every point in one product: the same bounds
     for i in range(len(Wm)):
         e = signed_epsilon(np.concatenate([rest, Wm[i]]))
         b = bound.bound(Wm[i])
+        assert at_once[i] == pytest.approx(b, rel=1e-12, abs=1e-15)
         assert b >= e - 1e-12
         tight += b < 0.6
     assert tight  # the bound decides some swaps below the target
