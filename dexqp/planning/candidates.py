@@ -35,6 +35,8 @@ set that meets the thresholds and the epsilon first (the epsilon from the object
 model's wrenches at the set's sample points, one hull a set, checked lazily), or, when
 none does, rescores every candidate by ``min(score, e / t_e)`` (:func:`with_epsilon`)
 and improves the first one by 1-swaps of its sample points (:func:`epsilon_swapped`).
+A hull is built only where an upper bound on the epsilon from facets already known
+(:func:`dexqp.grasp.epsilon.epsilon_bound`) leaves the answer open.
 A set meeting the epsilon is in force closure (the epsilon proves it,
 :func:`dexqp.grasp.metrics.epsilon_proves_closure`): no closure LP is needed to put it
 first, and the candidates behind it are ordered only when asked for
@@ -628,9 +630,17 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     When no set meets both, the first candidate of the rescored order is improved by
     1-swaps of its sample points for score_e (:func:`epsilon_swapped`, a bounded number
     of hulls); the swapped set, when better, goes first (it has the best score_e found,
-    the order's own key), the others keep their order behind it. Measured on blob_848 at
-    robustness 1.0 (4 sites, 10 seeded starts): 10 of 10 converge from the first
-    candidate, against 7 of 10 after 2-8 candidates without it (benchmarks/RESULTS.md).
+    the order's own key), the others keep their order behind it, computed only when the
+    plan asks for them (no score_e then reaches 1, so the closure-first move keeps the
+    rescored order and its first candidate needs only the best rescored set). Measured
+    on blob_848 at robustness 1.0 (4 sites, 10 seeded starts): 10 of 10 converge from
+    the first candidate, against 7 of 10 after 2-8 candidates without it
+    (benchmarks/RESULTS.md).
+
+    Hulls that cannot change the answer are skipped: a candidate's epsilon is bounded
+    above by the facets of the object's earlier hulls (:func:`facet_store`,
+    :func:`epsilon_upper`), so a set whose bound is below t_e is not checked further,
+    and the rescored order is built best bound first (:func:`rescored_best`).
 
     With a passive-hold load (``task.hold > 0``) the same pools are searched for the
     first candidate that meets the thresholds, the epsilon (if asked) and the hold
