@@ -564,3 +564,28 @@ def test_lazy_epsilon_order_is_the_full_rescored_order():
     got = list(order)
     assert [(c.source, c.indices) for c in got] == [(c.source, c.indices) for c in expected]
     assert [c.score for c in got] == pytest.approx([c.score for c in expected], rel=1e-12)
+
+
+@pytest.mark.parametrize("common", [True, False])
+def test_selector_scores_are_those_of_scores(common):
+    """_Selector.best ranks by the very numbers of ``scores`` (h + C row by row), with one
+    threshold for every direction (the minimum divided once) and with several."""
+    from dexqp.planning.guidance import _Selector, scores
+
+    rng = np.random.default_rng(3)
+    C = rng.uniform(0.0, 1.0, size=(500, 12))
+    t = np.full(12, 0.7) if common else rng.uniform(0.2, 1.2, size=12)
+    t[3] = 0.0  # a direction the task does not ask
+    w = rng.uniform(0.5, 2.0, size=12)
+    sel = _Selector(C, t, w, None, None, None, 0.0)
+    assert (sel._t_common is not None) == common
+    h = C[7] + C[42]
+    allowed = np.ones(500, dtype=bool)
+    allowed[[7, 42]] = False
+    rows, H, s, phi = sel.best(h, allowed, 10)
+    ref_s, ref_phi = scores(h + C, t, w)
+    ref_s[~allowed] = -np.inf
+    order = np.lexsort((ref_phi, -ref_s))[:10]
+    np.testing.assert_array_equal(rows, order)
+    np.testing.assert_array_equal(s, ref_s[order])  # bit for bit
+    np.testing.assert_allclose(phi, ref_phi[order], rtol=1e-12)
