@@ -35,6 +35,8 @@ set that meets the thresholds and the epsilon first (the epsilon from the object
 model's wrenches at the set's sample points, one hull a set, checked lazily), or, when
 none does, rescores every candidate by ``min(score, e / t_e)`` (:func:`with_epsilon`)
 and improves the first one by 1-swaps of its sample points (:func:`epsilon_swapped`).
+A hull is built only where an upper bound on the epsilon from facets already known
+(:func:`dexqp.grasp.epsilon.epsilon_bound`) leaves the answer open.
 A set meeting the epsilon is in force closure (the epsilon proves it,
 :func:`dexqp.grasp.metrics.epsilon_proves_closure`): no closure LP is needed to put it
 first, and the candidates behind it are ordered only when asked for
@@ -53,7 +55,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from dexqp.geometry.surface import SurfacePoint
-from dexqp.grasp.epsilon import epsilon_model, signed_epsilon
+from dexqp.grasp.epsilon import FacetStore, epsilon_bound, epsilon_model, signed_epsilon
 from dexqp.planning.guidance import (
     START_PULL_LENGTH,
     order_key,
@@ -78,8 +80,18 @@ EPSILON_POOL = 32
 #: thresholds and the epsilon
 EPSILON_SWAP_HULLS = 256
 EPSILON_SWAP_PASSES = 3
+#: how many swaps' bounds :func:`epsilon_swapped` computes at once (:class:`SwapBound`)
+SWAP_BOUND_CHUNK = 32
 #: how many guided sets' epsilons an object model keeps (:func:`epsilon_of`; one float each)
 EPSILON_MEMO_SIZE = 1 << 16
+#: a known signed epsilon below minus this [N] says the origin is outside the hull (no
+#: force closure, :func:`meets_in_closure`; round-off is far below it)
+EPSILON_OUTSIDE = 1e-9
+#: how many facet normals of the candidates' hulls an object model keeps for the epsilon
+#: bounds (:func:`facet_store`). A bound costs about 2 F k n flops (30 us at 1024 for 4
+#: sites); measured over 80 plans (4 meshes, 4 sites, robustness 0.5 and 1.0): 2092 hulls
+#: without the store, 1669 at 512 normals, 1630 at 1024, 1567 at 4096
+FACET_STORE_SIZE = 1024
 #: how many plain (unpulled) searches :func:`best_sets` keeps
 BEST_SETS_MEMO_SIZE = 16
 _BEST_SETS: OrderedDict[tuple, tuple] = OrderedDict()
@@ -270,39 +282,86 @@ def sample_locator(context: PlanContext, model, starts, indices):
     return locate
 
 
-def epsilon_of(context: PlanContext, model, c: Candidate, fixed=()) -> float:
+def candidate_wrenches(context: PlanContext, model, c: Candidate, fixed=()) -> np.ndarray:
+    """(m, 6) the primitive wrenches [N] of candidate ``c``: a guided set's from the
+    object model at its sample points and the ``fixed`` sites' own, a user start's at its
+    sites."""
+    if c.indices is None:
+        return context.wrenches(list(c.sites))[0].reshape(-1, 6)
+    k = context.problem.contact
+    params = (k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction)
+    W = model.wrenches(*params)[list(c.indices)].reshape(-1, 6)
+    if len(fixed):
+        W = np.concatenate([W, context.wrenches(list(fixed))[0].reshape(-1, 6)])
+    return W
+
+
+def facet_store(context: PlanContext, model) -> FacetStore:
+    """The object model's :class:`dexqp.grasp.epsilon.FacetStore` at the problem's
+    contact parameters and epsilon target: the facets ``b_f <= t_e`` of every hull the
+    candidates built (:func:`epsilon_of`, :func:`epsilon_swapped`), shared by the plans
+    of the object."""
+    k = context.problem.contact
+    params = (k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction)
+    memo = model.memo("epsilon facets", *params)
+    store = memo.get(float(context.min_epsilon))
+    if store is None:
+        store = memo[float(context.min_epsilon)] = FacetStore(FACET_STORE_SIZE)
+    return store
+
+
+def _known_epsilon(context: PlanContext, model, c: Candidate, fixed=()):
+    """(the model's memo of ``c``'s epsilon or None when it has none to keep, the
+    cached value or None)."""
+    if c._epsilon is not None:
+        return None, c._epsilon
+    if c.indices is None or len(fixed):
+        return None, None
+    k = context.problem.contact
+    params = (k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction)
+    memo = model.memo("epsilon", *params)
+    if len(memo) > EPSILON_MEMO_SIZE:
+        memo.clear()
+    e = memo.get(c.indices)
+    if e is not None:
+        c._epsilon = e
+    return memo, e
+
+
+def epsilon_of(context: PlanContext, model, c: Candidate, fixed=(), store=None) -> float:
     """The signed epsilon e [N] of candidate ``c`` (:func:`dexqp.grasp.epsilon.signed_epsilon`):
     a guided set's from the object model's primitive wrenches at its sample points and
     the ``fixed`` sites' own (no surface look-up), a user start's at its sites. Memoised
     on the candidate, and a guided set without fixed sites also in the object model
     (:meth:`dexqp.grasp.object_model.ObjectModel.memo`, by its sample points in order:
     the same points in the same order give qhull the same input, so the same value),
-    since the plans of one object meet the same good sets again."""
-    if c._epsilon is not None:
-        return c._epsilon
-    if c.indices is None:
-        W, _ = context.wrenches(list(c.sites))
+    since the plans of one object meet the same good sets again. ``store``: a
+    :class:`dexqp.grasp.epsilon.FacetStore` that keeps the hull's facets ``b_f <= t_e``."""
+    memo, e = _known_epsilon(context, model, c, fixed)
+    if e is not None:
+        return e
+    W = candidate_wrenches(context, model, c, fixed)
+    if store is None:
         c._epsilon = signed_epsilon(W)
-        return c._epsilon
-    k = context.problem.contact
-    params = (k.friction, k.cone_edges, context.center, context.rho, k.torsional_friction)
-    Wm = model.wrenches(*params)
-    memo = None
-    if not len(fixed):  # a set of sample points alone: the same hull on every plan
-        memo = model.memo("epsilon", *params)
-        if len(memo) > EPSILON_MEMO_SIZE:
-            memo.clear()
-        e = memo.get(c.indices)
-        if e is not None:
-            c._epsilon = e
-            return e
-    W = Wm[list(c.indices)]
-    if len(fixed):
-        W = np.concatenate([W, context.wrenches(list(fixed))[0]])
-    c._epsilon = signed_epsilon(W)
+    else:
+        hull = epsilon_model(W[None], level=context.min_epsilon)
+        store.add(hull.normals)
+        c._epsilon = hull.value
     if memo is not None:
         memo[c.indices] = c._epsilon
     return c._epsilon
+
+
+def epsilon_upper(context: PlanContext, model, c: Candidate, fixed=(), store=None) -> float:
+    """An upper bound [N] on :func:`epsilon_of` without a hull: the value itself when it
+    is memoised, else the ``store``'s facet bound (:func:`dexqp.grasp.epsilon.
+    epsilon_bound`; inf without a store)."""
+    _, e = _known_epsilon(context, model, c, fixed)
+    if e is not None:
+        return e
+    if store is None:
+        return np.inf
+    return store.bound(candidate_wrenches(context, model, c, fixed))
 
 
 def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candidate | None:
@@ -342,15 +401,34 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
     for p in fixed:
         free_mask &= np.einsum("ij,ij->i", P - p.position, P - p.position) >= d2
     t_e, hulls = context.min_epsilon, 0
+    store = facet_store(context, model)
+    memo, memo_key = None, None
+    if not fixed:  # sample points alone: the same swaps on every plan of the object
+        memo = model.memo("epsilon swaps", *params)
+        if len(memo) > EPSILON_MEMO_SIZE:
+            memo.clear()
+        memo_key = (
+            tuple(c.indices),
+            context.thresholds.tobytes(),
+            context.weights.tobytes(),
+            np.asarray(context.directions, dtype=float).tobytes(),
+            float(t_e),
+            float(d2),
+            EPSILON_SWAP_HULLS,
+            EPSILON_SWAP_PASSES,
+        )
+        if memo_key in memo:
+            return _swapped_candidate(context, model, starts, c, *memo[memo_key])
 
     def value(idx):
         h = base + C[list(idx)].sum(axis=0)
         s, phi = scores(h[None], context.thresholds, context.weights)
-        e = signed_epsilon(np.concatenate([Wm[list(idx)].reshape(-1, 6), Wf]))
-        return min(float(s[0]), e / t_e), float(s[0]), float(phi[0]), e
+        hull = epsilon_model(np.concatenate([Wm[list(idx)].reshape(-1, 6), Wf])[None], level=t_e)
+        e = hull.value
+        return (min(float(s[0]), e / t_e), float(s[0]), float(phi[0]), e), hull.normals
 
     idx = list(c.indices)
-    best = value(idx)
+    best, _ = value(idx)
     for _ in range(EPSILON_SWAP_PASSES):
         improved = False
         for r in range(len(idx)):
@@ -376,16 +454,36 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
             for o in others:
                 allowed &= np.einsum("ij,ij->i", P - P[o], P - P[o]) >= d2
             ub[~allowed] = -np.inf
-            for i in np.argsort(-ub, kind="stable"):
+            # only this search's own hulls bound the swaps: what the budget of hulls buys
+            # must not depend on the plans before (the store's facets would skip more)
+            seen = SwapBound(np.concatenate([Wm[others].reshape(-1, 6), Wf]))
+            ranked = np.argsort(-ub, kind="stable")
+            chunk, chunk_at, version = np.zeros(0), 0, -1  # bounds of ranked[chunk_at:]
+            for pos, i in enumerate(ranked):
                 if ub[i] <= best[0] or hulls >= EPSILON_SWAP_HULLS:
                     break
+                if version != seen.version or pos >= chunk_at + chunk.size:
+                    chunk_at, version = pos, seen.version  # the next points' bounds at once
+                    chunk = seen.bounds(Wm[ranked[pos : pos + SWAP_BOUND_CHUNK]])
+                if chunk[pos - chunk_at] / t_e <= best[0]:
+                    continue  # the facets of the swaps tried bound it below the best
                 trial = others[:r] + [int(i)] + others[r:]
-                found = value(trial)
+                found, normals_found = value(trial)
                 hulls += 1
+                seen.add(normals_found)
+                store.add(normals_found)
                 if found[0] > best[0]:
                     best, idx, improved = found, trial, True
         if not improved or best[0] >= 1.0:
             break
+    if memo is not None:
+        memo[memo_key] = (tuple(idx), best)
+    return _swapped_candidate(context, model, starts, c, tuple(idx), best)
+
+
+def _swapped_candidate(context, model, starts, c: Candidate, idx: tuple, best) -> Candidate | None:
+    """The candidate of :func:`epsilon_swapped`'s answer: the sample points ``idx`` with
+    ``best`` = (score_e, score, Phi, e); None when they are ``c``'s own."""
     if tuple(idx) == tuple(c.indices):
         return None
     score_e, _, phi, e = best
@@ -393,7 +491,7 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
         None,
         "guided",
         score_e,
-        phi + context.epsilon_weight * max(0.0, t_e - e) ** 2,
+        phi + context.epsilon_weight * max(0.0, context.min_epsilon - e) ** 2,
         sample_locator(context, model, starts, tuple(idx)),
         tuple(idx),
     )
@@ -401,15 +499,57 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
     return out
 
 
-def with_epsilon(context: PlanContext, model, c: Candidate, fixed=()) -> Candidate:
+class SwapBound:
+    """An upper bound on the signed epsilon of the sets ``R + {i}`` (the rest R of a set
+    with one site replaced by sample point i) from unit facet normals ``a`` of hulls
+    already built (:func:`dexqp.grasp.epsilon.epsilon_bound`): ``e(R + {i}) <= max(0,
+    min_a max(h_R(a), max_j a . w_ij))`` [N], ``h_R(a)`` the rest's support along a.
+    The swaps of :func:`epsilon_swapped` are tried in the order of a first bound; each
+    hull built adds its low facets here, and a swap this bound puts at or below the best
+    found is skipped: no hull it would have built could have beaten the best."""
+
+    def __init__(self, rest: np.ndarray):
+        self.rest = np.asarray(rest, dtype=float).reshape(-1, 6)  # (m, 6) R's wrenches
+        self.normals = np.zeros((0, 6))
+        self.support = np.zeros(0)  # h_R(a) of each normal
+        self.version = 0  # how many times normals were added
+
+    def add(self, normals: np.ndarray) -> None:
+        """Keep unit normals (F, 6)."""
+        a = np.asarray(normals, dtype=float).reshape(-1, 6)
+        if a.shape[0] == 0:
+            return
+        self.normals = np.concatenate([self.normals, a])
+        self.version += 1
+        if self.rest.shape[0]:
+            self.support = np.concatenate([self.support, (self.rest @ a.T).max(axis=0)])
+        else:
+            self.support = np.concatenate([self.support, np.full(a.shape[0], -np.inf)])
+
+    def bound(self, W: np.ndarray) -> float:
+        """The bound [N] on ``e(R + {i})`` with ``W`` (k, 6) point i's wrenches (inf
+        before any normal)."""
+        return epsilon_bound(W, self.normals, self.support)
+
+    def bounds(self, W: np.ndarray) -> np.ndarray:
+        """(c,) :meth:`bound` of c points at once, ``W`` (c, k, 6)."""
+        W = np.asarray(W, dtype=float)
+        if self.normals.shape[0] == 0:
+            return np.full(W.shape[0], np.inf)
+        h = np.maximum((W @ self.normals.T).max(axis=1), self.support)  # (c, F)
+        return np.maximum(h.min(axis=1), 0.0)
+
+
+def with_epsilon(context: PlanContext, model, c: Candidate, fixed=(), store=None) -> Candidate:
     """``c`` rescored with the task's epsilon target t_e (``task.min_epsilon``): its
     epsilon e (:func:`epsilon_of`) is one more ratio of the score and one more term of
     Phi, as in the planner's objective::
 
         score_e = min(score, e / t_e),   Phi_e = Phi + w_e max(0, t_e - e)^2
 
-    so that score_e >= 1 says the set meets the thresholds and the epsilon target."""
-    e = epsilon_of(context, model, c, fixed)
+    so that score_e >= 1 says the set meets the thresholds and the epsilon target
+    (``store``: :func:`epsilon_of`'s)."""
+    e = epsilon_of(context, model, c, fixed, store)
     t = context.min_epsilon
     out = Candidate(
         c._sites,
@@ -421,6 +561,33 @@ def with_epsilon(context: PlanContext, model, c: Candidate, fixed=()) -> Candida
     )
     out._closure, out._epsilon = c._closure, e
     return out
+
+
+#: relative margin of the bounds that let a hull be skipped (:func:`rescored_best`,
+#: :func:`candidate_order`): a bound equal to the value up to round-off never decides
+BOUND_MARGIN = 1e-9
+
+
+def rescored_best(context: PlanContext, model, sets, room: int, fixed=(), store=None):
+    """The first ``room`` of ``sorted((with_epsilon(c) for c in sets), key=Candidate.key)``
+    (:func:`with_epsilon`), with a hull only for the sets that can be among them: the
+    sets are taken in the order of the bound ``min(score, u / t_e)`` on score_e (u:
+    :func:`epsilon_upper`), and the rest is skipped once the bound of the next is below
+    the ``room``-th best score_e found (it sorts behind them whatever its epsilon)."""
+    sets = list(sets)
+    if room <= 0:
+        return []
+    t_e = context.min_epsilon
+    bounds = [min(c.score, epsilon_upper(context, model, c, fixed, store) / t_e) for c in sets]
+    done: list[tuple[int, Candidate]] = []
+    for j in sorted(range(len(sets)), key=lambda j: -bounds[j]):
+        if len(done) >= room:
+            kth = sorted(done, key=lambda d: (d[1].key(), d[0]))[room - 1][1].score
+            if bounds[j] < kth - BOUND_MARGIN * abs(kth):
+                break
+        done.append((j, with_epsilon(context, model, sets[j], fixed, store)))
+    done.sort(key=lambda d: (d[1].key(), d[0]))
+    return [c for _, c in done[:room]]
 
 
 def holds(context: PlanContext, c: Candidate) -> bool:
@@ -463,9 +630,17 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     When no set meets both, the first candidate of the rescored order is improved by
     1-swaps of its sample points for score_e (:func:`epsilon_swapped`, a bounded number
     of hulls); the swapped set, when better, goes first (it has the best score_e found,
-    the order's own key), the others keep their order behind it. Measured on blob_848 at
-    robustness 1.0 (4 sites, 10 seeded starts): 10 of 10 converge from the first
-    candidate, against 7 of 10 after 2-8 candidates without it (benchmarks/RESULTS.md).
+    the order's own key), the others keep their order behind it, computed only when the
+    plan asks for them (no score_e then reaches 1, so the closure-first move keeps the
+    rescored order and its first candidate needs only the best rescored set). Measured
+    on blob_848 at robustness 1.0 (4 sites, 10 seeded starts): 10 of 10 converge from
+    the first candidate, against 7 of 10 after 2-8 candidates without it
+    (benchmarks/RESULTS.md).
+
+    Hulls that cannot change the answer are skipped: a candidate's epsilon is bounded
+    above by the facets of the object's earlier hulls (:func:`facet_store`,
+    :func:`epsilon_upper`), so a set whose bound is below t_e is not checked further,
+    and the rescored order is built best bound first (:func:`rescored_best`).
 
     With a passive-hold load (``task.hold > 0``) the same pools are searched for the
     first candidate that meets the thresholds, the epsilon (if asked) and the hold
@@ -475,6 +650,18 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
         return _order(context, user, guided(context, model, starts, count), count)
     fixed = [p for p, free in zip(starts, context.free) if not free]
     t_e = context.min_epsilon
+    store = facet_store(context, model) if t_e > 0 else None
+
+    met_epsilon = []  # the candidates met the thresholds and the epsilon (not the hold)
+
+    def meets_epsilon(c: Candidate) -> bool:  # the facet bound first: a hull only if it may
+        if epsilon_upper(context, model, c, fixed, store) < t_e * (1.0 - BOUND_MARGIN):
+            return False
+        if epsilon_of(context, model, c, fixed, store) < t_e:
+            return False
+        met_epsilon.append(c)
+        return True
+
     seen: list[Candidate] = []
     pools: list[tuple[bool, list[Candidate]]] = []
     for pull in (True, False):
@@ -486,11 +673,7 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
         listed = _order(context, user, pool, count, closure=False)
         rest = sorted((c for c in pool if all(c is not o for o in listed)), key=Candidate.key)
         for c in listed + rest:
-            if (
-                c.score >= 1.0
-                and (t_e <= 0 or epsilon_of(context, model, c, fixed) >= t_e)
-                and holds(context, c)
-            ):
+            if c.score >= 1.0 and (t_e <= 0 or meets_epsilon(c)) and holds(context, c):
 
                 def tail(c=c, pool=pool):
                     order = _order(context, user, pool, count)
@@ -505,22 +688,36 @@ def candidate_order(context: PlanContext, model, starts, user: list[Candidate], 
     if t_e <= 0:  # only the hold was asked, and no candidate meets it: the plain order
         return first if first is not None else _order(context, user, seen, count)
     first = None if first is None else first[0]
-    given, user = user, [with_epsilon(context, model, c, fixed) for c in user]
+    given, user = user, [with_epsilon(context, model, c, fixed, store) for c in user]
     unique = {c.indices: c for c in reversed(seen)}  # the first of equal sets
-    rescored = sorted(
-        (with_epsilon(context, model, c, fixed) for c in unique.values()), key=Candidate.key
-    )
-    order = _order(context, user, rescored, count)
+    room = max(0, count - len(user))  # how many guided sets the order takes (:func:`ordered`)
     if first is None:  # no pull: the one pool
         first = _order(context, given, seen, count)[0]
-    if first.score >= 1.0:  # it meets the thresholds: only the epsilon is missing
-        same = [o for o in order if o.indices == first.indices and o.source == first.source]
-        keep = same[0] if same else with_epsilon(context, model, first, fixed)
-        order = [keep] + [o for o in order if o is not keep][: count - 1]
-    swapped = epsilon_swapped(context, model, starts, order[0])
-    if swapped is not None:  # the first candidate, swapped until it meets both
-        order = [swapped] + order[: count - 1]
-    return order
+
+    def rescored_order(room):
+        rescored = rescored_best(context, model, unique.values(), room, fixed, store)
+        order = _order(context, user, rescored, count)
+        if first.score >= 1.0:  # it meets the thresholds: only the epsilon is missing
+            same = [o for o in order if o.indices == first.indices and o.source == first.source]
+            keep = same[0] if same else with_epsilon(context, model, first, fixed, store)
+            order = [keep] + [o for o in order if o is not keep][: count - 1]
+        return order
+
+    # no candidate meets the thresholds and the epsilon: no score_e reaches 1, the
+    # closure-first move keeps the rescored order, and its first candidate is the best of
+    # the user's and the best rescored set (room 1); the others only when asked for
+    head = rescored_order(min(room, 1) if not met_epsilon else room)
+    swapped = epsilon_swapped(context, model, starts, head[0])
+    if met_epsilon:
+        order = head
+        return [swapped] + order[: count - 1] if swapped is not None else order
+
+    def tail(swapped=swapped):
+        order = rescored_order(room)
+        return order[: count - 1] if swapped is not None else order[1:]
+
+    # the first candidate, swapped until it meets both
+    return CandidateOrder([swapped if swapped is not None else head[0]], tail)
 
 
 class CandidateOrder(Sequence):
@@ -578,10 +775,16 @@ def meets_in_closure(context: PlanContext, c: Candidate) -> bool:
     if not context.settings.require_force_closure:
         return True
     if c._closure is None:
-        from dexqp.grasp.metrics import force_closure
+        from dexqp.grasp.metrics import epsilon_proves_closure, force_closure
 
         W, _ = context.wrenches(list(c.sites))
-        c._closure = bool(force_closure(W, distance=False).force_closure)
+        e = c._epsilon  # a known epsilon decides without the LP when it can
+        if e is not None and epsilon_proves_closure(W, e):
+            c._closure = True
+        elif e is not None and e < -EPSILON_OUTSIDE:
+            c._closure = False  # the origin lies outside the hull: no closure
+        else:
+            c._closure = bool(force_closure(W, distance=False).force_closure)
     return c._closure
 
 
