@@ -202,3 +202,38 @@ def test_planner_climbs_the_hold_from_sites_that_meet_the_thresholds():
     again = passive_hold_margin(p, n, 0.5, 1.5, c)
     assert again >= 0 and again == pytest.approx(js["hold"]["margin"], abs=1e-6)
     assert max(r.deficiency_plus.max(), r.deficiency_minus.max()) <= 1e-6
+
+
+def test_a_hand_plan_climbs_an_explicit_hold(tmp_path):
+    """With a hand, ``task.hold = "auto"`` is 0; set explicitly, the hold is climbed with
+    the hand following the sites (inverse kinematics): the Utah/MIT sphere example,
+    whose default grasp has no squeeze that carries 0.5 N per N (margin recomputed here),
+    converges with the hold met, every joint within its limits, each fingertip's pad on
+    its site."""
+    from conftest import TASKS
+
+    from dexqp.io.taskfile import load_task
+
+    text = (TASKS / "utah_mit_sphere.toml").read_text()
+    assert load_task(TASKS / "utah_mit_sphere.toml").task.hold == 0.0  # "auto" with a hand
+    task = tmp_path / "hold.toml"
+    task.write_text(text.replace("[task]\n", "[task]\nhold = 0.5\n", 1))
+    problem = load_task(task)
+    assert problem.task.hold == 0.5
+    r = plan(problem)
+    assert r.converged, r.message
+    js = r.to_json()
+    assert js["hold"]["met"] and js["hold"]["margin"] >= 0
+    p = np.array([s["position"] for s in js["sites"]])
+    n = np.array([s["normal"] for s in js["sites"]])
+    c = np.asarray(js["model"]["center_of_mass"])
+    assert passive_hold_margin(p, n, 0.5, 0.5, c) == pytest.approx(js["hold"]["margin"], abs=1e-6)
+    hand = problem.hand.hand
+    assert hand.within_limits(r.q, tol=1e-9)
+    pads = hand.pad_centres(r.q)
+    np.testing.assert_allclose(pads, hand.pad_targets(p, n), atol=2e-4)
+    default = plan(load_task(TASKS / "utah_mit_sphere.toml"))
+    js0 = default.to_json()
+    p0 = np.array([s["position"] for s in js0["sites"]])
+    n0 = np.array([s["normal"] for s in js0["sites"]])
+    assert passive_hold_margin(p0, n0, 0.5, 0.5, c) < 0

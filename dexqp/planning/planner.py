@@ -30,7 +30,7 @@ and climbs on towards the raised targets, never letting a met threshold fall bac
 until the sites are in closure (converged) or the raised targets cannot be met
 (stalled, with the reason).
 
-Hold climb. With a passive-hold load (``task.hold``) and no hand, a state that meets
+Hold climb. With a passive-hold load (``task.hold``; with a hand too), a state that meets
 the thresholds with hold margin ``-inf < m < 0`` adds the hold row to its step QP
 (:class:`dexqp.planning.terms.HoldMargin`: ``m + g . y`` with g by central
 differences); such a step is accepted only if the thresholds stay met and m increases
@@ -294,9 +294,11 @@ class Planner:
 
     def climbing(self, state: PlanState, run: Strategies) -> bool:
         """Whether the step climbs the passive hold (the hold row of
-        :class:`dexqp.planning.terms.HoldMargin`): no hand, the thresholds met, the hold
-        margin ``-inf < m < 0``, and the climb has not collapsed before in this run."""
-        return self.hand is None and state.hold_deficient and not run.closure.hold_exhausted
+        :class:`dexqp.planning.terms.HoldMargin`): the thresholds met, the hold margin
+        ``-inf < m < 0``, and the climb has not collapsed before in this run. With a hand
+        the climb's sites move as every step's do (the hand follows by inverse
+        kinematics, and a site it cannot reach rejects the step)."""
+        return state.hold_deficient and not run.closure.hold_exhausted
 
     def iteration_limit(self, state: PlanState, run: Strategies) -> Verdict:
         if not state.thresholds_met:
@@ -364,14 +366,20 @@ class Planner:
     def candidate(self, state: PlanState, outcome: StepOutcome) -> PlanState | None:
         """The state after the step (sites moved along the surface, the hand integrated
         and relaxed onto them); None when the hand cannot reach the new sites."""
+        return self.moved(state, outcome.ds, outcome.dq, bound=state.merit)
+
+    def moved(self, state: PlanState, ds, dq, bound: float = np.inf) -> PlanState | None:
+        """The state with its sites moved by ``ds`` along the surface and, with a hand,
+        the joints integrated by ``dq`` and relaxed onto the new sites (None when the
+        hand cannot reach them); evaluated against the state's targets."""
         ctx = self.context
-        sites = ctx.move(state.sites, outcome.ds)
+        sites = ctx.move(state.sites, ds)
         q = None
         if self.hand is not None:
-            q = ctx.relax(self.hand.hand.integrate(state.q, outcome.dq), sites)
+            q = ctx.relax(self.hand.hand.integrate(state.q, dq), sites)
             if q is None:
                 return None
-        return evaluate(ctx, sites, q, state.targets, state.radius, "qp", bound=state.merit)
+        return evaluate(ctx, sites, q, state.targets, state.radius, "qp", bound=bound)
 
     def accepts(self, state: PlanState, new: PlanState | None, climbing: bool = False) -> bool:
         """The merit decreased, and met thresholds stay met; while the hold is climbed
@@ -434,14 +442,17 @@ class Planner:
         :data:`RESTORATION_STEPS` step QPs of the task alone (no hold row; the
         thresholds' curvature, which the climb's linear model misses, is what they lose
         to); None when the thresholds stay unmet."""
-        ctx = self.context
         for _ in range(RESTORATION_STEPS):
             new = new.with_derivatives()
             try:
-                ds, _ = run.backend.solve(build_step(new, default_terms(new)))
+                qp = build_step(new, default_terms(new))
+                ds, res = run.backend.solve(qp)
             except (SolverFailure, SingularJacobian):
                 return None
-            new = evaluate(ctx, ctx.move(new.sites, ds), None, new.targets, new.radius, "qp")
+            dq = None if self.hand is None else qp.joint_step(res.x)
+            new = self.moved(new, ds, dq)
+            if new is None:
+                return None
             if new.thresholds_met:
                 return new
         return None
