@@ -358,3 +358,25 @@ def test_bad_approach_keys_name_the_key(tmp_path, extra, key):
         load_task(path)
     msg = str(info.value)
     assert "\n" not in msg and f"{key}: expected" in msg and str(path) in msg
+
+
+def test_a_pose_whose_hand_cannot_be_seated_is_passed_over(utah_sphere, monkeypatch):
+    """approach_plan plans the next pose when one raises UnreachableSite (a palm fixed
+    30 cm away here), and raises that error only when every pose does."""
+    import dexqp.planning.approach as approach
+    from dexqp.errors import UnreachableSite
+
+    search = approach_search(utah_sphere, count=1)
+    good = search.problems[0]
+    far = replace(good, hand=replace(good.hand, palm_position=(-0.4, 0.0, -0.07), palm="fixed"))
+    with pytest.raises(UnreachableSite):
+        plan(far)
+    two = replace(search, problems=(far, good), chosen=(search.chosen[0],) * 2)
+    monkeypatch.setattr(approach, "approach_search", lambda *a, **k: two)
+    result = plan(utah_sphere)
+    assert result.converged, result.message
+    assert len(result.starts) == 1  # the seated pose; the far one was passed over
+    none = replace(search, problems=(far, far), chosen=(search.chosen[0],) * 2)
+    monkeypatch.setattr(approach, "approach_search", lambda *a, **k: none)
+    with pytest.raises(UnreachableSite):
+        plan(utah_sphere)

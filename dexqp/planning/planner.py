@@ -711,6 +711,8 @@ def approach_plan(problem: GraspProblem) -> PlanResult:
     :func:`dexqp.planning.approach.approach_search` (``hand.approach_candidates`` of
     them, seeded by ``planner.seed``) in order, and stop at the first converged plan;
     else return the best (converged first, then lowest objective, then fewest steps).
+    A pose whose hand cannot be seated on its sites (:class:`dexqp.errors.UnreachableSite`)
+    is passed over; when every pose is, the first one's error is raised.
     The result's ``starts`` has one record per pose tried (``approach``: the pose, its
     score, whether inverse kinematics reached it; the first also ``approach_search``:
     poses scored, IK runs and times). ``timing.total_s`` includes the search."""
@@ -720,17 +722,24 @@ def approach_plan(problem: GraspProblem) -> PlanResult:
     check_backends(problem)  # the sites are placed by the search: only the backends here
     hand = problem.hand
     search = approach_search(problem, hand.approach_candidates, problem.settings.seed)
-    runs = []
-    for placed in search.problems:
-        runs.append(plan(placed, analyse=False, bounds=False))
+    runs, chosen, unreachable = [], [], None
+    for placed, cand in zip(search.problems, search.chosen, strict=True):
+        try:
+            runs.append(plan(placed, analyse=False, bounds=False))
+        except UnreachableSite as exc:  # this pose's hand cannot be seated: the next one
+            unreachable = unreachable or exc
+            continue
+        chosen.append(cand)
         if runs[-1].converged:
             break
+    if not runs:
+        raise unreachable
     best = min(
         range(len(runs)),
         key=lambda r: (not runs[r].converged, runs[r].minimised, runs[r].iterations),
     )
     records = []
-    for i, (run, cand) in enumerate(zip(runs, search.chosen)):
+    for i, (run, cand) in enumerate(zip(runs, chosen, strict=True)):
         rec = run.start_record(i, i == best)
         rec["approach"] = cand.record(i)
         records.append(rec)
