@@ -237,3 +237,23 @@ def test_result_json_records_pad_angles_and_clearances():
         assert entry["clearance_m"] > -0.01
     assert block["pad_cone_deg"] == problem.hand.clearance.pad_cone
     assert block["violation_m"] <= problem.hand.reach_tolerance
+
+
+def test_links_are_kept_out_of_the_solid_not_its_fingertip_offset(hand):
+    """A mesh planned on its fingertip offset surface (``object.fingertip_radius``): the
+    links' clearance is measured to the faceted mesh itself, the same values as for the
+    plain mesh (locating a link point on the offset surface used to raise, or to give
+    the distance to the offset)."""
+    from dexqp.geometry.mesh import MeshSurface
+    from dexqp.geometry.offset import OffsetMeshSurface
+
+    mesh = MeshSurface.from_file(Path(__file__).parents[1] / "examples" / "meshes" / "egg.stl")
+    offset = OffsetMeshSurface(mesh, 0.01)
+    q = hand.configuration(tuple(-CENTRE), (0.0, 0.0, 0.0, 1.0), FLEX)  # fingers in the egg
+    normals = np.tile([0.0, 0.0, 1.0], (4, 1))
+    settings = ClearanceSettings(activation=1.0)
+    plain = HandClearance(hand, mesh, hand.finger_names, normals, settings).rows(q)
+    on_offset = HandClearance(hand, offset, hand.finger_names, normals, settings).rows(q)
+    assert (plain.values[np.asarray(plain.kinds) == "object"] < 0).any()  # links inside
+    np.testing.assert_array_equal(on_offset.values, plain.values)
+    np.testing.assert_array_equal(on_offset.jacobian, plain.jacobian)

@@ -492,7 +492,9 @@ class HandClearance:
         settings: ClearanceSettings | None = None,
     ):
         self.hand = hand
-        self.surface = surface
+        # the solid the links must stay out of: a mesh planned on its fingertip offset
+        # surface (dexqp.geometry.offset) is checked against the faceted mesh itself
+        self.surface = getattr(surface, "base", surface)
         self.fingers = tuple(fingers)
         self.settings = settings or ClearanceSettings()
         self.normals = None if normals is None else np.asarray(normals, float).reshape(-1, 3)
@@ -501,7 +503,7 @@ class HandClearance:
         st = self.settings
         self.cover = spheres(hand, st.max_dip)
         self.boxes = boxes(hand)
-        self.samples = object_sample(surface) if self.boxes else np.zeros((0, 3))
+        self.samples = object_sample(self.surface) if self.boxes else np.zeros((0, 3))
         cover = self.cover
         _, self.link_id = np.unique(np.array(cover.link), return_inverse=True)
         self.cos_cone = math.cos(math.radians(st.pad_cone))
