@@ -1,6 +1,7 @@
 """A hand with automatic approach: converged fraction and time on a sphere and meshes.
 
     python benchmarks/bench_approach.py [--objects DIR] [--robustness R] [--radius M]
+        [--fingertip-radius 0|pad] [--modes auto,given]
 
 The Utah/MIT hand of examples/tasks/utah_mit_sphere.toml (its preshape, task velocities,
 manipulability weight), no load, robustness ``R`` (default 0.5), planned by
@@ -22,6 +23,7 @@ from common import TASKS, machine, parser
 from dexqp.errors import DexqpError
 from dexqp.geometry.analytic import Sphere
 from dexqp.geometry.mesh import MeshSurface
+from dexqp.geometry.offset import OffsetMeshSurface
 from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import plan
 from dexqp.planning.problem import Task
@@ -29,18 +31,29 @@ from dexqp.planning.problem import Task
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
 
 
-def objects(args):
+def objects(args, pad_radius: float):
     yield f"sphere r = {args.radius:g} m", Sphere(args.radius)
     if args.objects is not None:
         for path in sorted(Path(args.objects).iterdir()):
             if path.suffix.lower() in MESH_SUFFIXES:
-                yield path.name, MeshSurface.from_file(path)
+                mesh = MeshSurface.from_file(path)
+                if args.fingertip_radius == "pad" and pad_radius > 0:
+                    mesh = OffsetMeshSurface(mesh, pad_radius)
+                yield path.name, mesh
 
 
 def main():
     ap = parser(__doc__, repeat=1, objects=True)
     ap.add_argument("--robustness", type=float, default=0.5)
     ap.add_argument("--radius", type=float, default=0.04)
+    ap.add_argument(
+        "--fingertip-radius",
+        choices=("0", "pad"),
+        default="0",
+        help="plan on the meshes themselves (0, the default) or on their offset by the "
+        "hand's pad radius (pad: object.fingertip_radius = the pad radius)",
+    )
+    ap.add_argument("--modes", default="auto,given", help="approach modes, comma-separated")
     args = ap.parse_args()
     base = load_task(TASKS / "utah_mit_sphere.toml")
     base = replace(base, task=Task(robustness=args.robustness), load=None)
@@ -48,9 +61,10 @@ def main():
     print()
     print("| object | approach | status | poses planned | search [s] | plan [s] |")
     print("|---|---|---|---|---|---|")
-    totals = {"auto": [0, 0, 0.0], "given": [0, 0, 0.0]}
-    for name, surface in objects(args):
-        for mode in ("auto", "given"):
+    totals = {mode: [0, 0, 0.0] for mode in args.modes.split(",")}
+    pad = float(max(base.hand.hand.pad_radii, default=0.0))
+    for name, surface in objects(args, pad):
+        for mode in args.modes.split(","):
             problem = replace(base, surface=surface, hand=replace(base.hand, approach=mode))
             t0 = time.perf_counter()
             try:

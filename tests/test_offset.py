@@ -234,3 +234,30 @@ def test_locate_sample_keeps_the_samples_normal(box):
         np.testing.assert_allclose(s.position, p, atol=1e-9)
     i = int(np.flatnonzero(on_edge & (np.max(np.abs(sample.normal), axis=1) < 0.99))[0])
     assert abs(box.locate(sample.position[i]).normal @ sample.normal[i]) < 0.999
+
+
+def test_a_hand_plans_its_pads_on_the_mesh_offset_by_their_radius(tmp_path):
+    """With a hand, ``fingertip_radius = "auto"`` is the site-making fingers' common pad
+    radius (1 cm on the shipped Utah/MIT pads); a radius given, or a hand without pads,
+    keeps what is asked."""
+    from conftest import TASKS
+
+    from dexqp.io.taskfile import load_task
+
+    egg = load_task(TASKS / "utah_mit_mesh.toml")
+    rho = set(egg.hand.hand.pad_radii.tolist())
+    assert rho == {0.01}
+    assert isinstance(egg.surface, OffsetMeshSurface) and egg.surface.radius == 0.01
+    text = (TASKS / "utah_mit_mesh.toml").read_text()
+    mesh = (TASKS.parent / "meshes" / "egg.stl").resolve()
+    text = text.replace('file = "../meshes/egg.stl"', f'file = "{mesh.as_posix()}"')
+    for given, kind, radius in ((0, MeshSurface, None), (0.004, OffsetMeshSurface, 0.004)):
+        task = tmp_path / f"egg_{given}.toml"
+        task.write_text(text.replace("[object]\n", f"[object]\nfingertip_radius = {given}\n", 1))
+        surface = load_task(task).surface
+        assert type(surface) is kind and getattr(surface, "radius", None) == radius
+    # the pad centre p + rho n of a located site lies at distance rho from the facets
+    site = egg.surface.locate(np.array([0.03, 0.0, 0.0]))
+    centre = site.position + 0.01 * site.normal
+    q, _, _ = egg.surface.base.closest(centre[None])
+    assert np.linalg.norm(centre - q[0]) == pytest.approx(0.01, abs=1e-9)

@@ -139,7 +139,8 @@ SITE_KEYS = {"name", "start", "fixed"}
 #: converged grasps on meshes and analytic objects held 6/6 against 15 of 30 on the
 #: smooth normals. From Python, ``MeshSurface`` is the smooth model and
 #: ``OffsetMeshSurface(mesh, r)`` the fingertip's: the default applies to task files.
-#: With a hand the fingers' own pads are the fingertips (``pad_radius``): 0.
+#: With a hand the fingers' own pads are the fingertips: "auto" is their common
+#: ``pad_radius`` (:func:`pad_fingertip_radius`).
 DEFAULT_FINGERTIP_RADIUS = 0.006
 PLANNER_KEYS = {f.name for f in fields(PlannerSettings)}
 
@@ -234,13 +235,40 @@ def build_surface(obj: dict, base_dir: Path, hand: bool = False):
     mesh = MeshSurface.from_file(file, scale=scale, face_budget=budget)
     radius = obj.get("fingertip_radius", "auto")
     if isinstance(radius, str) and radius == "auto":
-        radius = 0.0 if hand else DEFAULT_FINGERTIP_RADIUS
+        radius = 0.0 if hand else DEFAULT_FINGERTIP_RADIUS  # a hand's: pad_fingertip_radius
     radius = _number(radius, "object.fingertip_radius", 0)
     if radius == 0:
         return mesh
     from dexqp.geometry.offset import OffsetMeshSurface
 
     return OffsetMeshSurface(mesh, radius)
+
+
+def pad_fingertip_radius(obj: dict, surface, setup):
+    """The surface a hand's sites are planned on: with ``object.fingertip_radius``
+    "auto" (or absent) and a mesh, the mesh's offset by the site-making fingers' common
+    pad radius rho (:class:`dexqp.geometry.offset.OffsetMeshSurface`): a pad is a ball of
+    radius rho whose centre the planner puts at ``p + rho n``, which on a faceted mesh
+    touches it without cutting in only when n is the offset surface's normal (the face's
+    on a face), not the smooth interpolated one. The surface unchanged for an analytic
+    object, a radius given, fingers without pads or with pads of different radii.
+
+    Measured with the Utah/MIT hand (pads of 1 cm, benchmarks/RESULTS.md, "Hand pads on
+    the faceted mesh"): the automatic approach seats a hand on 3 of 8 benchmark objects
+    with no unreachable start, against 2 of 8 with 3 unreachable; the egg example
+    converges from 4 of 4 seeds, and more directions hold in simulation."""
+    from dexqp.geometry.mesh import MeshSurface
+
+    radius = obj.get("fingertip_radius", "auto")
+    if not (isinstance(radius, str) and radius == "auto") or not isinstance(surface, MeshSurface):
+        return surface
+    hand = setup.hand
+    rho = {float(hand.pad_radii[hand.finger_names.index(f)]) for f in setup.fingers}
+    if len(rho) != 1 or not next(iter(rho)) > 0:
+        return surface
+    from dexqp.geometry.offset import OffsetMeshSurface
+
+    return OffsetMeshSurface(surface, rho.pop())
 
 
 def plain_sites(raw_sites) -> list[SiteSpec]:
@@ -460,6 +488,7 @@ def _problem(data: dict, base: Path, source: str | None) -> GraspProblem:
     setup = None
     if "hand" in data:
         setup = build_hand(data["hand"], base, solver)
+        surface = pad_fingertip_radius(obj, surface, setup)
         center = model.center_of_mass or surface.default_center_of_mass()
         sites = hand_sites(setup, data.get("sites", []), (0.0,) * 3 if center is None else center)
     else:
