@@ -207,7 +207,8 @@ def test_planner_climbs_the_hold_from_sites_that_meet_the_thresholds():
 def test_a_hand_plan_climbs_an_explicit_hold(tmp_path):
     """With a hand, ``task.hold = "auto"`` is 0; set explicitly, the hold is climbed with
     the hand following the sites (inverse kinematics): the Utah/MIT sphere example,
-    whose default grasp has no squeeze that carries 0.5 N per N (margin recomputed here),
+    whose default grasp has no squeeze that carries its m g over a 3 N grip (0.654 N per
+    N; margin recomputed here),
     converges with the hold met, every joint within its limits, each fingertip's pad on
     its site."""
     from conftest import TASKS
@@ -217,9 +218,10 @@ def test_a_hand_plan_climbs_an_explicit_hold(tmp_path):
     text = (TASKS / "utah_mit_sphere.toml").read_text()
     assert load_task(TASKS / "utah_mit_sphere.toml").task.hold == 0.0  # "auto" with a hand
     task = tmp_path / "hold.toml"
-    task.write_text(text.replace("[task]\n", "[task]\nhold = 0.5\n", 1))
+    load = 0.654  # the sphere's m g over a 3 N grip
+    task.write_text(text.replace("[task]\n", f"[task]\nhold = {load}\n", 1))
     problem = load_task(task)
-    assert problem.task.hold == 0.5
+    assert problem.task.hold == load
     r = plan(problem)
     assert r.converged, r.message
     js = r.to_json()
@@ -227,7 +229,14 @@ def test_a_hand_plan_climbs_an_explicit_hold(tmp_path):
     p = np.array([s["position"] for s in js["sites"]])
     n = np.array([s["normal"] for s in js["sites"]])
     c = np.asarray(js["model"]["center_of_mass"])
-    assert passive_hold_margin(p, n, 0.5, 0.5, c) == pytest.approx(js["hold"]["margin"], abs=1e-6)
+    assert passive_hold_margin(p, n, 0.5, load, c) == pytest.approx(js["hold"]["margin"], abs=1e-6)
+    # once met, the hold stays met along the accepted steps (the polishing keeps it)
+    margins = []
+    for entry in js["history"]:
+        x = np.asarray(entry["sites"])
+        margins.append(passive_hold_margin(x, x / np.linalg.norm(x, axis=1)[:, None], 0.5, load, c))
+    first = next(i for i, m in enumerate(margins) if m >= 0)
+    assert min(margins[first:]) >= -1e-9
     hand = problem.hand.hand
     assert hand.within_limits(r.q, tol=1e-9)
     pads = hand.pad_centres(r.q)
@@ -236,4 +245,4 @@ def test_a_hand_plan_climbs_an_explicit_hold(tmp_path):
     js0 = default.to_json()
     p0 = np.array([s["position"] for s in js0["sites"]])
     n0 = np.array([s["normal"] for s in js0["sites"]])
-    assert passive_hold_margin(p0, n0, 0.5, 0.5, c) < 0
+    assert passive_hold_margin(p0, n0, 0.5, load, c) < 0

@@ -382,13 +382,17 @@ class Planner:
         return evaluate(ctx, sites, q, state.targets, state.radius, "qp", bound=bound)
 
     def accepts(self, state: PlanState, new: PlanState | None, climbing: bool = False) -> bool:
-        """The merit decreased, and met thresholds stay met; while the hold is climbed
-        (``climbing``): the thresholds stay met and the hold margin increases."""
+        """The merit decreased, and met thresholds stay met, and a met passive hold stays
+        met (the hand's polishing would otherwise trade it for manipulability and the
+        climb win it back, step after step); while the hold is climbed (``climbing``):
+        the thresholds stay met and the hold margin increases."""
         if new is None:
             return False
         if climbing:
             return new.thresholds_met and new.hold_margin > state.hold_margin
         if not new.merit < state.merit:
+            return False
+        if state.hold_met and not new.hold_met:
             return False
         return not state.thresholds_met or new.thresholds_met
 

@@ -293,6 +293,13 @@ class PlanState:
         return m is not None and np.isfinite(m) and m < 0
 
     @property
+    def hold_met(self) -> bool:
+        """The thresholds and the task's passive hold are met: ``m >= 0`` (False when the
+        task asks no hold)."""
+        m = self.hold_margin
+        return m is not None and m >= 0
+
+    @property
     def positions(self) -> np.ndarray:
         """(n, 3) site positions [m]."""
         return np.stack([p.position for p in self.sites])
