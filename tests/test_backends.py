@@ -298,26 +298,18 @@ EXPECTED_DISAGREEMENT = {
         " another met grasp, the same status, a few millimetres from clarabel's (the pad"
         " cone and the links' rows are active at the answer, so the backends' tolerances"
         " pick different corners; with the rolling pads the pad links' rows are active at"
-        " every finger: measured 2.2-2.7 mm on the egg, 12 mm (sphere, osqp) and 69 mm"
-        " (egg, cvxpy-osqp, another approach candidate))"
+        " every finger: measured 12 mm on the sphere with osqp)"
         for e, b in (
             ("utah_mit_sphere", "osqp"),
             ("utah_mit_sphere", "proxqp"),
-            ("utah_mit_mesh", "ecos"),
-            ("utah_mit_mesh", "highs"),
-            ("utah_mit_mesh", "osqp"),
-            ("utah_mit_mesh", "piqp"),
-            ("utah_mit_mesh", "proxqp"),
-            ("utah_mit_mesh", "cvxpy-clarabel"),
-            ("utah_mit_mesh", "cvxpy-osqp"),
         )
     },
 }
 EXAMPLES = ("fig3_1_single_site", "fig3_2_two_sites", "utah_mit_sphere", "utah_mit_mesh")
-#: the egg hand example's whole plans on every backend take minutes (its plan is about
-#: 10 s with clarabel, 17-47 s on most backends and 5 min with cvxpy-osqp, which finds
-#: another approach candidate): marked slow, run by ``python -m pytest -q -m slow``
-#: (README). The sphere hand example's plans (2-10 s each, about 50 s for all eleven
+#: the egg hand example's whole plans on every backend take minutes (136 s for the
+#: eleven on the shared 2-core machine; every backend within 1 mm of clarabel since the
+#: pads are planned on the egg's offset surface, before 2-69 mm on seven of them): marked
+#: slow, run by ``python -m pytest -q -m slow`` (README). The sphere hand example's plans (2-10 s each, about 50 s for all eleven
 #: with the reference, measured on the shared 2-core machine) stay in the default run.
 SLOW_EXAMPLES = ("utah_mit_mesh",)
 
