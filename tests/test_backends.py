@@ -309,8 +309,9 @@ EXAMPLES = ("fig3_1_single_site", "fig3_2_two_sites", "utah_mit_sphere", "utah_m
 #: the egg hand example's whole plans on every backend take minutes (136 s for the
 #: eleven on the shared 2-core machine; every backend within 1 mm of clarabel since the
 #: pads are planned on the egg's offset surface, before 2-69 mm on seven of them): marked
-#: slow, run by ``python -m pytest -q -m slow`` (README). The sphere hand example's plans (2-10 s each, about 50 s for all eleven
-#: with the reference, measured on the shared 2-core machine) stay in the default run.
+#: slow, run by ``python -m pytest -q -m slow`` (README). The sphere hand example's
+#: plans (2-10 s each, about 50 s for all eleven with the reference, measured on the
+#: shared 2-core machine) stay in the default run.
 SLOW_EXAMPLES = ("utah_mit_mesh",)
 
 
