@@ -30,7 +30,7 @@ and climbs on towards the raised targets, never letting a met threshold fall bac
 until the sites are in closure (converged) or the raised targets cannot be met
 (stalled, with the reason).
 
-Hold climb. With a passive-hold load (``task.hold``) and no hand, a state that meets
+Hold climb. With a passive-hold load (``task.hold``; with a hand too), a state that meets
 the thresholds with hold margin ``-inf < m < 0`` adds the hold row to its step QP
 (:class:`dexqp.planning.terms.HoldMargin`: ``m + g . y`` with g by central
 differences); such a step is accepted only if the thresholds stay met and m increases
@@ -294,9 +294,11 @@ class Planner:
 
     def climbing(self, state: PlanState, run: Strategies) -> bool:
         """Whether the step climbs the passive hold (the hold row of
-        :class:`dexqp.planning.terms.HoldMargin`): no hand, the thresholds met, the hold
-        margin ``-inf < m < 0``, and the climb has not collapsed before in this run."""
-        return self.hand is None and state.hold_deficient and not run.closure.hold_exhausted
+        :class:`dexqp.planning.terms.HoldMargin`): the thresholds met, the hold margin
+        ``-inf < m < 0``, and the climb has not collapsed before in this run. With a hand
+        the climb's sites move as every step's do (the hand follows by inverse
+        kinematics, and a site it cannot reach rejects the step)."""
+        return state.hold_deficient and not run.closure.hold_exhausted
 
     def iteration_limit(self, state: PlanState, run: Strategies) -> Verdict:
         if not state.thresholds_met:
@@ -364,23 +366,33 @@ class Planner:
     def candidate(self, state: PlanState, outcome: StepOutcome) -> PlanState | None:
         """The state after the step (sites moved along the surface, the hand integrated
         and relaxed onto them); None when the hand cannot reach the new sites."""
+        return self.moved(state, outcome.ds, outcome.dq, bound=state.merit)
+
+    def moved(self, state: PlanState, ds, dq, bound: float = np.inf) -> PlanState | None:
+        """The state with its sites moved by ``ds`` along the surface and, with a hand,
+        the joints integrated by ``dq`` and relaxed onto the new sites (None when the
+        hand cannot reach them); evaluated against the state's targets."""
         ctx = self.context
-        sites = ctx.move(state.sites, outcome.ds)
+        sites = ctx.move(state.sites, ds)
         q = None
         if self.hand is not None:
-            q = ctx.relax(self.hand.hand.integrate(state.q, outcome.dq), sites)
+            q = ctx.relax(self.hand.hand.integrate(state.q, dq), sites)
             if q is None:
                 return None
-        return evaluate(ctx, sites, q, state.targets, state.radius, "qp", bound=state.merit)
+        return evaluate(ctx, sites, q, state.targets, state.radius, "qp", bound=bound)
 
     def accepts(self, state: PlanState, new: PlanState | None, climbing: bool = False) -> bool:
-        """The merit decreased, and met thresholds stay met; while the hold is climbed
-        (``climbing``): the thresholds stay met and the hold margin increases."""
+        """The merit decreased, and met thresholds stay met, and a met passive hold stays
+        met (the hand's polishing would otherwise trade it for manipulability and the
+        climb win it back, step after step); while the hold is climbed (``climbing``):
+        the thresholds stay met and the hold margin increases."""
         if new is None:
             return False
         if climbing:
             return new.thresholds_met and new.hold_margin > state.hold_margin
         if not new.merit < state.merit:
+            return False
+        if state.hold_met and not new.hold_met:
             return False
         return not state.thresholds_met or new.thresholds_met
 
@@ -434,14 +446,17 @@ class Planner:
         :data:`RESTORATION_STEPS` step QPs of the task alone (no hold row; the
         thresholds' curvature, which the climb's linear model misses, is what they lose
         to); None when the thresholds stay unmet."""
-        ctx = self.context
         for _ in range(RESTORATION_STEPS):
             new = new.with_derivatives()
             try:
-                ds, _ = run.backend.solve(build_step(new, default_terms(new)))
+                qp = build_step(new, default_terms(new))
+                ds, res = run.backend.solve(qp)
             except (SolverFailure, SingularJacobian):
                 return None
-            new = evaluate(ctx, ctx.move(new.sites, ds), None, new.targets, new.radius, "qp")
+            dq = None if self.hand is None else qp.joint_step(res.x)
+            new = self.moved(new, ds, dq)
+            if new is None:
+                return None
             if new.thresholds_met:
                 return new
         return None
@@ -700,6 +715,8 @@ def approach_plan(problem: GraspProblem) -> PlanResult:
     :func:`dexqp.planning.approach.approach_search` (``hand.approach_candidates`` of
     them, seeded by ``planner.seed``) in order, and stop at the first converged plan;
     else return the best (converged first, then lowest objective, then fewest steps).
+    A pose whose hand cannot be seated on its sites (:class:`dexqp.errors.UnreachableSite`)
+    is passed over; when every pose is, the first one's error is raised.
     The result's ``starts`` has one record per pose tried (``approach``: the pose, its
     score, whether inverse kinematics reached it; the first also ``approach_search``:
     poses scored, IK runs and times). ``timing.total_s`` includes the search."""
@@ -709,17 +726,24 @@ def approach_plan(problem: GraspProblem) -> PlanResult:
     check_backends(problem)  # the sites are placed by the search: only the backends here
     hand = problem.hand
     search = approach_search(problem, hand.approach_candidates, problem.settings.seed)
-    runs = []
-    for placed in search.problems:
-        runs.append(plan(placed, analyse=False, bounds=False))
+    runs, chosen, unreachable = [], [], None
+    for placed, cand in zip(search.problems, search.chosen, strict=True):
+        try:
+            runs.append(plan(placed, analyse=False, bounds=False))
+        except UnreachableSite as exc:  # this pose's hand cannot be seated: the next one
+            unreachable = unreachable or exc
+            continue
+        chosen.append(cand)
         if runs[-1].converged:
             break
+    if not runs:
+        raise unreachable
     best = min(
         range(len(runs)),
         key=lambda r: (not runs[r].converged, runs[r].minimised, runs[r].iterations),
     )
     records = []
-    for i, (run, cand) in enumerate(zip(runs, search.chosen)):
+    for i, (run, cand) in enumerate(zip(runs, chosen, strict=True)):
         rec = run.start_record(i, i == best)
         rec["approach"] = cand.record(i)
         records.append(rec)
