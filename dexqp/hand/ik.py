@@ -203,6 +203,14 @@ def _solve(P, c, lb, ub, solver: str, x0, G=None, h=None) -> np.ndarray:
     return solve_qp(P, c, G, h, lb, ub, solver, tol=TOLERANCES["ik"], purpose="ik", initvals=x0).x
 
 
+#: the smallest trust-region scale (a fraction of ``max_step``, ``max_palm_step``) tried
+#: before :func:`solve_ik` gives up: five rejected steps in a row from the full trust
+#: region (4^-5 ~ 1e-3, a step of at most 3e-4 rad and 5e-5 m). On the Utah/MIT hand a
+#: relaxation that reached its sites never needed a trust region below 4^-3 (1.6e-2),
+#: while the ones that failed went on rejecting and accepting steps of micrometres down
+#: to 1e-6 (the former limit) for up to 40 iterations; benchmarks/RESULTS.md, "egg".
+MIN_TRUST_SCALE = 1e-3
+
 #: w_c, the weight of the constraint slacks and violations relative to the fingertip
 #: errors (both [m^2]): a violation costs ten times a fingertip error of the same length.
 CONSTRAINT_WEIGHT = 10.0
@@ -342,7 +350,7 @@ def solve_ik(
                 break  # stalled: the nearest reachable point
         else:
             radius *= 0.25
-            if radius < 1e-6:
+            if radius < MIN_TRUST_SCALE:
                 break  # no step decreases the distance: a local minimum
     residuals = np.linalg.norm(e, axis=1)
     return IKResult(
