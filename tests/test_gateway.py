@@ -154,6 +154,41 @@ def test_clarabel_route_answers_as_qpsolvers_bit_for_bit():
         )
 
 
+def test_clarabel_route_dense_matrices_give_the_same_answer():
+    """P and G handed as dense arrays (the gateway's clarabel path): their CSC form is the
+    one scipy makes (zeros and -0.0 dropped, rows ascending) and the answer is that of the
+    sparse problem, bit for bit."""
+    if "clarabel" not in BACKENDS:
+        pytest.skip("needs clarabel")
+    import scipy.sparse as sp
+
+    from dexqp.solvers import clarabel_route
+
+    rng = np.random.default_rng(11)
+    for trial in range(30):
+        n, m = int(rng.integers(2, 25)), int(rng.integers(0, 15))
+        L = rng.normal(size=(n, n)) * (rng.random((n, n)) > 0.5)
+        P = L @ L.T + 1e-3 * np.eye(n)
+        G = rng.normal(size=(m, n)) * (rng.random((m, n)) > 0.4)
+        G[G == 0] = -0.0 if trial % 2 else 0.0
+        for M in (P, G):
+            ref, got = sp.csc_matrix(M), clarabel_route._csc(M)
+            assert got.shape == ref.shape
+            for key in ("indptr", "indices", "data"):
+                np.testing.assert_array_equal(getattr(got, key), getattr(ref, key))
+        q, h = rng.normal(size=n), rng.random(m) + 0.1
+        lb, ub = -rng.random(n) - 0.1, np.where(rng.random(n) < 0.3, np.inf, rng.random(n) + 0.1)
+        Gs = sp.csc_matrix(G) if m else None
+        sparse = qpsolvers.Problem(sp.csc_matrix(P), q, Gs, h if m else None, lb=lb, ub=ub)
+        dense = qpsolvers.Problem(P, q, G if m else None, h if m else None, lb=lb, ub=ub)
+        ref = clarabel_route.solve_problem(sparse)
+        got = clarabel_route.solve_problem(dense)
+        for key in ("x", "z", "z_box"):
+            np.testing.assert_array_equal(getattr(got, key), getattr(ref, key), err_msg=key)
+        via = solve_qp(P, q, G if m else None, h if m else None, lb, ub, "clarabel", tol=None)
+        np.testing.assert_array_equal(via.x, ref.x)
+
+
 def test_backend_warnings_reach_the_caller():
     """Clarabel's wrapper warns on an infeasible QP; the gateway does not filter it."""
     if "clarabel" not in BACKENDS:

@@ -15,6 +15,11 @@ sorted indices, the explicit zeros of G dropped) from one dense stack, and retur
 same :class:`qpsolvers.Solution` (x, y, z, z_box, obj, extras ``s``, ``status``,
 ``solve_time``), so the answers are those of ``qpsolvers.solve_problem(problem,
 "clarabel")`` bit for bit.
+
+The problem's P and G may be dense arrays (the gateway hands Clarabel's the small QPs of
+the planner and the inverse kinematics so): their CSC form is then built straight from
+the array (:func:`_csc`: the same arrays ``scipy.sparse.csc_matrix`` makes of it, without
+its COO detour), which halves the preparation of an inverse-kinematics QP.
 """
 
 from __future__ import annotations
@@ -33,6 +38,19 @@ def _dense(M) -> np.ndarray:
     return M.toarray() if sp.issparse(M) else np.asarray(M, dtype=float)
 
 
+def _csc(M: np.ndarray):
+    """The CSC matrix of a dense (r, c) array: its nonzero entries column by column, rows
+    ascending within a column (what ``scipy.sparse.csc_matrix(M)`` holds; zeros, -0.0
+    included, are not stored)."""
+    import scipy.sparse as sp
+
+    Mt = np.asarray(M, dtype=float).T
+    cols, rows = np.nonzero(Mt)
+    indptr = np.zeros(Mt.shape[0] + 1, dtype=np.int32)
+    np.cumsum(np.bincount(cols, minlength=Mt.shape[0]), out=indptr[1:])
+    return sp.csc_matrix((Mt[cols, rows], rows.astype(np.int32), indptr), shape=M.shape)
+
+
 def solve_problem(problem, **settings):
     """Solve a ``qpsolvers.Problem`` with Clarabel (module docstring); ``settings`` are
     Clarabel's ``DefaultSettings`` attributes (``tol_feas``, ``max_iter``, ...)."""
@@ -44,7 +62,10 @@ def solve_problem(problem, **settings):
     problem.check_constraints()
     P, q, G, h, A, b, lb, ub = problem.unpack()
     n = q.shape[0]
-    P = P if sp.isspmatrix_csc(P) else sp.csc_matrix(P)
+    if sp.issparse(P):
+        P = P if sp.isspmatrix_csc(P) else sp.csc_matrix(P)
+    else:
+        P = _csc(P)
     blocks, rhs, cones = [], [], []
     if A is not None and b is not None:
         blocks.append(_dense(A))
@@ -71,7 +92,7 @@ def solve_problem(problem, **settings):
     options.verbose = False
     for key, value in settings.items():
         setattr(options, key, value)
-    M = sp.csc_matrix(np.vstack(blocks))
+    M = _csc(np.vstack(blocks))
     try:
         solver = clarabel.DefaultSolver(P, q, M, np.concatenate(rhs), cones, options)
     except BaseException as exc:  # pyo3's PanicException derives from BaseException

@@ -259,6 +259,12 @@ def as_format(M, fmt: str):
     return M.toarray() if sp.issparse(M) else np.asarray(M, dtype=float)
 
 
+def _is_sparse(M) -> bool:
+    import scipy.sparse as sp
+
+    return sp.issparse(M)
+
+
 def _finite_bounds_as_rows(G, h, lb, ub, n):
     """Move the finite entries of lb, ub into rows of (G, h) (for ECOS, which takes no
     infinite values): rows ``-x_i <= -lb_i`` and ``x_i <= ub_i``."""
@@ -313,7 +319,10 @@ def _solve_qpsolvers(
     t0 = time.perf_counter()
     n = q.shape[0]
     fmt = matrix_format(solver, n)
-    Pm, Gm, Am = as_format(P, fmt), as_format(G, fmt), as_format(A, fmt)
+    if solver == "clarabel":  # dense stays dense: clarabel_route builds its CSC at once
+        Pm, Gm, Am = (M if M is None or _is_sparse(M) else as_format(M, "dense") for M in (P, G, A))
+    else:
+        Pm, Gm, Am = as_format(P, fmt), as_format(G, fmt), as_format(A, fmt)
     hb, lbb, ubb = h, lb, ub
     if solver == "ecos":
         Gm, hb = _finite_bounds_as_rows(Gm, h, lb, ub, n)
