@@ -54,6 +54,10 @@ from dexqp.hand.model import Hand
 APPROACHES = ("given", "auto")
 
 
+#: site sets whose clearance constraints :meth:`HandSetup.constraints` keeps
+CONSTRAINT_MEMO = 4
+
+
 @dataclass(frozen=True)
 class HandSetup:
     """A hand, its approach and what the planner asks of it.
@@ -241,10 +245,27 @@ class HandSetup:
 
     def constraints(self, surface, normals) -> HandClearance | None:
         """The clearance constraints on ``surface`` for sites with outward ``normals``
-        (n, 3), or None (``clearance`` off, or no surface given)."""
+        (n, 3), or None (``clearance`` off, or no surface given).
+
+        Memoised on (surface, normals) for the last :data:`CONSTRAINT_MEMO` site sets:
+        the relaxation onto new sites and the next step's QP terms at those sites ask for
+        the same constraints, and the object's memo of its last values
+        (:meth:`HandClearance._parts`) then serves both (the values are functions of q,
+        so the answers are the same)."""
         if self.clearance is None or surface is None:
             return None
-        return HandClearance(self.hand, surface, self.fingers, normals, self.clearance)
+        normals = np.array(normals, dtype=float).reshape(-1, 3)
+        key = (id(surface), normals.tobytes())
+        memo = self.__dict__.setdefault("_constraint_memo", {})
+        hit = memo.get(key)
+        if hit is not None and hit.surface is surface:
+            memo[key] = memo.pop(key)  # the most recent last
+            return hit
+        cons = HandClearance(self.hand, surface, self.fingers, normals, self.clearance)
+        if len(memo) >= CONSTRAINT_MEMO:
+            memo.pop(next(iter(memo)))
+        memo[key] = cons
+        return cons
 
     def relax(
         self,
