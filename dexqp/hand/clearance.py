@@ -573,19 +573,18 @@ class HandClearance:
         # row, no penalty, no violation; its distance is not needed (+inf)
         d, grad = signed_distance(self.surface, C, self.beyond)
         clear = d - cover.radius
-        jac_c = {}
         joints = {}  # joint -> (J_v, J_w, origin) at q (filled on first use)
+        jac_c = np.empty((cover.count, 3, hand.nv))  # the centres' Jacobians, on first use
+        known = np.zeros(cover.count, dtype=bool)
 
         def centre_jac(k):
-            out = np.empty((len(k), 3, hand.nv))
-            for j in np.unique(cover.joint[k]):
-                sel = cover.joint[k] == j
-                miss = [kk for kk in k[sel] if kk not in jac_c]
-                if miss:
-                    for kk, J in zip(miss, _point_jacobians(hand, j, C[miss], joints)):
-                        jac_c[kk] = J
-                out[sel] = np.array([jac_c[kk] for kk in k[sel]])
-            return out
+            k = np.asarray(k, dtype=np.int64)
+            miss = np.unique(k[~known[k]])
+            for j in np.unique(cover.joint[miss]):
+                rows = miss[cover.joint[miss] == j]
+                jac_c[rows] = _point_jacobians(hand, j, C[rows], joints)  # row by row
+                known[rows] = True
+            return jac_c[k]
 
         parts = [
             _Part(

@@ -211,6 +211,13 @@ def _solve(P, c, lb, ub, solver: str, x0, G=None, h=None) -> np.ndarray:
 #: to 1e-6 (the former limit) for up to 40 iterations; benchmarks/RESULTS.md, "egg".
 MIN_TRUST_SCALE = 1e-3
 
+#: an accepted step that lowers the merit by less than this fraction of it, with a
+#: fingertip still off its site, ends :func:`solve_ik` (stalled). The relaxations of the
+#: Utah/MIT egg example that reached their sites never took a step below 5e-3 before
+#: their last; those that crawled on below 1e-3 per step (to 100 iterations) ended 2 to 4
+#: times the tolerance short (benchmarks/RESULTS.md, "egg").
+STALL_PROGRESS = 1e-3
+
 #: w_c, the weight of the constraint slacks and violations relative to the fingertip
 #: errors (both [m^2]): a violation costs ten times a fingertip error of the same length.
 CONSTRAINT_WEIGHT = 10.0
@@ -348,6 +355,11 @@ def solve_ik(
             radius = min(1.0, 2.0 * radius)
             if progress <= 1e-14 * max(cost, 1e-12) or np.linalg.norm(dq) < 1e-12:
                 break  # stalled: the nearest reachable point
+            if (
+                progress <= STALL_PROGRESS * (cost + progress)
+                and np.max(np.linalg.norm(e, axis=1)) > tolerance
+            ):
+                break  # crawling towards a point short of the sites
         else:
             radius *= 0.25
             if radius < MIN_TRUST_SCALE:
