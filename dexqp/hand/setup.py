@@ -56,6 +56,36 @@ APPROACHES = ("given", "auto")
 
 #: site sets whose clearance constraints :meth:`HandSetup.constraints` keeps
 CONSTRAINT_MEMO = 4
+#: seatings :meth:`HandSetup.seat` keeps: the automatic approach seats each pose it
+#: chooses, and the plan from that pose starts by seating the hand there again
+SEAT_MEMO = 8
+_SEATS: dict = {}
+
+
+def _point_key(p) -> tuple:
+    """Everything of a SurfacePoint that :func:`seat_hand` reads (the frame, its
+    derivatives, the patch a move starts from), as bytes."""
+    arrays = (p.position, p.normal, p.t1, p.t2, p.curvatures, p.dp, p.dn, p.dt1, p.dt2)
+    patch = p.patch if isinstance(p.patch, tuple) else (p.patch,)
+    return tuple(np.asarray(a, dtype=float).tobytes() for a in arrays) + tuple(
+        np.asarray(v).tobytes() if isinstance(v, np.ndarray) else repr(v) for v in patch
+    )
+
+
+def _seat_key(setup, q, points, surface, free) -> tuple:
+    """The inputs of one :func:`seat_hand` call of :meth:`HandSetup.seat`."""
+    return (
+        id(setup.hand),
+        id(surface),
+        np.asarray(q, dtype=float).tobytes(),
+        tuple(_point_key(p) for p in points),
+        None if free is None else np.asarray(free, dtype=bool).tobytes(),
+        setup.fingers,
+        setup.clearance,
+        setup.ik_solver,
+        float(setup.reach_tolerance),
+        setup.palm,
+    )
 
 
 @dataclass(frozen=True)
@@ -311,7 +341,21 @@ class HandSetup:
                 normals=np.stack([p.normal for p in points]),
             )
             return Seating(ik.q, tuple(points), ik.residuals, 0.0, ik.iterations, ik.converged)
-        return seat_hand(
+        key = _seat_key(self, q, points, surface, free)
+        hit = _SEATS.get(key)
+        if hit is not None:
+            seat, cap, (hand, surf) = hit
+            # a run that stopped before its cap is the run of any cap that lets it finish
+            if (
+                hand is self.hand
+                and surf is surface
+                and (
+                    max_iterations == cap
+                    or (seat.iterations < cap and seat.iterations <= max_iterations)
+                )
+            ):
+                return replace(seat, q=seat.q.copy())
+        seat = seat_hand(
             self.hand,
             q,
             points,
@@ -324,6 +368,10 @@ class HandSetup:
             max_iterations=max_iterations,
             palm=self.palm,
         )
+        if len(_SEATS) >= SEAT_MEMO:
+            _SEATS.pop(next(iter(_SEATS)))
+        _SEATS[key] = (replace(seat, q=seat.q.copy()), max_iterations, (self.hand, surface))
+        return seat
 
     def demands(self, points, mu: float) -> dict[str, FingerDemand]:
         """What the task asks of each finger at its site (:class:`FingerDemand`).
