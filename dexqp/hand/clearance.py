@@ -452,6 +452,26 @@ def _point_jacobians(hand: Hand, joint: int, points: np.ndarray, memo=None) -> n
     return out
 
 
+def _points_jacobians(hand: Hand, joint: np.ndarray, points: np.ndarray, memo) -> np.ndarray:
+    """(k, 3, nv) Jacobians of world points (k, 3), point i moving with ``joint[i]``:
+    :func:`_point_jacobians`' arithmetic, entry by entry, for points of several joints at
+    once (``memo`` as there)."""
+    joints, where = np.unique(np.asarray(joint, dtype=np.int64), return_inverse=True)
+    for j in joints:
+        if int(j) not in memo:
+            _point_jacobians(hand, int(j), np.zeros((0, 3)), memo)
+    Jv = np.array([memo[int(j)][0] for j in joints])[where]  # (k, 3, nv)
+    Jw = np.array([memo[int(j)][1] for j in joints])[where]
+    o = np.array([memo[int(j)][2] for j in joints])[where]  # (k, 3)
+    r = np.asarray(points, dtype=float).reshape(-1, 3) - o
+    r0, r1, r2 = r[:, 0:1], r[:, 1:2], r[:, 2:3]
+    out = np.empty_like(Jv)
+    out[:, 0] = Jv[:, 0] - (r1 * Jw[:, 2] - r2 * Jw[:, 1])
+    out[:, 1] = Jv[:, 1] - (r2 * Jw[:, 0] - r0 * Jw[:, 2])
+    out[:, 2] = Jv[:, 2] - (r0 * Jw[:, 1] - r1 * Jw[:, 0])
+    return out
+
+
 @dataclass(frozen=True)
 class _Part:
     """Values g (r,) [m] of one kind of constraint, ``jac(rows) -> (k, nv)`` and a group
@@ -580,10 +600,9 @@ class HandClearance:
         def centre_jac(k):
             k = np.asarray(k, dtype=np.int64)
             miss = np.unique(k[~known[k]])
-            for j in np.unique(cover.joint[miss]):
-                rows = miss[cover.joint[miss] == j]
-                jac_c[rows] = _point_jacobians(hand, j, C[rows], joints)  # row by row
-                known[rows] = True
+            if miss.size:
+                jac_c[miss] = _points_jacobians(hand, cover.joint[miss], C[miss], joints)
+                known[miss] = True
             return jac_c[k]
 
         parts = [
