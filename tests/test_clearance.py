@@ -237,3 +237,104 @@ def test_result_json_records_pad_angles_and_clearances():
         assert entry["clearance_m"] > -0.01
     assert block["pad_cone_deg"] == problem.hand.clearance.pad_cone
     assert block["violation_m"] <= problem.hand.reach_tolerance
+
+
+def test_rows_jacobians_match_the_sphere_kinematics(hand):
+    """The rows' Jacobians (the centres' Jacobians gathered for several joints at once)
+    against the straightforward per-joint computation of :func:`sphere_kinematics`:
+    ``grad d(c_k)^T J_c,k`` for the object rows, ``u^T (J_c,k - J_c,l)`` for the pairs."""
+    q = _q(hand)
+    surface = Sphere(RADIUS, CENTRE)
+    normals = np.tile([0.0, 0.0, 1.0], (4, 1))
+    cons = HandClearance(
+        hand, surface, hand.finger_names, normals, ClearanceSettings(activation=1.0)
+    )
+    rows = cons.rows(q)
+    C, J = sphere_kinematics(hand, cons.cover, q, jacobians=True)
+    _, grad = signed_distance(surface, C)
+    a, b = cons.pairs
+    checked = set()
+    for r in range(rows.values.size):
+        k = int(rows.index[r])
+        if rows.part[r] == 0:  # the spheres against the object
+            ref = grad[k] @ J[k]
+        elif rows.kinds[r] == "self" and rows.part[r] == 2:  # digit against digit
+            v = C[a[k]] - C[b[k]]
+            ref = (v / np.linalg.norm(v)) @ (J[a[k]] - J[b[k]])
+        else:
+            continue
+        checked.add(int(rows.part[r]))
+        np.testing.assert_allclose(rows.jacobian[r], ref, rtol=1e-12, atol=1e-15)
+    assert checked == {0, 2}
+
+
+def test_constraints_are_shared_per_site_set():
+    """HandSetup.constraints: the same object for the same surface and normals (a copy of
+    them), another for other normals; its values and rows are those of a new
+    HandClearance at every q."""
+    from dexqp.hand.setup import CONSTRAINT_MEMO, HandSetup
+
+    h = utah_mit_hand()
+    setup = HandSetup(
+        h, (0.0, 0.0, 0.0), fingers=("index", "middle", "thumb"), clearance=ClearanceSettings()
+    )
+    surface = Sphere(RADIUS, CENTRE)
+    normals = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    first = setup.constraints(surface, normals)
+    assert setup.constraints(surface, normals.copy()) is first
+    assert setup.constraints(surface, normals[::-1]) is not first
+    assert setup.constraints(Sphere(RADIUS, CENTRE), normals) is not first
+    for extra in range(CONSTRAINT_MEMO):  # pushed out by newer site sets
+        setup.constraints(surface, normals + 0.1 * (extra + 1))
+    assert setup.constraints(surface, normals) is not first
+    shared = setup.constraints(surface, normals)
+    fresh = HandClearance(h, surface, setup.fingers, normals, setup.clearance)
+    for q in (_q(h), _q(h, {"index_flex1": 0.9, "thumb_flex2": 0.7})):
+        mine, ref = shared.rows(q), fresh.rows(q)
+        np.testing.assert_array_equal(mine.values, ref.values)
+        np.testing.assert_array_equal(mine.jacobian, ref.jacobian)
+        assert shared.penalty(q) == fresh.penalty(q)
+
+
+def test_seat_is_memoised_on_its_inputs(monkeypatch):
+    """HandSetup.seat: a second call with the same inputs returns the first answer
+    without seating again (for any cap the first run finished under), and the answer is
+    seat_hand's; another start seats again."""
+    import dexqp.hand.setup as setup_module
+    from dexqp.hand.setup import HandSetup
+
+    h = utah_mit_hand()
+    fingers = ("index", "middle", "thumb")
+    setup = HandSetup(h, (0.0, 0.0, 0.0), fingers=fingers, clearance=ClearanceSettings())
+    surface = Sphere(RADIUS, CENTRE)
+    q0 = _q(h)
+    tips = h.fingertip_positions(q0)[[0, 1, 3]]
+    sites = [surface.locate(p) for p in surface.project(tips)]
+    calls = []
+    original = setup_module.seat_hand
+
+    def counted(*args, **kwargs):
+        calls.append(kwargs.get("max_iterations"))
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(setup_module, "seat_hand", counted)
+    first = setup.seat(q0, sites, surface, max_iterations=100)
+    assert first.iterations < 100 and calls == [100]
+    again = setup.seat(q0.copy(), [surface.locate(p.position) for p in sites], surface)
+    assert calls == [100]  # served by the memo (cap 300 >= the iterations it took)
+    np.testing.assert_array_equal(again.q, first.q)
+    np.testing.assert_array_equal(again.residuals, first.residuals)
+    again.q[:] = 0.0  # the caller's copy: the memo keeps its own
+    direct = original(
+        h,
+        q0,
+        sites,
+        surface,
+        fingers,
+        settings=setup.clearance,
+        tolerance=0.1 * setup.reach_tolerance,
+        max_iterations=300,
+    )
+    np.testing.assert_array_equal(setup.seat(q0, sites, surface).q, direct.q)
+    setup.seat(_q(h, {"index_flex1": 0.5}), sites, surface)
+    assert len(calls) == 2
