@@ -31,7 +31,9 @@ each QP elastically, with slacks ``s >= 0`` on the rows and the cost ``w_c |s|^2
 so that every QP is feasible, and a step is accepted when it lowers the merit
 ``sum_f |p_f - x_f|^2 + w_c sum min(g, 0)^2`` over all the constraints. The iterations go
 on until the fingertips are on their sites and the largest violation ``max(0, -g)`` is
-within ``tolerance`` too (``IKResult.violation``).
+within ``tolerance`` too (``IKResult.violation``), or until they stall: an accepted step
+that lowers the merit by less than :data:`STALL_PROGRESS` of it with a fingertip still
+off its site, or a trust region below :data:`MIN_TRUST_SCALE` of its size.
 
 Pads of a radius (``pads=True``, with ``pad_radius`` rho_f > 0 in the hand description):
 ``p_f`` and ``J_f`` above are then the pad centre ``c_f = x_f - rho_f a_f`` and its Jacobian
