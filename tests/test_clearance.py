@@ -338,3 +338,17 @@ def test_seat_is_memoised_on_its_inputs(monkeypatch):
     np.testing.assert_array_equal(setup.seat(q0, sites, surface).q, direct.q)
     setup.seat(_q(h, {"index_flex1": 0.5}), sites, surface)
     assert len(calls) == 2
+
+
+def test_smallest_is_the_stable_argsort_head():
+    """The box rows' deepest samples: the first ``count`` of a stable argsort, ties (by
+    index) and short arrays included."""
+    from dexqp.hand.clearance import _smallest
+
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        v = rng.normal(size=int(rng.integers(1, 80)))
+        if trial % 2:
+            v = np.round(v, 1)  # many ties
+        count = int(rng.integers(1, 7))
+        np.testing.assert_array_equal(_smallest(v, count), np.argsort(v, kind="stable")[:count])

@@ -452,6 +452,16 @@ def _point_jacobians(hand: Hand, joint: int, points: np.ndarray, memo=None) -> n
     return out
 
 
+def _smallest(values: np.ndarray, count: int) -> np.ndarray:
+    """Indices of the ``count`` smallest values, smallest first (equal values by index):
+    ``np.argsort(values, kind="stable")[:count]``, from a partition of the array."""
+    if values.size <= count:
+        return np.argsort(values, kind="stable")
+    kth = np.partition(values, count - 1)[count - 1]
+    near = np.flatnonzero(values <= kth)  # the count smallest and any tie of the last
+    return near[np.argsort(values[near], kind="stable")][:count]
+
+
 def _points_jacobians(hand: Hand, joint: np.ndarray, points: np.ndarray, memo) -> np.ndarray:
     """(k, 3, nv) Jacobians of world points (k, 3), point i moving with ``joint[i]``:
     :func:`_point_jacobians`' arithmetic, entry by entry, for points of several joints at
@@ -641,7 +651,7 @@ class HandClearance:
             R, t = self._box_frame(box)
             local = (self.samples - t) @ R
             db, _ = box_signed_distance(box.half, local, gradient=False)
-            deep = np.argsort(db)[:BOX_ROWS]
+            deep = _smallest(db, BOX_ROWS)
             pts, gw = self.samples[deep], box_signed_distance(box.half, local[deep])[1] @ R.T
 
             def box_jac(k, box=box, pts=pts, gw=gw):
