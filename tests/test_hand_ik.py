@@ -161,10 +161,10 @@ def test_start_outside_limits_is_clipped(hand):
 
 
 def test_unreachable_targets_stop_early_at_the_same_distance(hand, monkeypatch):
-    """A relaxation that cannot reach its targets stops once its steps stall (a step
-    lowering the merit by less than STALL_PROGRESS) or its trust region has shrunk below
-    MIN_TRUST_SCALE, at the distance it would reach if it went on: the same residuals as
-    with the limits off (1e-6 and 0), in a fraction of the iterations."""
+    """A relaxation that cannot reach its targets gives up once its trust region has
+    shrunk below MIN_TRUST_SCALE without a step that lowers the merit, at the distance it
+    would reach if it went on: the same residuals as with the former limit (1e-6), in
+    fewer iterations."""
     import dexqp.hand.ik as ik
 
     cases = [
@@ -173,9 +173,8 @@ def test_unreachable_targets_stop_early_at_the_same_distance(hand, monkeypatch):
     ]
     early = [solve_ik(hand, q, t, palm=palm, max_iterations=100) for q, t, palm in cases]
     monkeypatch.setattr(ik, "MIN_TRUST_SCALE", 1e-6)
-    monkeypatch.setattr(ik, "STALL_PROGRESS", 0.0)
     full = [solve_ik(hand, q, t, palm=palm, max_iterations=100) for q, t, palm in cases]
     for a, b in zip(early, full, strict=True):
         assert not a.converged and not b.converged
-        assert a.iterations <= 10 < b.iterations
-        np.testing.assert_allclose(a.residuals, b.residuals, rtol=1e-3)
+        assert a.iterations + 5 <= b.iterations
+        np.testing.assert_allclose(a.residuals, b.residuals, rtol=1e-6)

@@ -31,9 +31,8 @@ each QP elastically, with slacks ``s >= 0`` on the rows and the cost ``w_c |s|^2
 so that every QP is feasible, and a step is accepted when it lowers the merit
 ``sum_f |p_f - x_f|^2 + w_c sum min(g, 0)^2`` over all the constraints. The iterations go
 on until the fingertips are on their sites and the largest violation ``max(0, -g)`` is
-within ``tolerance`` too (``IKResult.violation``), or until they stall: an accepted step
-that lowers the merit by less than :data:`STALL_PROGRESS` of it with a fingertip still
-off its site, or a trust region below :data:`MIN_TRUST_SCALE` of its size.
+within ``tolerance`` too (``IKResult.violation``), or until they stall: no progress
+at all, or a trust region below :data:`MIN_TRUST_SCALE` of its size.
 
 Pads of a radius (``pads=True``, with ``pad_radius`` rho_f > 0 in the hand description):
 ``p_f`` and ``J_f`` above are then the pad centre ``c_f = x_f - rho_f a_f`` and its Jacobian
@@ -213,13 +212,6 @@ def _solve(P, c, lb, ub, solver: str, x0, G=None, h=None) -> np.ndarray:
 #: to 1e-6 (the former limit) for up to 40 iterations; benchmarks/RESULTS.md, "egg".
 MIN_TRUST_SCALE = 1e-3
 
-#: an accepted step that lowers the merit by less than this fraction of it, with a
-#: fingertip still off its site, ends :func:`solve_ik` (stalled). The relaxations of the
-#: Utah/MIT egg example that reached their sites never took a step below 5e-3 before
-#: their last; those that crawled on below 1e-3 per step (to 100 iterations) ended 2 to 4
-#: times the tolerance short (benchmarks/RESULTS.md, "egg").
-STALL_PROGRESS = 1e-3
-
 #: w_c, the weight of the constraint slacks and violations relative to the fingertip
 #: errors (both [m^2]): a violation costs ten times a fingertip error of the same length.
 CONSTRAINT_WEIGHT = 10.0
@@ -357,11 +349,6 @@ def solve_ik(
             radius = min(1.0, 2.0 * radius)
             if progress <= 1e-14 * max(cost, 1e-12) or np.linalg.norm(dq) < 1e-12:
                 break  # stalled: the nearest reachable point
-            if (
-                progress <= STALL_PROGRESS * (cost + progress)
-                and np.max(np.linalg.norm(e, axis=1)) > tolerance
-            ):
-                break  # crawling towards a point short of the sites
         else:
             radius *= 0.25
             if radius < MIN_TRUST_SCALE:
