@@ -452,6 +452,36 @@ def _point_jacobians(hand: Hand, joint: int, points: np.ndarray, memo=None) -> n
     return out
 
 
+def _smallest(values: np.ndarray, count: int) -> np.ndarray:
+    """Indices of the ``count`` smallest values, smallest first (equal values by index):
+    ``np.argsort(values, kind="stable")[:count]``, from a partition of the array."""
+    if values.size <= count:
+        return np.argsort(values, kind="stable")
+    kth = np.partition(values, count - 1)[count - 1]
+    near = np.flatnonzero(values <= kth)  # the count smallest and any tie of the last
+    return near[np.argsort(values[near], kind="stable")][:count]
+
+
+def _points_jacobians(hand: Hand, joint: np.ndarray, points: np.ndarray, memo) -> np.ndarray:
+    """(k, 3, nv) Jacobians of world points (k, 3), point i moving with ``joint[i]``:
+    :func:`_point_jacobians`' arithmetic, entry by entry, for points of several joints at
+    once (``memo`` as there)."""
+    joints, where = np.unique(np.asarray(joint, dtype=np.int64), return_inverse=True)
+    for j in joints:
+        if int(j) not in memo:
+            _point_jacobians(hand, int(j), np.zeros((0, 3)), memo)
+    Jv = np.array([memo[int(j)][0] for j in joints])[where]  # (k, 3, nv)
+    Jw = np.array([memo[int(j)][1] for j in joints])[where]
+    o = np.array([memo[int(j)][2] for j in joints])[where]  # (k, 3)
+    r = np.asarray(points, dtype=float).reshape(-1, 3) - o
+    r0, r1, r2 = r[:, 0:1], r[:, 1:2], r[:, 2:3]
+    out = np.empty_like(Jv)
+    out[:, 0] = Jv[:, 0] - (r1 * Jw[:, 2] - r2 * Jw[:, 1])
+    out[:, 1] = Jv[:, 1] - (r2 * Jw[:, 0] - r0 * Jw[:, 2])
+    out[:, 2] = Jv[:, 2] - (r0 * Jw[:, 1] - r1 * Jw[:, 0])
+    return out
+
+
 @dataclass(frozen=True)
 class _Part:
     """Values g (r,) [m] of one kind of constraint, ``jac(rows) -> (k, nv)`` and a group
@@ -575,19 +605,17 @@ class HandClearance:
         # row, no penalty, no violation; its distance is not needed (+inf)
         d, grad = signed_distance(self.surface, C, self.beyond)
         clear = d - cover.radius
-        jac_c = {}
         joints = {}  # joint -> (J_v, J_w, origin) at q (filled on first use)
+        jac_c = np.empty((cover.count, 3, hand.nv))  # the centres' Jacobians, on first use
+        known = np.zeros(cover.count, dtype=bool)
 
         def centre_jac(k):
-            out = np.empty((len(k), 3, hand.nv))
-            for j in np.unique(cover.joint[k]):
-                sel = cover.joint[k] == j
-                miss = [kk for kk in k[sel] if kk not in jac_c]
-                if miss:
-                    for kk, J in zip(miss, _point_jacobians(hand, j, C[miss], joints)):
-                        jac_c[kk] = J
-                out[sel] = np.array([jac_c[kk] for kk in k[sel]])
-            return out
+            k = np.asarray(k, dtype=np.int64)
+            miss = np.unique(k[~known[k]])
+            if miss.size:
+                jac_c[miss] = _points_jacobians(hand, cover.joint[miss], C[miss], joints)
+                known[miss] = True
+            return jac_c[k]
 
         parts = [
             _Part(
@@ -625,7 +653,7 @@ class HandClearance:
             R, t = self._box_frame(box)
             local = (self.samples - t) @ R
             db, _ = box_signed_distance(box.half, local, gradient=False)
-            deep = np.argsort(db)[:BOX_ROWS]
+            deep = _smallest(db, BOX_ROWS)
             pts, gw = self.samples[deep], box_signed_distance(box.half, local[deep])[1] @ R.T
 
             def box_jac(k, box=box, pts=pts, gw=gw):

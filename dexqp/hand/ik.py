@@ -31,7 +31,8 @@ each QP elastically, with slacks ``s >= 0`` on the rows and the cost ``w_c |s|^2
 so that every QP is feasible, and a step is accepted when it lowers the merit
 ``sum_f |p_f - x_f|^2 + w_c sum min(g, 0)^2`` over all the constraints. The iterations go
 on until the fingertips are on their sites and the largest violation ``max(0, -g)`` is
-within ``tolerance`` too (``IKResult.violation``).
+within ``tolerance`` too (``IKResult.violation``), or until they stall: no progress
+at all, or a trust region below :data:`MIN_TRUST_SCALE` of its size.
 
 Pads of a radius (``pads=True``, with ``pad_radius`` rho_f > 0 in the hand description):
 ``p_f`` and ``J_f`` above are then the pad centre ``c_f = x_f - rho_f a_f`` and its Jacobian
@@ -203,6 +204,14 @@ def _solve(P, c, lb, ub, solver: str, x0, G=None, h=None) -> np.ndarray:
     return solve_qp(P, c, G, h, lb, ub, solver, tol=TOLERANCES["ik"], purpose="ik", initvals=x0).x
 
 
+#: the smallest trust-region scale (a fraction of ``max_step``, ``max_palm_step``) tried
+#: before :func:`solve_ik` gives up: five rejected steps in a row from the full trust
+#: region (4^-5 ~ 1e-3, a step of at most 3e-4 rad and 5e-5 m). On the Utah/MIT hand a
+#: relaxation that reached its sites never needed a trust region below 4^-3 (1.6e-2),
+#: while the ones that failed went on rejecting and accepting steps of micrometres down
+#: to 1e-6 (the former limit) for up to 40 iterations; benchmarks/RESULTS.md, "egg".
+MIN_TRUST_SCALE = 1e-3
+
 #: w_c, the weight of the constraint slacks and violations relative to the fingertip
 #: errors (both [m^2]): a violation costs ten times a fingertip error of the same length.
 CONSTRAINT_WEIGHT = 10.0
@@ -342,7 +351,7 @@ def solve_ik(
                 break  # stalled: the nearest reachable point
         else:
             radius *= 0.25
-            if radius < 1e-6:
+            if radius < MIN_TRUST_SCALE:
                 break  # no step decreases the distance: a local minimum
     residuals = np.linalg.norm(e, axis=1)
     return IKResult(
