@@ -9,7 +9,9 @@ manipulability weight), no load, robustness ``R`` (default 0.5), planned by
 of the objects folder (``--objects`` or $DEXQP_BENCH_OBJECTS), twice: with
 ``hand.approach = "auto"`` (the palm pose searched for) and with the example's fixed
 palm pose. Reported per object: status, poses planned, the search's share and the whole
-plan's wall time. Prints markdown.
+plan's wall time. The meshes are planned as a task file with a hand plans them: on their
+offset by the pads' radius (``--fingertip-radius pad``, the default), or as they are
+(``0``). Prints markdown.
 """
 
 from __future__ import annotations
@@ -49,9 +51,9 @@ def main():
     ap.add_argument(
         "--fingertip-radius",
         choices=("0", "pad"),
-        default="0",
-        help="plan on the meshes themselves (0, the default) or on their offset by the "
-        "hand's pad radius (pad: object.fingertip_radius = the pad radius)",
+        default="pad",
+        help="plan on the meshes' offset by the hand's pad radius (pad, the default, as "
+        'object.fingertip_radius = "auto" does with a hand) or on the meshes themselves (0)',
     )
     ap.add_argument("--modes", default="auto,given", help="approach modes, comma-separated")
     args = ap.parse_args()
