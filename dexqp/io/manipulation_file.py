@@ -41,6 +41,8 @@ UNIT_TOLERANCE = 1e-6
 FINGER_KINDS = ("lift", "relocate", "place")
 #: the Motion's fields under ``settings`` (steps, envelope, tolerances)
 SETTINGS = tuple(f.name for f in fields(Motion) if f.name not in GOAL_FIELDS)
+#: settings a file written before them may lack (their Motion default then)
+OPTIONAL_SETTINGS = ("clearance",)
 
 
 def _table(data, key: str) -> dict:
@@ -200,7 +202,11 @@ def _result(data) -> ManipulationResult:
         rotation_angle_deg=_number(goal, "rotation_angle_deg", "goal", L.ANGLE_DEG),
         translation=tuple(_vector(goal, "translation", "goal", 3, L.COORDINATE)),
         wrench=None if wrench is None else tuple(L.FORCE.vector("goal.wrench", wrench, 6)),
-        **{k: _get(settings, k, "settings")[0] for k in SETTINGS},
+        **{
+            k: _get(settings, k, "settings")[0]
+            for k in SETTINGS
+            if k in settings or k not in OPTIONAL_SETTINGS
+        },
     )
     w = _table(_get(data, "weights", "")[0], "weights")
     weights = MSpaceWeights(*(_number(w, k, "weights", L.WEIGHT) for k in ("A", "B", "C")))

@@ -69,6 +69,11 @@ class Motion:
             (checked between rules: a gait's lift, relocate and place are not split).
         tolerance_deg, tolerance_m: the goal is reached when the remaining rotation and
             translation are within these [deg], [m].
+        clearance: keep the hand's links out of the object (and its digits apart) while
+            it moves, in every rule-2 step, relocation and hover (the task's
+            ``hand`` clearance settings, :mod:`dexqp.hand.clearance`; nothing when the
+            task turns them off). False: the fingers follow their sites whatever their
+            links do (the states are then not a physically valid hand).
     """
 
     rotation_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
@@ -83,6 +88,7 @@ class Motion:
     max_events: int = 200
     tolerance_deg: float = 0.5
     tolerance_m: float = 5e-4
+    clearance: bool = True
 
     def __post_init__(self):
         axis = L.DIRECTION.vector("motion.rotation_axis", self.rotation_axis, 3)
@@ -118,6 +124,9 @@ class Motion:
         _set(self, "max_events", L.MAX_EVENTS.check("motion.max_events", self.max_events))
         _set(self, "tolerance_deg", L.STEP_DEG.check("motion.tolerance_deg", self.tolerance_deg))
         _set(self, "tolerance_m", L.STEP_M.check("motion.tolerance_m", self.tolerance_m))
+        if not isinstance(self.clearance, (bool, np.bool_)):
+            raise InputError("motion.clearance", "true or false", self.clearance)
+        _set(self, "clearance", bool(self.clearance))
         if self.rotation_angle_deg == 0.0 and not np.any(np.asarray(self.translation)):
             raise InputError("motion", "a nonzero rotation_angle_deg or translation", "no motion")
 

@@ -159,7 +159,11 @@ class Context:
         self.problem = problem
         self.motion = motion
         self.weights = weights
-        self.setup = replace(problem.hand, palm="fixed", clearance=None)
+        self.setup = replace(problem.hand, palm="fixed")
+        #: the clearance settings rule 2 keeps (None: off, motion.clearance or the task's)
+        self.clearance = problem.hand.clearance if motion.clearance else None
+        #: [m] the largest clearance violation a state may keep: the planner's
+        self.clearance_tolerance = float(problem.hand.reach_tolerance)
         self.hand = self.setup.hand
         self.fingers = tuple(self.setup.fingers)
         self.pad_radius = dict(zip(self.hand.finger_names, map(float, self.hand.pad_radii)))
@@ -235,6 +239,40 @@ class Context:
         if cmd is not None:
             w += np.asarray(cmd, dtype=float)
         return w
+
+    # -- the link clearance (dexqp.hand.clearance) -----------------------------------
+    def constraints(self, sites):
+        """The link clearance of the hand with the fingers of ``sites`` (``{finger:
+        SurfacePoint}``) on the object (:class:`dexqp.hand.clearance.HandClearance` with the
+        task's settings, without pad rows: their pad links keep the pad allowance, every
+        other link, a lifted finger's included, the margin; the digits apart), or None when
+        the clearance is off (``motion.clearance`` false, or the task's hand.clearance)."""
+        if self.clearance is None:
+            return None
+        from dexqp.hand.clearance import HandClearance
+
+        names = [f for f in self.fingers if f in sites]
+        return HandClearance(self.hand, self.problem.surface, names, None, self.clearance)
+
+    def clearance_blockers(self, s: float, theta, sites) -> tuple[str, ...]:
+        """The fingers with a sphere of their cover inside the object beyond its allowance
+        (``d(c_k) - r_k - m_k < -tolerance``, :mod:`dexqp.hand.clearance`) at (s, theta),
+        worst first."""
+        cons = self.constraints(sites)
+        if cons is None:
+            return ()
+        from dexqp.hand.clearance import signed_distance, sphere_kinematics
+
+        cover = cons.cover
+        C, _ = sphere_kinematics(self.hand, cover, self.q(s, theta), jacobians=False)
+        g = signed_distance(self.problem.surface, C)[0] - cover.radius - cons.sphere_margin
+        worst = {}
+        for f in self.fingers:
+            mask = cover.digit == self.hand.finger_names.index(f)
+            if mask.any():
+                worst[f] = float(np.min(g[mask]))
+        bad = [f for f, v in worst.items() if v < -self.clearance_tolerance]
+        return tuple(sorted(bad, key=lambda f: worst[f]))
 
     # -- the state in M -------------------------------------------------------------------
     def conditioning(self, grip: Grip) -> list[m_space.FingerConditioning]:
@@ -382,11 +420,15 @@ class Move:
         grip: the grip after the step (None when the fingers cannot follow).
         unreachable: the fingers whose fingertips could not follow (IK), in the hand's order.
         residuals: ``{finger: [m]}`` distance left to the moved site.
+        violation: [m] the clearance violation the IK left (0 without clearance); above
+            ``ctx.clearance_tolerance`` the step is refused and ``unreachable`` names the
+            fingers that violate it (:meth:`Context.clearance_blockers`).
     """
 
     grip: Grip | None
     unreachable: tuple[str, ...]
     residuals: dict
+    violation: float = 0.0
 
 
 def move(ctx: Context, grip: Grip, ds: float) -> Move:
@@ -406,15 +448,24 @@ def move(ctx: Context, grip: Grip, ds: float) -> Move:
             tolerance=TIP_TOLERANCE,
             max_iterations=MOVE_ITERATIONS,
             pads=True,
+            constraints=ctx.constraints(grip.sites),
         )
     except (DexqpError, ValueError, np.linalg.LinAlgError):  # a failed IK QP: cannot follow
-        return Move(None, tuple(names), {f: np.inf for f in names})
+        return Move(None, tuple(names), {f: np.inf for f in names}, np.inf)
     res = {f: ik.residual(f) for f in names}
     bad = tuple(f for f in names if res[f] > TIP_TOLERANCE)
     if bad:
-        return Move(None, bad, res)
+        return Move(None, bad, res, float(ik.violation))
     theta = ctx.hand.joints(ik.q)
-    return Move(replace(grip, s=s, theta=theta, tips=ctx.tips(s, theta, grip.sites)), (), res)
+    if ik.violation > ctx.clearance_tolerance:
+        blockers = ctx.clearance_blockers(s, theta, grip.sites) or tuple(names)
+        return Move(None, blockers, res, float(ik.violation))
+    return Move(
+        replace(grip, s=s, theta=theta, tips=ctx.tips(s, theta, grip.sites)),
+        (),
+        res,
+        float(ik.violation),
+    )
 
 
 def reset_point(ctx: Context, grip: Grip, finger: str) -> np.ndarray:
@@ -502,20 +553,37 @@ def relocate(ctx: Context, grip: Grip, finger: str, start, fingers=None, task=No
         return Relocation(None, None, f"{finger}: the placed grip does not meet the task")
     placed = dict(grip.placed)
     placed[finger] = to_base(R, p, sites_all[finger].position)
-    hover = _hover(ctx, grip.s, theta, finger, sites_all[finger])
+    if ctx.clearance is not None:
+        violation = ctx.constraints(sites_all).violation(ctx.q(grip.s, theta))
+        if violation > ctx.clearance_tolerance:
+            return Relocation(
+                None, None, f"{finger}: the placed hand violates the clearance by {violation:.2g} m"
+            )
+    others = {f: sp for f, sp in sites_all.items() if f != finger}
+    hover = _hover(ctx, grip.s, theta, finger, sites_all[finger], others)
     return Relocation(
         replace(grip, sites=sites_all, theta=theta, placed=placed, tips=tips), hover, ""
     )
 
 
-def _hover(ctx: Context, s: float, theta, finger: str, site) -> np.ndarray | None:
+def _hover(ctx: Context, s: float, theta, finger: str, site, others) -> np.ndarray | None:
     """Joints with ``finger``'s pad HOVER out along the site's normal (its centre at
-    ``p + (rho + HOVER) n``, the others unchanged), or None when the finger cannot get
-    there."""
+    ``p + (rho + HOVER) n``, the others unchanged), its links and the others' (on their
+    sites ``others``) within the clearance, or None when the finger cannot get there."""
     target = ctx.pad_target(finger, site, HOVER)
     q0 = ctx.q(s, theta)
     try:
-        ik = solve_ik(ctx.hand, q0, {finger: target}, palm="fixed", tolerance=1e-5, pads=True)
-    except (DexqpError, NumericalError):
+        ik = solve_ik(
+            ctx.hand,
+            q0,
+            {finger: target},
+            palm="fixed",
+            tolerance=1e-5,
+            pads=True,
+            constraints=ctx.constraints(others),
+        )
+    except (DexqpError, NumericalError, ValueError, np.linalg.LinAlgError):
         return None
-    return ctx.hand.joints(ik.q) if ik.residual(finger) <= REACH else None
+    if ik.residual(finger) > REACH or ik.violation > ctx.clearance_tolerance:
+        return None
+    return ctx.hand.joints(ik.q)

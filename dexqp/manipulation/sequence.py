@@ -249,6 +249,11 @@ def _envelope(ctx: rules.Context, trial: rules.Move):
     """None when the trial step stays in the envelope, else ``(kind, note)`` with kind
     "ik", "manipulability" or "joint_margin"."""
     if trial.grip is None:
+        if _clearance_refused(ctx, trial):
+            return "ik", (
+                f"{', '.join(trial.unreachable)} cannot follow within the clearance (violated"
+                f" by {trial.violation:.2g} m)"
+            )
         worst = max(trial.unreachable, key=lambda f: trial.residuals.get(f, np.inf))
         return "ik", f"{', '.join(trial.unreachable)} cannot follow ({worst} stays" + (
             f" {trial.residuals[worst]:.2g} m away)"
@@ -267,8 +272,20 @@ def _envelope(ctx: rules.Context, trial: rules.Move):
     return None
 
 
+def _clearance_refused(ctx: rules.Context, trial: rules.Move) -> bool:
+    """Whether the trial step's fingers reached their sites but the clearance was
+    violated (``trial.unreachable`` then lists the violating fingers, worst first)."""
+    return bool(
+        trial.grip is None
+        and trial.violation > ctx.clearance_tolerance
+        and all(r <= rules.TIP_TOLERANCE for r in trial.residuals.values())
+    )
+
+
 def _blocking(ctx: rules.Context, grip: rules.Grip, trial: rules.Move, why) -> list[str]:
     """The fingers that block the step, worst first."""
+    if why[0] == "ik" and _clearance_refused(ctx, trial):
+        return list(trial.unreachable)
     if why[0] == "ik":
         return sorted(trial.unreachable, key=lambda f: -trial.residuals.get(f, np.inf))
     _, fingers = ctx.evaluate(trial.grip)

@@ -18,6 +18,19 @@ from dexqp.manipulation.rules import palm_in_object
 RESULT_SCHEMA = "dexqp.result/1"
 
 
+def state_configuration(problem, state: ManipulationState) -> np.ndarray:
+    """(7 + m,) the hand's configuration of ``state`` in its object frame: the palm at
+    ``(R^T (x_palm - p), R^T R_palm)``, the state's joints."""
+    from scipy.spatial.transform import Rotation
+
+    h = problem.hand.hand
+    R, p = state.object.matrix(), state.object.position
+    Rp = Rotation.from_quat(state.palm_quaternion_xyzw).as_matrix()
+    x, Ro = palm_in_object(R, p, state.palm_position, Rp)
+    theta = np.array([state.q[n] for n in h.joint_names])
+    return h.configuration(x, joints=theta, palm_rotation=Ro)
+
+
 def state_result(problem, state: ManipulationState, hand: bool = True) -> dict:
     """The ``dexqp.result/1`` dict of ``state``'s grip under ``problem`` (sites, model,
     object, load and, with ``hand`` and a hand in the problem, the hand block)."""
@@ -56,13 +69,7 @@ def state_result(problem, state: ManipulationState, hand: bool = True) -> dict:
         out["load"] = {"mass": float(problem.load.mass), "gravity_direction": g.tolist()}
     if hand and problem.hand is not None:
         h = problem.hand.hand
-        R, p = state.object.matrix(), state.object.position
-        from scipy.spatial.transform import Rotation
-
-        Rp = Rotation.from_quat(state.palm_quaternion_xyzw).as_matrix()
-        x, Ro = palm_in_object(R, p, state.palm_position, Rp)
-        theta = np.array([state.q[n] for n in h.joint_names])
-        q = h.configuration(x, joints=theta, palm_rotation=Ro)
+        q = state_configuration(problem, state)
         names = {c.site: c.site for c in state.contacts}
         block = h.state_dict(q, names)
         if problem.hand.urdf is not None:
