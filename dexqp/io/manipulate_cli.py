@@ -4,7 +4,9 @@ section 4, :func:`dexqp.manipulation.manipulate`) and report it.
 Options: ``--json OUT`` (``dexqp.manipulation/1``), ``--plot OUT.png`` (the path through
 M-space, :func:`dexqp.io.manipulation_plot.plot_m_space`), ``--animate OUT.gif`` (the
 object, fingertips and links per state), ``--progress`` (one line per event as it
-happens), ``--solver`` (the QP backend), ``--quiet`` (the status line only). Every
+happens), ``--solver`` (the QP backend), ``--quiet`` (the status line only), ``--validate fingertips|hand|both`` (the states
+before and after each gait squeezed and pushed in MuJoCo, with their link clearance:
+:mod:`dexqp.manipulation.simulation`). Every
 output is checked before anything is read or planned. Exit status: 0 when the goal was
 reached, 1 when not (``relax_task``, ``max_events``) or a computation failed, 2 on bad
 input.
@@ -36,6 +38,12 @@ def add_parser(sub) -> None:
     p.add_argument("--animate", metavar="OUT.gif", help="animate the object and the hand")
     p.add_argument("--progress", action="store_true", help="print one line per event")
     p.add_argument("--quiet", action="store_true", help="print only the status line")
+    p.add_argument(
+        "--validate",
+        choices=("fingertips", "hand", "both"),
+        help="squeeze and push the states before and after each gait in MuJoCo (dexqp validate's"
+        " modes) and report their link clearance",
+    )
 
 
 def rotation_about(quaternion_xyzw, axis) -> float:
@@ -124,6 +132,36 @@ def summary(result, name: str) -> str:
     return "\n".join(lines)
 
 
+def validate_modes(option) -> tuple[str, ...]:
+    """The MuJoCo modes of ``--validate`` (none without it)."""
+    if not option:
+        return ()
+    return ("fingertips", "hand") if option == "both" else (option,)
+
+
+def validation_report(checks, modes) -> str:
+    """``--validate``: one line per gait state (its role, the fingers in contact, the
+    smallest link clearance beyond its allowance [mm], the directions held of 6 per mode),
+    then per mode and role how many held in all six."""
+    from dexqp.manipulation.simulation import ROLES
+
+    lines = ["  gait states (link clearance >= 0: the links out of the object by their margin):"]
+    for c in checks:
+        held = ", ".join(f"{m} {c.directions[m]}/6" for m in modes)
+        lines.append(
+            f"    state {c.state:4d} {c.role:<6} gait {c.gait:2d} {'+'.join(c.sites):<28}"
+            f" clearance {c.clearance.links * 1e3:7.2f} mm  {held}"
+        )
+    for m in modes:
+        counts = []
+        for role in ROLES:
+            sel = [c for c in checks if c.role == role]
+            if sel:
+                counts.append(f"{role} {sum(c.held[m] for c in sel)}/{len(sel)}")
+        lines.append(f"  held in all six directions ({m}): {', '.join(counts) or 'no state'}")
+    return "\n".join(lines)
+
+
 def check_animation_output(path, inputs) -> None:
     """``--animate OUT.gif``: a writable path (:func:`dexqp.io.output.check_output`)
     ending in ``.gif``, and matplotlib present, checked before planning."""
@@ -155,6 +193,11 @@ def run_cli(args, check_outputs) -> int:
     if args.solver:
         problem = problem.with_solver(check_solver(args.solver))
     prepare(problem)  # backends and start points: one line naming the file, first
+    modes = validate_modes(args.validate)
+    if modes:
+        from dexqp.validation import require_mujoco
+
+        require_mujoco()  # an InputError naming the extra, before anything is planned
     if hasattr(args, "warning_lines"):  # the inputs are accepted: warnings print as they come
         args.warning_lines.release()
 
@@ -184,5 +227,9 @@ def run_cli(args, check_outputs) -> int:
         print(f"{L.shorten(name)}: {result.status} after {len(result.events)} events")
     else:
         print(summary(result, name))
+    if modes:
+        from dexqp.manipulation.simulation import check_gait_states
+
+        print(validation_report(check_gait_states(problem, result, modes), modes))
     sys.stdout.flush()
     return 0 if result.reached else 1
