@@ -5,8 +5,8 @@ Options: ``--json OUT`` (``dexqp.manipulation/1``), ``--plot OUT.png`` (the path
 M-space, :func:`dexqp.io.manipulation_plot.plot_m_space`), ``--animate OUT.gif`` (the
 object, fingertips and links per state), ``--progress`` (one line per event as it
 happens), ``--solver`` (the QP backend), ``--quiet`` (the status line only),
-``--validate fingertips|hand|both`` (the states before and after each gait squeezed and pushed in MuJoCo, with their link clearance:
-:mod:`dexqp.manipulation.simulation`). Every
+``--validate fingertips|hand|both`` (the states before and after each gait squeezed and
+pushed in MuJoCo, with their link clearance: :mod:`dexqp.manipulation.simulation`). Every
 output is checked before anything is read or planned. Exit status: 0 when the goal was
 reached, 1 when not (``relax_task``, ``max_events``) or a computation failed, 2 on bad
 input.
