@@ -159,9 +159,9 @@ class Context:
         self.problem = problem
         self.motion = motion
         self.weights = weights
-        self.setup = replace(problem.hand, palm="fixed")
-        #: the clearance settings rule 2 keeps (None: off, motion.clearance or the task's)
+        #: the clearance settings the rules keep (None: off, motion.clearance or the task's)
         self.clearance = problem.hand.clearance if motion.clearance else None
+        self.setup = replace(problem.hand, palm="fixed", clearance=self.clearance)
         #: [m] the largest clearance violation a state may keep: the planner's
         self.clearance_tolerance = float(problem.hand.reach_tolerance)
         self.hand = self.setup.hand
@@ -491,12 +491,16 @@ class Relocation:
     note: str
 
 
-def relocate(ctx: Context, grip: Grip, finger: str, start, fingers=None, task=None) -> Relocation:
+def relocate(
+    ctx: Context, grip: Grip, finger: str, start, fingers=None, task=None, joint_margin=None
+) -> Relocation:
     """The planner's migration of ``finger``'s site from ``start`` (object frame) with the
     other contacts of ``fingers`` (default: the grip's contacts and the finger) fixed, the
     palm fixed at its pose in the current object frame and the hand starting from the grip's
-    joints; ``task``: the Task to meet (default the problem's). The placed grip must meet
-    the problem's task with every contact of the grip and the finger."""
+    joints; ``task``: the Task to meet (default the problem's); ``joint_margin``: the
+    planner's ``hand.joint_margin`` [rad] for this relocation (default the task's). The
+    placed grip must meet the problem's task with every contact of the grip and the
+    finger."""
     from dexqp.planning.planner import plan
     from dexqp.planning.problem import SiteSpec
 
@@ -513,6 +517,8 @@ def relocate(ctx: Context, grip: Grip, finger: str, start, fingers=None, task=No
         palm_quaternion_xyzw=tuple(float(v) for v in Rotation.from_matrix(Rp).as_quat()),
         preshape=dict(zip(ctx.hand.joint_names, (float(t) for t in grip.theta))),
     )
+    if joint_margin is not None:
+        setup = replace(setup, joint_margin=float(joint_margin))
     sites = tuple(
         SiteSpec(
             f,

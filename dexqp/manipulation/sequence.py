@@ -50,6 +50,12 @@ from dexqp.manipulation.result import (
 
 #: how often the rule-2 step is halved when rule 1 cannot restore the conditioning
 HALVINGS = 2
+#: rule 1 ranks the relocations by how many of the next LOOKAHEAD steps they let pass
+LOOKAHEAD = 3
+#: [rad] hand.joint_margin of rule 1's last relocation of a finger, tried when the others
+#: do not let the next LOOKAHEAD steps pass (the planner then keeps its joints this far off
+#: their limits where it can)
+RELOCATION_JOINT_MARGIN = 0.1
 
 
 class _Recorder:
@@ -303,6 +309,20 @@ def _gait_events(ctx, grip, finger, rel: rules.Relocation, note: str):
     return out
 
 
+def _lookahead(ctx: rules.Context, grip: rules.Grip, ds: float, steps: int | None = None) -> int:
+    """How many of the next ``steps`` (default LOOKAHEAD) rule-2 steps of ``ds`` pass the
+    envelope one after the other from ``grip`` (all of them when the goal comes first)."""
+    steps = LOOKAHEAD if steps is None else steps
+    for k in range(steps):
+        if _reached(ctx.motion, grip.s):
+            return steps
+        trial = rules.move(ctx, grip, min(ds, 1.0 - grip.s))
+        if _envelope(ctx, trial) is not None:
+            return k
+        grip = trial.grip
+    return steps
+
+
 def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, why, placed=None):
     """A gait that restores the conditioning, as ``[(kind, finger, grip, theta, note)]``
     for the lift, relocate and place events; None when no gait improves the state.
@@ -319,22 +339,28 @@ def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, w
     for f in order:
         lifted = replace(grip, sites={g: sp for g, sp in grip.sites.items() if g != f})
         reset = rules.reset_point(ctx, grip, f)
-        rel = rules.relocate(ctx, lifted, f, reset)
-        if rel.grip is None and np.linalg.norm(reset - grip.sites[f].position) > 1e-3:
-            rel = rules.relocate(ctx, lifted, f, grip.sites[f].position)  # from where it is
-        if rel.grip is None:
-            continue
-        placed.add(f)
-        passes = _envelope(ctx, rules.move(ctx, rel.grip, ds)) is None
-        T = ctx.evaluate(rel.grip)[0].T
-        key = (passes, T)
-        if best is None or key > best[0]:
-            best = (key, f, rel)
-        if passes and f in blocking:
-            break  # the blocking finger's own gait lets the step pass: taken
+        starts = [reset]
+        if np.linalg.norm(reset - grip.sites[f].position) > 1e-3:
+            starts.append(grip.sites[f].position)  # from where it is
+        tries = [(start, None) for start in starts]
+        margin = max(ctx.setup.joint_margin, RELOCATION_JOINT_MARGIN)
+        steps = 0
+        while tries:
+            start, g = tries.pop(0)
+            rel = rules.relocate(ctx, lifted, f, start, joint_margin=g)
+            if rel.grip is not None:
+                placed.add(f)
+                key = (_lookahead(ctx, rel.grip, ds), ctx.evaluate(rel.grip)[0].T)
+                steps = max(steps, key[0])
+                if best is None or key > best[0]:
+                    best = (key, f, rel)
+            if not tries and g is None and steps < LOOKAHEAD:
+                tries.append((reset, margin))  # keep the joints off their limits
+        if best is not None and best[1] == f and best[0][0] >= LOOKAHEAD and f in blocking:
+            break  # the blocking finger's own gait lets the next steps pass: taken
     # taken when it lets the step pass, or when it is the blocking finger's and raises T
-    if best is not None and (best[0][0] or (best[1] in blocking and best[0][1] > T0 + 1e-9)):
-        (_, T), f, rel = best
+    if best is not None and (best[0][0] > 0 or (best[1] in blocking and best[0][1] > T0 + 1e-9)):
+        _, f, rel = best
         note = f"{why[1]}; the others hold alone"
         return _gait_events(ctx, grip, f, rel, note)
     # the blocking finger cannot be lifted: make it redundant by relocating another
