@@ -1,77 +1,66 @@
-"""The Utah/MIT hand turns the sphere example 90 degrees about the vertical (the base
-frame's z) with finger gaits: the time of the whole sequence (the initial grasp planned,
-then the rules), and, with --validate, the grips just before and after every gait (and the
-lifted ones) squeezed and pushed in MuJoCo.
+"""A manipulation example over approach seeds: per seed what was reached, why it stopped,
+the time of the sequence (the initial grasp planned first, not counted), and, with
+--validate, the states around every gait (the first and last when there is none) with their
+link clearance, squeezed and pushed in MuJoCo.
 
-    python benchmarks/bench_manipulation.py [--seed 3] [--validate fingertips|hand]
+    python benchmarks/bench_manipulation.py [--task examples/tasks/utah_mit_rotate_sphere.toml]
+        [--seeds 0,1,2,3,4] [--clearance on|off|file] [--validate fingertips|hand|both]
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 from pathlib import Path
 
-from dexqp.io.taskfile import load_task
-from dexqp.manipulation import Motion, manipulate
+import numpy as np
 
-TASK = Path(__file__).resolve().parents[1] / "examples" / "tasks" / "utah_mit_sphere.toml"
+from dexqp.io.motion_file import load_manipulation
+from dexqp.manipulation import manipulate
+from dexqp.planning.planner import plan
+
+TASK = Path(__file__).resolve().parents[1] / "examples" / "tasks" / "utah_mit_rotate_sphere.toml"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seed", type=int, default=3, help="planner.seed (the approach search)")
-    ap.add_argument("--angle", type=float, default=90.0, help="rotation about z [deg]")
-    ap.add_argument("--step", type=float, default=5.0, help="motion.step_deg")
-    ap.add_argument("--min-manipulability", type=float, default=0.1)
-    ap.add_argument("--min-joint-margin", type=float, default=0.02)
-    ap.add_argument("--min-hold-epsilon", type=float, default=0.0)
-    ap.add_argument("--validate", choices=("fingertips", "hand"), default=None)
+    ap.add_argument("--task", default=str(TASK), help="a task file with [hand] and [motion]")
+    ap.add_argument("--seeds", default=None, help="planner.seed values, e.g. 0,1,2")
+    ap.add_argument(
+        "--clearance",
+        choices=("on", "off", "file"),
+        default="file",
+        help="motion.clearance (default: the file's)",
+    )
+    ap.add_argument("--validate", choices=("fingertips", "hand", "both"), default=None)
     args = ap.parse_args()
-    problem = load_task(TASK).with_settings(seed=args.seed)
-    motion = Motion(
-        rotation_axis=(0.0, 0.0, 1.0),
-        rotation_angle_deg=args.angle,
-        step_deg=args.step,
-        min_manipulability=args.min_manipulability,
-        min_joint_margin=args.min_joint_margin,
-        min_hold_epsilon=args.min_hold_epsilon,
-    )
-    w0, c0 = time.perf_counter(), time.process_time()
-    result = manipulate(problem, motion)
-    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    kinds = [e.kind for e in result.events]
-    print(f"status {result.status} ({result.message}); relax {result.relax}")
-    print(
-        f"events {len(kinds)}: moves {kinds.count('move')}, gaits {result.gaits()};"
-        f" states {len(result.states)}"
-    )
-    t = result.timing
-    print(
-        f"wall {wall:.1f} s (grasp {t['grasp']:.1f} s, rules {t['rules']:.1f} s), CPU {cpu:.1f} s"
-    )
-    if args.validate is None:
-        return
-    from dexqp.manipulation.snapshot import state_result
-    from dexqp.validation import validate
+    problem0, motion, weights = load_manipulation(args.task)
+    if args.clearance != "file":
+        motion = replace(motion, clearance=args.clearance == "on")
+    seeds = [None] if args.seeds is None else [int(s) for s in args.seeds.split(",")]
+    unit = "deg" if motion.rotation_angle_deg else "mm"
+    total = motion.rotation_angle_deg or float(np.linalg.norm(motion.translation)) * 1e3
+    for seed in seeds:
+        problem = problem0 if seed is None else problem0.with_settings(seed=seed)
+        grasp = plan(problem)
+        w0, c0 = time.perf_counter(), time.process_time()
+        result = manipulate(problem, motion, weights, grasp=grasp)
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        kinds = [e.kind for e in result.events]
+        done = result.states[-1].progress * total if result.states else 0.0
+        print(
+            f"seed {problem.settings.seed}: {result.status} {done:.1f} {unit}, events {len(kinds)}"
+            f" (moves {kinds.count('move')}, gaits {result.gaits()}), sequence CPU {cpu:.1f} s"
+            f" wall {wall:.1f} s; relax {result.relax}"
+        )
+        if args.validate is None:
+            continue
+        from dexqp.io.manipulate_cli import validate_modes, validation_report
+        from dexqp.manipulation.simulation import check_gait_states
 
-    rows = []
-    for e in result.events:
-        if e.kind == "lift":
-            rows += [("before", e.state - 1), ("lifted", e.state)]
-        elif e.kind == "place":
-            rows.append(("after", e.state))
-    held = {"before": [0, 0], "lifted": [0, 0], "after": [0, 0]}
-    for what, i in rows:
-        st = result.states[i]
-        v = validate(state_result(problem, st, hand=args.validate == "hand"), mode=args.validate)
-        held[what][0] += bool(v.held)
-        held[what][1] += 1
-        sites = "+".join(c.site for c in st.contacts)
-        print(f"  state {i:3d} {what:6s} {sites:26s} held {v.held} {v.reason}")
-    print(
-        "held: " + ", ".join(f"{k} {a}/{b}" for k, (a, b) in held.items()) + f" ({args.validate})"
-    )
+        modes = validate_modes(args.validate)
+        print(validation_report(check_gait_states(problem, result, modes), modes))
 
 
 if __name__ == "__main__":
