@@ -490,6 +490,26 @@ def test_manipulate_checks_its_outputs_before_anything(fake_engine, tmp_path):
     assert not fake_engine.calls
 
 
+def test_manipulate_validate_reports_every_gait_state(fake_engine):
+    """--validate: one line per gait state (before, lifted, after each gait; the first and
+    last states when no gait's) with its link clearance and the directions held, then the
+    counts per role; a mode that is not one exits 2 before anything runs."""
+    pytest.importorskip("mujoco")
+    from dexqp.manipulation.simulation import gait_states
+
+    result = fake_engine("reached")
+    status, stdout, err = cli("manipulate", ROTATE, "--validate", "fingertips")
+    assert status == 0, err
+    rows = [line.split() for line in stdout.splitlines() if line.startswith("    state ")]
+    expected = gait_states(result)
+    assert [(int(r[1]), r[2]) for r in rows] == [(i, role) for role, _, i in expected]
+    assert all(re.fullmatch(r"[0-6]/6", r[-1]) for r in rows)
+    assert "held in all six directions (fingertips): " in stdout
+    calls = len(fake_engine.calls)
+    status, _, err = cli("manipulate", ROTATE, "--validate", "squeeze")
+    assert status == 2 and "--validate" in err and len(fake_engine.calls) == calls
+
+
 def test_manipulate_end_to_end(tmp_path):
     """The real engine on the rotate-sphere task cut to a 10-degree turn (two rule-2
     steps): exit 0 exactly when reached, the JSON read back and checked, the final
