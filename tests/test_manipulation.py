@@ -537,7 +537,7 @@ def test_gait_states_are_the_states_around_each_lift_and_place(run):
 
 def test_the_push_states_in_mujoco(push_run):
     """check_gait_states: each state's clearance as computed here, and the fingertips
-    validation's directions held (0-6, held exactly when all 6)."""
+    validation's directions held (0-6, all 6 when held)."""
     pytest.importorskip("mujoco")
     from dexqp.manipulation.simulation import check_gait_states
 
@@ -547,7 +547,7 @@ def test_the_push_states_in_mujoco(push_run):
     for c in checks:
         assert c.clearance.links == pytest.approx(link_clearance(problem, result.states[c.state]))
         assert 0 <= c.directions["fingertips"] <= 6
-        assert c.held["fingertips"] == (c.directions["fingertips"] == 6)
+        assert not c.held["fingertips"] or c.directions["fingertips"] == 6
     with pytest.raises(InputError, match="validate"):
         check_gait_states(problem, result, ("both",))
 

@@ -500,11 +500,15 @@ def test_manipulate_validate_reports_every_gait_state(fake_engine):
     result = fake_engine("reached")
     status, stdout, err = cli("manipulate", ROTATE, "--validate", "fingertips")
     assert status == 0, err
-    rows = [line.split() for line in stdout.splitlines() if line.startswith("    state ")]
+    rows = [
+        line.split()
+        for line in stdout.splitlines()
+        if line.startswith("    state ") and " gait " in line
+    ]
     expected = gait_states(result)
     assert [(int(r[1]), r[2]) for r in rows] == [(i, role) for role, _, i in expected]
-    assert all(re.fullmatch(r"[0-6]/6", r[-1]) for r in rows)
-    assert "held in all six directions (fingertips): " in stdout
+    assert all(re.fullmatch(r"[0-6]/6", r[-3 if r[-2] == "not" else -2]) for r in rows)
+    assert "  held (fingertips): " in stdout
     calls = len(fake_engine.calls)
     status, _, err = cli("manipulate", ROTATE, "--validate", "squeeze")
     assert status == 2 and "--validate" in err and len(fake_engine.calls) == calls

@@ -141,24 +141,31 @@ def validate_modes(option) -> tuple[str, ...]:
 
 def validation_report(checks, modes) -> str:
     """``--validate``: one line per gait state (its role, the fingers in contact, the
-    smallest link clearance beyond its allowance [mm], the directions held of 6 per mode),
-    then per mode and role how many held in all six."""
+    smallest link clearance beyond its allowance [mm], per mode the directions held of 6
+    and the verdict: held when all six held and the grip settled, docs/validation.md),
+    then per mode and role how many were held; the reasons of the states not held."""
     from dexqp.manipulation.simulation import ROLES
 
     lines = ["  gait states (link clearance >= 0: the links out of the object by their margin):"]
     for c in checks:
-        held = ", ".join(f"{m} {c.directions[m]}/6" for m in modes)
+        held = ", ".join(
+            f"{m} {c.directions[m]}/6 {'held' if c.held[m] else 'not held'}" for m in modes
+        )
         lines.append(
             f"    state {c.state:4d} {c.role:<6} gait {c.gait:2d} {'+'.join(c.sites):<28}"
             f" clearance {c.clearance.links * 1e3:7.2f} mm  {held}"
         )
+    for c in checks:
+        for m in modes:
+            if not c.held[m] and c.reasons[m]:
+                lines.append(f"    state {c.state} {m}: {L.shorten(c.reasons[m])}")
     for m in modes:
         counts = []
         for role in ROLES:
             sel = [c for c in checks if c.role == role]
             if sel:
                 counts.append(f"{role} {sum(c.held[m] for c in sel)}/{len(sel)}")
-        lines.append(f"  held in all six directions ({m}): {', '.join(counts) or 'no state'}")
+        lines.append(f"  held ({m}): {', '.join(counts) or 'no state'}")
     return "\n".join(lines)
 
 
