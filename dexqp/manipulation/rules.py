@@ -19,10 +19,15 @@ Rule 2 (:func:`move`): the object advances one step ``s -> s + ds`` along the co
 contact points stay fixed on the object at their sites (sticking on the object, object
 frame), the pad centres at ``p_i + rho_f n_i``, and the fingers follow by inverse
 kinematics (:func:`dexqp.hand.ik.solve_ik` with ``pads=True``, palm fixed, within the joint
-limits: the link clearance of :mod:`dexqp.hand.clearance` is not enforced while the object
-moves) onto the targets ``R (p_i + rho_f n_i) + p`` seen from the fixed palm (computed in
+limits) onto the targets ``R (p_i + rho_f n_i) + p`` seen from the fixed palm (computed in
 the current object frame). The pad turns with its finger while its centre follows the
-site: *rolling of the pad on the object is modelled; sliding is not*.
+site: *rolling of the pad on the object is modelled; sliding is not*. With
+``motion.clearance`` (:meth:`Context.constraints`) the IK carries the link rows of
+:mod:`dexqp.hand.clearance` (every link outside the object by its margin, the pad links of
+the fingers in contact by their allowance, the digits apart; not the pad cone, which the
+rolling pads leave) and a step that leaves a violation above ``hand.reach_tolerance`` is
+refused; the relocations are planned with the hand's clearance and the placed grip and the
+hover are checked against the same rows.
 
 Rule 1 (:func:`relocations`, :func:`hold`): a finger may be lifted only if the contacts left
 *alone* meet the hold requirement (:func:`hold`: force closure by the exact LP of

@@ -7,14 +7,17 @@ At each state (:func:`manipulate`):
    status ``"reached"``.
 2. *Rule 2*: a trial step ``ds = min(1 / motion.steps(), 1 - s)``
    (:func:`dexqp.manipulation.rules.move`). It is taken when the fingers follow it (IK
-   within the joint limits) and the state after it stays in the envelope: ``pi >=
+   within the joint limits and, with ``motion.clearance``, the links out of the object)
+   and the state after it stays in the envelope: ``pi >=
    motion.min_manipulability`` and every finger's directional joint margin ``>=
    motion.min_joint_margin`` [rad] (:mod:`dexqp.manipulation.m_space`).
 3. *Rule 1* otherwise: among the fingers in contact whose removal leaves contacts that
    alone meet the hold requirement (:func:`dexqp.manipulation.rules.hold`), each is
-   relocated (:func:`dexqp.manipulation.rules.relocate`, from its reset point, else from its
-   current site); the relocation that lets the
-   next step pass the envelope is preferred, then the highest ``T`` of the placed state.
+   relocated (:func:`dexqp.manipulation.rules.relocate`) from its reset point and from its
+   current site, and, when neither lets the next LOOKAHEAD steps pass, from its reset
+   point with a joint margin (RELOCATION_JOINT_MARGIN); the relocations are ranked by how
+   many of the next LOOKAHEAD steps they let pass one after the other, then by the ``T``
+   of the placed state.
    It is taken when it lets the step pass, or when it relocates a blocking finger and
    raises ``T``; recorded as three events and
    states: ``lift`` (the finger off), ``relocate`` (the finger above its new site),
