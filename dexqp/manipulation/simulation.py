@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dexqp.errors import InputError
+from dexqp.errors import DexqpError, InputError
 from dexqp.manipulation.result import ManipulationResult, ManipulationState
 from dexqp.manipulation.snapshot import state_configuration, state_result
 
@@ -125,8 +125,8 @@ def check_gait_states(
 ) -> list[StateCheck]:
     """Every gait state of ``result`` (:func:`gait_states`) with its clearance and, for each
     of ``modes`` ("fingertips", "hand"; none: the clearance only), its MuJoCo validation.
-    A state whose validation cannot be set up (an InputError, e.g. a site off the
-    simulated shape) is reported as not held with that reason."""
+    A state whose validation cannot be carried out (a :class:`dexqp.errors.DexqpError`,
+    e.g. a site off the simulated shape) is reported as not held with that reason."""
     from dexqp.validation import MODES, validate
 
     for mode in modes:
@@ -142,7 +142,7 @@ def check_gait_states(
             try:
                 v = validate(state_result(problem, st, hand=mode == "hand"), mode=mode)
                 held[mode], count[mode], why[mode] = bool(v.held), v.held_count, v.reason
-            except InputError as exc:
+            except DexqpError as exc:  # a shape or site it cannot simulate, a failed solve
                 held[mode], count[mode], why[mode] = False, 0, str(exc)
         out.append(
             StateCheck(
