@@ -556,3 +556,54 @@ def test_motion_clearance_must_be_a_boolean():
     with pytest.raises(InputError, match="motion.clearance"):
         Motion(rotation_angle_deg=10.0, clearance="yes")
     assert Motion(rotation_angle_deg=10.0).clearance is True
+
+
+@pytest.mark.parametrize("passes", [{"reset": 1, "current": 2, "margin": 3}, {"reset": 3}])
+def test_rule_1_ranks_relocations_by_the_steps_they_let_pass(planned, monkeypatch, passes):
+    """Rule 1's candidates for the blocking finger (the index): from its reset point, from
+    its current site, and, only when neither lets the next LOOKAHEAD steps pass, from the
+    reset point with hand.joint_margin = RELOCATION_JOINT_MARGIN. Each stub candidate lets
+    a set number of steps pass; the one that lets the most pass is the gait taken."""
+    from dataclasses import replace
+
+    from dexqp.manipulation import rules, sequence
+
+    problem, grasp = planned
+    sites = dict(zip(problem.hand.fingers, grasp.sites))
+    theta = problem.hand.hand.joints(grasp.q)
+    grip = rules.Grip(0.0, sites, theta, {f: sp.position for f, sp in sites.items()})
+    ctx = rules.Context(problem, rotate_sphere_motion(), MSpaceWeights(), grasp.q)
+    reset = sites["index"].position + np.array([0.0, 0.0, 0.01])
+    calls = []
+
+    def relocate(ctx, lifted, finger, start, fingers=None, task=None, joint_margin=None):
+        near = np.allclose(start, reset)
+        tag = "margin" if joint_margin is not None else ("reset" if near else "current")
+        calls.append((finger, tag, joint_margin))
+        placed = {**lifted.placed, "tag": tag, "s0": lifted.s}
+        return rules.Relocation(replace(lifted, sites=dict(sites), placed=placed), None, "")
+
+    def move(ctx, g, ds):
+        tag = g.placed.get("tag")
+        taken = round((g.s - g.placed.get("s0", 0.0)) / ds)
+        if tag is None or taken >= passes.get(tag, 0):
+            return rules.Move(None, ("index",), {"index": 1e-3})
+        return rules.Move(replace(g, s=g.s + ds), (), {})
+
+    monkeypatch.setattr(rules, "relocate", relocate)
+    monkeypatch.setattr(rules, "move", move)
+    monkeypatch.setattr(rules, "reset_point", lambda ctx, g, f: reset)
+    monkeypatch.setattr(rules, "hold", lambda ctx, g, fingers: rules.Hold(True, True, None))
+    ds = 1.0 / 18
+    gait = sequence._rule1(ctx, grip, ds, move(ctx, grip, ds), ("ik", "index cannot follow"))
+    assert [k for k, *_ in gait] == ["lift", "relocate", "place"] and gait[0][1] == "index"
+    best = max(passes, key=passes.get)
+    assert gait[-1][2].placed["tag"] == best
+    index_calls = [c for c in calls if c[0] == "index"]
+    assert index_calls[:2] == [("index", "reset", None), ("index", "current", None)]
+    margins = [c for c in index_calls if c[1] == "margin"]
+    if max(passes.get("reset", 0), passes.get("current", 0)) >= sequence.LOOKAHEAD:
+        assert not margins
+    else:
+        assert margins == [("index", "margin", sequence.RELOCATION_JOINT_MARGIN)]
+    assert sequence._lookahead(ctx, gait[-1][2], ds) == min(passes[best], sequence.LOOKAHEAD)
