@@ -516,9 +516,11 @@ def test_manipulate_validate_reports_every_gait_state(fake_engine):
 
 def test_manipulate_end_to_end(tmp_path):
     """The real engine on the rotate-sphere task cut to a 10-degree turn (two rule-2
-    steps): exit 0 exactly when reached, the JSON read back and checked, the final
-    pose turned by s theta about z (its quaternion's twist), as the summary says."""
-    path = motion_task(tmp_path, "rotation_axis = [0, 0, 1]\nrotation_angle_deg = 10.0")
+    steps, without the clearance as the example): exit 0 exactly when reached, the JSON
+    read back and checked, the final pose turned by s theta about z (its quaternion's
+    twist), as the summary says."""
+    motion = "rotation_axis = [0, 0, 1]\nrotation_angle_deg = 10.0\nclearance = false"
+    path = motion_task(tmp_path, motion)
     out, gif = tmp_path / "m.json", tmp_path / "m.gif"
     status, stdout, err = cli("manipulate", path, "--json", out, "--animate", gif)
     assert status in (0, 1), err
