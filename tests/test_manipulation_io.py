@@ -314,6 +314,22 @@ def test_a_result_round_trips_through_its_json(made, tmp_path):
     assert back.motion == result.motion and back.weights == result.weights
 
 
+def test_a_file_without_the_clearance_setting_reads_as_kept(made):
+    """motion.clearance came after dexqp.manipulation/1's first files: a file without it
+    reads with the default (kept); one with it keeps its value, and a non-boolean is one
+    line naming the key."""
+    data = _document(made)
+    assert data["settings"]["clearance"] is made[1].motion.clearance
+    for value in (True, False):
+        data["settings"]["clearance"] = value
+        assert result_from_dict(data).motion.clearance is value
+    del data["settings"]["clearance"]
+    assert result_from_dict(data).motion.clearance is True
+    data["settings"]["clearance"] = "no"
+    with pytest.raises(InputError, match="motion.clearance"):
+        result_from_dict(data)
+
+
 def _document(made):
     return json.loads(json_text(made[1].to_dict()))
 
