@@ -314,6 +314,22 @@ def test_a_result_round_trips_through_its_json(made, tmp_path):
     assert back.motion == result.motion and back.weights == result.weights
 
 
+def test_a_file_without_the_clearance_setting_reads_as_kept(made):
+    """motion.clearance came after dexqp.manipulation/1's first files: a file without it
+    reads with the default (kept); one with it keeps its value, and a non-boolean is one
+    line naming the key."""
+    data = _document(made)
+    assert data["settings"]["clearance"] is made[1].motion.clearance
+    for value in (True, False):
+        data["settings"]["clearance"] = value
+        assert result_from_dict(data).motion.clearance is value
+    del data["settings"]["clearance"]
+    assert result_from_dict(data).motion.clearance is True
+    data["settings"]["clearance"] = "no"
+    with pytest.raises(InputError, match="motion.clearance"):
+        result_from_dict(data)
+
+
 def _document(made):
     return json.loads(json_text(made[1].to_dict()))
 
@@ -490,11 +506,37 @@ def test_manipulate_checks_its_outputs_before_anything(fake_engine, tmp_path):
     assert not fake_engine.calls
 
 
+def test_manipulate_validate_reports_every_gait_state(fake_engine):
+    """--validate: one line per gait state (before, lifted, after each gait; the first and
+    last states when no gait's) with its link clearance and the directions held, then the
+    counts per role; a mode that is not one exits 2 before anything runs."""
+    pytest.importorskip("mujoco")
+    from dexqp.manipulation.simulation import gait_states
+
+    result = fake_engine("reached")
+    status, stdout, err = cli("manipulate", ROTATE, "--validate", "fingertips")
+    assert status == 0, err
+    rows = [
+        line.split()
+        for line in stdout.splitlines()
+        if line.startswith("    state ") and " gait " in line
+    ]
+    expected = gait_states(result)
+    assert [(int(r[1]), r[2]) for r in rows] == [(i, role) for role, _, i in expected]
+    assert all(re.fullmatch(r"[0-6]/6", r[-3 if r[-2] == "not" else -2]) for r in rows)
+    assert "  held (fingertips): " in stdout
+    calls = len(fake_engine.calls)
+    status, _, err = cli("manipulate", ROTATE, "--validate", "squeeze")
+    assert status == 2 and "--validate" in err and len(fake_engine.calls) == calls
+
+
 def test_manipulate_end_to_end(tmp_path):
     """The real engine on the rotate-sphere task cut to a 10-degree turn (two rule-2
-    steps): exit 0 exactly when reached, the JSON read back and checked, the final
-    pose turned by s theta about z (its quaternion's twist), as the summary says."""
-    path = motion_task(tmp_path, "rotation_axis = [0, 0, 1]\nrotation_angle_deg = 10.0")
+    steps, without the clearance as the example): exit 0 exactly when reached, the JSON
+    read back and checked, the final pose turned by s theta about z (its quaternion's
+    twist), as the summary says."""
+    motion = "rotation_axis = [0, 0, 1]\nrotation_angle_deg = 10.0\nclearance = false"
+    path = motion_task(tmp_path, motion)
     out, gif = tmp_path / "m.json", tmp_path / "m.gif"
     status, stdout, err = cli("manipulate", path, "--json", out, "--animate", gif)
     assert status in (0, 1), err

@@ -19,10 +19,15 @@ Rule 2 (:func:`move`): the object advances one step ``s -> s + ds`` along the co
 contact points stay fixed on the object at their sites (sticking on the object, object
 frame), the pad centres at ``p_i + rho_f n_i``, and the fingers follow by inverse
 kinematics (:func:`dexqp.hand.ik.solve_ik` with ``pads=True``, palm fixed, within the joint
-limits: the link clearance of :mod:`dexqp.hand.clearance` is not enforced while the object
-moves) onto the targets ``R (p_i + rho_f n_i) + p`` seen from the fixed palm (computed in
+limits) onto the targets ``R (p_i + rho_f n_i) + p`` seen from the fixed palm (computed in
 the current object frame). The pad turns with its finger while its centre follows the
-site: *rolling of the pad on the object is modelled; sliding is not*.
+site: *rolling of the pad on the object is modelled; sliding is not*. With
+``motion.clearance`` (:meth:`Context.constraints`) the IK carries the link rows of
+:mod:`dexqp.hand.clearance` (every link outside the object by its margin, the pad links of
+the fingers in contact by their allowance, the digits apart; not the pad cone, which the
+rolling pads leave) and a step that leaves a violation above ``hand.reach_tolerance`` is
+refused; the relocations are planned with the hand's clearance and the placed grip and the
+hover are checked against the same rows.
 
 Rule 1 (:func:`relocations`, :func:`hold`): a finger may be lifted only if the contacts left
 *alone* meet the hold requirement (:func:`hold`: force closure by the exact LP of
@@ -159,7 +164,11 @@ class Context:
         self.problem = problem
         self.motion = motion
         self.weights = weights
-        self.setup = replace(problem.hand, palm="fixed", clearance=None)
+        #: the clearance settings the rules keep (None: off, motion.clearance or the task's)
+        self.clearance = problem.hand.clearance if motion.clearance else None
+        self.setup = replace(problem.hand, palm="fixed", clearance=self.clearance)
+        #: [m] the largest clearance violation a state may keep: the planner's
+        self.clearance_tolerance = float(problem.hand.reach_tolerance)
         self.hand = self.setup.hand
         self.fingers = tuple(self.setup.fingers)
         self.pad_radius = dict(zip(self.hand.finger_names, map(float, self.hand.pad_radii)))
@@ -235,6 +244,40 @@ class Context:
         if cmd is not None:
             w += np.asarray(cmd, dtype=float)
         return w
+
+    # -- the link clearance (dexqp.hand.clearance) -----------------------------------
+    def constraints(self, sites):
+        """The link clearance of the hand with the fingers of ``sites`` (``{finger:
+        SurfacePoint}``) on the object (:class:`dexqp.hand.clearance.HandClearance` with the
+        task's settings, without pad rows: their pad links keep the pad allowance, every
+        other link, a lifted finger's included, the margin; the digits apart), or None when
+        the clearance is off (``motion.clearance`` false, or the task's hand.clearance)."""
+        if self.clearance is None:
+            return None
+        from dexqp.hand.clearance import HandClearance
+
+        names = [f for f in self.fingers if f in sites]
+        return HandClearance(self.hand, self.problem.surface, names, None, self.clearance)
+
+    def clearance_blockers(self, s: float, theta, sites) -> tuple[str, ...]:
+        """The fingers with a sphere of their cover inside the object beyond its allowance
+        (``d(c_k) - r_k - m_k < -tolerance``, :mod:`dexqp.hand.clearance`) at (s, theta),
+        worst first."""
+        cons = self.constraints(sites)
+        if cons is None:
+            return ()
+        from dexqp.hand.clearance import signed_distance, sphere_kinematics
+
+        cover = cons.cover
+        C, _ = sphere_kinematics(self.hand, cover, self.q(s, theta), jacobians=False)
+        g = signed_distance(self.problem.surface, C)[0] - cover.radius - cons.sphere_margin
+        worst = {}
+        for f in self.fingers:
+            mask = cover.digit == self.hand.finger_names.index(f)
+            if mask.any():
+                worst[f] = float(np.min(g[mask]))
+        bad = [f for f, v in worst.items() if v < -self.clearance_tolerance]
+        return tuple(sorted(bad, key=lambda f: worst[f]))
 
     # -- the state in M -------------------------------------------------------------------
     def conditioning(self, grip: Grip) -> list[m_space.FingerConditioning]:
@@ -382,11 +425,15 @@ class Move:
         grip: the grip after the step (None when the fingers cannot follow).
         unreachable: the fingers whose fingertips could not follow (IK), in the hand's order.
         residuals: ``{finger: [m]}`` distance left to the moved site.
+        violation: [m] the clearance violation the IK left (0 without clearance); above
+            ``ctx.clearance_tolerance`` the step is refused and ``unreachable`` names the
+            fingers that violate it (:meth:`Context.clearance_blockers`).
     """
 
     grip: Grip | None
     unreachable: tuple[str, ...]
     residuals: dict
+    violation: float = 0.0
 
 
 def move(ctx: Context, grip: Grip, ds: float) -> Move:
@@ -406,15 +453,24 @@ def move(ctx: Context, grip: Grip, ds: float) -> Move:
             tolerance=TIP_TOLERANCE,
             max_iterations=MOVE_ITERATIONS,
             pads=True,
+            constraints=ctx.constraints(grip.sites),
         )
     except (DexqpError, ValueError, np.linalg.LinAlgError):  # a failed IK QP: cannot follow
-        return Move(None, tuple(names), {f: np.inf for f in names})
+        return Move(None, tuple(names), {f: np.inf for f in names}, np.inf)
     res = {f: ik.residual(f) for f in names}
     bad = tuple(f for f in names if res[f] > TIP_TOLERANCE)
     if bad:
-        return Move(None, bad, res)
+        return Move(None, bad, res, float(ik.violation))
     theta = ctx.hand.joints(ik.q)
-    return Move(replace(grip, s=s, theta=theta, tips=ctx.tips(s, theta, grip.sites)), (), res)
+    if ik.violation > ctx.clearance_tolerance:
+        blockers = ctx.clearance_blockers(s, theta, grip.sites) or tuple(names)
+        return Move(None, blockers, res, float(ik.violation))
+    return Move(
+        replace(grip, s=s, theta=theta, tips=ctx.tips(s, theta, grip.sites)),
+        (),
+        res,
+        float(ik.violation),
+    )
 
 
 def reset_point(ctx: Context, grip: Grip, finger: str) -> np.ndarray:
@@ -440,12 +496,16 @@ class Relocation:
     note: str
 
 
-def relocate(ctx: Context, grip: Grip, finger: str, start, fingers=None, task=None) -> Relocation:
+def relocate(
+    ctx: Context, grip: Grip, finger: str, start, fingers=None, task=None, joint_margin=None
+) -> Relocation:
     """The planner's migration of ``finger``'s site from ``start`` (object frame) with the
     other contacts of ``fingers`` (default: the grip's contacts and the finger) fixed, the
     palm fixed at its pose in the current object frame and the hand starting from the grip's
-    joints; ``task``: the Task to meet (default the problem's). The placed grip must meet
-    the problem's task with every contact of the grip and the finger."""
+    joints; ``task``: the Task to meet (default the problem's); ``joint_margin``: the
+    planner's ``hand.joint_margin`` [rad] for this relocation (default the task's). The
+    placed grip must meet the problem's task with every contact of the grip and the
+    finger."""
     from dexqp.planning.planner import plan
     from dexqp.planning.problem import SiteSpec
 
@@ -462,6 +522,8 @@ def relocate(ctx: Context, grip: Grip, finger: str, start, fingers=None, task=No
         palm_quaternion_xyzw=tuple(float(v) for v in Rotation.from_matrix(Rp).as_quat()),
         preshape=dict(zip(ctx.hand.joint_names, (float(t) for t in grip.theta))),
     )
+    if joint_margin is not None:
+        setup = replace(setup, joint_margin=float(joint_margin))
     sites = tuple(
         SiteSpec(
             f,
@@ -502,20 +564,37 @@ def relocate(ctx: Context, grip: Grip, finger: str, start, fingers=None, task=No
         return Relocation(None, None, f"{finger}: the placed grip does not meet the task")
     placed = dict(grip.placed)
     placed[finger] = to_base(R, p, sites_all[finger].position)
-    hover = _hover(ctx, grip.s, theta, finger, sites_all[finger])
+    if ctx.clearance is not None:
+        violation = ctx.constraints(sites_all).violation(ctx.q(grip.s, theta))
+        if violation > ctx.clearance_tolerance:
+            return Relocation(
+                None, None, f"{finger}: the placed hand violates the clearance by {violation:.2g} m"
+            )
+    others = {f: sp for f, sp in sites_all.items() if f != finger}
+    hover = _hover(ctx, grip.s, theta, finger, sites_all[finger], others)
     return Relocation(
         replace(grip, sites=sites_all, theta=theta, placed=placed, tips=tips), hover, ""
     )
 
 
-def _hover(ctx: Context, s: float, theta, finger: str, site) -> np.ndarray | None:
+def _hover(ctx: Context, s: float, theta, finger: str, site, others) -> np.ndarray | None:
     """Joints with ``finger``'s pad HOVER out along the site's normal (its centre at
-    ``p + (rho + HOVER) n``, the others unchanged), or None when the finger cannot get
-    there."""
+    ``p + (rho + HOVER) n``, the others unchanged), its links and the others' (on their
+    sites ``others``) within the clearance, or None when the finger cannot get there."""
     target = ctx.pad_target(finger, site, HOVER)
     q0 = ctx.q(s, theta)
     try:
-        ik = solve_ik(ctx.hand, q0, {finger: target}, palm="fixed", tolerance=1e-5, pads=True)
-    except (DexqpError, NumericalError):
+        ik = solve_ik(
+            ctx.hand,
+            q0,
+            {finger: target},
+            palm="fixed",
+            tolerance=1e-5,
+            pads=True,
+            constraints=ctx.constraints(others),
+        )
+    except (DexqpError, NumericalError, ValueError, np.linalg.LinAlgError):
         return None
-    return ctx.hand.joints(ik.q) if ik.residual(finger) <= REACH else None
+    if ik.residual(finger) > REACH or ik.violation > ctx.clearance_tolerance:
+        return None
+    return ctx.hand.joints(ik.q)

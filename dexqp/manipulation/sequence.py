@@ -7,14 +7,17 @@ At each state (:func:`manipulate`):
    status ``"reached"``.
 2. *Rule 2*: a trial step ``ds = min(1 / motion.steps(), 1 - s)``
    (:func:`dexqp.manipulation.rules.move`). It is taken when the fingers follow it (IK
-   within the joint limits) and the state after it stays in the envelope: ``pi >=
+   within the joint limits and, with ``motion.clearance``, the links out of the object)
+   and the state after it stays in the envelope: ``pi >=
    motion.min_manipulability`` and every finger's directional joint margin ``>=
    motion.min_joint_margin`` [rad] (:mod:`dexqp.manipulation.m_space`).
 3. *Rule 1* otherwise: among the fingers in contact whose removal leaves contacts that
    alone meet the hold requirement (:func:`dexqp.manipulation.rules.hold`), each is
-   relocated (:func:`dexqp.manipulation.rules.relocate`, from its reset point, else from its
-   current site); the relocation that lets the
-   next step pass the envelope is preferred, then the highest ``T`` of the placed state.
+   relocated (:func:`dexqp.manipulation.rules.relocate`) from its reset point and from its
+   current site, and, when neither lets the next LOOKAHEAD steps pass, from its reset
+   point with a joint margin (RELOCATION_JOINT_MARGIN); the relocations are ranked by how
+   many of the next LOOKAHEAD steps they let pass one after the other, then by the ``T``
+   of the placed state.
    It is taken when it lets the step pass, or when it relocates a blocking finger and
    raises ``T``; recorded as three events and
    states: ``lift`` (the finger off), ``relocate`` (the finger above its new site),
@@ -50,6 +53,12 @@ from dexqp.manipulation.result import (
 
 #: how often the rule-2 step is halved when rule 1 cannot restore the conditioning
 HALVINGS = 2
+#: rule 1 ranks the relocations by how many of the next LOOKAHEAD steps they let pass
+LOOKAHEAD = 3
+#: [rad] hand.joint_margin of rule 1's last relocation of a finger, tried when the others
+#: do not let the next LOOKAHEAD steps pass (the planner then keeps its joints this far off
+#: their limits where it can)
+RELOCATION_JOINT_MARGIN = 0.1
 
 
 class _Recorder:
@@ -249,6 +258,11 @@ def _envelope(ctx: rules.Context, trial: rules.Move):
     """None when the trial step stays in the envelope, else ``(kind, note)`` with kind
     "ik", "manipulability" or "joint_margin"."""
     if trial.grip is None:
+        if _clearance_refused(ctx, trial):
+            return "ik", (
+                f"{', '.join(trial.unreachable)} cannot follow within the clearance (violated"
+                f" by {trial.violation:.2g} m)"
+            )
         worst = max(trial.unreachable, key=lambda f: trial.residuals.get(f, np.inf))
         return "ik", f"{', '.join(trial.unreachable)} cannot follow ({worst} stays" + (
             f" {trial.residuals[worst]:.2g} m away)"
@@ -267,8 +281,20 @@ def _envelope(ctx: rules.Context, trial: rules.Move):
     return None
 
 
+def _clearance_refused(ctx: rules.Context, trial: rules.Move) -> bool:
+    """Whether the trial step's fingers reached their sites but the clearance was
+    violated (``trial.unreachable`` then lists the violating fingers, worst first)."""
+    return bool(
+        trial.grip is None
+        and trial.violation > ctx.clearance_tolerance
+        and all(r <= rules.TIP_TOLERANCE for r in trial.residuals.values())
+    )
+
+
 def _blocking(ctx: rules.Context, grip: rules.Grip, trial: rules.Move, why) -> list[str]:
     """The fingers that block the step, worst first."""
+    if why[0] == "ik" and _clearance_refused(ctx, trial):
+        return list(trial.unreachable)
     if why[0] == "ik":
         return sorted(trial.unreachable, key=lambda f: -trial.residuals.get(f, np.inf))
     _, fingers = ctx.evaluate(trial.grip)
@@ -284,6 +310,20 @@ def _gait_events(ctx, grip, finger, rel: rules.Relocation, note: str):
     out.append(("relocate", finger, hover_grip, rel.hover, "the finger above its new site"))
     out.append(("place", finger, rel.grip, None, f"placed: T = {ctx.evaluate(rel.grip)[0].T:.3f}"))
     return out
+
+
+def _lookahead(ctx: rules.Context, grip: rules.Grip, ds: float, steps: int | None = None) -> int:
+    """How many of the next ``steps`` (default LOOKAHEAD) rule-2 steps of ``ds`` pass the
+    envelope one after the other from ``grip`` (all of them when the goal comes first)."""
+    steps = LOOKAHEAD if steps is None else steps
+    for k in range(steps):
+        if _reached(ctx.motion, grip.s):
+            return steps
+        trial = rules.move(ctx, grip, min(ds, 1.0 - grip.s))
+        if _envelope(ctx, trial) is not None:
+            return k
+        grip = trial.grip
+    return steps
 
 
 def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, why, placed=None):
@@ -302,22 +342,28 @@ def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, w
     for f in order:
         lifted = replace(grip, sites={g: sp for g, sp in grip.sites.items() if g != f})
         reset = rules.reset_point(ctx, grip, f)
-        rel = rules.relocate(ctx, lifted, f, reset)
-        if rel.grip is None and np.linalg.norm(reset - grip.sites[f].position) > 1e-3:
-            rel = rules.relocate(ctx, lifted, f, grip.sites[f].position)  # from where it is
-        if rel.grip is None:
-            continue
-        placed.add(f)
-        passes = _envelope(ctx, rules.move(ctx, rel.grip, ds)) is None
-        T = ctx.evaluate(rel.grip)[0].T
-        key = (passes, T)
-        if best is None or key > best[0]:
-            best = (key, f, rel)
-        if passes and f in blocking:
-            break  # the blocking finger's own gait lets the step pass: taken
+        starts = [reset]
+        if np.linalg.norm(reset - grip.sites[f].position) > 1e-3:
+            starts.append(grip.sites[f].position)  # from where it is
+        tries = [(start, None) for start in starts]
+        margin = max(ctx.setup.joint_margin, RELOCATION_JOINT_MARGIN)
+        steps = 0
+        while tries:
+            start, g = tries.pop(0)
+            rel = rules.relocate(ctx, lifted, f, start, joint_margin=g)
+            if rel.grip is not None:
+                placed.add(f)
+                key = (_lookahead(ctx, rel.grip, ds), ctx.evaluate(rel.grip)[0].T)
+                steps = max(steps, key[0])
+                if best is None or key > best[0]:
+                    best = (key, f, rel)
+            if not tries and g is None and steps < LOOKAHEAD:
+                tries.append((reset, margin))  # keep the joints off their limits
+        if best is not None and best[1] == f and best[0][0] >= LOOKAHEAD and f in blocking:
+            break  # the blocking finger's own gait lets the next steps pass: taken
     # taken when it lets the step pass, or when it is the blocking finger's and raises T
-    if best is not None and (best[0][0] or (best[1] in blocking and best[0][1] > T0 + 1e-9)):
-        (_, T), f, rel = best
+    if best is not None and (best[0][0] > 0 or (best[1] in blocking and best[0][1] > T0 + 1e-9)):
+        _, f, rel = best
         note = f"{why[1]}; the others hold alone"
         return _gait_events(ctx, grip, f, rel, note)
     # the blocking finger cannot be lifted: make it redundant by relocating another
