@@ -396,3 +396,37 @@ def test_bad_input():
         F.optimize_forces_soc(Contacts(P, N, T1, T2), MU, np.zeros(3), w, objective="l1")
     with pytest.raises(InputError):
         F.optimize_forces(Contacts(P, N, T1, T2), MU, np.zeros(3), w, cone="sphere")
+
+
+def test_a_failed_force_optimisation_is_reported_in_the_result_not_raised(monkeypatch, tmp_path):
+    """A backend whose answer misses the final check (SolverFailure) after a plan that
+    converged: the plan's answer is kept, the forces block says "failed" with the
+    backend's message, the JSON is valid and the CLI prints one line about it."""
+    from dexqp.io.cli import main
+    from dexqp.io.taskfile import problem_from_table
+    from dexqp.planning.planner import plan
+
+    tetra = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float) / np.sqrt(3)
+    table = {
+        "name": "load",
+        "object": {"type": "sphere", "radius": 0.03},
+        "task": {"robustness": 0.3},
+        "load": {"mass": 0.1, "gravity_direction": [0, 0, -1]},
+        "sites": [{"name": f"s{i}", "start": (0.03 * v).tolist()} for i, v in enumerate(tetra)],
+    }
+    assert plan(problem_from_table(table, ".")).forces["status"] == "optimal"
+
+    def failing(*args, **kwargs):
+        raise SolverFailure("clarabel: returned forces violate the soc cone (3.5e-08)")
+
+    monkeypatch.setattr(F, "optimize_forces", failing)
+    r = plan(problem_from_table(table, "."))
+    assert r.converged
+    f = r.to_json()["forces"]
+    assert f["status"] == "failed" and f["feasible"] is False and "3.5e-08" in f["message"]
+    assert f["contacts"] == [] and f["method"] is None
+    task = tmp_path / "load.json"
+    task.write_text(json.dumps(table))
+    out = tmp_path / "r.json"
+    assert main(["solve", str(task), "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["forces"]["status"] == "failed"

@@ -188,6 +188,8 @@ def summary(result) -> str:
                     f"; joint torques {'within' if f['torques_within_limits'] else 'OVER'}"
                     f" the efforts (largest ratio {f['max_torque_ratio']:.3g})"
                 )
+        elif f["status"] == "failed":
+            text = f"  load: the force optimisation failed ({f['message']})"
         else:
             text = f"  load: the sites cannot hold it ({f['status']}; certificate in the JSON)"
         lines.append(text)

@@ -10,7 +10,7 @@ with a hand, the joint torques ``tau_f = J_f^T f_f`` checked against the URDF ef
 
 from __future__ import annotations
 
-from dexqp.errors import NumericalError
+from dexqp.errors import NumericalError, SolverFailure
 from dexqp.grasp.contact import Contacts
 
 LINF_AUTO_POINTS = 6561  # (m + 1)^n below which "auto" computes the L-infinity epsilon
@@ -60,6 +60,21 @@ def site_metrics(problem, points):
     )
 
 
+def failed_forces(load, message: str) -> dict:
+    """The ``forces`` block when the force optimisation itself failed (a backend that
+    returned no answer, or one that misses its equilibrium or cone check): ``status``
+    "failed", ``feasible`` false, the backend's ``message``, no forces."""
+    return {
+        "external_wrench": [float(v) for v in load.wrench()],
+        "contacts": [],
+        "cone": load.cone,
+        "status": "failed",
+        "feasible": False,
+        "method": None,
+        "message": message,
+    }
+
+
 def site_forces(problem, points, q=None) -> dict | None:
     """The ``forces`` block for ``problem.load`` at ``points`` (None without a load).
 
@@ -80,14 +95,17 @@ def site_forces(problem, points, q=None) -> dict | None:
     }
     if load.cone == "pyramid":
         options["k"] = load.cone_edges
-    sol = optimize_forces(
-        Contacts.from_points(points, derivatives=False),
-        problem.contact.friction,
-        problem.center,
-        load.wrench(),
-        cone=load.cone,
-        **options,
-    )
+    try:
+        sol = optimize_forces(
+            Contacts.from_points(points, derivatives=False),
+            problem.contact.friction,
+            problem.center,
+            load.wrench(),
+            cone=load.cone,
+            **options,
+        )
+    except SolverFailure as exc:  # reported in the block, the plan's answer kept
+        return failed_forces(load, str(exc))
     out = sol.to_json()
     setup = problem.hand
     if setup is not None and q is not None and sol.feasible:
