@@ -249,20 +249,17 @@ def _prime_highs() -> None:
 
 
 def as_format(M, fmt: str):
-    """M (dense or sparse, or None) as CSC ("sparse") or a dense array ("dense")."""
+    """M (dense or sparse, or None) as CSC ("sparse"), a dense array ("dense"), or as it
+    is, a dense one as a float array ("given": a route that takes either form)."""
     if M is None:
         return None
     import scipy.sparse as sp
 
     if fmt == "sparse":
         return M if sp.isspmatrix_csc(M) or isinstance(M, sp.csc_array) else sp.csc_matrix(M)
+    if fmt == "given" and sp.issparse(M):
+        return M
     return M.toarray() if sp.issparse(M) else np.asarray(M, dtype=float)
-
-
-def _is_sparse(M) -> bool:
-    import scipy.sparse as sp
-
-    return sp.issparse(M)
 
 
 def _finite_bounds_as_rows(G, h, lb, ub, n):
@@ -318,11 +315,9 @@ def _solve_qpsolvers(
 
     t0 = time.perf_counter()
     n = q.shape[0]
-    fmt = matrix_format(solver, n)
-    if solver == "clarabel":  # dense stays dense: clarabel_route builds its CSC at once
-        Pm, Gm, Am = (M if M is None or _is_sparse(M) else as_format(M, "dense") for M in (P, G, A))
-    else:
-        Pm, Gm, Am = as_format(P, fmt), as_format(G, fmt), as_format(A, fmt)
+    # clarabel goes through dexqp's clarabel_route, which builds its CSC from either form
+    fmt = "given" if solver == "clarabel" else matrix_format(solver, n)
+    Pm, Gm, Am = as_format(P, fmt), as_format(G, fmt), as_format(A, fmt)
     hb, lbb, ubb = h, lb, ub
     if solver == "ecos":
         Gm, hb = _finite_bounds_as_rows(Gm, h, lb, ub, n)
