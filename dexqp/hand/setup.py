@@ -31,6 +31,7 @@ step whose sites the hand cannot reach within ``reach_tolerance`` is rejected.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
@@ -347,8 +348,8 @@ class HandSetup:
             seat, cap, (hand, surf) = hit
             # a run that stopped before its cap is the run of any cap that lets it finish
             if (
-                hand is self.hand
-                and surf is surface
+                hand() is self.hand
+                and surf() is surface
                 and (
                     max_iterations == cap
                     or (seat.iterations < cap and seat.iterations <= max_iterations)
@@ -370,7 +371,9 @@ class HandSetup:
         )
         if len(_SEATS) >= SEAT_MEMO:
             _SEATS.pop(next(iter(_SEATS)))
-        _SEATS[key] = (replace(seat, q=seat.q.copy()), max_iterations, (self.hand, surface))
+        # weak references: the memo must not keep a batch's meshes alive after their plans
+        refs = (weakref.ref(self.hand), weakref.ref(surface))
+        _SEATS[key] = (replace(seat, q=seat.q.copy()), max_iterations, refs)
         return seat
 
     def demands(self, points, mu: float) -> dict[str, FingerDemand]:
