@@ -13,13 +13,21 @@ median planning time per plan and per converged grasp (``timing.total_s``: plann
 the object model's build is reported apart, once per mesh), and the random-sampling
 baseline beside it:
 
-    baseline: draw n points uniformly on the surface (area-weighted), keep the set if its
-    twelve deficiencies are all <= the planner's tolerance and the set is in force closure
-    (the planner's definition of "converged" without the epsilon); time per grasp found =
-    time spent / grasps found, within ``--baseline-budget`` seconds per case. The sets
-    found that also meet the task's epsilon (``task.min_epsilon``, the planner's full
-    definition: signed epsilon >= min_epsilon - tolerance) are counted apart ("baseline
-    with epsilon": the same time over those).
+    baseline: draw n points uniformly on the surface (area-weighted, located on it) and
+    keep the set if it meets the same task as a converged plan: the library's own check
+    (:func:`dexqp.planning.strategies.meets_task`, what the planner's closure phase and
+    final check decide "converged" with): its deficiencies all <= the planner's
+    tolerance, the task's epsilon (``task.min_epsilon``: signed epsilon >= min_epsilon -
+    tolerance), force closure and, when the task asks one (``task.hold``, "auto" site
+    only), the passive-hold margin >= 0. Time per grasp = CPU spent / grasps found,
+    drawing for ``--baseline-budget`` seconds (wall) per case. Issue 9's 10x target is
+    against this baseline: it finds a grasp that meets the same task, as the issue asks.
+
+    the weaker baseline, reported beside it ("thresholds and closure only"): the same
+    draws kept when the twelve deficiencies are <= tolerance and the set is in force
+    closure, no epsilon, no hold (the script's baseline before), timed apart: its time
+    per grasp = (CPU of the draws + of its own checks) / its grasps, the full check's
+    CPU not counted in it, nor its checks' in the full one's.
 
 CPU: ``time.process_time()`` around each ``plan()`` call (the whole call: bounds, the
 object model's look-up, planning); "median CPU per converged plan" is the median over
@@ -41,7 +49,7 @@ import itertools
 import json
 import statistics
 import time
-from dataclasses import fields, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +63,8 @@ from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import plan
 from dexqp.planning.problem import ContactModel, GraspProblem, PlannerSettings, SiteSpec, Task
 from dexqp.planning.starts import random_starts
+from dexqp.planning.state import PlanContext
+from dexqp.planning.strategies import meets_task
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
 
@@ -77,17 +87,40 @@ def problem_for(
     return GraspProblem(surface, Task(robustness), ContactModel(0.5, 4), sites, settings)
 
 
-def baseline(problem: GraspProblem, n: int, budget_s: float, seed: int) -> tuple[int, float, int]:
-    """(grasps found, seconds spent, of them meeting the task's epsilon) by random
-    area-weighted n-point sets within budget."""
+@dataclass
+class Baseline:
+    """What the random-sampling baseline found within its budget: ``found`` sets meeting
+    the task (:func:`dexqp.planning.strategies.meets_task`) and ``found_weak`` meeting
+    the twelve thresholds in force closure; ``draws`` sets drawn; CPU [s] of the draws
+    (sampling and locating), of the full checks and of the weak checks; wall [s] spent."""
+
+    found: int
+    found_weak: int
+    draws: int
+    draw_s: float
+    check_s: float
+    weak_s: float
+    wall_s: float
+
+    @property
+    def per_grasp(self) -> float | None:
+        return (self.draw_s + self.check_s) / self.found if self.found else None
+
+    @property
+    def per_grasp_weak(self) -> float | None:
+        return (self.draw_s + self.weak_s) / self.found_weak if self.found_weak else None
+
+
+def baseline(problem: GraspProblem, n: int, budget_s: float, seed: int) -> Baseline:
+    """Random area-weighted n-point sets drawn for ``budget_s`` seconds (wall), each
+    checked for the task (:func:`meets_task`) and, apart, for the thresholds in force
+    closure (module docstring)."""
     import trimesh
 
-    from dexqp.grasp.epsilon import signed_epsilon
-
     mesh: trimesh.Trimesh = problem.surface.mesh
+    ctx = PlanContext.from_problem(problem)
     rng = np.random.default_rng(seed)
-    t_plus, t_minus = problem.task.t_plus, problem.task.t_minus
-    thresholds = np.concatenate([t_plus, t_minus])
+    thresholds = ctx.thresholds[:12]
     tol = problem.settings.tolerance
     mu, k, c, rho = (
         problem.contact.friction,
@@ -95,18 +128,27 @@ def baseline(problem: GraspProblem, n: int, budget_s: float, seed: int) -> tuple
         problem.center,
         problem.rho,
     )
-    t_e = problem.task.min_epsilon or 0.0
-    found, with_epsilon, t0 = 0, 0, time.perf_counter()
+    out = Baseline(0, 0, 0, 0.0, 0.0, 0.0, 0.0)
+    t0 = time.perf_counter()
     while time.perf_counter() - t0 < budget_s:
+        c0 = time.process_time()
         pts, _ = trimesh.sample.sample_surface(mesh, n, seed=int(rng.integers(2**31)))
         sites = [problem.surface.locate(p) for p in pts]
+        c1 = time.process_time()
+        out.found += meets_task(ctx, sites)
+        c2 = time.process_time()
         contacts = Contacts.from_points(sites, derivatives=False)
         W = contacts.wrenches(mu, k, c, rho)
         h = support(W, DIRECTIONS)
         if np.all(thresholds - h <= tol) and force_closure(W, distance=False).force_closure:
-            found += 1
-            with_epsilon += t_e <= 0 or signed_epsilon(W) >= t_e - tol
-    return found, time.perf_counter() - t0, with_epsilon
+            out.found_weak += 1
+        c3 = time.process_time()
+        out.draws += 1
+        out.draw_s += c1 - c0
+        out.check_s += c2 - c1
+        out.weak_s += c3 - c2
+    out.wall_s = time.perf_counter() - t0
+    return out
 
 
 def distinct_grasps(sites: list[np.ndarray], tol: float | None = None) -> int:
@@ -158,7 +200,7 @@ def mesh_cases(args):
                         if r.converged:
                             conv_times.append(r.timing.total_s)
                             sites.append(r.positions())
-                found, spent, found_e = baseline(
+                base = baseline(
                     problem_for(surface, rob, starts), n, args.baseline_budget, args.seed
                 )
                 for d, (statuses, times, conv_times, model_s, tried, sites) in cases.items():
@@ -183,9 +225,12 @@ def mesh_cases(args):
                             "tried": [t for t in tried if t is not None],
                             "distinct_1mm": distinct_grasps(sites),
                             "distinct_5mm": distinct_grasps(sites, 0.005),
-                            "baseline_found": found,
-                            "baseline_s": spent,
-                            "baseline_found_epsilon": found_e,
+                            "baseline_found": base.found,
+                            "baseline_cpu_s": base.draw_s + base.check_s,
+                            "baseline_found_weak": base.found_weak,
+                            "baseline_weak_cpu_s": base.draw_s + base.weak_s,
+                            "baseline_draws": base.draws,
+                            "baseline_wall_s": base.wall_s,
                             "conv_cpu": conv_cpu[d],
                         }
                     )
@@ -211,6 +256,21 @@ def fig31_sweep(**settings):
 
 def fmt_s(x):
     return "-" if x is None else f"{1e3 * x:.0f} ms"
+
+
+def per_found(cpu_s: float, found: int) -> str:
+    """CPU per grasp found, or "none in S s" (a lower bound of S s) when none was."""
+    return fmt_s(cpu_s / found) if found else f"none in {cpu_s:.1f} s"
+
+
+def ratio(cpu_s: float, found: int, planner_s: float | None) -> str:
+    """The baseline's CPU per grasp over the planner's; ">R" (a lower bound: as if a
+    grasp were found at the budget's end) when the baseline found none."""
+    if not planner_s:
+        return "-"
+    if not found:
+        return f">{cpu_s / planner_s:.1f}x" if cpu_s > 0 else "-"
+    return f"{cpu_s / found / planner_s:.1f}x"
 
 
 def main():
@@ -253,63 +313,67 @@ def main():
             "| mesh | sites | robustness | diversity | converged | certified infeasible | "
             "statuses | median plan | "
             "median per converged | time per converged grasp | distinct (1 mm) | "
-            "distinct (5 mm) | baseline: found in | baseline per grasp | model build | "
+            "distinct (5 mm) | model build | "
             "CPU per converged grasp | median CPU per converged plan | "
-            "baseline with epsilon: found, per grasp |"
+            "baseline (same task): found in draws, CPU per grasp | "
+            "baseline (thresholds and closure only): found, CPU per grasp |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         totals = {}
         for row in mesh_cases(args):
             if args.json:
                 with open(args.json, "a", encoding="utf-8") as out:
                     out.write(json.dumps(row, default=float) + "\n")
             per_grasp = row["total_s"] / row["converged"] if row["converged"] else None
-            base = row["baseline_s"] / row["baseline_found"] if row["baseline_found"] else None
-            found_e = row["baseline_found_epsilon"]
-            base_e = row["baseline_s"] / found_e if found_e else None
             print(
                 f"| {row['mesh']} | {row['sites']} | {row['robustness']:g} | "
                 f"{row['diversity']} | "
                 f"{row['converged']}/{row['planned']} | {row['infeasible']} | {row['statuses']} | "
                 f"{fmt_s(row['median_plan_s'])} | {fmt_s(row['median_converged_s'])} | "
                 f"{fmt_s(per_grasp)} | {row['distinct_1mm']} | {row['distinct_5mm']} | "
-                f"{row['baseline_found']} in {row['baseline_s']:.1f} s | "
-                f"{fmt_s(base)} | {fmt_s(row['model_s'])} | "
+                f"{fmt_s(row['model_s'])} | "
                 f"{fmt_s(row['cpu_s'] / row['converged'] if row['converged'] else None)} | "
                 f"{fmt_s(statistics.median(row['conv_cpu']) if row['conv_cpu'] else None)} | "
-                f"{row['baseline_found_epsilon']}, {fmt_s(base_e)} |",
+                f"{row['baseline_found']} in {row['baseline_draws']}, "
+                f"{per_found(row['baseline_cpu_s'], row['baseline_found'])} | "
+                f"{row['baseline_found_weak']}, "
+                f"{per_found(row['baseline_weak_cpu_s'], row['baseline_found_weak'])} |",
                 flush=True,
             )
             key = (row["sites"], row["robustness"], row["diversity"])
-            t = totals.setdefault(key, [0, 0, 0.0, 0, 0.0, 0, 0, 0.0, [], 0])
+            t = totals.setdefault(key, [0, 0, 0.0, 0, 0.0, 0, 0, 0.0, [], 0, 0.0])
             t[0] += row["converged"]
             t[1] += row["planned"]
             t[2] += row["total_s"]
             t[3] += row["baseline_found"]
-            t[4] += row["baseline_s"]
+            t[4] += row["baseline_cpu_s"]
             t[5] += row["distinct_1mm"]
             t[6] += row["distinct_5mm"]
             t[7] += row["cpu_s"]
             t[8] += row["conv_cpu"]
-            t[9] += row["baseline_found_epsilon"]
+            t[9] += row["baseline_found_weak"]
+            t[10] += row["baseline_weak_cpu_s"]
         print()
         print(
             "| sites | robustness | diversity | converged | time per converged grasp | "
-            "distinct (1 mm) | distinct (5 mm) | baseline per grasp | ratio | "
+            "distinct (1 mm) | distinct (5 mm) | "
             "CPU per converged grasp | median CPU per converged plan | "
-            "mean CPU per converged plan | baseline with epsilon per grasp |"
+            "mean CPU per converged plan | "
+            "baseline (same task): found, CPU per grasp | ratio (same task) | "
+            "baseline (thresholds and closure only): found, CPU per grasp | "
+            "ratio (thresholds and closure only) |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-        for (n, rob, d), (c, p, s, bf, bs, d1, d5, cs, cc, be) in sorted(totals.items()):
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for (n, rob, d), (c, p, s, bf, bs, d1, d5, cs, cc, bw, bws) in sorted(totals.items()):
             per = s / c if c else None
-            base = bs / bf if bf else None
-            ratio = f"{base / per:.1f}x" if per and base else "-"
+            cpu = cs / c if c else None
             print(
                 f"| {n} | {rob:g} | {d} | {c}/{p} ({100 * c / p:.0f} %) | {fmt_s(per)} | "
-                f"{d1} | {d5} | {fmt_s(base)} | {ratio} | {fmt_s(cs / c if c else None)} | "
+                f"{d1} | {d5} | {fmt_s(cpu)} | "
                 f"{fmt_s(statistics.median(cc) if cc else None)} | "
                 f"{fmt_s(statistics.mean(cc) if cc else None)} | "
-                f"{fmt_s(bs / be if be else None)} |"
+                f"{bf}, {per_found(bs, bf)} | {ratio(bs, bf, cpu)} | "
+                f"{bw}, {per_found(bws, bw)} | {ratio(bws, bw, cpu)} |"
             )
     if args.no_figure:
         return

@@ -83,9 +83,8 @@ from dexqp.planning.strategies import (
     Polishing,
     Stagnation,
     Verdict,
-    closure_note,
-    hold_note,
     known_epsilon,
+    task_unmet,
 )
 from dexqp.planning.terms import default_terms
 
@@ -492,16 +491,12 @@ class Planner:
         return new
 
     def conclude(self, state: PlanState, run: Strategies, progress: Progress) -> None:
-        """Final checks on the decided status: force closure, the fallback note."""
-        closure = ""
-        if progress.status == "converged":
-            closure = closure_note(self.context, state.sites, known_epsilon(state))
-        if closure:
-            progress.status, progress.note = "stalled", closure
+        """Final checks on the decided status: force closure and the passive hold
+        (:func:`dexqp.planning.strategies.task_unmet`), the fallback note."""
         if progress.status == "converged" and (
-            hold := hold_note(self.context, state.sites, state.hold_margin)
+            unmet := task_unmet(self.context, state.sites, known_epsilon(state), state.hold_margin)
         ):
-            progress.status, progress.note = "stalled", hold
+            progress.status, progress.note = "stalled", unmet
         if fallback := run.backend.summary():
             progress.note = (progress.note + "; " if progress.note else "") + fallback
 

@@ -98,6 +98,34 @@ def hold_note(context: PlanContext, sites, margin: float | None = None) -> str:
     )
 
 
+def task_unmet(context: PlanContext, sites, epsilon: float | None = None, margin=None) -> str:
+    """Why sites that meet the thresholds (and the epsilon) fail the rest of what a
+    converged plan must meet, or "" when they meet it: force closure (:func:`closure_note`,
+    with ``planner.require_force_closure``), then the passive hold (:func:`hold_note`,
+    with ``task.hold``). ``epsilon``, ``margin``: the sites' signed epsilon and hold
+    margin if known. The planner's closure phase and its final check use it."""
+    return closure_note(context, sites, epsilon) or hold_note(context, sites, margin)
+
+
+def meets_task(context: PlanContext, sites) -> bool:
+    """Whether the sites (with no hand) meet everything a converged site-only plan meets:
+    every deficiency ``max(0, t_j - h_j)`` <= tolerance and, with ``task.min_epsilon``,
+    the signed epsilon e >= t_e - tolerance (``thresholds_met`` of
+    :func:`dexqp.planning.state.evaluate` against the task's own thresholds), and
+    :func:`task_unmet` empty (force closure, the passive hold). The supports are checked
+    first: a set that misses a threshold costs no hull and no hold SOCP (a necessary
+    condition of ``thresholds_met``, which decides)."""
+    sites = tuple(sites)
+    t, tol = context.thresholds, context.settings.tolerance
+    supports = context.supports(sites)
+    if not np.all(supports >= t - tol):
+        return False
+    state = evaluate(context, sites, None, t, 0.0, "start", supports=supports)
+    if not state.thresholds_met:
+        return False
+    return not task_unmet(context, state.sites, known_epsilon(state), state.hold_margin)
+
+
 def known_epsilon(state: PlanState) -> float | None:
     """The state's signed epsilon when the task asks one (then it is the hull's value at
     the state's sites, :func:`dexqp.planning.state.evaluate`), else None."""
@@ -186,7 +214,7 @@ class ClosurePhase:
         come, so the same raises serve the hold once the planner's hold climb (the hold
         row of :class:`dexqp.planning.terms.HoldMargin`) has collapsed
         (docs/definitions.md, "Passive hold")."""
-        return closure_note(self.context, sites, epsilon) or hold_note(self.context, sites, margin)
+        return task_unmet(self.context, sites, epsilon, margin)
 
     def finish(self, state: PlanState) -> PlanState | Verdict:
         """The targets are met: converged if in force closure (and the passive hold is
