@@ -421,21 +421,25 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
             return _swapped_candidate(context, model, starts, c, *memo[memo_key])
 
     def value(idx):
+        """((score_e, score, Phi, e), the normals of the facets b_f <= t_e (and the
+        lowest), every facet's normal): one hull."""
         h = base + C[list(idx)].sum(axis=0)
         s, phi = scores(h[None], context.thresholds, context.weights)
-        hull = epsilon_model(np.concatenate([Wm[list(idx)].reshape(-1, 6), Wf])[None], level=t_e)
+        hull = epsilon_model(np.concatenate([Wm[list(idx)].reshape(-1, 6), Wf])[None])
         e = hull.value
-        return (min(float(s[0]), e / t_e), float(s[0]), float(phi[0]), e), hull.normals
+        low = hull.normals[hull.offsets <= max(t_e, e)]  # epsilon_model's level t_e
+        return (min(float(s[0]), e / t_e), float(s[0]), float(phi[0]), e), low, hull.normals
 
     idx = list(c.indices)
-    best, _ = value(idx)
+    # the facets of the current set's hull: its own hull's, built when it was valued
+    best, _, normals_best = value(idx)
     for _ in range(EPSILON_SWAP_PASSES):
         improved = False
         for r in range(len(idx)):
             if best[0] >= 1.0 or hulls >= EPSILON_SWAP_HULLS:
                 break
             others = idx[:r] + idx[r + 1 :]
-            normals = epsilon_model(np.concatenate([Wm[idx].reshape(-1, 6), Wf])[None]).normals
+            normals = normals_best
             if normals.shape[0] == 0:
                 continue
             rest = (np.concatenate([Wm[others].reshape(-1, 6), Wf]) @ normals.T).max(axis=0)
@@ -468,12 +472,13 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
                 if chunk[pos - chunk_at] / t_e <= best[0]:
                     continue  # the facets of the swaps tried bound it below the best
                 trial = others[:r] + [int(i)] + others[r:]
-                found, normals_found = value(trial)
+                found, normals_found, normals_all = value(trial)
                 hulls += 1
                 seen.add(normals_found)
                 store.add(normals_found)
                 if found[0] > best[0]:
                     best, idx, improved = found, trial, True
+                    normals_best = normals_all
         if not improved or best[0] >= 1.0:
             break
     if memo is not None:

@@ -69,6 +69,7 @@ own side of the object, not the whole object.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -150,6 +151,32 @@ def evaluate_set(indices, C, thresholds, weights, base=None) -> SiteSet:
     return SiteSet(idx, h, float(s[0]), float(phi[0]))
 
 
+#: how many (sample, distance) pairs :func:`far_masks` keeps the masks of
+FAR_MASKS_MEMO_SIZE = 8
+_FAR_MASKS: OrderedDict[tuple, tuple] = OrderedDict()
+
+
+def far_masks(positions, d2: float) -> dict:
+    """The memo of :meth:`_Selector.far_from` for the sample ``positions`` and squared
+    distance ``d2``: point i -> (N,) bool ``|p_j - p_i|^2 >= d2``, shared by the searches
+    of every plan of the object (a mask is a function of the positions and d2 alone).
+    ``positions`` (the object model's cached read-only sample) is compared by identity
+    and kept alive with its entry, so an equal id cannot alias another array; other
+    arrays (or none) get a fresh memo."""
+    if positions is None or positions.flags.writeable:
+        return {}
+    key = (id(positions), float(d2))
+    entry = _FAR_MASKS.get(key)
+    if entry is not None and entry[0] is positions:
+        _FAR_MASKS.move_to_end(key)
+        return entry[1]
+    masks: dict[int, np.ndarray] = {}
+    _FAR_MASKS[key] = (positions, masks)
+    while len(_FAR_MASKS) > FAR_MASKS_MEMO_SIZE:
+        _FAR_MASKS.popitem(last=False)
+    return masks
+
+
 class _Selector:
     """The shared arrays of one selection: C, t, w, b, the positions and the distance.
 
@@ -173,7 +200,8 @@ class _Selector:
         self.positions = None if positions is None else np.asarray(positions, dtype=float)
         self.d2 = float(min_distance) ** 2
         self.free_mask = np.ones(n_pts, dtype=bool)
-        self._far: dict[int, np.ndarray] = {}
+        self._far = far_masks(self.positions, self.d2)
+        self._swaps: dict[tuple, tuple] = {}  # best single swaps by (others, h_rest)
         self._pos = self.t > 0
         self._CT = np.ascontiguousarray(self.C[:, self._pos].T)  # (P, N)
         self._tp = self.t[self._pos][:, None]  # (P, 1)
@@ -224,7 +252,9 @@ class _Selector:
         else:
             score = np.full(rows.size, np.inf)
         if rows.size > m:
-            keep = score >= np.partition(score, rows.size - m)[rows.size - m]
+            # the m-th largest score (the largest for m = 1: the same number, no partition)
+            kth = score.max() if m == 1 else np.partition(score, rows.size - m)[rows.size - m]
+            keep = score >= kth
             rows, score = rows[keep], score[keep]
         H = np.take(self.C, rows, axis=0)
         H += h
@@ -249,7 +279,13 @@ class _Selector:
             for r in range(len(idx)):
                 others = idx[:r] + idx[r + 1 :]
                 h_rest = best.supports - self.C[idx[r]]
-                rows, H, score, phi = self.best(h_rest, self.allowed(others), 1)
+                # the pass after an improvement asks again what the sites after it asked
+                # (the same others, the same supports to the bit): the same answer
+                key = (tuple(others), h_rest.tobytes())
+                found = self._swaps.get(key)
+                if found is None:
+                    found = self._swaps[key] = self.best(h_rest, self.allowed(others), 1)
+                rows, H, score, phi = found
                 if rows.size == 0:
                     continue
                 if order_key(score[0], phi[0]) < best.key:
@@ -268,15 +304,44 @@ class _Selector:
 
     def greedy(self, ranked: list[tuple[int, ...]], count: int) -> list[int]:
         """The positions in ``ranked`` (index sets, best first) of the first ``count`` of
-        them that are no near-duplicate of an earlier kept one."""
-        near = self.near_matrix(ranked, ranked)
-        kept: list[int] = []
+        them that are no near-duplicate of an earlier kept one. Each set is tested only
+        against the kept ones, and only until ``count`` are kept (the rows of
+        :meth:`near_matrix` that the answer reads, from the same distances): a kept set b
+        keeps the mask of the points within min_distance of one of its points, and a is a
+        near-duplicate of b when every point of a is in it."""
+        close = self._close(ranked)
+        if close is None:
+            near = self.near_matrix(ranked, ranked)
+            kept: list[int] = []
+            for a in range(len(ranked)):
+                if not near[a, kept].any():
+                    kept.append(a)
+                    if len(kept) == count:
+                        break
+            return kept
+        closeness, ia = close
+        cover = np.zeros((count if count > 0 else len(ranked), closeness.shape[0]), dtype=bool)
+        kept = []
         for a in range(len(ranked)):
-            if not near[a, kept].any():
-                kept.append(a)
-                if len(kept) == count:
-                    break
+            if kept and cover[: len(kept), ia[a]].all(axis=1).any():
+                continue
+            cover[len(kept)] = closeness[:, ia[a]].any(axis=1)
+            kept.append(a)
+            if len(kept) == count:
+                break
         return kept
+
+    def _close(self, sets: list[tuple[int, ...]]):
+        """(U, U) bool ``|p_a - p_b|^2 < min_distance^2`` between the U points the index
+        sets use and (len(sets), n) their rows in it (:meth:`near_matrix`'s distances);
+        None when the sets differ in size or the rule has no distance."""
+        if not sets or self.positions is None or self.d2 == 0 or len({len(a) for a in sets}) > 1:
+            return None
+        IA = np.asarray(sets)
+        used, inverse = np.unique(IA.ravel(), return_inverse=True)
+        P = self.positions[used]
+        diff = P[:, None, :] - P[None, :, :]
+        return np.einsum("ijk,ijk->ij", diff, diff) < self.d2, inverse.reshape(IA.shape)
 
     def near_matrix(self, A: list[tuple[int, ...]], B: list[tuple[int, ...]]) -> np.ndarray:
         """(len(A), len(B)) bool: whether index set ``A[a]`` is a near-duplicate of
