@@ -589,3 +589,133 @@ def test_selector_scores_are_those_of_scores(common):
     np.testing.assert_array_equal(rows, order)
     np.testing.assert_array_equal(s, ref_s[order])  # bit for bit
     np.testing.assert_allclose(phi, ref_phi[order], rtol=1e-12)
+
+
+def reference_greedy(sel, ranked, count):
+    """The first ``count`` of ``ranked`` that are no near-duplicate of an earlier kept one,
+    from the whole near_matrix (the rule checked point by point above)."""
+    near = sel.near_matrix(ranked, ranked)
+    kept = []
+    for a in range(len(ranked)):
+        if not near[a, kept].any():
+            kept.append(a)
+            if len(kept) == count:
+                break
+    return kept
+
+
+@pytest.mark.parametrize("count", [1, 3, 8, 40])
+def test_greedy_keeps_the_sets_the_full_near_matrix_keeps(count):
+    """_Selector.greedy tests each set only against the kept ones (their cover masks)
+    and stops at ``count``: the same positions as the rule read off the whole matrix."""
+    from dexqp.planning.guidance import _Selector
+
+    rng = np.random.default_rng(11)
+    P = rng.uniform(-0.03, 0.03, size=(200, 3))
+    sel = _Selector(np.ones((200, 12)), np.ones(12), np.ones(12), None, P, None, 0.015)
+    for _ in range(5):
+        base = [tuple(rng.choice(200, 4, replace=False)) for _ in range(30)]
+        ranked = base + [tuple(rng.permutation(b)) for b in base[:10]]  # duplicates too
+        ranked = [ranked[i] for i in rng.permutation(len(ranked))]
+        got = sel.greedy(ranked, count)
+        assert got == reference_greedy(sel, ranked, count)
+        assert len(got) < len(ranked)  # some were near-duplicates
+
+
+def test_best_single_row_is_the_full_sort_with_ties():
+    """best(h, allowed, 1) takes the largest score without a partition: the same row as
+    the full (-score, Phi, index) sort, ties of score and of Phi included."""
+    from dexqp.planning.guidance import _Selector, scores
+
+    rng = np.random.default_rng(8)
+    C = np.round(rng.uniform(0.0, 1.0, size=(400, 12)), 1)  # coarse: many ties
+    C[50] = C[300]  # an exact tie of score and Phi: the lower row wins
+    t, w = np.full(12, 0.8), np.ones(12)
+    sel = _Selector(C, t, w, None, None, None, 0.0)
+    for trial in range(20):
+        h = C[rng.choice(400, 2, replace=False)].sum(axis=0)
+        allowed = rng.uniform(size=400) > 0.3
+        if trial == 0:
+            h, allowed = C[1] * 0 + 2.0, np.ones(400, dtype=bool)
+        rows, H, s, phi = sel.best(h, allowed, 1)
+        ref_s, ref_phi = scores(h + C, t, w)
+        ref_s[~allowed] = -np.inf
+        order = np.lexsort((ref_phi, -ref_s))
+        assert rows.tolist() == [order[0]]
+        assert s[0] == ref_s[order[0]] and phi[0] == pytest.approx(ref_phi[order[0]], rel=1e-12)
+
+
+def test_far_masks_are_shared_by_the_searches_of_one_sample_and_exact():
+    from dexqp.planning import guidance as gd
+
+    rng = np.random.default_rng(2)
+    P = rng.uniform(-0.03, 0.03, size=(150, 3))
+    P.setflags(write=False)  # an object model's sample is read-only
+    a = gd._Selector(np.ones((150, 12)), np.ones(12), np.ones(12), None, P, None, 0.01)
+    b = gd._Selector(np.ones((150, 12)), np.ones(12), np.ones(12), None, P, None, 0.01)
+    for i in (3, 77, 3):
+        np.testing.assert_array_equal(a.far_from(i), np.sum((P - P[i]) ** 2, axis=1) >= 1e-4)
+    assert b._far is a._far and set(b._far) == {3, 77}  # computed once, for both
+    other = gd._Selector(np.ones((150, 12)), np.ones(12), np.ones(12), None, P, None, 0.02)
+    assert other._far is not a._far  # another distance: other masks
+    writable = P.copy()
+    c = gd._Selector(np.ones((150, 12)), np.ones(12), np.ones(12), None, writable, None, 0.01)
+    assert c._far is not a._far and not c._far
+
+
+def test_the_swap_memo_changes_no_set(monkeypatch):
+    """The swaps' memo (the pass after an improvement asks again what it asked) gives the
+    sets of the search that asks every time."""
+    from dexqp.planning import guidance as gd
+
+    rng = np.random.default_rng(4)
+    C = rng.uniform(0.0, 1.0, size=(300, 12)) * rng.uniform(0.2, 1.0, size=12)
+    P = rng.uniform(-0.03, 0.03, size=(300, 3))
+    t, w = np.full(12, 1.5), np.ones(12)
+    kw = dict(count=6, positions=P, min_distance=0.008, keep=12)
+    got = gd.select_sets(C, t, w, 4, **kw)
+
+    class Forgetful(dict):
+        def get(self, key, default=None):
+            return default
+
+    init = gd._Selector.__init__
+
+    def forgetful_init(self, *a, **k):
+        init(self, *a, **k)
+        self._swaps = Forgetful()
+
+    monkeypatch.setattr(gd._Selector, "__init__", forgetful_init)
+    ref = gd.select_sets(C, t, w, 4, **kw)
+    assert [s.indices for s in got] == [s.indices for s in ref]
+    assert [s.score for s in got] == [s.score for s in ref]
+
+
+def test_an_unknown_epsilon_decides_closure_by_the_sites_hull_as_the_lp_does(monkeypatch):
+    """meets_in_closure without a known epsilon: the hull of the located sites' wrenches
+    decides where it proves closure or puts the origin outside, the LP only between; the
+    LP's verdict every time, and the candidate's own epsilon is not set by it."""
+    from dexqp.grasp import metrics
+    from dexqp.grasp.metrics import force_closure
+    from dexqp.planning import candidates as cands
+
+    ctx, model, starts, user, sets = epsilon_pools()
+    lps = []
+    lp = metrics.force_closure
+    monkeypatch.setattr(metrics, "force_closure", lambda *a, **k: lps.append(1) or lp(*a, **k))
+    verdicts = []
+    rng = np.random.default_rng(1)
+    P = model.sample.position
+    for c in sets + [cands.Candidate(None, "guided", 0, 0, None, None) for _ in range(30)]:
+        if c.indices is None:  # random sets of sample points: closure and not
+            idx = tuple(int(i) for i in rng.choice(len(P), 4, replace=False))
+            locate = cands.sample_locator(ctx, model, starts, idx)
+            c = cands.Candidate(None, "guided", 1.0, 0.0, locate, idx)
+        a = fresh(c)
+        a.score = 1.0  # the closure question alone
+        got = cands.meets_in_closure(ctx, a)
+        assert a._epsilon is None
+        assert got == force_closure(ctx.wrenches(list(a.sites))[0], distance=False).force_closure
+        verdicts.append(got)
+    assert any(verdicts) and not all(verdicts)
+    assert len(lps) < len(verdicts)  # the hull decided some without the LP

@@ -226,7 +226,9 @@ def test_hold_margin_is_kept_for_the_same_sites(monkeypatch):
     solves = []
     margin = internal_forces.passive_hold_margin
     monkeypatch.setattr(
-        internal_forces, "passive_hold_margin", lambda *a: solves.append(1) or margin(*a)
+        internal_forces,
+        "passive_hold_margin",
+        lambda *a, **k: solves.append(1) or margin(*a, **k),
     )
     m = ctx.hold_margin(state.sites)
     assert ctx.hold_margin(list(state.sites)) == m == fresh.hold_margin(state.sites)
@@ -292,3 +294,36 @@ def test_a_hand_plan_climbs_an_explicit_hold(tmp_path):
     p0 = np.array([s["position"] for s in js0["sites"]])
     n0 = np.array([s["normal"] for s in js0["sites"]])
     assert passive_hold_margin(p0, n0, 0.5, load, c) < 0
+
+
+def test_contacts_in_closure_skip_the_support_lp_with_the_same_margin(monkeypatch):
+    """passive_hold_margin(closed=True): hard contacts in closure with the inscribed
+    pyramid all squeeze, so the support LP is not solved, and the margin is the same
+    number; the closure is decided apart by its LP on the planner's primitive wrenches."""
+    from dexqp.grasp import internal_forces as inf
+    from dexqp.grasp.contact import pyramid_edges
+    from dexqp.grasp.internal_forces import tangent_frames
+    from dexqp.grasp.metrics import force_closure
+
+    rng = np.random.default_rng(6)
+    calls = []
+    support = inf._support
+    monkeypatch.setattr(inf, "_support", lambda S: calls.append(1) or support(S))
+    closed = 0
+    for _ in range(12):
+        n = TETRA + 0.5 * rng.normal(size=(4, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        p = 0.03 * n
+        t1, t2 = tangent_frames(n)
+        f = pyramid_edges(n, t1, t2, 0.5, 4)  # (4, k, 3) forces on the object
+        W = np.concatenate([f, np.cross(p[:, None, :], f) / 0.03], axis=2)
+        if not force_closure(W, distance=False).force_closure:
+            continue
+        closed += 1
+        calls.clear()
+        exact = passive_hold_margin(p, n, 0.5, 0.5, np.zeros(3))
+        assert len(calls) == 1
+        calls.clear()
+        known = passive_hold_margin(p, n, 0.5, 0.5, np.zeros(3), closed=True)
+        assert not calls and known == exact
+    assert closed >= 3

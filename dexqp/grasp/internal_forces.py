@@ -319,6 +319,7 @@ def internal_forces(
     tangents=None,
     loads=None,
     stiffness=None,
+    squeezing=None,
 ) -> InternalForces:
     """The internal forces of the grasp at ``positions`` (module docstring).
 
@@ -337,6 +338,9 @@ def internal_forces(
             at most ``grip``.
         stiffness: the contacts' stiffnesses for the loads' shares
             (:func:`dexqp.grasp.load_share.load_share`; default equal).
+        squeezing: True when every contact is known to carry a positive normal force in
+            some internal force in the cones (the support LP's answer, then not solved:
+            :func:`passive_hold_margin`'s ``closed``); None: the LP decides.
     """
     p = np.asarray(positions, dtype=float).reshape(-1, 3)
     nrm = np.asarray(normals, dtype=float).reshape(-1, 3)
@@ -358,7 +362,9 @@ def internal_forces(
     n = len(p)
     zeros = np.zeros(n)
     active = np.zeros(n, dtype=bool)
-    if n >= 2:
+    if squeezing and n >= 2:
+        active = np.ones(n, dtype=bool)
+    elif n >= 2:
         active = _support(_Problem(p, nrm, t1, t2, float(friction), c, cone, int(cone_edges)))
     if active.sum() < 2:
         return InternalForces(
@@ -434,7 +440,9 @@ def internal_forces(
 AXIS_LOADS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
 
 
-def passive_hold_margin(positions, normals, friction: float, load: float, center) -> float:
+def passive_hold_margin(
+    positions, normals, friction: float, load: float, center, closed: bool = False
+) -> float:
     """The passive-hold margin [N per N]: with every normal force at most 1, the largest
     smallest friction reserve of a squeeze that carries a force ``load`` [N per N] at the
     centre of mass along each of +-x, +-y, +-z, the contacts sharing it as equal sticking
@@ -443,9 +451,19 @@ def passive_hold_margin(positions, normals, friction: float, load: float, center
     Non-negative: some squeeze of largest normal force G [N] holds a load of ``load * G``
     [N] along each axis with every contact sticking (the whole model scales with G). The
     exact circular cone is used. ``-inf`` when the contacts have no internal force or
-    leave a motion of the object free (fewer than three contacts off a line)."""
+    leave a motion of the object free (fewer than three contacts off a line).
+
+    ``closed``: the hard point contacts are known to be in force closure with a friction
+    pyramid inscribed in the cone (edges on it: the planner's primitive wrenches,
+    :func:`dexqp.grasp.contact.pyramid_edges`). Then the origin is inside the hull of
+    the primitive wrenches, so ``0 = sum_ij lam_ij w_ij`` with every ``lam_ij > 0``: an
+    internal force with every contact's force strictly inside its pyramid, hence inside
+    the cone with a positive normal force, and every contact squeezes (the support LP's
+    answer, not solved again; the margin is the same program's)."""
     loads = float(load) * AXIS_LOADS
-    squeeze = internal_forces(positions, normals, friction, 1.0, center, "soc", loads=loads)
+    squeeze = internal_forces(
+        positions, normals, friction, 1.0, center, "soc", loads=loads, squeezing=closed or None
+    )
     if not squeeze.exists or squeeze.load_reserve is None:
         return float("-inf")
     return float(squeeze.load_reserve)

@@ -602,7 +602,12 @@ def holds(context: PlanContext, c: Candidate) -> bool:
     if context.hold <= 0:
         return True
     if c._hold is None:
-        c._hold = bool(context.hold_margin(list(c.sites)) >= 0)
+        # closure known: its LP said so, or the set meets an epsilon target t_e > 0 (a
+        # guided set's epsilon is the object model's, whose wrenches are its sites' to
+        # round-off, ~1e-15 N, far below any t_e: their hull holds the ball too)
+        t_e = context.min_epsilon
+        closed = bool(c._closure) or (t_e > 0 and c._epsilon is not None and c._epsilon >= t_e)
+        c._hold = bool(context.hold_margin(list(c.sites), closed) >= 0)
     return c._hold
 
 
@@ -773,8 +778,10 @@ def _order(
 
 def meets_in_closure(context: PlanContext, c: Candidate) -> bool:
     """Whether ``c`` already meets the task (score >= 1) and, with
-    ``planner.require_force_closure``, its sites are in force closure (one LP, done once
-    per candidate)."""
+    ``planner.require_force_closure``, its sites are in force closure (decided once per
+    candidate: by its signed epsilon e where e proves closure,
+    :func:`dexqp.grasp.metrics.epsilon_proves_closure`, or e < -:data:`EPSILON_OUTSIDE`
+    puts the origin outside the hull; else by the closure LP)."""
     if c.score < 1.0:
         return False
     if not context.settings.require_force_closure:
@@ -783,10 +790,13 @@ def meets_in_closure(context: PlanContext, c: Candidate) -> bool:
         from dexqp.grasp.metrics import epsilon_proves_closure, force_closure
 
         W, _ = context.wrenches(list(c.sites))
-        e = c._epsilon  # a known epsilon decides without the LP when it can
-        if e is not None and epsilon_proves_closure(W, e):
+        # an epsilon decides without the LP when it can: the candidate's own if known,
+        # else the hull of these wrenches (a third of the LP's time), not kept (a guided
+        # set's own epsilon is the object model's)
+        e = c._epsilon if c._epsilon is not None else signed_epsilon(W)
+        if epsilon_proves_closure(W, e):
             c._closure = True
-        elif e is not None and e < -EPSILON_OUTSIDE:
+        elif e < -EPSILON_OUTSIDE:
             c._closure = False  # the origin lies outside the hull: no closure
         else:
             c._closure = bool(force_closure(W, distance=False).force_closure)

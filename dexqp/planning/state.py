@@ -40,6 +40,7 @@ from dexqp.errors import SingularJacobian
 from dexqp.geometry.surface import SurfacePoint
 from dexqp.grasp.contact import wrenches_at
 from dexqp.grasp.epsilon import signed_epsilon
+from dexqp.grasp.metrics import epsilon_proves_closure
 from dexqp.grasp.residual import weighted_residual
 from dexqp.grasp.wrench_set import support
 from dexqp.planning.problem import GraspProblem
@@ -154,11 +155,14 @@ class PlanContext:
         e = signed_epsilon(W)
         return e, max(0.0, self.min_epsilon - e)
 
-    def hold_margin(self, sites) -> float | None:
+    def hold_margin(self, sites, closed: bool = False) -> float | None:
         """The passive-hold margin [N per N] at the sites
         (:func:`dexqp.grasp.internal_forces.passive_hold_margin` at the task's load
         ``hold``), or None when the task asks none. The last :data:`HOLD_MARGIN_MEMO` are
-        kept by the sites' positions and normals (all the margin depends on)."""
+        kept by the sites' positions and normals (all the margin depends on).
+        ``closed``: the sites' primitive wrenches are known to be in force closure (its
+        support LP is then known, with hard contacts; soft ones' closure may rest on
+        their torsional moments, which a squeeze does not use)."""
         if self.hold <= 0:
             return None
         from dexqp.grasp.internal_forces import passive_hold_margin
@@ -169,7 +173,10 @@ class PlanContext:
         memo = self._hold_margins
         if key in memo:
             return memo[key]
-        m = memo[key] = passive_hold_margin(p, n, self.mu, self.hold, self.center)
+        hard = not self.problem.contact.torsional_friction
+        m = memo[key] = passive_hold_margin(
+            p, n, self.mu, self.hold, self.center, closed=closed and hard
+        )
         while len(memo) > HOLD_MARGIN_MEMO:
             memo.pop(next(iter(memo)))
         return m
@@ -447,7 +454,13 @@ def evaluate(
                 manip = np.inf
     thresholds_met = bool(np.all(supports >= context.thresholds - tol)) and de <= tol
     if context.hold > 0 and thresholds_met and hold_margin is None:
-        hold_margin = context.hold_margin(sites)
+        # a met epsilon target t_e > 0 is a positive epsilon: force closure, proved
+        closed = (
+            context.min_epsilon > 0
+            and e > 0
+            and epsilon_proves_closure(W if W is not None else context.wrenches(sites)[0], e)
+        )
+        hold_margin = context.hold_margin(sites, closed)
     return PlanState(
         sites=sites,
         q=q,
