@@ -209,3 +209,32 @@ def test_min_epsilon_above_its_bound_is_infeasible():
     for seed in range(10):
         W = wrenches(random_points(surface, 4, seed), np.zeros(3), 0.05)
         assert signed_epsilon(W) <= b.epsilon_upper + 1e-12
+
+
+def test_a_hull_asked_again_is_the_one_built_for_the_same_points(monkeypatch):
+    """_hull keeps its last answers by the points' bytes: the same points give the very
+    hull built for them (qhull not run again), other points their own, and every value
+    is that of a fresh build."""
+    from dexqp.grasp import epsilon as ep
+
+    rng = np.random.default_rng(9)
+    sets = [rng.normal(size=(16, 6)) for _ in range(5)]
+    builds = []
+    build = ep._build_hull
+    monkeypatch.setattr(ep, "_build_hull", lambda V: builds.append(1) or build(V))
+    monkeypatch.setattr(ep, "_HULLS", type(ep._HULLS)())
+    first = [ep.signed_epsilon(V[None]) for V in sets]
+    again = [ep.signed_epsilon(V.copy()[None]) for V in sets]
+    assert again == first and len(builds) == len(sets)
+    for V, e in zip(sets, first):
+        assert e == float((-build(V).equations[:, -1]).min())
+        m = ep.epsilon_model(V[None])
+        np.testing.assert_array_equal(m.normals, build(V).equations[:, :6])
+    moved = sets[0].copy()
+    moved[3, 2] += 1e-12  # one coordinate one ulp-scale apart: another input
+    ep.signed_epsilon(moved[None])
+    assert len(builds) == len(sets) + 1
+    monkeypatch.setattr(ep, "HULL_MEMO_SIZE", 2)
+    for V in sets:
+        ep.signed_epsilon(-V[None])  # new points: the oldest answers make room
+    assert len(ep._HULLS) == 2

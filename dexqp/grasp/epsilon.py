@@ -27,6 +27,7 @@ facets), as the support is the sum of its active edges.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,7 +55,29 @@ class EpsilonModel:
     slopes: np.ndarray | None
 
 
+#: how many hulls :func:`_hull` keeps by their input (a plan asks for the same hull again:
+#: a candidate's sites when its run starts, a swap back to the current point)
+HULL_MEMO_SIZE = 32
+_HULLS: OrderedDict[bytes, object] = OrderedDict()  # by (columns, the points' bytes)
+
+
 def _hull(V: np.ndarray):
+    """qhull's hull of the points V (m, 6), or None when they do not span R^6 (fewer than
+    7 points, or flat to 1e-9 relative). The last :data:`HULL_MEMO_SIZE` answers are kept
+    by the points' bytes (the same input gives qhull's same output; callers only read
+    it)."""
+    V = np.ascontiguousarray(V, dtype=float)
+    key = V.shape[1].to_bytes(2, "little") + V.tobytes()
+    if key in _HULLS:
+        _HULLS.move_to_end(key)
+        return _HULLS[key]
+    hull = _HULLS[key] = _build_hull(V)
+    while len(_HULLS) > HULL_MEMO_SIZE:
+        _HULLS.popitem(last=False)
+    return hull
+
+
+def _build_hull(V: np.ndarray):
     from scipy.spatial import ConvexHull, QhullError
 
     if V.shape[0] < 7:
