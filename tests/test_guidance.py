@@ -119,6 +119,7 @@ def test_closure_first_moves_the_first_met_set_in_closure_to_the_front(monkeypat
         return SimpleNamespace(force_closure=float(W[0]) == 3.0)
 
     monkeypatch.setattr("dexqp.grasp.metrics.force_closure", closure)
+    monkeypatch.setattr(cands, "signed_epsilon", lambda W: 0.0)  # the hull decides nothing
     order = [
         cands.Candidate((1.0,), "guided", 1.5, 0.0),  # meets the task, no closure
         cands.Candidate((2.0,), "user", 0.5, 1.0),  # does not meet it: not checked
