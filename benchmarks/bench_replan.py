@@ -14,7 +14,9 @@ them alike.
 
 Reported: per checkout and round, for each (sites, robustness), converged / planned, the
 median CPU per converged plan and the CPU per converged grasp (all plans' CPU over the
-converged ones); then every checkout's answers against the first checkout's first round,
+converged ones); the median over the plans of each plan's CPU over the first checkout's
+for the same plan in the same round (the pairs planned closest in time); then every
+checkout's answers against the first checkout's first round,
 plan by plan: the same status, and the final sites identical (every coordinate equal),
 within 1 um, or different (the largest site distance). Prints markdown.
 """
@@ -118,6 +120,19 @@ def compare(ref: list, other: list) -> tuple[int, int, int, int, float]:
     return same_status, identical, close, different, worst
 
 
+def paired_ratio(ref: list, other: list) -> dict:
+    """(sites, robustness) -> the median over the plans converged in both of ``other``'s
+    CPU over ``ref``'s for the same plan (the plans matched by mesh, sites, robustness
+    and start)."""
+    by_key = {tuple(p[:4]): p for p in ref}
+    ratios: dict[tuple, list] = {}
+    for p in other:
+        q = by_key[tuple(p[:4])]
+        if p[4] == q[4] == "converged" and q[5] > 0:
+            ratios.setdefault((p[1], p[2]), []).append(p[5] / q[5])
+    return {k: statistics.median(v) for k, v in sorted(ratios.items())}
+
+
 def fmt_ms(x) -> str:
     return "-" if x is None else f"{1e3 * x:.0f} ms"
 
@@ -152,6 +167,18 @@ def main():
                     f"| {folder.name} | {r + 1} | {n} | {rob:g} | {c}/{p} | {fmt_ms(med)} | "
                     f"{fmt_ms(per)} |"
                 )
+    print()
+    print(
+        f"Per plan, CPU over {folders[0].name}'s in the same round (median over the plans "
+        "converged in both):"
+    )
+    print()
+    print("| checkout | round | sites | robustness | median CPU ratio |")
+    print("|---|---|---|---|---|")
+    for i, folder in enumerate(folders[1:], start=1):
+        for r, plans in enumerate(runs[i]):
+            for (n, rob), q in paired_ratio(runs[0][r], plans).items():
+                print(f"| {folder.name} | {r + 1} | {n} | {rob:g} | {q:.2f} |")
     print()
     ref = runs[0][0]
     print(
