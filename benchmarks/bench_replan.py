@@ -9,8 +9,9 @@ so that it imports that checkout's dexqp) plans the cases of
 of the objects folder, ``--starts`` seeded start sets per number of free sites and
 robustness, every plan a separate ``plan(problem, analyse=False)`` call), timing each
 call in CPU (``time.process_time``, the whole call as bench_success times it). The
-checkouts take turns, ``--rounds`` times, so that load on the machine falls on all of
-them alike.
+checkouts take turns mesh by mesh (one interpreter per checkout and mesh: the first plan
+of a mesh loads its object model, in every checkout alike), ``--rounds`` times, so that
+load on the machine falls on all of them alike.
 
 Reported: per checkout and round, for each (sites, robustness), converged / planned, the
 median CPU per converged plan and the CPU per converged grasp (all plans' CPU over the
@@ -33,17 +34,19 @@ from pathlib import Path
 import numpy as np
 from common import machine, parser
 
+MESH_SUFFIXES = (".obj", ".stl", ".ply")
+
 CHILD = r"""
 import json, sys, time
 from pathlib import Path
-folder, objects, starts, sites, robustness, seed = sys.argv[1:7]
+folder, objects, starts, sites, robustness, seed, mesh = sys.argv[1:8]
 sys.path.insert(0, str(Path(folder) / "benchmarks"))
 from bench_success import MESH_SUFFIXES, problem_for, start_sets
 from dexqp.geometry.mesh import MeshSurface
 from dexqp.planning.planner import plan
 out = []
 files = sorted(p for p in Path(objects).iterdir() if p.suffix.lower() in MESH_SUFFIXES)
-for path in files:
+for path in (p for p in files if p.name == mesh):
     surface = MeshSurface.from_file(path)
     center = surface.default_center_of_mass()
     for n in map(int, sites.split(",")):
@@ -58,7 +61,7 @@ print(json.dumps(out))
 """
 
 
-def run_checkout(folder: Path, args) -> list:
+def run_checkout(folder: Path, args, mesh: str) -> list:
     env = dict(os.environ, PYTHONPATH=str(folder))
     proc = subprocess.run(
         [
@@ -71,6 +74,7 @@ def run_checkout(folder: Path, args) -> list:
             args.sites,
             args.robustness,
             str(args.seed),
+            mesh,
         ],
         cwd=folder,
         env=env,
@@ -151,10 +155,14 @@ def main():
     folders = [c.resolve() for c in args.checkout]
     print(machine())
     print()
+    meshes = sorted(p.name for p in args.objects.iterdir() if p.suffix.lower() in MESH_SUFFIXES)
     runs: dict[int, list] = {i: [] for i in range(len(folders))}
     for _ in range(args.rounds):
-        for i, folder in enumerate(folders):
-            runs[i].append(run_checkout(folder, args))
+        for i in runs:
+            runs[i].append([])
+        for mesh in meshes:  # the checkouts take turns mesh by mesh
+            for i, folder in enumerate(folders):
+                runs[i][-1].extend(run_checkout(folder, args, mesh))
     print(
         "| checkout | round | sites | robustness | converged | median CPU per converged plan "
         "| CPU per converged grasp |"
