@@ -108,7 +108,8 @@ def task_unmet(context: PlanContext, sites, epsilon: float | None = None, margin
 
 
 def meets_task(context: PlanContext, sites) -> bool:
-    """Whether the sites (with no hand) meet everything a converged site-only plan meets:
+    """Whether the sites meet everything a converged site-only plan meets (a hand's reach
+    and manipulability are not part of it):
     every deficiency ``max(0, t_j - h_j)`` <= tolerance and, with ``task.min_epsilon``,
     the signed epsilon e >= t_e - tolerance (``thresholds_met`` of
     :func:`dexqp.planning.state.evaluate` against the task's own thresholds), and
@@ -120,7 +121,9 @@ def meets_task(context: PlanContext, sites) -> bool:
     supports = context.supports(sites)
     if not np.all(supports >= t - tol):
         return False
-    state = evaluate(context, sites, None, t, 0.0, "start", supports=supports)
+    state = evaluate(
+        context, sites, None, t, 0.0, "start", supports=supports, manipulability_error=0.0
+    )
     if not state.thresholds_met:
         return False
     return not task_unmet(context, state.sites, known_epsilon(state), state.hold_margin)
