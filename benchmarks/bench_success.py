@@ -29,6 +29,10 @@ baseline beside it:
     per grasp = (CPU of the draws + of its own checks) / its grasps, the full check's
     CPU not counted in it, nor its checks' in the full one's.
 
+The summary's ratios are each baseline's CPU per grasp over the planner's CPU per
+converged grasp (every plan's CPU, the failed ones included, over the converged grasps);
+">R" when the baseline found none (as if one were found at the budget's end).
+
 CPU: ``time.process_time()`` around each ``plan()`` call (the whole call: bounds, the
 object model's look-up, planning); "median CPU per converged plan" is the median over
 the converged plans, "CPU per converged grasp" the case's total over its converged ones.
