@@ -223,3 +223,67 @@ def test_a_link_that_penetrates_the_object_is_reported():
     assert abs(max(c.depth for c in palm) - depth) < 1e-6
     assert {c.other for c in effector.contacts(model, data)} == {"object/free"}
     assert {f"hand/{c.geom}" for c in palm} <= effector.contact_geoms()
+
+
+@pytest.mark.parametrize("shift", [0.0, 0.003])
+def test_a_pad_that_touches_off_its_site_is_measured(shift):
+    """A 1 cm sphere (the object) pressed 0.2 mm into the middle of the index finger's
+    distal cylinder, on its palmar side; the planned site ``shift`` along the cylinder's
+    axis from where it really touches. The contact MuJoCo makes is the midpoint of the
+    overlap, 0.1 mm below the cylinder's surface on the line to the sphere's centre:
+    the realised squeeze finds it ``shift`` from the site (within 0.1 mm), on the distal
+    link (not another body), with the planned normal, and calls the grasp the planned one
+    only within the 1 mm tolerance."""
+    from dexqp.hand.model import utah_mit_hand
+    from dexqp.validation.realised import OFFSET_TOLERANCE, realised_squeeze
+
+    pin_hand = utah_mit_hand()
+    joints = {n: 0.0 for n in pin_hand.joint_names}
+    joints.update({f"{d}_flex{k}": 0.4 for d in ("index", "middle", "ring") for k in (1, 2)})
+    joints.update({"index_abduction": -0.2, "ring_abduction": 0.2})
+    q = pin_hand.configuration(joints=joints)
+    block = pin_hand.state_dict(q)
+    sites = list(block["fingertips"])
+    probe = Hand(block, sites, np.zeros((len(sites), 3)))
+    model, data = _scene(probe)
+    mujoco.mj_forward(model, data)
+    distal = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "hand/index_distal")
+    cylinder = next(
+        g
+        for g in np.flatnonzero(model.geom_bodyid == distal)
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER
+    )
+    centre = data.geom_xpos[cylinder].copy()
+    axis = data.geom_xmat[cylinder].reshape(3, 3)[:, 2]
+    palmar = data.xmat[distal].reshape(3, 3)[:, 2]  # the digit's palmar side, across the axis
+    palmar = palmar - (palmar @ axis) * axis
+    palmar /= np.linalg.norm(palmar)
+    rho, radius, depth = float(model.geom_size[cylinder][0]), 0.01, 2e-4
+    touch = centre + rho * palmar  # where the sphere touches the cylinder
+    hand = Hand(block, sites, np.zeros((len(sites), 3)))
+    model, data = _scene(hand, free_sphere=(touch + (radius - depth) * palmar, radius))
+    hand.control(model, data, 0.0)  # the servos hold q (no squeeze)
+    mujoco.mj_forward(model, data)
+    index = sites.index("index")
+    site = touch + shift * axis
+    normals = np.tile(-palmar, (len(sites), 1))  # the object's outward normal there
+    forces = np.zeros((len(sites), 3))
+    forces[index] = palmar  # the planned force on the object: away from the pad
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
+    distal = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "hand/index_distal")
+    geoms = hand.site_geoms(model)
+    assert geoms[index] == set(np.flatnonzero(model.geom_bodyid == distal).tolist())
+    points = np.tile(site, (len(sites), 1))
+    rest = realised_squeeze(model, data, body, geoms, sites, points, normals, forces, 0.5)
+    mine = rest.sites[index]
+    assert mine.contacts == 1 and rest.other == {}
+    assert all(
+        s.contacts == 0 and s.offset_m is None for k, s in enumerate(rest.sites) if k != index
+    )
+    expected = np.linalg.norm(touch - depth / 2 * palmar - site)  # shift and the 0.1 mm
+    assert mine.offset_m == pytest.approx(expected, abs=2e-5)
+    assert mine.normal_deviation_deg < 0.1
+    force = mine.force / np.linalg.norm(mine.force)
+    assert force @ palmar > 0.999  # the cylinder pushes the object off the pad
+    assert rest.max_offset_m == mine.offset_m
+    assert (mine.offset_m <= OFFSET_TOLERANCE) == (shift < OFFSET_TOLERANCE)

@@ -78,6 +78,8 @@ def single_report(v) -> str:
         f"{_newton(j['max_contact_force'])}"
     )
     lines.append(f"  squeeze: {j['internal_forces']['message']}")
+    if v.rest is not None:
+        lines.append(f"  {v.rest.summary()}")
     lines.append(
         f"  object: {obj['kind']} as {obj['shape']} ({obj['parts']} part(s)), "
         f"{obj['mass']:g} kg ({obj['mass_source']}); sites within "

@@ -209,8 +209,14 @@ def validate(
         raise exc.with_file(file) if file else exc from None
     effector.attach(spec)
     t_prep = time.perf_counter() - t0
-    outcomes, depth, peak, drift, turn, reason, timing = run_protocol(
-        spec, effector, obj.mass, protocol
+    from dexqp.validation.realised import realised_squeeze
+
+    def at_rest(model, sim, body):
+        geoms = effector.site_geoms(model)
+        return realised_squeeze(model, sim, body, geoms, names, p, n, forces, mu)
+
+    outcomes, depth, peak, drift, turn, reason, timing, rest = run_protocol(
+        spec, effector, obj.mass, protocol, at_rest
     )
     if not squeeze.exists:
         reason = f"{squeeze.message}; every fingertip pushed {grip:g} N along its normal"
@@ -251,6 +257,7 @@ def validate(
         protocol=protocol.to_json(),
         timing=timing,
         engine={"name": "mujoco", "version": mujoco.__version__},
+        rest=rest,
     )
 
 

@@ -14,7 +14,10 @@ internal forces (n, 3) [N] they should apply to the object (object frame,
   planned configuration;
 - ``control(model, data, squeeze)``: write ``data.ctrl``; ``squeeze`` in [0, 1] ramps the
   grip from nothing to the full internal forces;
-- ``contact_geoms()``: the names of its geoms that may touch the object.
+- ``contact_geoms()``: the names of its geoms that may touch the object;
+- ``site_geoms(model)``: per site, the ids of the geoms that should touch the object
+  there (the squeeze realised at rest is measured on them,
+  :mod:`dexqp.validation.realised`).
 
 Fingertips (:class:`Fingertips`): one sphere of radius ``radius`` (6 mm) per site, on
 three world-aligned slide joints (x, y, z), each driven by a MuJoCo position actuator of
@@ -56,6 +59,8 @@ class Effector(Protocol):
     def control(self, model, data, squeeze: float) -> None: ...
 
     def contact_geoms(self) -> set[str]: ...
+
+    def site_geoms(self, model) -> list[set[int]]: ...
 
 
 class Fingertips:
@@ -141,3 +146,12 @@ class Fingertips:
 
     def contact_geoms(self) -> set[str]:
         return {self._name(i, "_tip") for i in range(len(self.rest))}
+
+    def site_geoms(self, model) -> list[set[int]]:
+        """Per site, the id of its fingertip sphere."""
+        import mujoco
+
+        kind = mujoco.mjtObj.mjOBJ_GEOM
+        return [
+            {mujoco.mj_name2id(model, kind, self._name(i, "_tip"))} for i in range(len(self.rest))
+        ]

@@ -390,6 +390,18 @@ class Hand:
         """Every hand geom (each link's contact with the object counts)."""
         return set(self._geoms)
 
+    def site_geoms(self, model: mujoco.MjModel) -> list[set[int]]:
+        """Per site, the geom ids of its fingertip's link: the link of the fingertip
+        frame, or, when that link has no collision shape (a massless tip link on a fixed
+        joint), its nearest ancestor that has one (the distal phalanx)."""
+        out = []
+        for body in self._tip_bodies:
+            b = int(body)
+            while b > 0 and model.body_geomnum[b] == 0:
+                b = int(model.body_parentid[b])
+            out.append(set(np.flatnonzero(model.geom_bodyid == b).tolist()) if b > 0 else set())
+        return out
+
     # ------------------------------------------------------------------ diagnostics
 
     def fingertip_positions(self, data: mujoco.MjData) -> np.ndarray:

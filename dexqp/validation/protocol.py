@@ -127,6 +127,7 @@ class Validation:
     protocol: dict
     timing: dict
     engine: dict
+    rest: object = None  # dexqp.validation.realised.RealisedSqueeze, or None
 
     @property
     def held_count(self) -> int:
@@ -156,6 +157,7 @@ class Validation:
             "protocol": self.protocol,
             "timing": self.timing,
             "engine": self.engine,
+            "rest": None if self.rest is None else self.rest.to_json(),
         }
 
 
@@ -232,13 +234,19 @@ class _Run:
                 self.peak_force = f
 
 
-def run_protocol(spec, effector, mass: float, settings: ProtocolSettings = ProtocolSettings()):
+def run_protocol(
+    spec, effector, mass: float, settings: ProtocolSettings = ProtocolSettings(), at_rest=None
+):
     """Squeeze, settle, push six ways (module docstring).
+
+    ``at_rest(model, data, object_body)``, when given, is called on the settled state
+    (before the disturbances) and its value returned (the squeeze realised at rest,
+    :func:`dexqp.validation.realised.realised_squeeze`); None when the settle diverged.
 
     Returns:
         (directions, penetration [m], peak contact force [N], settle drift [m], settle
         rotation [deg], reason ("" or why it did not hold), timing {build_s, settle_s,
-        directions_s}).
+        directions_s}, the value of ``at_rest``).
     """
     import mujoco
 
@@ -246,16 +254,16 @@ def run_protocol(spec, effector, mass: float, settings: ProtocolSettings = Proto
     previous = mujoco.get_mju_user_warning()
     mujoco.set_mju_user_warning(warnings.append)  # not to stdout and MUJOCO_LOG.TXT
     try:
-        out = _run_protocol(spec, effector, mass, settings)
+        out = _run_protocol(spec, effector, mass, settings, at_rest)
     finally:
         mujoco.set_mju_user_warning(previous)
-    outcomes, penetration, peak, drift, turn, reason, timing = out
+    outcomes, penetration, peak, drift, turn, reason, timing, rest = out
     if warnings and reason:
         reason += f" (MuJoCo: {warnings[0].strip()})"
-    return outcomes, penetration, peak, drift, turn, reason, timing
+    return outcomes, penetration, peak, drift, turn, reason, timing, rest
 
 
-def _run_protocol(spec, effector, mass: float, settings: ProtocolSettings):
+def _run_protocol(spec, effector, mass: float, settings: ProtocolSettings, at_rest=None):
     t0 = time.perf_counter()
     run = _Run(spec, effector, settings)
     model, data = run.model, run.data
@@ -272,7 +280,8 @@ def _run_protocol(spec, effector, mass: float, settings: ProtocolSettings):
         why = "the simulation diverged while settling"
         outcomes = tuple(DirectionOutcome(name, False, nan, nan, why) for name, _ in DIRECTIONS)
         timing = {"build_s": t1 - t0, "settle_s": t2 - t1, "directions_s": 0.0}
-        return outcomes, nan, nan, nan, nan, why, timing
+        return outcomes, nan, nan, nan, nan, why, timing, None
+    rest = None if at_rest is None else at_rest(model, data, run.body)
     settled_com, settled_q = run.com(data), run.quat(data)
     drift = float(np.linalg.norm(settled_com - com0))
     turn = _angle_deg(q0, settled_q)
@@ -330,4 +339,4 @@ def _run_protocol(spec, effector, mass: float, settings: ProtocolSettings):
         )
     t3 = time.perf_counter()
     timing = {"build_s": t1 - t0, "settle_s": t2 - t1, "directions_s": t3 - t2}
-    return tuple(outcomes), penetration, run.peak_force, drift, turn, reason, timing
+    return tuple(outcomes), penetration, run.peak_force, drift, turn, reason, timing, rest
