@@ -6,9 +6,10 @@ For the sphere and the egg examples (examples/tasks/utah_mit_sphere.toml,
 utah_mit_mesh.toml), each planned as shipped ("default": ``task.hold`` "auto", 0 with a
 hand) and with an explicit hold (``m g / 3 N`` for the sphere's 0.2 kg load, 0.654; 0.5
 for the egg): ``dexqp validate`` in fingertips and hand mode at each grip. A cell is
-``held/6``, the directions (``H`` held, ``x`` slipped; +x -x +y -y +z -z) and, from the validation's ``rest`` block (dexqp/validation/realised.py), the
-largest distance between a site and the contacts that realise it at rest, with "off"
-when that exceeds the 1 mm tolerance (the simulated contacts are not the planned ones).
+``held/6``, the directions (``H`` held, ``x`` slipped; +x -x +y -y +z -z) and, from
+the validation's ``rest`` block (dexqp/validation/realised.py), the largest distance
+between a site and the contacts that realise it at rest, with "off" when that exceeds
+the 1 mm tolerance (the simulated contacts are not the planned ones).
 ``--hand`` replaces the examples' ``description = "utah_mit"`` by another hand
 description file (e.g. a copy of a branch's), to compare geometries. ``--predict``
 adds, per grasp and grip, the directions whose load capacity
