@@ -10,8 +10,10 @@ for the egg): ``dexqp validate`` in fingertips and hand mode at each grip. A cel
 the validation's ``rest`` block (dexqp/validation/realised.py), the largest distance
 between a site and the contacts that realise it at rest, with "off" when that exceeds
 the 1 mm tolerance (the simulated contacts are not the planned ones).
-``--hand`` replaces the examples' ``description = "utah_mit"`` by another hand
-description file (e.g. a copy of a branch's), to compare geometries. ``--predict``
+``--sphere-radii`` plans the sphere example at other radii (the same 0.2 kg load and
+hold), ``--no-egg`` leaves the egg out. ``--hand`` replaces the examples'
+``description = "utah_mit"`` by another hand description file (e.g. a copy of a
+branch's), to compare geometries. ``--predict``
 adds, per grasp and grip, the directions whose load capacity
 (:func:`dexqp.grasp.load_share.load_capacity`, the validation's squeeze and normals)
 reaches ``m g`` with every contact sticking, for equal contact stiffness (the planner's
@@ -32,13 +34,13 @@ from dexqp import load_task, plan
 from dexqp.errors import DexqpError
 from dexqp.validation import validate
 
-EXAMPLES = (("sphere", "utah_mit_sphere.toml", 0.654), ("egg", "utah_mit_mesh.toml", 0.5))
 
-
-def task_text(name: str, hold: float | None, hand: str | None) -> str:
-    """The example's task file, its relative mesh path made absolute, with the hold and
-    the hand description replaced when given."""
+def task_text(name: str, hold: float | None, hand: str | None, radius: float | None = None) -> str:
+    """The example's task file, its relative mesh path made absolute, with the hold, the
+    hand description and the sphere's radius [m] replaced when given."""
     text = (TASKS / name).read_text()
+    if radius is not None:
+        text = text.replace("radius = 0.035 ", f"radius = {radius} ", 1)
     text = text.replace('file = "../', f'file = "{(TASKS.parent).as_posix()}/')
     if hold is not None:
         text = text.replace("[task]\n", f"[task]\nhold = {hold}\n", 1)
@@ -156,6 +158,11 @@ def main() -> None:
         action="store_true",
         help="add the sticking load share's prediction, equal and hand stiffness",
     )
+    ap.add_argument(
+        "--sphere-radii",
+        help="sphere radii [m], comma-separated, in place of the example's 0.035",
+    )
+    ap.add_argument("--no-egg", action="store_true", help="the sphere example only")
     args = ap.parse_args()
     if args.pad_spheres:
         import dexqp.validation.hand as hand_mode
@@ -171,10 +178,23 @@ def main() -> None:
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     with tempfile.TemporaryDirectory() as tmp:
-        for label, name, load in EXAMPLES:
+        cases = [("egg", "utah_mit_mesh.toml", 0.5, None)]
+        radii = [float(r) for r in args.sphere_radii.split(",")] if args.sphere_radii else [None]
+        cases[:0] = [
+            (
+                "sphere" if r is None else f"sphere r {r * 1e3:g} mm",
+                "utah_mit_sphere.toml",
+                0.654,
+                r,
+            )
+            for r in radii
+        ]
+        if args.no_egg:
+            cases = cases[:-1]
+        for label, name, load, radius in cases:
             for hold in (None, load):
-                task = Path(tmp) / f"{label}_{hold}.toml"
-                task.write_text(task_text(name, hold, hand))
+                task = Path(tmp) / f"{label.replace(' ', '_')}_{hold}.toml"
+                task.write_text(task_text(name, hold, hand, radius))
                 what = "default" if hold is None else f"{hold:g}"
                 try:
                     result = plan(load_task(task)).to_json()
