@@ -35,10 +35,12 @@ from dexqp.errors import DexqpError
 from dexqp.validation import validate
 
 
-def task_text(name: str, hold: float | None, hand: str | None, radius: float | None = None) -> str:
+def task_text(
+    name: str, hold: float | None, hand: str | None, radius: float | None = None, tasks=TASKS
+) -> str:
     """The example's task file, its relative mesh path made absolute, with the hold, the
     hand description and the sphere's radius [m] replaced when given."""
-    text = (TASKS / name).read_text()
+    text = (tasks / name).read_text()
     if radius is not None:
         text = text.replace("radius = 0.035 ", f"radius = {radius} ", 1)
     text = text.replace('file = "../', f'file = "{(TASKS.parent).as_posix()}/')
@@ -163,12 +165,20 @@ def main() -> None:
         help="sphere radii [m], comma-separated, in place of the example's 0.035",
     )
     ap.add_argument("--no-egg", action="store_true", help="the sphere example only")
+    ap.add_argument(
+        "--tasks",
+        type=Path,
+        default=TASKS,
+        help="the folder of the two example task files (default examples/tasks; the mesh "
+        "path stays examples/meshes)",
+    )
     args = ap.parse_args()
     if args.pad_spheres:
         import dexqp.validation.hand as hand_mode
 
         hand_mode.Hand = pad_sphere_hand(hand_mode.Hand, args.hand)
     grips = [float(g) for g in args.grip.split(",")]
+    tasks = args.tasks.resolve()
     hand = str(Path(args.hand).resolve()) if args.hand else None
     print(f"{machine()}; hand: {hand or 'utah_mit (shipped)'}")
     if args.pad_spheres:
@@ -194,7 +204,7 @@ def main() -> None:
         for label, name, load, radius in cases:
             for hold in (None, load):
                 task = Path(tmp) / f"{label.replace(' ', '_')}_{hold}.toml"
-                task.write_text(task_text(name, hold, hand, radius))
+                task.write_text(task_text(name, hold, hand, radius, tasks))
                 what = "default" if hold is None else f"{hold:g}"
                 try:
                     result = plan(load_task(task)).to_json()
