@@ -85,30 +85,36 @@ def test_antipodal_pair_holds_at_mu_half():
     assert data["engine"] == {"name": "mujoco", "version": mujoco.__version__}
 
 
-def test_the_squeeze_at_rest_is_the_servos_less_the_contacts_give():
+def test_the_squeeze_at_rest_is_the_planned_one_once_the_servos_are_rebased():
     """At rest the object of a symmetric antipodal pair stays put and each fingertip sinks
-    into it by the contact's penetration d, so its servo pushes kp (f / kp - d) = |f| - kp d
-    along the normal: the realised squeeze, measured on MuJoCo's contacts, is that, at
-    the site (its contact point within the penetration of it), along the planned normal."""
+    into it by the contact's penetration d. Without the re-base its servo pushes
+    kp (f / kp - d) = |f| - kp d along the normal; re-based on where the fingertip sits,
+    the planned |f|. Measured on MuJoCo's contacts (the realised squeeze), at the site
+    (its contact point within the penetration of it), along the planned normal."""
     from dexqp.validation.effectors import Fingertips
+    from dexqp.validation.protocol import ProtocolSettings
     from dexqp.validation.realised import OFFSET_TOLERANCE
 
     grip = 3.0
-    v = validate(sphere_result([0.0, 180.0], 0.5), grip=grip)
-    rest = v.rest
-    assert rest.as_planned and [s.site for s in rest.sites] == ["s0", "s1"]
-    expected = Fingertips.KP * v.penetration_m / grip  # the relative shortfall
+    result = sphere_result([0.0, 180.0], 0.5)
+    plain = validate(result, grip=grip, protocol=ProtocolSettings(rebase_s=()))
+    rebased = validate(result, grip=grip)
+    expected = Fingertips.KP * plain.penetration_m / grip  # the relative shortfall
     assert 0.05 < expected < 0.5  # the give is not negligible at kp = 2000 N/m
-    for s in rest.sites:
-        assert s.contacts == 1
-        assert s.offset_m < v.penetration_m + v.settle_drift_m < OFFSET_TOLERANCE
-        assert s.normal_deviation_deg < 0.5
-        assert np.linalg.norm(s.planned_force) == pytest.approx(grip, rel=1e-6)
-        assert s.force_error == pytest.approx(expected, rel=0.05)
-        assert np.linalg.norm(s.force) == pytest.approx(grip * (1 - expected), rel=0.01)
-    assert rest.other == {}
-    data = json.loads(json.dumps(v.to_json(), allow_nan=False))["rest"]
-    assert data["as_planned"] is True and len(data["sites"]) == 2
+    for v, shortfall, tol in ((plain, expected, 0.05 * expected), (rebased, 0.0, 0.01)):
+        rest = v.rest
+        assert rest.as_planned and [s.site for s in rest.sites] == ["s0", "s1"]
+        assert rest.other == {}
+        for s in rest.sites:
+            assert s.contacts == 1
+            assert s.offset_m < v.penetration_m + v.settle_drift_m < OFFSET_TOLERANCE
+            assert s.normal_deviation_deg < 0.5
+            assert np.linalg.norm(s.planned_force) == pytest.approx(grip, rel=1e-6)
+            assert abs(s.force_error - shortfall) < tol
+            assert np.linalg.norm(s.force) == pytest.approx(grip * (1 - shortfall), abs=3 * tol)
+    data = json.loads(json.dumps(rebased.to_json(), allow_nan=False))
+    assert data["rest"]["as_planned"] is True and len(data["rest"]["sites"]) == 2
+    assert data["protocol"]["rebase_s"] == [0.1, 0.2]
 
 
 def test_antipodal_pair_slips_laterally_at_mu_tenth():

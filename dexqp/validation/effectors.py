@@ -15,6 +15,9 @@ internal forces (n, 3) [N] they should apply to the object (object frame,
 - ``control(model, data, squeeze)``: write ``data.ctrl``; ``squeeze`` in [0, 1] ramps the
   grip from nothing to the full internal forces;
 - ``contact_geoms()``: the names of its geoms that may touch the object;
+- ``rebase(model, data)``: while the squeeze is held, move the servo targets by how far
+  the servos have given, so that at the current state they push the full squeeze
+  (:mod:`dexqp.validation.protocol`, step 2);
 - ``site_geoms(model)``: per site, the ids of the geoms that should touch the object
   there (the squeeze realised at rest is measured on them,
   :mod:`dexqp.validation.realised`).
@@ -25,9 +28,12 @@ gain ``kp`` [N/m] and damping ``kv = 2 sqrt(kp m)`` [N s/m] (critical for the fi
 mass m alone). The rest position of fingertip i touches the collision shape from outside
 along the normal: ``r_i = p_i + (radius - d_i) n_i`` (``d_i`` the site's signed distance
 to the collision shape, so the sphere touches the simulated surface, not the planned one).
-Its target is ``r_i + squeeze f_i / kp``: while the object holds the fingertip at
-``r_i``, the servo pushes with ``kp (target - r_i) = squeeze f_i``, tangential part
-included, which is the force the contact passes to the object.
+Its target is ``b_i + squeeze f_i / kp``, ``b_i`` the rest ``r_i`` until the protocol
+re-bases it on the fingertip's position x_i (``rebase``: ``b_i = x_i``): while the
+object holds the fingertip at ``b_i``, the servo pushes with ``kp (target - b_i) =
+squeeze f_i``, tangential part included, which is the force the contact passes to the
+object. Without the re-base the fingertip sinks into the object by the contact's
+penetration d and the servo loses ``kp d`` (13-15 % of a 3-5 N squeeze).
 
 ``kp`` = 2000 N/m: a disturbance of m g = 1.5 N (0.15 kg) moves a fingertip's servo
 by under 1 mm, well inside the 2 cm criterion, while the squeeze offsets
@@ -130,19 +136,26 @@ class Fingertips:
     def bind(self, model, data) -> None:
         import mujoco
 
-        ids = []
+        ids, qpos = [], []
         for i in range(len(self.rest)):
             for axis in AXES:
                 name = self._name(i, f"_{axis}")
                 ids.append(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name))
                 jnt = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+                qpos.append(model.jnt_qposadr[jnt])
                 data.qpos[model.jnt_qposadr[jnt]] = 0.0  # the rest position
         self._actuators = np.asarray(ids, dtype=int)
+        self._qpos = np.asarray(qpos, dtype=int)
         self._per_squeeze = self.forces.reshape(-1) / self.kp  # targets at squeeze 1 [m]
+        self._base = np.zeros(len(self._qpos))  # [m] b_i - r_i
+
+    def rebase(self, model, data) -> None:
+        """``b_i = x_i``: the targets follow the fingertips' give (module docstring)."""
+        self._base = data.qpos[self._qpos].copy()
 
     def control(self, model, data, squeeze: float) -> None:
         s = min(1.0, max(0.0, float(squeeze)))
-        data.ctrl[self._actuators] = self._per_squeeze * s
+        data.ctrl[self._actuators] = self._base + self._per_squeeze * s
 
     def contact_geoms(self) -> set[str]:
         return {self._name(i, "_tip") for i in range(len(self.rest))}

@@ -379,12 +379,20 @@ class Hand:
         self.jacobians = self.fingertip_jacobians(model, data, self.contact_points)
         torque = sum(J.T @ f for J, f in zip(self.jacobians, self.forces, strict=True))
         self.squeeze_offset = np.asarray(torque) / self.kp
+        self._base = np.asarray(self.plan.q, dtype=float).copy()
         self._bound = True
 
+    def rebase(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """The joint targets' base becomes the joints' current angles: the servos then
+        apply ``squeeze K_p J^T f / K_p`` about where the contacts' give and the object's
+        settling have put the fingers (dexqp.validation.protocol, step 2)."""
+        self._base = data.qpos[self._qpos].copy()
+
     def control(self, model: mujoco.MjModel, data: mujoco.MjData, squeeze: float) -> None:
-        """``data.ctrl = q + squeeze K_p^-1 J^T f`` for the hand's actuators."""
+        """``data.ctrl = q_b + squeeze K_p^-1 J^T f`` for the hand's actuators (``q_b`` the
+        planned q until :meth:`rebase`)."""
         s = min(max(float(squeeze), 0.0), 1.0)
-        data.ctrl[self._actuators] = self.plan.q + s * self.squeeze_offset
+        data.ctrl[self._actuators] = self._base + s * self.squeeze_offset
 
     def contact_geoms(self) -> set[str]:
         """Every hand geom (each link's contact with the object counts)."""

@@ -3,7 +3,13 @@
 1. Build the scene (:mod:`dexqp.validation.scene`) with the effector attached, compile,
    bind (the effector at its planned configuration).
 2. Squeeze: ``squeeze`` ramps linearly from 0 to 1 over ``ramp_s`` (0.2 s), then is held
-   for ``hold_s`` (0.3 s). The settle drift is the object's displacement [m] and rotation
+   for ``hold_s`` (0.3 s). At each of ``rebase_s`` (0.1 s and 0.2 s into the hold) the
+   effector re-bases its servo targets on where it sits (``effector.rebase``): a servo
+   of stiffness k whose target is ``rest + f / k`` pushes only ``f - k d`` once the
+   contact has given by d (a fingertip's penetration: 13-15 % of the squeeze at
+   kp 2000 N/m), so the targets become ``x + f / k`` (x the settled position) and the
+   servos push the planned squeeze at rest (within about 0.5 % after two re-bases; the
+   second takes the further give the first one's extra force causes). The settle drift is the object's displacement [m] and rotation
    [deg] from its start (the origin, identity) at the end of the hold; the penetration at
    rest the largest contact penetration then (``-dist`` over the object's contacts).
    A grasp that moves more than ``max_settle_displacement`` (5 mm) or turns more than
@@ -54,6 +60,7 @@ class ProtocolSettings:
 
     ramp_s: float = 0.2
     hold_s: float = 0.3
+    rebase_s: tuple = (0.1, 0.2)  # [s] into the hold: the effector re-bases its targets
     disturb_s: float = 1.0
     max_displacement: float = 0.02  # [m]
     max_rotation_deg: float = 15.0
@@ -65,6 +72,7 @@ class ProtocolSettings:
         return {
             "ramp_s": self.ramp_s,
             "hold_s": self.hold_s,
+            "rebase_s": list(self.rebase_s),
             "disturb_s": self.disturb_s,
             "max_displacement_m": self.max_displacement,
             "max_rotation_deg": self.max_rotation_deg,
@@ -271,7 +279,10 @@ def _run_protocol(spec, effector, mass: float, settings: ProtocolSettings, at_re
     t1 = time.perf_counter()
     com0, q0 = run.com(data), run.quat(data)
     n_ramp, n_hold = int(round(settings.ramp_s / dt)), int(round(settings.hold_s / dt))
+    rebase = {n_ramp + int(round(t / dt)) for t in settings.rebase_s if 0 <= t < settings.hold_s}
     for k in range(n_ramp + n_hold):
+        if k in rebase and hasattr(effector, "rebase"):
+            effector.rebase(model, data)
         run.step(data, min(1.0, (k + 1) / max(n_ramp, 1)))
     t2 = time.perf_counter()
     disturbance = mass * GRAVITY
