@@ -8,10 +8,12 @@
    of stiffness k whose target is ``rest + f / k`` pushes only ``f - k d`` once the
    contact has given by d (a fingertip's penetration: 13-15 % of the squeeze at
    kp 2000 N/m), so the targets become ``x + f / k`` (x the settled position) and the
-   servos push the planned squeeze at rest (within about 0.5 % after two re-bases; the
-   second takes the further give the first one's extra force causes). The settle drift is the object's displacement [m] and rotation
-   [deg] from its start (the origin, identity) at the end of the hold; the penetration at
-   rest the largest contact penetration then (``-dist`` over the object's contacts).
+   servos push the planned squeeze at rest (measured after two re-bases: fingertips
+   within 0.2 %, a hand whose pads touch where planned within 0.5-1.4 %; the second
+   re-base takes the further give that the first one's extra force causes). The settle
+   drift is the object's displacement [m] and rotation [deg] from its start (the origin,
+   identity) at the end of the hold; the penetration at rest the largest contact
+   penetration then (``-dist`` over the object's contacts).
    A grasp that moves more than ``max_settle_displacement`` (5 mm) or turns more than
    ``max_settle_rotation_deg`` (5 degrees) while settling did not hold: the grasp the
    disturbances would test is then not the planned one (an object pushed out of the
