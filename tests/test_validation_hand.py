@@ -287,3 +287,52 @@ def test_a_pad_that_touches_off_its_site_is_measured(shift):
     assert force @ palmar > 0.999  # the cylinder pushes the object off the pad
     assert rest.max_offset_m == mine.offset_m
     assert (mine.offset_m <= OFFSET_TOLERANCE) == (shift < OFFSET_TOLERANCE)
+
+
+def test_rebased_joint_targets_take_the_give_out_of_the_squeeze():
+    """The fingers pressing static spheres (the pads only) with 2 N into them and 0.6 N
+    along them: with the targets q + Kp^-1 J^T f the fingers' give (the contacts'
+    penetration, through the finger's stiffness) takes a little of each force; re-based
+    twice on the settled joints (Hand.rebase) the contact forces are the commanded ones
+    within 0.5 %, and closer than without."""
+    from dexqp.hand.model import utah_mit_hand
+
+    pin_hand = utah_mit_hand()
+    joints = {n: 0.0 for n in pin_hand.joint_names}
+    joints.update({f"{d}_flex{k}": 0.4 for d in ("index", "middle", "ring") for k in (1, 2, 3)})
+    joints.update({"index_abduction": -0.2, "ring_abduction": 0.2})
+    joints.update({"thumb_flex1": 0.3, "thumb_flex2": 0.3, "thumb_flex3": 0.3})
+    q = pin_hand.configuration(joints=joints)
+    block = pin_hand.state_dict(q)
+    sites = list(block["fingertips"])
+    centres = pin_hand.pad_centres(q)
+    tips = pin_hand.fingertip_positions(q)
+    normals = (tips - centres) / np.linalg.norm(tips - centres, axis=1, keepdims=True)
+    if not np.all(np.isfinite(normals)) or np.any(pin_hand.pad_radii <= 0):
+        pytest.skip("the hand's pads have no radius")
+    radius = 0.012
+    spheres = [(p + radius * n, radius) for p, n in zip(tips, normals, strict=True)]
+    rng = np.random.default_rng(1)
+    forces = []
+    for n in normals:
+        t = rng.normal(size=3)
+        t -= (t @ n) * n
+        forces.append(2.0 * n + 0.6 * t / np.linalg.norm(t))
+    forces = np.array(forces)
+    errors = []
+    for rebase in ((), (400, 500)):
+        hand = Hand(block, sites, forces, contact_points=tips)
+        model, data = _scene(hand, spheres)
+        for k in range(700):
+            if k in rebase:
+                hand.rebase(model, data)
+            hand.control(model, data, min(1.0, k / 300))
+            mujoco.mj_step(model, data)
+        mujoco.mj_forward(model, data)
+        contacts = [c for c in hand.contacts(model, data) if c.other.startswith("object/")]
+        worst = 0.0
+        for i, finger in enumerate(pin_hand.finger_names):
+            on_object = -sum(c.force for c in contacts if c.body.startswith(finger))
+            worst = max(worst, np.linalg.norm(on_object - forces[i]) / np.linalg.norm(forces[i]))
+        errors.append(worst)
+    assert errors[1] < 0.005 and errors[1] < errors[0]
