@@ -115,6 +115,10 @@ def test_the_squeeze_at_rest_is_the_planned_one_once_the_servos_are_rebased():
     data = json.loads(json.dumps(rebased.to_json(), allow_nan=False))
     assert data["rest"]["as_planned"] is True and len(data["rest"]["sites"]) == 2
     assert data["protocol"]["rebase_s"] == [0.1, 0.2]
+    from dexqp.io.validate import single_report
+
+    line = next(x for x in single_report(rebased).splitlines() if "at rest:" in x)
+    assert "from their sites" in line and "NOT the planned grasp" not in line
 
 
 def test_antipodal_pair_slips_laterally_at_mu_tenth():
