@@ -15,7 +15,8 @@ with ``J_i`` (3, m) the translational Jacobian, at the planned ``q``, of the poi
 finger i touches the object: its site ``p_i`` (MuJoCo's ``mj_jac`` at ``p_i`` on the
 fingertip's link; for a hand whose pads have a radius the site is the point of the pad
 that faces the object, not the fingertip frame: dexqp.hand.model.Hand.pad_centres), and
-``K_p = kp I`` [N m/rad] the joint stiffness. A position actuator applies
+``K_p = kp I`` [N m/rad] the joint stiffness (``q`` is replaced by the joints' angles
+when the protocol re-bases the servos, :meth:`Hand.rebase`). A position actuator applies
 ``tau = kp (q_target - q_now) - kv dq``. At a static equilibrium in which the joints are
 still at ``q`` and the object touches each finger only at its contact point,
 ``tau = s J^T f`` balances the contact force ``-f_c`` on the finger:
@@ -383,9 +384,10 @@ class Hand:
         self._bound = True
 
     def rebase(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        """The joint targets' base becomes the joints' current angles: the servos then
-        apply ``squeeze K_p J^T f / K_p`` about where the contacts' give and the object's
-        settling have put the fingers (dexqp.validation.protocol, step 2)."""
+        """The joint targets' base ``q_b`` becomes the joints' current angles, so that the
+        servos apply the torques ``squeeze J^T f`` at the configuration where the contacts'
+        give and the object's settling have put the fingers, not ``J^T f`` less ``K_p``
+        times that give (dexqp.validation.protocol, step 2)."""
         self._base = data.qpos[self._qpos].copy()
 
     def control(self, model: mujoco.MjModel, data: mujoco.MjData, squeeze: float) -> None:
