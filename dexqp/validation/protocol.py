@@ -3,9 +3,17 @@
 1. Build the scene (:mod:`dexqp.validation.scene`) with the effector attached, compile,
    bind (the effector at its planned configuration).
 2. Squeeze: ``squeeze`` ramps linearly from 0 to 1 over ``ramp_s`` (0.2 s), then is held
-   for ``hold_s`` (0.3 s). The settle drift is the object's displacement [m] and rotation
-   [deg] from its start (the origin, identity) at the end of the hold; the penetration at
-   rest the largest contact penetration then (``-dist`` over the object's contacts).
+   for ``hold_s`` (0.3 s). At each of ``rebase_s`` (0.1 s and 0.2 s into the hold) the
+   effector re-bases its servo targets on where it sits (``effector.rebase``): a servo
+   of stiffness k whose target is ``rest + f / k`` pushes only ``f - k d`` once the
+   contact has given by d (a fingertip's penetration: 13-15 % of the squeeze at
+   kp 2000 N/m), so the targets become ``x + f / k`` (x the settled position) and the
+   servos push the planned squeeze at rest (measured after two re-bases: fingertips
+   within 0.2 %, a hand whose pads touch where planned within 0.5-1.4 %; the second
+   re-base takes the further give that the first one's extra force causes). The settle
+   drift is the object's displacement [m] and rotation [deg] from its start (the origin,
+   identity) at the end of the hold; the penetration at rest the largest contact
+   penetration then (``-dist`` over the object's contacts).
    A grasp that moves more than ``max_settle_displacement`` (5 mm) or turns more than
    ``max_settle_rotation_deg`` (5 degrees) while settling did not hold: the grasp the
    disturbances would test is then not the planned one (an object pushed out of the
@@ -54,6 +62,7 @@ class ProtocolSettings:
 
     ramp_s: float = 0.2
     hold_s: float = 0.3
+    rebase_s: tuple = (0.1, 0.2)  # [s] into the hold: the effector re-bases its targets
     disturb_s: float = 1.0
     max_displacement: float = 0.02  # [m]
     max_rotation_deg: float = 15.0
@@ -65,6 +74,7 @@ class ProtocolSettings:
         return {
             "ramp_s": self.ramp_s,
             "hold_s": self.hold_s,
+            "rebase_s": list(self.rebase_s),
             "disturb_s": self.disturb_s,
             "max_displacement_m": self.max_displacement,
             "max_rotation_deg": self.max_rotation_deg,
@@ -127,6 +137,7 @@ class Validation:
     protocol: dict
     timing: dict
     engine: dict
+    rest: object = None  # dexqp.validation.realised.RealisedSqueeze, or None
 
     @property
     def held_count(self) -> int:
@@ -156,6 +167,7 @@ class Validation:
             "protocol": self.protocol,
             "timing": self.timing,
             "engine": self.engine,
+            "rest": None if self.rest is None else self.rest.to_json(),
         }
 
 
@@ -232,13 +244,19 @@ class _Run:
                 self.peak_force = f
 
 
-def run_protocol(spec, effector, mass: float, settings: ProtocolSettings = ProtocolSettings()):
+def run_protocol(
+    spec, effector, mass: float, settings: ProtocolSettings = ProtocolSettings(), at_rest=None
+):
     """Squeeze, settle, push six ways (module docstring).
+
+    ``at_rest(model, data, object_body)``, when given, is called on the settled state
+    (before the disturbances) and its value returned (the squeeze realised at rest,
+    :func:`dexqp.validation.realised.realised_squeeze`); None when the settle diverged.
 
     Returns:
         (directions, penetration [m], peak contact force [N], settle drift [m], settle
         rotation [deg], reason ("" or why it did not hold), timing {build_s, settle_s,
-        directions_s}).
+        directions_s}, the value of ``at_rest``).
     """
     import mujoco
 
@@ -246,16 +264,16 @@ def run_protocol(spec, effector, mass: float, settings: ProtocolSettings = Proto
     previous = mujoco.get_mju_user_warning()
     mujoco.set_mju_user_warning(warnings.append)  # not to stdout and MUJOCO_LOG.TXT
     try:
-        out = _run_protocol(spec, effector, mass, settings)
+        out = _run_protocol(spec, effector, mass, settings, at_rest)
     finally:
         mujoco.set_mju_user_warning(previous)
-    outcomes, penetration, peak, drift, turn, reason, timing = out
+    outcomes, penetration, peak, drift, turn, reason, timing, rest = out
     if warnings and reason:
         reason += f" (MuJoCo: {warnings[0].strip()})"
-    return outcomes, penetration, peak, drift, turn, reason, timing
+    return outcomes, penetration, peak, drift, turn, reason, timing, rest
 
 
-def _run_protocol(spec, effector, mass: float, settings: ProtocolSettings):
+def _run_protocol(spec, effector, mass: float, settings: ProtocolSettings, at_rest=None):
     t0 = time.perf_counter()
     run = _Run(spec, effector, settings)
     model, data = run.model, run.data
@@ -263,7 +281,10 @@ def _run_protocol(spec, effector, mass: float, settings: ProtocolSettings):
     t1 = time.perf_counter()
     com0, q0 = run.com(data), run.quat(data)
     n_ramp, n_hold = int(round(settings.ramp_s / dt)), int(round(settings.hold_s / dt))
+    rebase = {n_ramp + int(round(t / dt)) for t in settings.rebase_s if 0 <= t < settings.hold_s}
     for k in range(n_ramp + n_hold):
+        if k in rebase and hasattr(effector, "rebase"):
+            effector.rebase(model, data)
         run.step(data, min(1.0, (k + 1) / max(n_ramp, 1)))
     t2 = time.perf_counter()
     disturbance = mass * GRAVITY
@@ -272,7 +293,8 @@ def _run_protocol(spec, effector, mass: float, settings: ProtocolSettings):
         why = "the simulation diverged while settling"
         outcomes = tuple(DirectionOutcome(name, False, nan, nan, why) for name, _ in DIRECTIONS)
         timing = {"build_s": t1 - t0, "settle_s": t2 - t1, "directions_s": 0.0}
-        return outcomes, nan, nan, nan, nan, why, timing
+        return outcomes, nan, nan, nan, nan, why, timing, None
+    rest = None if at_rest is None else at_rest(model, data, run.body)
     settled_com, settled_q = run.com(data), run.quat(data)
     drift = float(np.linalg.norm(settled_com - com0))
     turn = _angle_deg(q0, settled_q)
@@ -330,4 +352,4 @@ def _run_protocol(spec, effector, mass: float, settings: ProtocolSettings):
         )
     t3 = time.perf_counter()
     timing = {"build_s": t1 - t0, "settle_s": t2 - t1, "directions_s": t3 - t2}
-    return tuple(outcomes), penetration, run.peak_force, drift, turn, reason, timing
+    return tuple(outcomes), penetration, run.peak_force, drift, turn, reason, timing, rest
