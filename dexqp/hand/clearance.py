@@ -576,6 +576,20 @@ class HandClearance:
         return other | palm
 
     # -- values ----------------------------------------------------------------------
+    def pad_values(self, normals: np.ndarray, axes: np.ndarray) -> np.ndarray:
+        """``g_pad = L (-n . a - cos theta_max)`` [m] of outward normals n and pad normals a
+        (both (..., 3)): the pad rows' values (:meth:`_parts`), for any batch."""
+        cos = -np.einsum("...x,...x->...", np.asarray(normals, float), np.asarray(axes, float))
+        return PAD_LENGTH * (cos - self.cos_cone)
+
+    def sphere_values(self, centres: np.ndarray, index: np.ndarray) -> np.ndarray:
+        """``g_k = d(c_k) - r_k - m_k`` [m] of spheres ``index`` (k,) of the cover with
+        centres (k, 3) [m] (any configurations: one signed-distance query for them all);
+        +inf where the centre is farther out than :attr:`beyond` (:meth:`_parts`)."""
+        index = np.asarray(index, dtype=int)
+        d, _ = signed_distance(self.surface, centres, self.beyond[index])
+        return d - self.cover.radius[index] - self.sphere_margin[index]
+
     def pad_cosines(self, q) -> np.ndarray:
         """(n,) ``-n_i . a_f`` per site-making finger (1: the pad faces the object)."""
         A, _ = pad_normals(self.hand, q, self.fingers)
@@ -627,12 +641,11 @@ class HandClearance:
         ]
         if self.normals is not None:
             A, Jw = pad_normals(hand, q, self.fingers)
-            cos = -np.einsum("nx,nx->n", self.normals, A)
             axes = np.cross(self.normals, A)
             parts.append(
                 _Part(
                     "pad",
-                    PAD_LENGTH * (cos - self.cos_cone),
+                    self.pad_values(self.normals, A),
                     lambda k: PAD_LENGTH * np.einsum("kx,kxv->kv", axes[k], Jw[k]),
                 )
             )

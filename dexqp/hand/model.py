@@ -666,6 +666,13 @@ class Hand:
             return pos
         return pos - rho[:, None] * self._pad_axes()
 
+    def pad_frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(n_f, 3) [m] the pad centres ``c_f`` (:meth:`pad_centres`) and (n_f, 3) the pad
+        normals ``a_f`` (object frame) at q, from one forward-kinematics pass."""
+        pos = self.fingertip_positions(q)
+        axes = self._pad_axes()
+        return pos - self.pad_radii[:, None] * axes, axes
+
     def pad_targets(self, points, normals, fingers: Sequence[str] | None = None) -> np.ndarray:
         """(n, 3) [m] where the pad centres of ``fingers`` (default all) must be for
         their sites ``points`` (n, 3) with outward ``normals`` (n, 3): ``p + rho_f n``."""

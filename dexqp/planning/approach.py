@@ -70,8 +70,17 @@ from scipy.spatial.transform import Rotation
 
 from dexqp.errors import InputError
 from dexqp.grasp.wrench_set import site_supports
+from dexqp.hand.workspace import WORKSPACE_REACH, WORKSPACE_SAMPLES
 from dexqp.planning.problem import GraspProblem, SiteSpec
 from dexqp.planning.state import PlanContext
+from dexqp.planning.workspace_start import workspace_start
+
+#: the values of ``ApproachSettings.workspace``: the seat starts in the given order
+WORKSPACE_MODES = {
+    "fallback": ("preshape", "workspace"),
+    "first": ("workspace", "preshape"),
+    "off": ("preshape",),
+}
 
 __all__ = [
     "ApproachCandidate",
@@ -95,6 +104,12 @@ class ApproachSettings:
         ik_checks: inverse kinematics tried at most per search (>= 1); None for
             ``max(4 count, 16)``.
         reach_weight: beta of the reach term ``beta Phi_0 (mean_f r_f / l)^2`` (>= 0).
+        workspace: where the seat of a pose starts (step 5 of the module docstring):
+            "fallback" (the preshape, then the fingers' workspace where that fails),
+            "first" (the workspace, then the preshape) or "off" (the preshape only).
+        workspace_samples: joint vectors the workspace start samples per pose (>= 1).
+        workspace_reach: [m] the largest gap to touching a workspace candidate's pad
+            may leave (> 0).
     """
 
     rays: int = 32
@@ -102,6 +117,9 @@ class ApproachSettings:
     standoffs: tuple[float, ...] = (0.0, 0.5)
     ik_checks: int | None = None
     reach_weight: float = 1.0
+    workspace: str = "fallback"
+    workspace_samples: int = WORKSPACE_SAMPLES
+    workspace_reach: float = WORKSPACE_REACH
 
     def __post_init__(self):
         for key in ("rays", "rolls"):
@@ -118,6 +136,14 @@ class ApproachSettings:
         n = self.ik_checks
         if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1):
             raise InputError("approach.ik_checks", "an integer >= 1", n)
+        if self.workspace not in WORKSPACE_MODES:
+            raise InputError("approach.workspace", '"fallback", "first" or "off"', self.workspace)
+        n = self.workspace_samples
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise InputError("approach.workspace_samples", "an integer >= 1", n)
+        r = self.workspace_reach
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not (np.isfinite(r) and r > 0):
+            raise InputError("approach.workspace_reach", "a finite number > 0 [m]", r)
 
 
 @dataclass(frozen=True)
@@ -138,6 +164,10 @@ class ApproachCandidate:
         reached: inverse kinematics put every fingertip on its site (None: not tried).
         ik_residual: the largest fingertip distance left by it [m] (nan: not tried).
         given: the user's palm pose.
+        start: where the seat that reached the pose started: "preshape", or
+            "workspace" (:mod:`dexqp.planning.workspace_start`: ``fingertips``,
+            ``sites`` and ``objective`` are then the workspace start's).
+        joints: (m,) [rad] the workspace start's joints (None: the preshape).
     """
 
     palm_position: np.ndarray
@@ -153,6 +183,8 @@ class ApproachCandidate:
     reached: bool | None = None
     ik_residual: float = float("nan")
     given: bool = False
+    start: str = "preshape"
+    joints: np.ndarray | None = None
 
     @property
     def reach(self) -> np.ndarray:
@@ -173,6 +205,7 @@ class ApproachCandidate:
             "score": float(self.score),
             "max_reach": float(np.max(self.reach)),
             "reached": self.reached,
+            "seat_start": self.start,
         }
 
 
@@ -184,9 +217,11 @@ class ApproachSearch:
         problems: copies of the problem at the chosen poses, best first.
         chosen: their :class:`ApproachCandidate` s (same order).
         poses: number of poses scored.
-        ik_checks: inverse kinematics run.
+        ik_checks: poses whose seat was tried.
         score_s, ik_s, total_s: wall times [s] of sampling and scoring, of the inverse
-            kinematics, and of the whole search.
+            kinematics (the workspace starts included), and of the whole search.
+        workspace_seats: seats started from the fingers' workspace.
+        workspace_s: CPU time [s] of their sampling and choice (the seats not included).
     """
 
     problems: tuple[GraspProblem, ...]
@@ -197,6 +232,8 @@ class ApproachSearch:
     ik_s: float
     total_s: float
     candidates: tuple[ApproachCandidate, ...] = field(default=(), repr=False)
+    workspace_seats: int = 0
+    workspace_s: float = 0.0
 
     def timing(self) -> dict:
         """The search's counts and wall times, JSON-ready."""
@@ -206,6 +243,8 @@ class ApproachSearch:
             "score_s": self.score_s,
             "ik_s": self.ik_s,
             "total_s": self.total_s,
+            "workspace_seats": self.workspace_seats,
+            "workspace_s": self.workspace_s,
         }
 
 
@@ -344,23 +383,34 @@ def approach_search(
     chosen: list[ApproachCandidate] = []
     rays_used: set[int] = set()
     checked = 0
+    starts = WORKSPACE_MODES[settings.workspace] if setup.clearance is not None else ("preshape",)
+    spent = [0, 0.0]  # workspace starts, their CPU time [s]
     for ray_index, cand in candidates:
         if len(chosen) >= count or checked >= limit:
             break
         if ray_index >= 0 and ray_index in rays_used:
             continue
         checked += 1
-        placed = setup.at_pose(cand.palm_position, cand.palm_quaternion_xyzw)
-        seat = placed.seat(
-            placed.approach_configuration(),
-            [problem.surface.locate(x) for x in cand.sites],
-            problem.surface,
-            ctx.free,
-            max_iterations=100,
-        )
-        cand = replace(
-            cand, reached=bool(seat.converged), ik_residual=float(np.max(seat.residuals))
-        )
+        for start in starts:
+            if start == "preshape":
+                trial, placed = cand, setup.at_pose(cand.palm_position, cand.palm_quaternion_xyzw)
+            else:
+                trial, placed = _workspace_candidate(
+                    problem, ctx, cand, (seed, checked), settings, phi0, ell, spent
+                )
+            seat = placed.seat(
+                placed.approach_configuration(),
+                [problem.surface.locate(x) for x in trial.sites],
+                problem.surface,
+                ctx.free,
+                max_iterations=100,
+            )
+            trial = replace(
+                trial, reached=bool(seat.converged), ik_residual=float(np.max(seat.residuals))
+            )
+            if seat.converged:
+                break
+        cand = trial
         if seat.converged:
             chosen.append(cand)
             rays_used.add(ray_index)
@@ -378,7 +428,51 @@ def approach_search(
         ik_s=t_ik - t_score,
         total_s=time.perf_counter() - t0,
         candidates=tuple(t[1] for t in candidates),
+        workspace_seats=spent[0],
+        workspace_s=spent[1],
     )
+
+
+def _workspace_candidate(problem, ctx, cand, seed, settings, phi0, ell, spent):
+    """The candidate and its placed setup with the seat started from the fingers'
+    workspace (:func:`dexqp.planning.workspace_start.workspace_start`); ``spent`` counts
+    the starts and their CPU time."""
+    from dexqp.grasp.metrics import force_closure
+
+    t0 = time.process_time()
+    placed = problem.hand.at_pose(cand.palm_position, cand.palm_quaternion_xyzw)
+    q0 = placed.approach_configuration()
+    ws = workspace_start(
+        ctx,
+        placed,
+        problem.surface,
+        q0,
+        [problem.surface.locate(x) for x in cand.sites],
+        phi0,
+        ell,
+        settings.reach_weight,
+        fixed=[s.fixed for s in problem.sites],
+        seed=seed,
+        samples=settings.workspace_samples,
+        reach=settings.workspace_reach,
+    )
+    joints = placed.hand.joints(ws.q)
+    placed = replace(placed, preshape=dict(zip(placed.hand.joint_names, joints.tolist())))
+    closure = ws.objective <= problem.settings.tolerance and bool(
+        force_closure(ctx.wrenches(list(ws.points))[0], distance=False).force_closure
+    )
+    trial = replace(
+        cand,
+        fingertips=placed.fingertips(placed.approach_configuration()),
+        sites=np.stack([p.position for p in ws.points]),
+        objective=ws.objective,
+        closure=closure,
+        start="workspace",
+        joints=joints,
+    )
+    spent[0] += 1
+    spent[1] += time.process_time() - t0
+    return trial, placed
 
 
 def _closure_first(ctx: PlanContext, scored, tolerance: float, closed_max: int):
@@ -402,6 +496,8 @@ def _placed_problem(problem: GraspProblem, cand: ApproachCandidate) -> GraspProb
     """The problem with the hand at the candidate's pose and its sites starting on the
     projected fingertips (fixed sites keep their starts)."""
     setup = problem.hand.at_pose(cand.palm_position, cand.palm_quaternion_xyzw)
+    if cand.joints is not None:  # the seat's workspace start: the plan's seat starts there
+        setup = replace(setup, preshape=dict(zip(setup.hand.joint_names, cand.joints.tolist())))
     sites = tuple(
         spec if spec.fixed else SiteSpec(spec.name, tuple(cand.sites[i]), spec.fixed)
         for i, spec in enumerate(problem.sites)

@@ -1,0 +1,155 @@
+"""A palm pose's seat started from the fingers' workspace, its sites chosen by the task.
+
+Where the preshape's seat at an approach pose fails (:mod:`dexqp.planning.approach`,
+step 4), the fingers' workspace gives another start: per finger the joint samples whose
+pads nearly touch the object within the pad cone with the finger's links outside
+(:func:`dexqp.hand.workspace.sample_workspace`), one of them chosen per finger.
+
+**Choice.** Candidate k of finger f has its site s_fk and its gap e_fk (what the seat
+must close). The supports of the task's directions are sums over the sites,
+``h_j(s) = sum_f h_j(s_f)`` (:func:`dexqp.grasp.wrench_set.site_supports`), so a
+combination's score, the approach's own,
+
+    score = Phi(s) + beta Phi_0 (mean_f e_f / l)^2,   Phi(s) = sum_j w_j max(0, t_j - h_j(s))^2
+
+(``Phi_0``, ``l`` and ``beta`` as in the approach: the objective's value with no
+support, the hand's reach, ``reach_weight``) is a sum of per-site tables. A beam of
+width ``beam`` over the fingers, in order, keeps the best partial combinations
+(scored with the fingers chosen so far); the complete ones are then checked in score
+order for digits that overlap (:func:`dexqp.hand.workspace.collisions`, the clearance's
+self rows), the first without an overlap taken (else the least overlapping). A finger
+without a candidate, or whose site is fixed, keeps its start joints and its projected
+site.
+
+The seat (:meth:`dexqp.hand.setup.HandSetup.seat`, the palm free when the setup's palm
+is) then runs from that start: the configuration with the chosen joints, on the chosen
+sites. Deterministic for a seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dexqp.grasp.wrench_set import site_supports
+from dexqp.hand.workspace import WORKSPACE_REACH, WORKSPACE_SAMPLES, Workspace, collisions
+from dexqp.hand.workspace import sample_workspace as _sample
+
+__all__ = ["WorkspaceStart", "workspace_start"]
+
+#: partial combinations the beam keeps per finger
+BEAM = 16
+#: complete combinations checked for digits that overlap, best score first
+OVERLAP_CHECKS = 8
+
+
+@dataclass(frozen=True)
+class WorkspaceStart:
+    """A seat's start from the fingers' workspace (module docstring).
+
+    Attributes:
+        q: (7 + m,) the start configuration (palm at the pose, the chosen joints).
+        points: the chosen sites (SurfacePoints), one per site-making finger.
+        choice: per finger its candidate's index, or None (start joints, projected site).
+        objective: Phi at the chosen sites [N^2].
+        score: the combination's score [N^2].
+        gaps: (n,) [m] each pad's gap to its site at q.
+        overlap: [m] the deepest overlap of two digits at q (0: apart).
+        workspace: the sampled candidates.
+    """
+
+    q: np.ndarray
+    points: tuple
+    choice: tuple
+    objective: float
+    score: float
+    gaps: np.ndarray
+    overlap: float
+    workspace: Workspace
+
+
+def workspace_start(
+    ctx,
+    setup,
+    surface,
+    q: np.ndarray,
+    points,
+    phi0: float,
+    ell: float,
+    reach_weight: float = 1.0,
+    fixed=None,
+    seed=0,
+    samples: int = WORKSPACE_SAMPLES,
+    reach: float = WORKSPACE_REACH,
+    beam: int = BEAM,
+) -> WorkspaceStart:
+    """The start (module docstring) at the palm pose of q.
+
+    Args:
+        ctx: the problem's :class:`dexqp.planning.state.PlanContext` (task, wrenches).
+        setup: the :class:`dexqp.hand.setup.HandSetup` at the pose.
+        surface: the surface the sites are planned on.
+        q: (7 + m,) the pose in its preshape.
+        points: the projected sites (SurfacePoints) of the preshape, one per finger.
+        phi0, ell, reach_weight: ``Phi_0`` [N^2], ``l`` [m] and ``beta`` of the score.
+        fixed: (n,) bools, the sites that may not move (default none).
+        seed: the sampler's seed (:func:`numpy.random.default_rng`).
+        samples, reach: the sampler's N and reach [m].
+        beam: partial combinations kept per finger (>= 1).
+    """
+    hand, fingers = setup.hand, setup.fingers
+    n = len(fingers)
+    fixed = np.zeros(n, bool) if fixed is None else np.asarray(fixed, dtype=bool)
+    ws = _sample(hand, q, surface, fingers, setup.clearance, samples, reach, seed)
+    rows = [hand.finger_names.index(f) for f in fingers]
+    rho = hand.pad_radii[rows]
+    start_centres = hand.pad_centres(q)[rows]
+    options = []  # per finger: (candidate indices or [None], sites, gaps)
+    for i, cands in enumerate(ws.fingers):
+        if cands.count and not fixed[i]:
+            options.append((list(range(cands.count)), list(cands.sites), cands.gaps))
+        else:
+            p = points[i]
+            gap = float(np.linalg.norm(start_centres[i] - (p.position + rho[i] * p.normal)))
+            options.append(([None], [p], np.array([gap])))
+    every = [p for _, sites, _ in options for p in sites]
+    H = site_supports(ctx.wrenches(every)[0], ctx.directions)  # (D, sum K_f)
+    split = np.cumsum([len(o[0]) for o in options])[:-1]
+    tables = np.split(H.T, split)  # per finger (K_f, D)
+    t, w = ctx.thresholds, ctx.weights
+
+    def score(S, E, count):
+        phi = np.maximum(0.0, t - S) ** 2 @ w
+        return phi, phi + reach_weight * phi0 * (E / count / ell) ** 2
+
+    S = np.zeros((1, len(t)))
+    E = np.zeros(1)
+    C = np.zeros((1, 0), dtype=int)  # chosen option index per finger so far
+    for i, (_, _, gaps) in enumerate(options):
+        S2 = (S[:, None, :] + tables[i][None]).reshape(-1, len(t))
+        E2 = (E[:, None] + gaps[None]).reshape(-1)
+        C2 = np.concatenate(
+            [np.repeat(C, len(gaps), axis=0), np.tile(np.arange(len(gaps)), len(C))[:, None]],
+            axis=1,
+        )
+        _, total = score(S2, E2, i + 1)
+        best = np.argsort(total, kind="stable")[:beam]
+        S, E, C = S2[best], E2[best], C2[best]
+    phi, total = score(S, E, n)
+    order = np.argsort(total, kind="stable")
+    best = None
+    for rank in order[:OVERLAP_CHECKS]:
+        choice = tuple(options[i][0][int(C[rank, i])] for i in range(n))
+        pts = tuple(options[i][1][int(C[rank, i])] for i in range(n))
+        qc = ws.configuration(hand, choice)
+        overlap = collisions(
+            hand, qc, surface, fingers, np.array([p.normal for p in pts]), setup.clearance
+        )
+        if best is None or overlap < best[0]:
+            gaps = np.array([options[i][2][int(C[rank, i])] for i in range(n)])
+            best = (overlap, qc, pts, choice, float(phi[rank]), float(total[rank]), gaps)
+        if overlap <= 0.0:
+            break
+    overlap, qc, pts, choice, objective, total_score, gaps = best
+    return WorkspaceStart(qc, pts, choice, objective, total_score, gaps, overlap, ws)
