@@ -1,7 +1,7 @@
 """A hand with automatic approach: converged fraction and time on a sphere and meshes.
 
     python benchmarks/bench_approach.py [--objects DIR] [--robustness R] [--radius M]
-        [--fingertip-radius 0|pad] [--modes auto,given]
+        [--fingertip-radius 0|pad] [--modes auto,given] [--workspace fallback,off,first]
 
 The Utah/MIT hand of examples/tasks/utah_mit_sphere.toml (its preshape, task velocities,
 manipulability weight), no load, robustness ``R`` (default 0.5), planned by
@@ -11,17 +11,22 @@ of the objects folder (``--objects`` or $DEXQP_BENCH_OBJECTS), twice: with
 palm pose. Reported per object: status, poses planned, the search's share and the whole
 plan's wall time. The meshes are planned as a task file with a hand plans them: on their
 offset by the pads' radius (``--fingertip-radius pad``, the default), or as they are
-(``0``). Prints markdown.
+(``0``). ``--workspace`` lists the seat starts of the automatic approach to compare
+(``ApproachSettings.workspace``: "fallback", the default, "first", "off" the preshape
+only as before the workspace start); each object is planned with each in turn, so that
+they alternate. Prints markdown, with the wall and CPU time of each plan.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import replace
+from functools import wraps
 from pathlib import Path
 
 from common import TASKS, machine, parser
 
+import dexqp.planning.approach as approach_module
 from dexqp.errors import DexqpError
 from dexqp.geometry.analytic import Sphere
 from dexqp.geometry.mesh import MeshSurface
@@ -44,6 +49,20 @@ def objects(args, pad_radius: float):
                 yield path.name, mesh
 
 
+def use_workspace(mode: str) -> None:
+    """Make the automatic approach's search use ``ApproachSettings(workspace=mode)``
+    (:func:`dexqp.planning.planner.approach_plan` looks the search up when it runs)."""
+    search = getattr(approach_module.approach_search, "original", approach_module.approach_search)
+
+    @wraps(search)
+    def searched(problem, count=4, seed=0, settings=None):
+        settings = replace(settings or approach_module.ApproachSettings(), workspace=mode)
+        return search(problem, count, seed, settings)
+
+    searched.original = search
+    approach_module.approach_search = searched
+
+
 def main():
     ap = parser(__doc__, repeat=1, objects=True)
     ap.add_argument("--robustness", type=float, default=0.5)
@@ -56,35 +75,60 @@ def main():
         'object.fingertip_radius = "auto" does with a hand) or on the meshes themselves (0)',
     )
     ap.add_argument("--modes", default="auto,given", help="approach modes, comma-separated")
+    ap.add_argument(
+        "--workspace",
+        default="fallback",
+        help="seat starts of the automatic approach to compare, comma-separated "
+        "(fallback, first, off)",
+    )
     args = ap.parse_args()
     base = load_task(TASKS / "utah_mit_sphere.toml")
     base = replace(base, task=Task(robustness=args.robustness), load=None)
     print(machine())
     print()
-    print("| object | approach | status | poses planned | search [s] | plan [s] |")
-    print("|---|---|---|---|---|---|")
-    totals = {mode: [0, 0, 0.0] for mode in args.modes.split(",")}
+    print(
+        "| object | approach | seat start | status | poses planned | workspace seats"
+        " | search [s] | plan [s] | plan CPU [s] |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    runs = [
+        (mode, ws if mode == "auto" else "-")
+        for mode in args.modes.split(",")
+        for ws in (args.workspace.split(",") if mode == "auto" else ["-"])
+    ]
+    totals = {run: [0, 0, 0.0, 0.0] for run in runs}
     pad = float(max(base.hand.hand.pad_radii, default=0.0))
     for name, surface in objects(args, pad):
-        for mode in args.modes.split(","):
+        for mode, ws in runs:
+            if mode == "auto":
+                use_workspace(ws)
             problem = replace(base, surface=surface, hand=replace(base.hand, approach=mode))
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
+            seats = 0
             try:
                 r = plan(problem, analyse=False)
                 status = r.status
                 tried = len(r.starts) if mode == "auto" else 1
                 search = r.starts[0]["approach_search"]["total_s"] if mode == "auto" else 0.0
+                if mode == "auto":
+                    seats = r.starts[0]["approach_search"]["workspace_seats"]
             except DexqpError as exc:
                 status, tried, search = f"{type(exc).__name__}: {exc}"[:60], 1, 0.0
-            dt = time.perf_counter() - t0
-            t = totals[mode]
+            dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+            t = totals[(mode, ws)]
             t[0] += status == "converged"
             t[1] += 1
             t[2] += dt
-            print(f"| {name} | {mode} | {status} | {tried} | {search:.2f} | {dt:.2f} |", flush=True)
+            t[3] += cpu
+            print(
+                f"| {name} | {mode} | {ws} | {status} | {tried} | {seats} | {search:.2f}"
+                f" | {dt:.2f} | {cpu:.2f} |",
+                flush=True,
+            )
     print()
-    for mode, (ok, n, s) in totals.items():
-        print(f"- {mode}: {ok}/{n} converged, {s:.1f} s in all")
+    for (mode, ws), (ok, n, s, c) in totals.items():
+        label = mode if mode != "auto" else f"auto, seat start {ws}"
+        print(f"- {label}: {ok}/{n} converged, {s:.1f} s wall, {c:.1f} s CPU in all")
 
 
 if __name__ == "__main__":

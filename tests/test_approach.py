@@ -380,3 +380,24 @@ def test_a_pose_whose_hand_cannot_be_seated_is_passed_over(utah_sphere, monkeypa
     monkeypatch.setattr(approach, "approach_search", lambda *a, **k: none)
     with pytest.raises(UnreachableSite):
         plan(utah_sphere)
+
+
+def test_pincer_hand_seated_from_its_workspace_converges_on_a_sphere(pincer):
+    """The seat started from the fingers' workspace (ApproachSettings.workspace = "first"),
+    for a hand of another shape: the pose is reached from there and plans to closure."""
+    setup = HandSetup(
+        load_hand(pincer), None, preshape=PINCER_PRESHAPE, approach="auto", ik_solver="daqp"
+    )
+    problem = hand_problem(setup, Sphere(0.03, center=(0.01, -0.02, 0.005)))
+    search = approach_search(problem, count=1, settings=ApproachSettings(workspace="first"))
+    cand, placed = search.chosen[0], search.problems[0]
+    assert cand.reached and cand.start == "workspace" and search.workspace_seats >= 1
+    assert cand.record(0)["seat_start"] == "workspace"
+    # the plan starts from the workspace start's joints, on its sites
+    assert np.allclose(placed.hand.preshape_joints(), cand.joints, atol=0.0)
+    assert np.array_equal(np.array([s.start for s in placed.sites]), cand.sites)
+    result = plan(placed)
+    assert result.status == "converged", result.message
+    assert result.metrics.force_closure
+    tips = result.problem.hand.fingertips(result.q)
+    assert np.allclose(tips, result.positions(), atol=1e-3)
