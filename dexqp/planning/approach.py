@@ -437,8 +437,6 @@ def _workspace_candidate(problem, ctx, cand, seed, settings, phi0, ell, spent):
     """The candidate and its placed setup with the seat started from the fingers'
     workspace (:func:`dexqp.planning.workspace_start.workspace_start`); ``spent`` counts
     the starts and their CPU time."""
-    from dexqp.grasp.metrics import force_closure
-
     t0 = time.process_time()
     placed = problem.hand.at_pose(cand.palm_position, cand.palm_quaternion_xyzw)
     q0 = placed.approach_configuration()
@@ -455,18 +453,16 @@ def _workspace_candidate(problem, ctx, cand, seed, settings, phi0, ell, spent):
         seed=seed,
         samples=settings.workspace_samples,
         reach=settings.workspace_reach,
+        tolerance=problem.settings.tolerance,
     )
     joints = placed.hand.joints(ws.q)
     placed = replace(placed, preshape=dict(zip(placed.hand.joint_names, joints.tolist())))
-    closure = ws.objective <= problem.settings.tolerance and bool(
-        force_closure(ctx.wrenches(list(ws.points))[0], distance=False).force_closure
-    )
     trial = replace(
         cand,
         fingertips=placed.fingertips(placed.approach_configuration()),
         sites=np.stack([p.position for p in ws.points]),
         objective=ws.objective,
-        closure=closure,
+        closure=ws.closure,
         start="workspace",
         joints=joints,
     )

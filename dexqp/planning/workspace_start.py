@@ -15,9 +15,13 @@ combination's score, the approach's own,
 (``Phi_0``, ``l`` and ``beta`` as in the approach: the objective's value with no
 support, the hand's reach, ``reach_weight``) is a sum of per-site tables. A beam of
 width ``beam`` over the fingers, in order, keeps the best partial combinations
-(scored with the fingers chosen so far); the complete ones are then checked in score
-order for digits that overlap (:func:`dexqp.hand.workspace.collisions`, the clearance's
-self rows), the first without an overlap taken (else the least overlapping). A finger
+(scored with the fingers chosen so far); the best :data:`CHECKS` complete ones are then
+checked in score order for digits that overlap (:func:`dexqp.hand.workspace.collisions`,
+the clearance's self rows) and, where they meet the task (``Phi <= tolerance``), for
+force closure (:func:`dexqp.grasp.metrics.force_closure`, as the approach breaks its
+ties): the first with the digits apart and in closure is taken, else the first with the
+digits apart, else the least overlapping (the planner converges only in closure; a start
+that meets the thresholds outside it stalls there on the meshes). A finger
 without a candidate, or whose site is fixed, keeps its start joints and its projected
 site.
 
@@ -32,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dexqp.grasp.metrics import force_closure
 from dexqp.grasp.wrench_set import site_supports
 from dexqp.hand.workspace import WORKSPACE_REACH, WORKSPACE_SAMPLES, Workspace, collisions
 from dexqp.hand.workspace import sample_workspace as _sample
@@ -39,9 +44,9 @@ from dexqp.hand.workspace import sample_workspace as _sample
 __all__ = ["WorkspaceStart", "workspace_start"]
 
 #: partial combinations the beam keeps per finger
-BEAM = 16
-#: complete combinations checked for digits that overlap, best score first
-OVERLAP_CHECKS = 8
+BEAM = 32
+#: complete combinations checked for overlapping digits and closure, best score first
+CHECKS = 16
 
 
 @dataclass(frozen=True)
@@ -56,6 +61,7 @@ class WorkspaceStart:
         score: the combination's score [N^2].
         gaps: (n,) [m] each pad's gap to its site at q.
         overlap: [m] the deepest overlap of two digits at q (0: apart).
+        closure: the sites meet the task (Phi <= tolerance) in force closure.
         workspace: the sampled candidates.
     """
 
@@ -66,6 +72,7 @@ class WorkspaceStart:
     score: float
     gaps: np.ndarray
     overlap: float
+    closure: bool
     workspace: Workspace
 
 
@@ -83,6 +90,7 @@ def workspace_start(
     samples: int = WORKSPACE_SAMPLES,
     reach: float = WORKSPACE_REACH,
     beam: int = BEAM,
+    tolerance: float = 1e-9,
 ) -> WorkspaceStart:
     """The start (module docstring) at the palm pose of q.
 
@@ -97,6 +105,8 @@ def workspace_start(
         seed: the sampler's seed (:func:`numpy.random.default_rng`).
         samples, reach: the sampler's N and reach [m].
         beam: partial combinations kept per finger (>= 1).
+        tolerance: [N^2] Phi at or below which the task counts as met (the closure LP
+            runs on those combinations only).
     """
     hand, fingers = setup.hand, setup.fingers
     n = len(fingers)
@@ -138,18 +148,23 @@ def workspace_start(
         S, E, C = S2[best], E2[best], C2[best]
     phi, total = score(S, E, n)
     order = np.argsort(total, kind="stable")
-    best = None
-    for rank in order[:OVERLAP_CHECKS]:
+    best, best_key = None, None
+    for place, rank in enumerate(order[:CHECKS]):
         choice = tuple(options[i][0][int(C[rank, i])] for i in range(n))
         pts = tuple(options[i][1][int(C[rank, i])] for i in range(n))
         qc = ws.configuration(hand, choice)
         overlap = collisions(
             hand, qc, surface, fingers, np.array([p.normal for p in pts]), setup.clearance
         )
-        if best is None or overlap < best[0]:
+        closed = phi[rank] <= tolerance and bool(
+            force_closure(ctx.wrenches(list(pts))[0], distance=False).force_closure
+        )
+        key = (overlap > 0.0, not closed, overlap, place)
+        if best_key is None or key < best_key:
             gaps = np.array([options[i][2][int(C[rank, i])] for i in range(n)])
-            best = (overlap, qc, pts, choice, float(phi[rank]), float(total[rank]), gaps)
-        if overlap <= 0.0:
+            best_key = key
+            best = (overlap, qc, pts, choice, float(phi[rank]), float(total[rank]), gaps, closed)
+        if not best_key[0] and not best_key[1]:
             break
-    overlap, qc, pts, choice, objective, total_score, gaps = best
-    return WorkspaceStart(qc, pts, choice, objective, total_score, gaps, overlap, ws)
+    overlap, qc, pts, choice, objective, total_score, gaps, closed = best
+    return WorkspaceStart(qc, pts, choice, objective, total_score, gaps, overlap, closed, ws)
