@@ -2,6 +2,7 @@
 
     python benchmarks/bench_approach.py [--objects DIR] [--robustness R] [--radius M]
         [--fingertip-radius 0|pad] [--modes auto,given] [--workspace fallback,off,first]
+        [--pincer N]
 
 The Utah/MIT hand of examples/tasks/utah_mit_sphere.toml (its preshape, task velocities,
 manipulability weight), no load, robustness ``R`` (default 0.5), planned by
@@ -15,6 +16,11 @@ offset by the pads' radius (``--fingertip-radius pad``, the default), or as they
 (``ApproachSettings.workspace``: "fallback", the default, "first", "off" the preshape
 only as before the workspace start); each object is planned with each in turn, so that
 they alternate. Prints markdown, with the wall and CPU time of each plan.
+
+``--pincer N`` plans instead the three-digit test hand of tests/test_approach.py (no
+collision shapes: the clearance keeps its pads in the cone) with approach "auto" on
+3 cm spheres centred at N seeded points within 2 cm of the origin, planner seed = the
+case's index, once per ``--workspace`` start.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ from dataclasses import replace
 from functools import wraps
 from pathlib import Path
 
-from common import TASKS, machine, parser
+from common import ROOT, TASKS, machine, parser
 
 import dexqp.planning.approach as approach_module
 from dexqp.errors import DexqpError
@@ -63,6 +69,39 @@ def use_workspace(mode: str) -> None:
     approach_module.approach_search = searched
 
 
+def pincer_cases(count: int):
+    """The pincer hand of tests/test_approach.py on ``count`` seeded 3 cm spheres:
+    ``(label, problem)``."""
+    import sys
+    import tempfile
+
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    import test_approach as t  # the hand the tests write themselves
+
+    from dexqp.hand.model import load_hand
+    from dexqp.hand.setup import HandSetup
+
+    folder = Path(tempfile.mkdtemp(prefix="pincer"))
+    digits = "\n".join(
+        [
+            t._digit("left", "0.025 0.05 0.01", "1 0 0", [0.05, 0.04], abduction=True),
+            t._digit("right", "-0.025 0.05 0.01", "1 0 0", [0.05, 0.04], abduction=True),
+            t._digit("thumb", "0 -0.05 0.01", "-1 0 0", [0.045, 0.035, 0.025], abduction=True),
+        ]
+    )
+    (folder / "pincer.urdf").write_text(t.PINCER_URDF.format(digits=digits))
+    (folder / "pincer.toml").write_text(t.PINCER_DESCRIPTION)
+    hand = load_hand(folder / "pincer.toml")
+    rng = np.random.default_rng(0)
+    for k in range(count):
+        centre = rng.uniform(-0.02, 0.02, size=3)
+        setup = HandSetup(hand, None, preshape=t.PINCER_PRESHAPE, approach="auto")
+        problem = t.hand_problem(setup, Sphere(0.03, center=tuple(centre)))
+        yield f"pincer, sphere {k}", problem.with_settings(seed=k)
+
+
 def main():
     ap = parser(__doc__, repeat=1, objects=True)
     ap.add_argument("--robustness", type=float, default=0.5)
@@ -75,6 +114,7 @@ def main():
         'object.fingertip_radius = "auto" does with a hand) or on the meshes themselves (0)',
     )
     ap.add_argument("--modes", default="auto,given", help="approach modes, comma-separated")
+    ap.add_argument("--pincer", type=int, default=0, metavar="N", help="the test hand instead")
     ap.add_argument(
         "--workspace",
         default="fallback",
@@ -96,13 +136,18 @@ def main():
         for mode in args.modes.split(",")
         for ws in (args.workspace.split(",") if mode == "auto" else ["-"])
     ]
-    totals = {run: [0, 0, 0.0, 0.0] for run in runs}
     pad = float(max(base.hand.hand.pad_radii, default=0.0))
-    for name, surface in objects(args, pad):
+    if args.pincer:  # the test hand has no given palm pose
+        cases = pincer_cases(args.pincer)
+        runs = [run for run in runs if run[0] == "auto"]
+    else:
+        cases = ((name, replace(base, surface=surface)) for name, surface in objects(args, pad))
+    totals = {run: [0, 0, 0.0, 0.0] for run in runs}
+    for name, case in cases:
         for mode, ws in runs:
             if mode == "auto":
                 use_workspace(ws)
-            problem = replace(base, surface=surface, hand=replace(base.hand, approach=mode))
+            problem = replace(case, hand=replace(case.hand, approach=mode))
             t0, c0 = time.perf_counter(), time.process_time()
             seats = 0
             try:

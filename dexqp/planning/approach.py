@@ -40,8 +40,18 @@ are the initial sites. With ``[hand] approach = "auto"`` that pose is searched f
    configuration (pads facing the object, links outside it, the sites sliding:
    :mod:`dexqp.hand.clearance`; a pose whose links must penetrate is not kept); at most
    one pose per ray is kept (poses on one ray differ only by roll and stand-off, and tend
-   to fail together), until ``count`` poses are reached or ``ik_checks`` inverse
-   kinematics have been tried.
+   to fail together), until ``count`` poses are reached or ``ik_checks`` poses have been
+   tried.
+5. **Workspace start.** With the clearance on, a pose whose seat from the preshape fails
+   is seated again from the fingers' workspace (``workspace = "fallback"``, the
+   default; ``"first"`` tries that start before the preshape, ``"off"`` never):
+   per finger, joint samples whose pad nearly touches the object within the cone with
+   its links outside, one per finger chosen by the score above (Phi at their sites and
+   the gaps the seat must close), digits apart and in force closure preferred
+   (:mod:`dexqp.planning.workspace_start`, :mod:`dexqp.hand.workspace`). A pose seated
+   from there is planned from that start (its joints the placed problem's preshape, its
+   sites the start sites). The sampler's generator is seeded by ``(seed, k)``, k the
+   pose's place among those tried.
 
 :func:`approach_candidates` returns copies of the problem placed at the chosen poses
 (``approach = "given"``, start sites = the projected fingertips), best first;
@@ -58,6 +68,9 @@ chosen on the meshes (about half the 50 best poses each). ``reach_weight`` 0, 1 
 gave the same 7 of 8: the objective decides, the reach term breaks near-ties.
 Most of the search time is the surface projection of 4 x 384 fingertips (one
 ``Surface.locate_points`` batch: a mesh answers them with one closest-point query).
+A workspace start costs 0.3-1.0 s of CPU per pose on the benchmark meshes (600 samples;
+0.3 s on the sphere) besides its seat; benchmarks/RESULTS.md ("The seat started from
+the fingers' workspace") has the converged counts and times with and without it.
 """
 
 from __future__ import annotations
