@@ -2,7 +2,7 @@
 
     python benchmarks/bench_approach.py [--objects DIR] [--robustness R] [--radius M]
         [--fingertip-radius 0|pad] [--modes auto,given] [--workspace fallback,off,first]
-        [--pincer N]
+        [--pincer N] [--hand DESCRIPTION.toml]
 
 The Utah/MIT hand of examples/tasks/utah_mit_sphere.toml (its preshape, task velocities,
 manipulability weight), no load, robustness ``R`` (default 0.5), planned by
@@ -16,6 +16,9 @@ offset by the pads' radius (``--fingertip-radius pad``, the default), or as they
 (``ApproachSettings.workspace``: "fallback", the default, "first", "off" the preshape
 only as before the workspace start); each object is planned with each in turn, so that
 they alternate. Prints markdown, with the wall and CPU time of each plan.
+
+``--hand`` replaces the Utah/MIT hand description by another of the same joint names
+(the example's preshape and task velocities are kept).
 
 ``--pincer N`` plans instead the three-digit test hand of tests/test_approach.py (no
 collision shapes: the clearance keeps its pads in the cone) with approach "auto" on
@@ -115,6 +118,7 @@ def main():
     )
     ap.add_argument("--modes", default="auto,given", help="approach modes, comma-separated")
     ap.add_argument("--pincer", type=int, default=0, metavar="N", help="the test hand instead")
+    ap.add_argument("--hand", type=Path, default=None, help="another Utah/MIT description")
     ap.add_argument(
         "--workspace",
         default="fallback",
@@ -124,6 +128,10 @@ def main():
     args = ap.parse_args()
     base = load_task(TASKS / "utah_mit_sphere.toml")
     base = replace(base, task=Task(robustness=args.robustness), load=None)
+    if args.hand is not None:
+        from dexqp.hand.model import load_hand
+
+        base = replace(base, hand=replace(base.hand, hand=load_hand(args.hand)))
     print(machine())
     print()
     print(

@@ -14,6 +14,7 @@ from conftest import TASKS
 
 from dexqp.errors import InputError
 from dexqp.geometry.analytic import Sphere
+from dexqp.grasp.metrics import force_closure
 from dexqp.hand.clearance import ClearanceSettings
 from dexqp.hand.workspace import sample_workspace
 from dexqp.io.taskfile import load_task
@@ -150,6 +151,8 @@ def test_workspace_start_seats_a_pose_the_preshape_cannot(seated):
     # the choice scores by the approach's objective: Phi recomputed from the context
     d = np.maximum(0.0, ctx.thresholds - ctx.supports(list(start.points)))
     assert np.isclose(start.objective, float(ctx.weights @ d**2), atol=1e-12)
+    closed = force_closure(ctx.wrenches(list(start.points))[0], distance=False).force_closure
+    assert start.closure == (bool(closed) and start.objective <= 1e-9)
 
 
 def test_workspace_start_is_deterministic(seated):
@@ -178,3 +181,21 @@ def test_sampler_and_settings_check_their_input(seated):
         ApproachSettings(workspace_samples=1.5)
     with pytest.raises(InputError, match="approach.workspace_reach"):
         ApproachSettings(workspace_reach=0.0)
+
+
+def test_approach_falls_back_to_the_workspace_start(seated):
+    """The automatic approach with the palm held and the index curled: no pose of the
+    four tried is seated from the preshape; with the fallback, the workspace starts seat
+    one, and its placed problem starts from that start's joints and sites."""
+    problem, _, _ = seated
+    setup, _, _ = _curled(seated)
+    auto = replace(problem, hand=replace(setup, approach="auto", palm_position=None))
+    off = approach_search(auto, count=1, settings=ApproachSettings(ik_checks=4, workspace="off"))
+    assert not any(c.reached for c in off.chosen) and off.workspace_seats == 0
+    fallback = ApproachSettings(ik_checks=4, workspace="fallback")
+    search = approach_search(auto, count=1, settings=fallback)
+    cand, placed = search.chosen[0], search.problems[0]
+    assert cand.reached and cand.start == "workspace"
+    assert 1 <= search.workspace_seats <= search.ik_checks <= 4
+    assert np.array_equal(placed.hand.preshape_joints(), cand.joints)
+    assert np.array_equal(np.array([s.start for s in placed.sites]), cand.sites)
