@@ -34,11 +34,13 @@ combination (:func:`collisions`).
 Each finger keeps its ``max_candidates`` candidates of smallest gap ``|c_f - (p + rho_f n)|``
 (the distance the seat must close; ties by sample index). Deterministic for a seed.
 
-Cost (measured on the Utah/MIT hand, 600 samples, the 4 cm sphere and the 9-12 cm
-benchmark meshes, 2-core x86_64 shared with other jobs, CPU time): forward kinematics
-50 ms, the signed distance of the 2400 pad centres 1 ms (sphere) to 150 ms (a 470-face
-mesh), then about 3 ms per sample with a candidate (site location and the clearance's
-values): 0.1-0.5 s per pose in all.
+Cost, bounded by ``samples`` and ``max_candidates`` (measured on the Utah/MIT hand, 600
+samples, 2-core x86_64 shared with other jobs, CPU time): forward kinematics 50 ms; the
+signed distance of the 2400 pad centres 1 ms (a sphere) to 150 ms (blob_010's offset,
+470 faces); the links of at most ``4 max_candidates`` samples per finger (one
+signed-distance query for all their spheres) and the site location of at most
+``2 max_candidates`` (``surface.locate``, 3 ms each on a mesh's offset): 0.25-0.36 s per
+pose on a 4 cm sphere, 0.3-0.8 s on blob_010.
 """
 
 from __future__ import annotations

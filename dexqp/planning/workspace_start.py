@@ -28,6 +28,12 @@ site.
 The seat (:meth:`dexqp.hand.setup.HandSetup.seat`, the palm free when the setup's palm
 is) then runs from that start: the configuration with the chosen joints, on the chosen
 sites. Deterministic for a seed.
+
+Cost: the sampling (:mod:`dexqp.hand.workspace`, 0.25-0.8 s per pose) and the choice:
+one wrench set per candidate site (at most 32 per finger), the beam's sums of
+``beam x 32`` support tables per finger, and at most :data:`CHECKS` overlap checks and
+closure LPs (up to 0.3 s); 0.3-1.1 s of CPU per pose in all on blob_010 (ten poses,
+2-core x86_64 shared with other jobs), the seat not included.
 """
 
 from __future__ import annotations
