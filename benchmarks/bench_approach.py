@@ -40,7 +40,7 @@ from dexqp.errors import DexqpError
 from dexqp.geometry.analytic import Sphere
 from dexqp.geometry.mesh import MeshSurface
 from dexqp.geometry.offset import OffsetMeshSurface
-from dexqp.hand.setup import _SEATS
+from dexqp.hand.setup import clear_seat_memo
 from dexqp.io.taskfile import load_task
 from dexqp.planning.planner import plan
 from dexqp.planning.problem import Task
@@ -157,7 +157,7 @@ def main():
             if mode == "auto":
                 use_workspace(ws)
             problem = replace(case, hand=replace(case.hand, approach=mode))
-            _SEATS.clear()  # no run reuses another's seats (HandSetup.seat's memo)
+            clear_seat_memo()  # no run reuses another's seats
             t0, c0 = time.perf_counter(), time.process_time()
             seats = 0
             try:

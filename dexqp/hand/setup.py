@@ -63,6 +63,12 @@ SEAT_MEMO = 8
 _SEATS: dict = {}
 
 
+def clear_seat_memo() -> None:
+    """Forget the seatings :meth:`HandSetup.seat` keeps (for timings that must not reuse
+    another run's seats)."""
+    _SEATS.clear()
+
+
 def _point_key(p) -> tuple:
     """Everything of a SurfacePoint that :func:`seat_hand` reads (the frame, its
     derivatives, the patch a move starts from), as bytes."""
