@@ -199,3 +199,22 @@ def test_approach_falls_back_to_the_workspace_start(seated):
     assert 1 <= search.workspace_seats <= search.ik_checks <= 4
     assert np.array_equal(placed.hand.preshape_joints(), cand.joints)
     assert np.array_equal(np.array([s.start for s in placed.sites]), cand.sites)
+
+
+def test_a_centre_the_surface_cannot_locate_is_not_kept(seated):
+    """A surface that raises NumericalError locating a pad centre (a mesh's offset does
+    for a centre projected onto the mesh itself): that candidate is dropped, no error."""
+    from dexqp.errors import NumericalError
+
+    problem, _, q = seated
+    setup = problem.hand
+
+    class Refusing(Sphere):
+        def locate(self, x):
+            raise NumericalError("a fingertip centre on the mesh itself: no contact normal")
+
+    ws = sample_workspace(setup.hand, q, problem.surface, setup.fingers, samples=200, seed=2)
+    assert sum(c.count for c in ws.fingers) > 0
+    refusing = Refusing(RADIUS, center=tuple(CENTRE))
+    ws = sample_workspace(setup.hand, q, refusing, setup.fingers, samples=200, seed=2)
+    assert all(c.count == 0 for c in ws.fingers)

@@ -16,15 +16,17 @@ finger's pad centre ``c_f = x_f - rho_f a_f`` and pad normal ``a_f``
 
 **Kept.** Finger f of sample s is a *candidate* when
 
-    |d(c_f) - rho_f| <= reach                                   [m]
+    d(c_f) > 0,  |d(c_f) - rho_f| <= reach                      [m]
     g_pad = L (-n . a_f - cos theta_max) >= 0                    (pad within the cone)
     g_k = d(c_k) - r_k - m_k >= 0  for every sphere k of finger f (links outside)
 
 with ``d`` the object's signed distance (:func:`dexqp.hand.clearance.signed_distance`,
 to the solid the links must stay out of), ``n`` the outward normal of the finger's site
 (``surface.locate(c_f)``, the surface the sites are planned on) and ``g_pad``, ``g_k``
-the clearance's own values (:meth:`dexqp.hand.clearance.HandClearance.values` at the
-sample, with the sites' normals). A quick pre-filter with the signed distance's gradient
+the clearance's own values (:meth:`dexqp.hand.clearance.HandClearance.pad_values` and
+:meth:`~dexqp.hand.clearance.HandClearance.sphere_values` at the sample, with the sites'
+normals). A centre the surface cannot locate (:class:`dexqp.errors.NumericalError`) is
+not kept. A quick pre-filter with the signed distance's gradient
 as the normal (the outward normal for a centre off a smooth surface, the contact normal
 of a mesh's offset) leaves the located normal and the clearance values to the few
 samples near the surface. The palm and the other digits are not checked here: the palm
@@ -51,7 +53,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from dexqp.errors import InputError
+from dexqp.errors import InputError, NumericalError
 from dexqp.hand.clearance import (
     ClearanceSettings,
     HandClearance,
@@ -172,7 +174,7 @@ def sample_workspace(
     d, grad = signed_distance(cons.surface, C.reshape(-1, 3), beyond)
     d, grad = d.reshape(samples, n), grad.reshape(samples, n, 3)
     # quick filter: the signed distance's gradient as the site's normal
-    near = (np.abs(d - rho) <= reach) & (cons.pad_values(grad, A) >= 0.0)
+    near = (d > 0.0) & (np.abs(d - rho) <= reach) & (cons.pad_values(grad, A) >= 0.0)
     where = []  # (sample, finger), per finger the 4 max_candidates closest to touching
     for i in range(n):
         mine = np.flatnonzero(near[:, i])
@@ -203,8 +205,10 @@ def sample_workspace(
         mine = where[where[:, 1] == i, 0]
         quick = np.abs(d[mine, i] - rho[i])
         mine = mine[np.lexsort((mine, quick))][: 2 * max_candidates]
-        located = surface.locate_points(list(C[mine, i])) if mine.size else []
-        for s, p in zip(mine, located):
+        for s in mine:
+            p = _located(surface, C[s, i])
+            if p is None:
+                continue
             gap = float(np.linalg.norm(C[s, i] - (p.position + rho[i] * p.normal)))
             if gap <= reach and cons.pad_values(p.normal, A[s, i]) >= 0.0:
                 kept[i].append((gap, int(s), float(-p.normal @ A[s, i]), p))
@@ -224,6 +228,15 @@ def sample_workspace(
             )
         )
     return Workspace(q, tuple(out), int(samples), time.process_time() - t0)
+
+
+def _located(surface, x: np.ndarray):
+    """``surface.locate(x)``, or None where the surface cannot locate x (a mesh's offset
+    raises :class:`NumericalError` for a centre it projects onto the mesh itself)."""
+    try:
+        return surface.locate(x)
+    except NumericalError:
+        return None
 
 
 def collisions(hand: Hand, q: np.ndarray, surface, fingers, normals, settings=None) -> float:
