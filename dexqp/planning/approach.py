@@ -81,7 +81,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from dexqp.errors import InputError
+from dexqp.errors import InputError, NumericalError
 from dexqp.grasp.wrench_set import site_supports
 from dexqp.hand.workspace import WORKSPACE_REACH, WORKSPACE_SAMPLES
 from dexqp.planning.problem import GraspProblem, SiteSpec
@@ -408,9 +408,12 @@ def approach_search(
             if start == "preshape":
                 trial, placed = cand, setup.at_pose(cand.palm_position, cand.palm_quaternion_xyzw)
             else:
-                trial, placed = _workspace_candidate(
-                    problem, ctx, cand, (seed, checked), settings, phi0, ell, spent
-                )
+                try:
+                    trial, placed = _workspace_candidate(
+                        problem, ctx, cand, (seed, checked), settings, phi0, ell, spent
+                    )
+                except NumericalError:  # a site the surface cannot give: no such start
+                    continue
             seat = placed.seat(
                 placed.approach_configuration(),
                 [problem.surface.locate(x) for x in trial.sites],
