@@ -119,9 +119,11 @@ def test_frame_conventions(hand):
     """Fingers point along palm +x; positive flexion moves the tip to +z; abduction to +y."""
     q = hand.neutral()
     tips = hand.fingertip_positions(q)
-    np.testing.assert_allclose(tips[:3, 0], 0.165)  # 0.05 + 0.01 + 0.05 + 0.035 + 0.02
+    # 0.05 + 0.01 + 0.05 + 0.035 + 0.03 to the end sphere's centre, then 0.01 along the
+    # pad normal (1, 0, 1)/sqrt(2)
+    np.testing.assert_allclose(tips[:3, 0], 0.175 + 0.01 / math.sqrt(2))
     np.testing.assert_allclose(tips[:3, 1], [-0.03, 0.0, 0.03])
-    np.testing.assert_allclose(tips[:3, 2], 0.01)  # pad on the palmar surface
+    np.testing.assert_allclose(tips[:3, 2], 0.01 / math.sqrt(2))  # on the end sphere
     for joint, axis in (("index_flex1", 2), ("index_flex3", 2), ("index_abduction", 1)):
         bent = hand.configuration(joints={joint: 0.2})
         assert hand.fingertip_position(bent, "index")[axis] > tips[0, axis] + 1e-3
@@ -186,9 +188,30 @@ def test_fingertip_jacobians_match_finite_differences(which, hand, three):
         assert np.all(J[:, others] == 0.0)
 
 
+def _distal_shapes():
+    """{digit: (sphere centre (3,), sphere radius, cylinder length, cylinder radius)} of
+    each distal link's collision shapes, read from the URDF (in the link's frame)."""
+    root = ET.parse(URDF).getroot()
+    out = {}
+    for digit in DIGITS:
+        link = next(lk for lk in root.findall("link") if lk.get("name") == f"{digit}_distal")
+        sphere = cyl = None
+        for c in link.findall("collision"):
+            xyz = np.array([float(x) for x in c.find("origin").get("xyz").split()])
+            g = c.find("geometry")
+            if g.find("sphere") is not None:
+                sphere = (xyz, float(g.find("sphere").get("radius")))
+            else:
+                cyl = g.find("cylinder")
+                assert np.allclose(xyz, [float(cyl.get("length")) / 2, 0, 0])
+                cyl = (float(cyl.get("length")), float(cyl.get("radius")))
+        out[digit] = (*sphere, *cyl)
+    return out
+
+
 def test_pad_centres_lie_one_radius_below_the_pads_and_their_jacobians_match_fd(hand):
-    """c_f = x_f - rho a_f: on the Utah/MIT distal cylinder's axis (the tip frame sits
-    on its palmar surface, 0.02 m along it, radius 0.01 m), and J_c = d c / d dq."""
+    """c_f = x_f - rho a_f: the centre of the Utah/MIT distal link's end sphere (its
+    collision sphere, read from the URDF, radius rho = 0.01 m), and J_c = d c / d dq."""
     rng = np.random.default_rng(5)
     q = random_configuration(hand, rng)
     np.testing.assert_allclose(hand.pad_radii, 0.01)
@@ -196,10 +219,12 @@ def test_pad_centres_lie_one_radius_below_the_pads_and_their_jacobians_match_fd(
     centres = hand.pad_centres(q)
     np.testing.assert_allclose(kin.centres, centres)
     hand._forward(q, jacobians=False)
+    shapes = _distal_shapes()
     for i, f in enumerate(hand.fingers):
         distal = hand.data.oMi[hand.model.frames[f.frame_id].parentJoint]
         local = distal.actInv(pin.SE3(np.eye(3), centres[i])).translation
-        np.testing.assert_allclose(local, [0.02, 0.0, 0.0], atol=1e-12)
+        np.testing.assert_allclose(local, shapes[f.name][0], atol=1e-10)
+        assert hand.pad_radii[i] == pytest.approx(shapes[f.name][1])
     eps = 1e-6
     for i in range(len(hand.finger_names)):
         cols = [
@@ -210,6 +235,50 @@ def test_pad_centres_lie_one_radius_below_the_pads_and_their_jacobians_match_fd(
         np.testing.assert_allclose(kin.centre_jacobians[i], np.array(cols).T, atol=1e-8)
     sites, normals = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
     np.testing.assert_allclose(hand.pad_targets(sites, normals), sites + 0.01 * normals)
+
+
+def test_pad_cone_admits_only_contacts_where_the_link_lies_behind_the_tangent_plane(hand):
+    """The shipped pad: with the default cone (45 deg) about the pad normal a, every
+    contact direction d lies on the end sphere's distal hemisphere (d . x >= 0, x the
+    link's axis), and every point of the distal link's collision shapes (cylinder and
+    end sphere) lies behind the tangent plane at c + r d: (y - c) . d <= r. Checked on
+    the cone's boundary and inside it, against sampled points of the shapes."""
+    from dexqp.hand.clearance import ClearanceSettings
+
+    theta = math.radians(ClearanceSettings().pad_cone)
+    shapes = _distal_shapes()
+    rng = np.random.default_rng(3)
+    for fd in hand.description.fingers:
+        centre, r, length, r_cyl = shapes[fd.name]
+        a = np.array(fd.pad_normal)
+        # the cone about a: boundary (alpha = theta) and interior directions
+        u = np.cross(a, [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(a, u)
+        phi = np.linspace(0.0, 2 * math.pi, 721)
+        alpha = np.concatenate([np.full(phi.size, theta), rng.uniform(0, theta, phi.size)])
+        phi = np.concatenate([phi, phi])
+        d = np.cos(alpha)[:, None] * a + np.sin(alpha)[:, None] * (
+            np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v
+        )
+        dx = d[:, 0]
+        assert dx.min() >= -1e-12  # the distal hemisphere ...
+        assert dx.min() == pytest.approx(0.0, abs=1e-6)  # ... which the cone's edge touches
+        # sampled points of the collision shapes, in the distal link's frame
+        t = rng.uniform(0.0, length, 4000)
+        ang = rng.uniform(0.0, 2 * math.pi, 4000)
+        cylinder = np.stack([t, r_cyl * np.cos(ang), r_cyl * np.sin(ang)], axis=1)
+        w = rng.normal(size=(4000, 3))
+        sphere = centre + r * w / np.linalg.norm(w, axis=1, keepdims=True)
+        points = np.concatenate([cylinder, sphere])
+        heights = (points - centre) @ d.T  # (points, directions)
+        assert heights.max() <= r + 1e-12
+        # the tip frame lies on the end sphere, along a
+        finger = hand.finger(fd.name)
+        frame = hand.model.frames[finger.frame_id]
+        tip = np.asarray(frame.placement.translation)
+        np.testing.assert_allclose(tip, centre + r * a, atol=1e-10)
+        np.testing.assert_allclose(frame.placement.rotation, np.eye(3), atol=1e-12)
 
 
 def test_point_pads_are_the_fingertips(three):

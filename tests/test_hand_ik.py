@@ -79,8 +79,12 @@ def test_unreachable_target_is_reported(hand):
     assert not res.converged
     assert res.unreachable == ("index",)
     assert hand.within_limits(res.q)
-    # the closest the straight finger gets: its pad at (0.165, -0.03, 0.01)
-    best = np.linalg.norm(far - np.array([0.165, -0.03, 0.01]))
+    # the closest the finger gets: it points at the target from its abduction axis at
+    # (0.05, -0.03, 0), with its tip frame, (0.182, -0.03, 0.007) when straight, turned
+    # about the first flexion axis, 0.01 further along, onto the line
+    tip = hand.fingertip_position(hand.neutral(), "index")
+    reach = 0.01 + np.linalg.norm(tip - np.array([0.06, -0.03, 0.0]))
+    best = np.linalg.norm(far - np.array([0.05, -0.03, 0.0])) - reach
     assert res.residual("index") == pytest.approx(best, abs=2e-3)
     with pytest.raises(UnreachableSite, match=r"site s7 \(finger index\).* m away") as info:
         res.raise_if_unreachable()
@@ -123,7 +127,8 @@ def test_projection_with_a_moved_palm_and_no_projector(hand):
     rot = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])  # palm turned 90 deg about z
     proj = project_hand(hand, (0.1, 0.2, 0.3), preshape=None, palm_rotation=rot, fingers=["ring"])
     np.testing.assert_allclose(proj.sites, proj.fingertips)
-    np.testing.assert_allclose(proj.sites[0], [0.1 - 0.03, 0.2 + 0.165, 0.3 + 0.01], atol=1e-12)
+    x, z = 0.175 + 0.01 / np.sqrt(2), 0.01 / np.sqrt(2)  # the straight ring's tip frame
+    np.testing.assert_allclose(proj.sites[0], [0.1 - 0.03, 0.2 + x, 0.3 + z], atol=1e-12)
     with pytest.raises(InputError, match="project"):
         project_hand(hand, (0, 0, 0), project=lambda p: p[:1])
     with pytest.raises(InputError, match="preshape"):
@@ -177,4 +182,7 @@ def test_unreachable_targets_stop_early_at_the_same_distance(hand, monkeypatch):
     for a, b in zip(early, full, strict=True):
         assert not a.converged and not b.converged
         assert a.iterations + 5 <= b.iterations
-        np.testing.assert_allclose(a.residuals, b.residuals, rtol=1e-6)
+        # the merit (sum of squares) to 1e-6; its split between two fingers that pull the
+        # free palm apart lies along a flat valley, so each residual to 1 um only
+        assert np.sum(a.residuals**2) == pytest.approx(np.sum(b.residuals**2), rel=1e-6)
+        np.testing.assert_allclose(a.residuals, b.residuals, atol=1e-6)

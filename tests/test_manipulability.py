@@ -179,22 +179,24 @@ def test_residual_matches_the_documented_formula():
 
 
 def test_known_answer_on_the_straight_index_finger(hand):
-    """Straight finger, pad 0.01 m above its axis: torques are the force times the levers."""
+    """Straight finger, its tip frame on the end sphere at (x, z) = (0.175 + 0.01 / sqrt 2,
+    0.01 / sqrt 2): torques are the force times the levers."""
+    x_tip, z_tip = 0.175 + 0.01 / np.sqrt(2), 0.01 / np.sqrt(2)  # [m]
     q = hand.neutral()
     J = hand.finger_jacobian(q, "index")
     F = 4.0
     tau = hand.effort[:4]
     # outward normal -x: the finger pushes along its own axis (+x); only the pad's
-    # offset r = 0.01 m from the flexion axes makes a (negative) flexion torque
+    # offset z_tip from the flexion axes makes a (negative) flexion torque
     along = FingerDemand([-1.0, 0, 0], [0, 1.0, 0], [0, 0, -1.0], mu=0.5, force=F)
     res = manipulability_residual(J, along, torque_limits=tau)
-    np.testing.assert_allclose(res.r[:4], np.r_[0.0, -F * 0.01 / tau[1:]], atol=1e-12)
-    # the tangents: t1 = +y loads only the abduction joint (lever 0.115 m), t2 = -z
-    np.testing.assert_allclose(res.r[4:8], [0.5 * F * 0.115 / tau[0], 0, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(res.r[:4], np.r_[0.0, -F * z_tip / tau[1:]], atol=1e-12)
+    # the tangents: t1 = +y loads only the abduction joint (at x = 0.05), t2 = -z
+    np.testing.assert_allclose(res.r[4:8], [0.5 * F * (x_tip - 0.05) / tau[0], 0, 0, 0], atol=1e-12)
     # outward normal -z: the pad pushes along +z; flexion joints at x = 0.06, 0.11, 0.145
     across = FingerDemand([0, 0, -1.0], [0, 1.0, 0], [1.0, 0, 0], mu=0.5, force=F)
     res = manipulability_residual(J, across, torque_limits=tau)
-    levers = 0.165 - np.array([0.06, 0.11, 0.145])  # [m]
+    levers = x_tip - np.array([0.06, 0.11, 0.145])  # [m]
     np.testing.assert_allclose(res.r[:4], np.r_[0.0, F * levers / tau[1:]], atol=1e-12)
 
 

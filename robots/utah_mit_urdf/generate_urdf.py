@@ -27,7 +27,14 @@ PALM_SIZE = (0.100, 0.090, 0.030)  # [m] box along palm x, y, z (approximation)
 LINK_RADIUS = 0.010  # [m] radius of every phalanx cylinder (approximation)
 KNUCKLE_LENGTH = 0.010  # [m] abduction axis to first flexion axis (approximation)
 PHALANX_LENGTHS = (0.050, 0.035, 0.030)  # [m] proximal, medial, distal (approximation)
-PAD_ALONG = 0.020  # [m] pad centre along the distal phalanx (approximation)
+# The pad is the sphere (radius LINK_RADIUS) that closes the distal phalanx, centred on
+# its axis at its distal end. The tip frame sits on that sphere's surface in the
+# direction PAD_AXIS from the palmar side (+z) towards the tip (+x): the pad normal
+# a = (sin PAD_AXIS, 0, cos PAD_AXIS). A contact direction within 45 deg of a stays in
+# the sphere's distal hemisphere (d . x >= 0), where the rest of the link lies behind the
+# tangent plane, so a rolling contact there touches the real collision surface
+# (README "Frame conventions").
+PAD_AXIS = math.radians(45.0)  # [rad] pad normal from palmar +z towards distal +x
 
 # (lower, upper) [rad], effort [N m], velocity [rad/s] per joint of a digit
 # (abduction, flexion 1, flexion 2, flexion 3): approximations, see README.
@@ -56,6 +63,22 @@ JOINTS = ("abduction", "flex1", "flex2", "flex3")
 
 
 # ---------------------------------------------------------------- helpers
+
+
+def pad_normal() -> tuple[float, float, float]:
+    """The pad normal ``a = (sin PAD_AXIS, 0, cos PAD_AXIS)`` in the distal link's frame."""
+    return (math.sin(PAD_AXIS), 0.0, math.cos(PAD_AXIS))
+
+
+def tip_offset() -> tuple[float, float, float]:
+    """The tip frame in the distal link's frame [m]: ``c + r a``.
+
+    ``c = (L_distal, 0, 0)`` is the end sphere's centre (the pad centre), ``r`` its
+    radius (LINK_RADIUS, the hand description's pad_radius) and ``a`` :func:`pad_normal`.
+    The tip frame keeps the distal link's axes.
+    """
+    a = pad_normal()
+    return (PHALANX_LENGTHS[2] + LINK_RADIUS * a[0], 0.0, LINK_RADIUS * a[2])
 
 
 def _f(x: float) -> str:
@@ -174,8 +197,9 @@ def urdf_text() -> str:
             parent = link
             origin = (lengths[k], 0.0, 0.0)
             rot = (0.0, 0.0, 0.0)
-        pad = (PAD_ALONG, 0.0, LINK_RADIUS)  # on the palmar (+z) surface of the distal
-        out += _joint(f"{digit}_tip_joint", "fixed", parent, f"{digit}_tip", pad, (0.0, 0.0, 0.0))
+        out += _joint(
+            f"{digit}_tip_joint", "fixed", parent, f"{digit}_tip", tip_offset(), (0.0, 0.0, 0.0)
+        )
         out.append(f'  <link name="{digit}_tip"/>')
     out.append("</robot>")
     return "\n".join(out) + "\n"

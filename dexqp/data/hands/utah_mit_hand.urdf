@@ -152,7 +152,7 @@
   <joint name="index_tip_joint" type="fixed">
     <parent link="index_distal"/>
     <child link="index_tip"/>
-    <origin xyz="0.02 0 0.01" rpy="0 0 0"/>
+    <origin xyz="0.0370710678 0 0.00707106781" rpy="0 0 0"/>
   </joint>
   <link name="index_tip"/>
   <joint name="middle_abduction" type="revolute">
@@ -279,7 +279,7 @@
   <joint name="middle_tip_joint" type="fixed">
     <parent link="middle_distal"/>
     <child link="middle_tip"/>
-    <origin xyz="0.02 0 0.01" rpy="0 0 0"/>
+    <origin xyz="0.0370710678 0 0.00707106781" rpy="0 0 0"/>
   </joint>
   <link name="middle_tip"/>
   <joint name="ring_abduction" type="revolute">
@@ -406,7 +406,7 @@
   <joint name="ring_tip_joint" type="fixed">
     <parent link="ring_distal"/>
     <child link="ring_tip"/>
-    <origin xyz="0.02 0 0.01" rpy="0 0 0"/>
+    <origin xyz="0.0370710678 0 0.00707106781" rpy="0 0 0"/>
   </joint>
   <link name="ring_tip"/>
   <joint name="thumb_abduction" type="revolute">
@@ -533,7 +533,7 @@
   <joint name="thumb_tip_joint" type="fixed">
     <parent link="thumb_distal"/>
     <child link="thumb_tip"/>
-    <origin xyz="0.02 0 0.01" rpy="0 0 0"/>
+    <origin xyz="0.0370710678 0 0.00707106781" rpy="0 0 0"/>
   </joint>
   <link name="thumb_tip"/>
 </robot>
