@@ -107,11 +107,12 @@ def test_rows_match_finite_differences(hand):
 def test_pad_normal_and_its_rows(hand):
     q = _q(hand)
     A, Jw = pad_normals(hand, q)
-    # the Utah/MIT pad normal is the tip frame's +z: at zero abduction it lies in the
-    # finger's flexion plane (palm x-z), turned by the flexion sum
+    # the Utah/MIT pad normal is (x + z)/sqrt(2) of the tip frame (45 deg from the palmar
+    # side towards the tip): at zero abduction it lies in the finger's flexion plane (palm
+    # x-z), at 45 deg plus the flexion sum from palm +x towards +z
     assert A[0][1] == pytest.approx(0.0, abs=1e-12)
-    theta = 3 * 0.6
-    np.testing.assert_allclose(A[0], [-math.sin(theta), 0.0, math.cos(theta)], atol=1e-12)
+    theta = 3 * 0.6 + math.pi / 4
+    np.testing.assert_allclose(A[0], [math.cos(theta), 0.0, math.sin(theta)], atol=1e-12)
     n = np.tile([1.0, 0.0, 0.0], (4, 1))
     cons = HandClearance(hand, Sphere(RADIUS, CENTRE), hand.finger_names, n)
     cos = cons.pad_cosines(q)
@@ -340,7 +341,9 @@ def test_seat_is_memoised_on_its_inputs(monkeypatch):
     monkeypatch.setattr(setup_module, "seat_hand", counted)
     first = setup.seat(q0, sites, surface, max_iterations=100)
     assert first.iterations < 100 and calls == [100]
-    again = setup.seat(q0.copy(), [surface.locate(p.position) for p in sites], surface)
+    # equal inputs in new objects (copies: locating a site's position again may differ
+    # from it in the last bit)
+    again = setup.seat(q0.copy(), [replace(p) for p in sites], surface)
     assert calls == [100]  # served by the memo (cap 300 >= the iterations it took)
     np.testing.assert_array_equal(again.q, first.q)
     np.testing.assert_array_equal(again.residuals, first.residuals)

@@ -253,8 +253,8 @@ def test_planner_climbs_the_hold_from_sites_that_meet_the_thresholds():
 def test_a_hand_plan_climbs_an_explicit_hold(tmp_path):
     """With a hand, ``task.hold = "auto"`` is 0; set explicitly, the hold is climbed with
     the hand following the sites (inverse kinematics): the Utah/MIT sphere example,
-    whose default grasp has no squeeze that carries its m g over a 3 N grip (0.654 N per
-    N; margin recomputed here),
+    whose default grasp has no squeeze that carries its m g over a 2.2 N grip (0.9 N per
+    N; it carries about 0.8; margin recomputed here),
     converges with the hold met, every joint within its limits, each fingertip's pad on
     its site."""
     from conftest import TASKS
@@ -264,7 +264,7 @@ def test_a_hand_plan_climbs_an_explicit_hold(tmp_path):
     text = (TASKS / "utah_mit_sphere.toml").read_text()
     assert load_task(TASKS / "utah_mit_sphere.toml").task.hold == 0.0  # "auto" with a hand
     task = tmp_path / "hold.toml"
-    load = 0.654  # the sphere's m g over a 3 N grip
+    load = 0.9  # the sphere's m g over a 2.2 N grip
     task.write_text(text.replace("[task]\n", f"[task]\nhold = {load}\n", 1))
     problem = load_task(task)
     assert problem.task.hold == load
