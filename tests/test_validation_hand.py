@@ -150,11 +150,14 @@ def test_bad_hand_blocks(planned, change, key):
 
 
 def _pads_and_normals(pin_hand, q):
-    """Each fingertip's position and its pad normal (the distal link's +z: the palmar
-    side, towards the object), from Pinocchio."""
+    """Each fingertip's position and its pad normal (the description's ``pad_normal``, a
+    tip-frame axis, turned by the frame's rotation: out of the pad, towards the object),
+    from Pinocchio."""
     pin_hand.fingertip_positions(q)  # forward kinematics
     frames = [pin_hand.data.oMf[f.frame_id] for f in pin_hand.fingers]
-    return np.array([M.translation for M in frames]), np.array([M.rotation[:, 2] for M in frames])
+    local = {fd.name: np.asarray(fd.pad_normal) for fd in pin_hand.description.fingers}
+    axes = [M.rotation @ local[f.name] for M, f in zip(frames, pin_hand.fingers, strict=True)]
+    return np.array([M.translation for M in frames]), np.array(axes)
 
 
 def test_squeeze_through_the_fingers_realises_the_forces():
@@ -164,13 +167,16 @@ def test_squeeze_through_the_fingers_realises_the_forces():
 
     pin_hand = utah_mit_hand()
     joints = {n: 0.0 for n in pin_hand.joint_names}
-    joints.update(
-        {f"{d}_flex{k}": 0.4 for d in ("index", "middle", "ring") for k in (1, 2)},
-    )
-    # no finger straight: there the fingertip Jacobian loses the rank along the finger
-    # and J^T f no longer determines the force along it
+    # every digit bent, the fingers (0.4, 0.8, 0.8), the thumb (0, 0.6, 0.6): a straight
+    # finger's Jacobian loses the rank along the finger, and a nearly straight one gives
+    # way along it; the pad normal a, 45 deg from the palmar side towards the tip, has a
+    # component along the finger, so the realised force's error kp delta (J J^T)^-1 a for
+    # a contact give delta (module docstring of dexqp.validation.hand) is about 20 times
+    # larger at (0.4, 0.4, 0) than here
+    for d in ("index", "middle", "ring"):
+        joints.update({f"{d}_flex1": 0.4, f"{d}_flex2": 0.8, f"{d}_flex3": 0.8})
     joints.update({"index_abduction": -0.2, "ring_abduction": 0.2})
-    joints.update({"thumb_flex1": 0.3, "thumb_flex2": 0.3, "thumb_flex3": 0.3})
+    joints.update({"thumb_flex1": 0.0, "thumb_flex2": 0.6, "thumb_flex3": 0.6})
     q = pin_hand.configuration(joints=joints)
     pads, normals = _pads_and_normals(pin_hand, q)
     radius = 0.012
