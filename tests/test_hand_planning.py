@@ -24,9 +24,12 @@ EXAMPLES = ["utah_mit_sphere.toml", "utah_mit_mesh.toml"]
 
 def independent_tips(urdf: str, joint_names, q_joints, palm_pos, palm_quat_xyzw, frames):
     """Fingertip positions from the URDF alone: a fresh Pinocchio model (fixed base), the
-    palm placement applied by hand, the joints set by name; and the tip frames' +z axes."""
+    palm placement applied by hand, the joints set by name; and each tip's pad, the
+    collision sphere on the tip frame's link (its centre and radius, from the URDF's
+    collision geometry)."""
     model = pin.buildModelFromUrdf(urdf)
     data = model.createData()
+    geoms = pin.buildGeomFromUrdf(model, urdf, pin.GeometryType.COLLISION)
     q = pin.neutral(model)
     for name, value in zip(joint_names, q_joints):
         j = model.joints[model.getJointId(name)]
@@ -34,13 +37,23 @@ def independent_tips(urdf: str, joint_names, q_joints, palm_pos, palm_quat_xyzw,
     pin.framesForwardKinematics(model, data, q)
     x, y, z, w = palm_quat_xyzw
     R = pin.Quaternion(w, x, y, z).toRotationMatrix()
+    pads = {}
+    for f, frame in frames.items():
+        joint = model.frames[model.getFrameId(frame)].parentJoint
+        (sphere,) = [
+            g
+            for g in geoms.geometryObjects
+            if g.parentJoint == joint and type(g.geometry).__name__ == "Sphere"
+        ]
+        centre = (data.oMi[joint] * sphere.placement).translation
+        pads[f] = (R @ centre + np.asarray(palm_pos), float(sphere.geometry.radius))
     return (
         {
             f: R @ data.oMf[model.getFrameId(frame)].translation + np.asarray(palm_pos)
             for f, frame in frames.items()
         },
         model,
-        {f: R @ data.oMf[model.getFrameId(frame)].rotation[:, 2] for f, frame in frames.items()},
+        pads,
     )
 
 
@@ -71,11 +84,12 @@ def test_example_converges_and_fingertips_reach_sites(solved):
     normals = {s["name"]: np.array(s["normal"]) for s in r["sites"]}
     assert set(sites) == set(tips)
     for f in sites:
-        # the Utah/MIT pads roll (pad_radius 1 cm, the pad normal the tip frame's +z):
-        # the pad centre, one radius below the tip frame, is one radius out along the
-        # site's normal, so the pad touches the site
-        centre = tips[f] - 0.01 * pads[f]
-        assert np.linalg.norm(centre - (sites[f] + 0.01 * normals[f])) < 1e-3, f
+        # the Utah/MIT pads roll: the pad is the distal link's end sphere (its collision
+        # sphere), whose centre is one radius out along the site's normal, so the
+        # sphere touches the site
+        centre, radius = pads[f]
+        assert radius == pytest.approx(0.01)
+        assert np.linalg.norm(centre - (sites[f] + radius * normals[f])) < 1e-3, f
         np.testing.assert_allclose(hand["fingertips"][f]["position"], tips[f], atol=1e-9)
     # every joint within its limits (the URDF's, read independently)
     for jn, v in zip(hand["joint_names"], hand["q"]):
@@ -105,14 +119,17 @@ def test_joint_limits_along_the_whole_history(solved):
 def test_manipulability_weight_lowers_the_error():
     from dataclasses import replace
 
-    # the clearance constraints off and the example's given palm pose: the weight alone
-    # decides (with the constraints on, the pads' cone binds the polished fingers)
+    # the clearance constraints off and the approach search's palm pose (the same for both:
+    # its score does not use the weight): the weight alone decides (with the constraints
+    # on, the pads' cone binds the polished fingers; from the example's given pose alone
+    # the plan without the weight stalls, Fz+ deficient)
     problem = example_task("utah_mit_sphere.toml")
-    problem = replace(problem, hand=replace(problem.hand, clearance=None, approach="given"))
+    problem = replace(problem, hand=replace(problem.hand, clearance=None))
     on = plan(problem)
 
     off = plan(replace(problem, hand=replace(problem.hand, manipulability_weight=0.0)))
     assert on.converged and off.converged
+    assert on.manipulability["start"]["error"] == off.manipulability["start"]["error"]
     assert np.all(off.deficiency <= 1e-6) and np.all(on.deficiency <= 1e-6)
     assert on.manipulability["end"]["error"] < 0.8 * off.manipulability["end"]["error"]
 
@@ -139,6 +156,11 @@ def test_hand_terms_match_finite_differences():
     pts1 = [
         problem.surface.move(p, eps * planner.rho * y[2 * i : 2 * i + 2]) for i, p in enumerate(pts)
     ]
+    q0 = setup.hand.integrate(q, -eps * dq)  # central differences: second order
+    pts0 = [
+        problem.surface.move(p, -eps * planner.rho * y[2 * i : 2 * i + 2])
+        for i, p in enumerate(pts)
+    ]
 
     def residual_vector(qq, pp):
         """|A z - b| rows recomputed from the state: tracking, manipulability, damping."""
@@ -154,11 +176,13 @@ def test_hand_terms_match_finite_differences():
         rows.append(np.sqrt(setup.manipulability_weight) * hm.r)
         return np.concatenate(rows)
 
-    r0 = residual_vector(q, pts)
+    r0 = residual_vector(q0, pts0)
     r1 = residual_vector(q1, pts1)
     n_rows = qp.hand_A.shape[0] - qp.nv  # the last nv rows are the damping
     lin = qp.hand_A[:n_rows] @ (eps * z)
-    np.testing.assert_allclose(r1 - r0, lin, atol=1e-5 * eps * np.abs(lin).max() + 1e-12, rtol=1e-3)
+    np.testing.assert_allclose(
+        (r1 - r0) / 2, lin, atol=1e-5 * eps * np.abs(lin).max() + 1e-12, rtol=1e-3
+    )
 
 
 def test_second_hand_plans_from_its_own_description(tmp_path):
