@@ -297,12 +297,10 @@ EXPECTED_DISAGREEMENT = {
         (e, b): f"with the hand's clearance rows (dexqp.hand.clearance) {b} converges on"
         " another met grasp, the same status, a few millimetres from clarabel's (the pad"
         " cone and the links' rows are active at the answer, so the backends' tolerances"
-        " pick different corners; with the rolling pads the pad links' rows are active at"
-        " every finger: measured 12 mm on the sphere with osqp)"
-        for e, b in (
-            ("utah_mit_sphere", "osqp"),
-            ("utah_mit_sphere", "proxqp"),
-        )
+        " pick different corners: measured 1.8 mm on the sphere with highs, in 11 steps"
+        " against clarabel's 14; osqp and proxqp within 0.1 mm since the pads are the"
+        " distal end spheres, before 12 and 68 mm)"
+        for e, b in (("utah_mit_sphere", "highs"),)
     },
 }
 EXAMPLES = ("fig3_1_single_site", "fig3_2_two_sites", "utah_mit_sphere", "utah_mit_mesh")
