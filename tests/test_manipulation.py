@@ -277,7 +277,9 @@ def test_without_a_grasp_rule_1_migrates_every_site(planned, monkeypatch):
         return real_plan(p, **options) if options else calls.append(p) or grasp
 
     monkeypatch.setattr(planner, "plan", first_plan)
-    motion = Motion(translation=(0.01, 0.0, 0.0), step_m=0.005, clearance=False)
+    # a lift by 1 cm (along +x the grasp's ring finger, at its abduction limit, cannot
+    # follow: rule 1 then finds no relocation that lets the step pass)
+    motion = Motion(translation=(0.0, 0.0, 0.01), step_m=0.005, clearance=False)
     result = manipulate(problem, motion)
     assert calls == [problem]
     assert (result.events[0].rule, result.events[0].kind) == (1, "migrate")
@@ -287,7 +289,7 @@ def test_without_a_grasp_rule_1_migrates_every_site(planned, monkeypatch):
     final = result.states[-1]
     assert final.progress > 0.0, result.message
     assert final.object.matrix() == pytest.approx(np.eye(3), abs=1e-12)
-    assert final.object.position == pytest.approx([0.01 * final.progress, 0, 0], abs=1e-12)
+    assert final.object.position == pytest.approx([0, 0, 0.01 * final.progress], abs=1e-12)
     hand = problem.hand.hand
     for st in result.states:
         theta = np.array([st.q[n] for n in hand.joint_names])
@@ -302,8 +304,9 @@ def test_no_rule_improves_names_the_requirement(planned):
     from dexqp import manipulate
 
     problem, grasp = planned
-    # a lift along +z, which every finger of the grasp can follow (pi < 1 all the same)
-    motion = Motion(translation=(0, 0, 0.01), step_m=0.001, min_manipulability=1.0,
+    # a lowering along -z, which every finger of the grasp can follow (pi < 1 all the
+    # same; along +z the ring finger, at its abduction limit, cannot)
+    motion = Motion(translation=(0, 0, -0.01), step_m=0.001, min_manipulability=1.0,
                     clearance=False)  # fmt: skip
     result = manipulate(problem, motion, grasp=grasp)
     assert result.status == "relax_task" and not result.reached
@@ -490,7 +493,8 @@ def test_without_the_clearance_the_turn_puts_links_into_the_sphere(run):
 
 
 def test_rule_2_refuses_a_step_that_puts_a_link_into_the_object(planned):
-    """The first 1 mm step of a lift along +z from the example's grasp: without the
+    """The first 1 mm step of a lowering along -z from the example's grasp (along +z its
+    ring finger, at its abduction limit, cannot follow): without the
     clearance the fingers follow it with a link inside the object (beyond the planner's
     tolerance); with it, the step is refused (the fingers named), or taken with every link
     out within the tolerance."""
@@ -501,7 +505,7 @@ def test_rule_2_refuses_a_step_that_puts_a_link_into_the_object(planned):
     sites = dict(zip(problem.hand.fingers, grasp.sites))
     theta = problem.hand.hand.joints(grasp.q)
     grip = rules.Grip(0.0, sites, theta, {f: sp.position for f, sp in sites.items()})
-    lift = {"translation": (0.0, 0.0, 0.01), "step_m": 0.001}
+    lift = {"translation": (0.0, 0.0, -0.01), "step_m": 0.001}
     off = rules.Context(problem, Motion(clearance=False, **lift), MSpaceWeights(), grasp.q)
     on = rules.Context(problem, Motion(clearance=True, **lift), MSpaceWeights(), grasp.q)
     assert off.constraints(sites) is None
