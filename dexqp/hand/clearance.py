@@ -7,8 +7,10 @@ convention of :mod:`dexqp.hand.model`), the rows of the inverse kinematics
 (:mod:`dexqp.planning.terms`, ``PadOrientation`` and ``LinkClearance``).
 
 **Pad orientation.** Each fingertip has a pad normal ``a_f``: a fixed unit axis of its
-fingertip frame (``pad_normal`` of the hand description, default the frame's +z, the
-Utah/MIT URDF's palmar side), ``a_f = R_f(q) a_local`` in the object frame. The pad
+fingertip frame (``pad_normal`` of the hand description, default the frame's +z; the
+Utah/MIT description's is (1, 0, 1)/sqrt(2), halfway between the distal link's palmar
+side and its tip, so that the default cone's contacts lie on the link's end sphere),
+``a_f = R_f(q) a_local`` in the object frame. The pad
 faces the object within the cone ``theta_max`` when ``-n_i . a_f >= cos theta_max`` (n_i
 the object's outward normal at the finger's site). With the fingertip's angular
 Jacobian ``J_w`` (``d a = omega x a``, ``omega = J_w dq``)::
