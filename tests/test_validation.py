@@ -85,6 +85,42 @@ def test_antipodal_pair_holds_at_mu_half():
     assert data["engine"] == {"name": "mujoco", "version": mujoco.__version__}
 
 
+def test_the_squeeze_at_rest_is_the_planned_one_once_the_servos_are_rebased():
+    """At rest the object of a symmetric antipodal pair stays put and each fingertip sinks
+    into it by the contact's penetration d. Without the re-base its servo pushes
+    kp (f / kp - d) = |f| - kp d along the normal; re-based on where the fingertip sits,
+    the planned |f|. Measured on MuJoCo's contacts (the realised squeeze), at the site
+    (its contact point within the penetration of it), along the planned normal."""
+    from dexqp.validation.effectors import Fingertips
+    from dexqp.validation.protocol import ProtocolSettings
+    from dexqp.validation.realised import OFFSET_TOLERANCE
+
+    grip = 3.0
+    result = sphere_result([0.0, 180.0], 0.5)
+    plain = validate(result, grip=grip, protocol=ProtocolSettings(rebase_s=()))
+    rebased = validate(result, grip=grip)
+    expected = Fingertips.KP * plain.penetration_m / grip  # the relative shortfall
+    assert 0.05 < expected < 0.5  # the give is not negligible at kp = 2000 N/m
+    for v, shortfall, tol in ((plain, expected, 0.05 * expected), (rebased, 0.0, 0.01)):
+        rest = v.rest
+        assert rest.as_planned and [s.site for s in rest.sites] == ["s0", "s1"]
+        assert rest.other == {}
+        for s in rest.sites:
+            assert s.contacts == 1
+            assert s.offset_m < v.penetration_m + v.settle_drift_m < OFFSET_TOLERANCE
+            assert s.normal_deviation_deg < 0.5
+            assert np.linalg.norm(s.planned_force) == pytest.approx(grip, rel=1e-6)
+            assert abs(s.force_error - shortfall) < tol
+            assert np.linalg.norm(s.force) == pytest.approx(grip * (1 - shortfall), abs=3 * tol)
+    data = json.loads(json.dumps(rebased.to_json(), allow_nan=False))
+    assert data["rest"]["as_planned"] is True and len(data["rest"]["sites"]) == 2
+    assert data["protocol"]["rebase_s"] == [0.1, 0.2]
+    from dexqp.io.validate import single_report
+
+    line = next(x for x in single_report(rebased).splitlines() if "at rest:" in x)
+    assert "from their sites" in line and "NOT the planned grasp" not in line
+
+
 def test_antipodal_pair_slips_laterally_at_mu_tenth():
     """Friction 2 mu grip = 0.6 N < m g: lateral pushes win; along the pair it holds."""
     v = validate(sphere_result([0.0, 180.0], 0.1))

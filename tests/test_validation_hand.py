@@ -229,3 +229,116 @@ def test_a_link_that_penetrates_the_object_is_reported():
     assert abs(max(c.depth for c in palm) - depth) < 1e-6
     assert {c.other for c in effector.contacts(model, data)} == {"object/free"}
     assert {f"hand/{c.geom}" for c in palm} <= effector.contact_geoms()
+
+
+@pytest.mark.parametrize("shift", [0.0, 0.003])
+def test_a_pad_that_touches_off_its_site_is_measured(shift):
+    """A 1 cm sphere (the object) pressed 0.2 mm into the middle of the index finger's
+    distal cylinder, on its palmar side; the planned site ``shift`` along the cylinder's
+    axis from where it really touches. The contact MuJoCo makes is the midpoint of the
+    overlap, 0.1 mm below the cylinder's surface on the line to the sphere's centre:
+    the realised squeeze finds it ``shift`` from the site (within 0.1 mm), on the distal
+    link (not another body), with the planned normal, and calls the grasp the planned one
+    only within the 1 mm tolerance."""
+    from dexqp.hand.model import utah_mit_hand
+    from dexqp.validation.realised import OFFSET_TOLERANCE, realised_squeeze
+
+    pin_hand = utah_mit_hand()
+    joints = {n: 0.0 for n in pin_hand.joint_names}
+    joints.update({f"{d}_flex{k}": 0.4 for d in ("index", "middle", "ring") for k in (1, 2)})
+    joints.update({"index_abduction": -0.2, "ring_abduction": 0.2})
+    q = pin_hand.configuration(joints=joints)
+    block = pin_hand.state_dict(q)
+    sites = list(block["fingertips"])
+    probe = Hand(block, sites, np.zeros((len(sites), 3)))
+    model, data = _scene(probe)
+    mujoco.mj_forward(model, data)
+    distal = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "hand/index_distal")
+    cylinder = next(
+        g
+        for g in np.flatnonzero(model.geom_bodyid == distal)
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER
+    )
+    centre = data.geom_xpos[cylinder].copy()
+    axis = data.geom_xmat[cylinder].reshape(3, 3)[:, 2]
+    palmar = data.xmat[distal].reshape(3, 3)[:, 2]  # the digit's palmar side, across the axis
+    palmar = palmar - (palmar @ axis) * axis
+    palmar /= np.linalg.norm(palmar)
+    rho, radius, depth = float(model.geom_size[cylinder][0]), 0.01, 2e-4
+    touch = centre + rho * palmar  # where the sphere touches the cylinder
+    hand = Hand(block, sites, np.zeros((len(sites), 3)))
+    model, data = _scene(hand, free_sphere=(touch + (radius - depth) * palmar, radius))
+    hand.control(model, data, 0.0)  # the servos hold q (no squeeze)
+    mujoco.mj_forward(model, data)
+    index = sites.index("index")
+    site = touch + shift * axis
+    normals = np.tile(-palmar, (len(sites), 1))  # the object's outward normal there
+    forces = np.zeros((len(sites), 3))
+    forces[index] = palmar  # the planned force on the object: away from the pad
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
+    distal = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "hand/index_distal")
+    geoms = hand.site_geoms(model)
+    assert geoms[index] == set(np.flatnonzero(model.geom_bodyid == distal).tolist())
+    points = np.tile(site, (len(sites), 1))
+    rest = realised_squeeze(model, data, body, geoms, sites, points, normals, forces, 0.5)
+    mine = rest.sites[index]
+    assert mine.contacts == 1 and rest.other == {}
+    assert all(
+        s.contacts == 0 and s.offset_m is None for k, s in enumerate(rest.sites) if k != index
+    )
+    expected = np.linalg.norm(touch - depth / 2 * palmar - site)  # shift and the 0.1 mm
+    assert mine.offset_m == pytest.approx(expected, abs=2e-5)
+    assert mine.normal_deviation_deg < 0.1
+    force = mine.force / np.linalg.norm(mine.force)
+    assert force @ palmar > 0.999  # the cylinder pushes the object off the pad
+    assert rest.max_offset_m == mine.offset_m
+    assert (mine.offset_m <= OFFSET_TOLERANCE) == (shift < OFFSET_TOLERANCE)
+
+
+def test_rebased_joint_targets_take_the_give_out_of_the_squeeze():
+    """The fingers pressing static spheres (the pads only) with 2 N into them and 0.6 N
+    along them: with the targets q + Kp^-1 J^T f the fingers' give (the contacts'
+    penetration, through the finger's stiffness) takes a little of each force; re-based
+    twice on the settled joints (Hand.rebase) the contact forces are the commanded ones
+    within 0.5 %, and closer than without."""
+    from dexqp.hand.model import utah_mit_hand
+
+    pin_hand = utah_mit_hand()
+    joints = {n: 0.0 for n in pin_hand.joint_names}
+    joints.update({f"{d}_flex{k}": 0.4 for d in ("index", "middle", "ring") for k in (1, 2, 3)})
+    joints.update({"index_abduction": -0.2, "ring_abduction": 0.2})
+    joints.update({"thumb_flex1": 0.3, "thumb_flex2": 0.3, "thumb_flex3": 0.3})
+    q = pin_hand.configuration(joints=joints)
+    block = pin_hand.state_dict(q)
+    sites = list(block["fingertips"])
+    centres = pin_hand.pad_centres(q)
+    tips = pin_hand.fingertip_positions(q)
+    normals = (tips - centres) / np.linalg.norm(tips - centres, axis=1, keepdims=True)
+    if not np.all(np.isfinite(normals)) or np.any(pin_hand.pad_radii <= 0):
+        pytest.skip("the hand's pads have no radius")
+    radius = 0.012
+    spheres = [(p + radius * n, radius) for p, n in zip(tips, normals, strict=True)]
+    rng = np.random.default_rng(1)
+    forces = []
+    for n in normals:
+        t = rng.normal(size=3)
+        t -= (t @ n) * n
+        forces.append(2.0 * n + 0.6 * t / np.linalg.norm(t))
+    forces = np.array(forces)
+    errors = []
+    for rebase in ((), (400, 500)):
+        hand = Hand(block, sites, forces, contact_points=tips)
+        model, data = _scene(hand, spheres)
+        for k in range(700):
+            if k in rebase:
+                hand.rebase(model, data)
+            hand.control(model, data, min(1.0, k / 300))
+            mujoco.mj_step(model, data)
+        mujoco.mj_forward(model, data)
+        contacts = [c for c in hand.contacts(model, data) if c.other.startswith("object/")]
+        worst = 0.0
+        for i, finger in enumerate(pin_hand.finger_names):
+            on_object = -sum(c.force for c in contacts if c.body.startswith(finger))
+            worst = max(worst, np.linalg.norm(on_object - forces[i]) / np.linalg.norm(forces[i]))
+        errors.append(worst)
+    assert errors[1] < 0.005 and errors[1] < errors[0]

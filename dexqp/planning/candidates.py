@@ -421,21 +421,25 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
             return _swapped_candidate(context, model, starts, c, *memo[memo_key])
 
     def value(idx):
+        """((score_e, score, Phi, e), the normals of the facets b_f <= t_e (and the
+        lowest), every facet's normal): one hull."""
         h = base + C[list(idx)].sum(axis=0)
         s, phi = scores(h[None], context.thresholds, context.weights)
-        hull = epsilon_model(np.concatenate([Wm[list(idx)].reshape(-1, 6), Wf])[None], level=t_e)
+        hull = epsilon_model(np.concatenate([Wm[list(idx)].reshape(-1, 6), Wf])[None])
         e = hull.value
-        return (min(float(s[0]), e / t_e), float(s[0]), float(phi[0]), e), hull.normals
+        low = hull.normals[hull.offsets <= max(t_e, e)]  # epsilon_model's level t_e
+        return (min(float(s[0]), e / t_e), float(s[0]), float(phi[0]), e), low, hull.normals
 
     idx = list(c.indices)
-    best, _ = value(idx)
+    # the facets of the current set's hull: its own hull's, built when it was valued
+    best, _, normals_best = value(idx)
     for _ in range(EPSILON_SWAP_PASSES):
         improved = False
         for r in range(len(idx)):
             if best[0] >= 1.0 or hulls >= EPSILON_SWAP_HULLS:
                 break
             others = idx[:r] + idx[r + 1 :]
-            normals = epsilon_model(np.concatenate([Wm[idx].reshape(-1, 6), Wf])[None]).normals
+            normals = normals_best
             if normals.shape[0] == 0:
                 continue
             rest = (np.concatenate([Wm[others].reshape(-1, 6), Wf]) @ normals.T).max(axis=0)
@@ -468,12 +472,13 @@ def epsilon_swapped(context: PlanContext, model, starts, c: Candidate) -> Candid
                 if chunk[pos - chunk_at] / t_e <= best[0]:
                     continue  # the facets of the swaps tried bound it below the best
                 trial = others[:r] + [int(i)] + others[r:]
-                found, normals_found = value(trial)
+                found, normals_found, normals_all = value(trial)
                 hulls += 1
                 seen.add(normals_found)
                 store.add(normals_found)
                 if found[0] > best[0]:
                     best, idx, improved = found, trial, True
+                    normals_best = normals_all
         if not improved or best[0] >= 1.0:
             break
     if memo is not None:
@@ -597,7 +602,12 @@ def holds(context: PlanContext, c: Candidate) -> bool:
     if context.hold <= 0:
         return True
     if c._hold is None:
-        c._hold = bool(context.hold_margin(list(c.sites)) >= 0)
+        # closure known: its LP said so, or the set meets an epsilon target t_e > 0 (a
+        # guided set's epsilon is the object model's, whose wrenches are its sites' to
+        # round-off, ~1e-15 N, far below any t_e: their hull holds the ball too)
+        t_e = context.min_epsilon
+        closed = bool(c._closure) or (t_e > 0 and c._epsilon is not None and c._epsilon >= t_e)
+        c._hold = bool(context.hold_margin(list(c.sites), closed) >= 0)
     return c._hold
 
 
@@ -768,8 +778,10 @@ def _order(
 
 def meets_in_closure(context: PlanContext, c: Candidate) -> bool:
     """Whether ``c`` already meets the task (score >= 1) and, with
-    ``planner.require_force_closure``, its sites are in force closure (one LP, done once
-    per candidate)."""
+    ``planner.require_force_closure``, its sites are in force closure (decided once per
+    candidate: by its signed epsilon e where e proves closure,
+    :func:`dexqp.grasp.metrics.epsilon_proves_closure`, or e < -:data:`EPSILON_OUTSIDE`
+    puts the origin outside the hull; else by the closure LP)."""
     if c.score < 1.0:
         return False
     if not context.settings.require_force_closure:
@@ -778,10 +790,13 @@ def meets_in_closure(context: PlanContext, c: Candidate) -> bool:
         from dexqp.grasp.metrics import epsilon_proves_closure, force_closure
 
         W, _ = context.wrenches(list(c.sites))
-        e = c._epsilon  # a known epsilon decides without the LP when it can
-        if e is not None and epsilon_proves_closure(W, e):
+        # an epsilon decides without the LP when it can: the candidate's own if known,
+        # else the hull of these wrenches (a third of the LP's time), not kept (a guided
+        # set's own epsilon is the object model's)
+        e = c._epsilon if c._epsilon is not None else signed_epsilon(W)
+        if epsilon_proves_closure(W, e):
             c._closure = True
-        elif e is not None and e < -EPSILON_OUTSIDE:
+        elif e < -EPSILON_OUTSIDE:
             c._closure = False  # the origin lies outside the hull: no closure
         else:
             c._closure = bool(force_closure(W, distance=False).force_closure)

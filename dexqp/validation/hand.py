@@ -15,7 +15,8 @@ with ``J_i`` (3, m) the translational Jacobian, at the planned ``q``, of the poi
 finger i touches the object: its site ``p_i`` (MuJoCo's ``mj_jac`` at ``p_i`` on the
 fingertip's link; for a hand whose pads have a radius the site is the point of the pad
 that faces the object, not the fingertip frame: dexqp.hand.model.Hand.pad_centres), and
-``K_p = kp I`` [N m/rad] the joint stiffness. A position actuator applies
+``K_p = kp I`` [N m/rad] the joint stiffness (``q`` is replaced by the joints' angles
+when the protocol re-bases the servos, :meth:`Hand.rebase`). A position actuator applies
 ``tau = kp (q_target - q_now) - kv dq``. At a static equilibrium in which the joints are
 still at ``q`` and the object touches each finger only at its contact point,
 ``tau = s J^T f`` balances the contact force ``-f_c`` on the finger:
@@ -379,16 +380,37 @@ class Hand:
         self.jacobians = self.fingertip_jacobians(model, data, self.contact_points)
         torque = sum(J.T @ f for J, f in zip(self.jacobians, self.forces, strict=True))
         self.squeeze_offset = np.asarray(torque) / self.kp
+        self._base = np.asarray(self.plan.q, dtype=float).copy()
         self._bound = True
 
+    def rebase(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """The joint targets' base ``q_b`` becomes the joints' current angles, so that the
+        servos apply the torques ``squeeze J^T f`` at the configuration where the contacts'
+        give and the object's settling have put the fingers, not ``J^T f`` less ``K_p``
+        times that give (dexqp.validation.protocol, step 2)."""
+        self._base = data.qpos[self._qpos].copy()
+
     def control(self, model: mujoco.MjModel, data: mujoco.MjData, squeeze: float) -> None:
-        """``data.ctrl = q + squeeze K_p^-1 J^T f`` for the hand's actuators."""
+        """``data.ctrl = q_b + squeeze K_p^-1 J^T f`` for the hand's actuators (``q_b`` the
+        planned q until :meth:`rebase`)."""
         s = min(max(float(squeeze), 0.0), 1.0)
-        data.ctrl[self._actuators] = self.plan.q + s * self.squeeze_offset
+        data.ctrl[self._actuators] = self._base + s * self.squeeze_offset
 
     def contact_geoms(self) -> set[str]:
         """Every hand geom (each link's contact with the object counts)."""
         return set(self._geoms)
+
+    def site_geoms(self, model: mujoco.MjModel) -> list[set[int]]:
+        """Per site, the geom ids of its fingertip's link: the link of the fingertip
+        frame, or, when that link has no collision shape (a massless tip link on a fixed
+        joint), its nearest ancestor that has one (the distal phalanx)."""
+        out = []
+        for body in self._tip_bodies:
+            b = int(body)
+            while b > 0 and model.body_geomnum[b] == 0:
+                b = int(model.body_parentid[b])
+            out.append(set(np.flatnonzero(model.geom_bodyid == b).tolist()) if b > 0 else set())
+        return out
 
     # ------------------------------------------------------------------ diagnostics
 
