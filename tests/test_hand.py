@@ -279,6 +279,13 @@ def test_pad_cone_admits_only_contacts_where_the_link_lies_behind_the_tangent_pl
         tip = np.asarray(frame.placement.translation)
         np.testing.assert_allclose(tip, centre + r * a, atol=1e-10)
         np.testing.assert_allclose(frame.placement.rotation, np.eye(3), atol=1e-12)
+        # the alternative pad normal +z (the end sphere's palmar side) would admit the
+        # contact 45 deg behind the equator, where the cylinder's proximal end reaches
+        # L sin 45 + r cos 45 - r (18 mm) past the tangent plane
+        behind = np.array([-math.sin(theta), 0.0, math.cos(theta)])
+        reach = length * math.sin(theta) + r * math.cos(theta) - r
+        past = ((points - centre) @ behind).max() - r  # samples: up to the analytic reach
+        assert reach - 1e-3 < past <= reach + 1e-12
 
 
 def test_point_pads_are_the_fingertips(three):
