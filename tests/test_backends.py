@@ -130,6 +130,32 @@ def test_warm_start_does_not_change_the_answer(solver):
         assert warm.warm_started == info.warm_start
 
 
+def ill_conditioned(n: int, m: int, seed: int):
+    """A seeded QP like the step QPs: P = M diag(1e-4 .. 1) M^T / n (condition ~1e4 and
+    more), m random rows with small right-hand sides (several active), the box [-1, 1]."""
+    rng = np.random.default_rng(seed)
+    M = rng.normal(size=(n, n))
+    P = M @ np.diag(np.logspace(-4, 0, n)) @ M.T / n
+    G = rng.normal(size=(m, n))
+    return P, 10 * rng.normal(size=n), G, rng.uniform(0.01, 0.1, m), -np.ones(n), np.ones(n)
+
+
+@pytest.mark.parametrize("solver", ALL)
+def test_answer_does_not_depend_on_earlier_solves(solver):
+    """The same QP gets the same answer bit for bit whatever was solved before it in the
+    process: each target is solved again after QPs of other sizes (which move where the
+    heap puts the next solve's workspace). ProxSuite's dense solver failed this (answers
+    1e-15 apart on two of these three targets, which a plan amplifies into another grasp),
+    hence registry.SPARSE_ALWAYS."""
+    for seed in (0, 4, 5):
+        target = ill_conditioned(42, 74, seed)
+        answers = set()
+        for k in (3, 8, 20, 33, 50, 64, 80, 100, 5):
+            solve_qp(*ill_conditioned(k, k, k), solver)
+            answers.add(solve_qp(*target, solver).x.tobytes())
+        assert len(answers) == 1, f"seed {seed}: {len(answers)} different answers"
+
+
 @pytest.mark.parametrize("solver", ALL)
 def test_infeasible_qp_raises_one_line_solver_failure(solver, capfd):
     P, q, G, h, lb, ub = infeasible()
@@ -299,17 +325,10 @@ EXPECTED_DISAGREEMENT = {
         " cone and the links' rows are active at the answer, so the backends' tolerances"
         " pick different corners: measured 1.8 mm on the sphere with highs, in 11 steps"
         " against clarabel's 14; osqp within 0.1 mm since the pads are the distal end"
-        " spheres, before 12 mm; proxqp: STATE_DEPENDENT)"
+        " spheres, before 12 mm; proxqp 0.73 mm, the same in every process state since its"
+        " sparse solver is called: registry.SPARSE_ALWAYS)"
         for e, b in (("utah_mit_sphere", "highs"),)
     },
-}
-#: (example, backend) pairs whose answer depends on what ran before in the process (not
-#: strict: they may agree or not)
-STATE_DEPENDENT = {
-    ("utah_mit_sphere", "proxqp"): "proxqp's plan of the sphere example depends on what ran"
-    " before in the process: two identical plans in one process end 0.07 mm and 9.3 mm from"
-    " clarabel's (on main before the end-sphere pads 68.6 and 68.0 mm); alone after the"
-    " reference it agrees, after the whole file it does not",
 }
 EXAMPLES = ("fig3_1_single_site", "fig3_2_two_sites", "utah_mit_sphere", "utah_mit_mesh")
 #: the egg hand example's whole plans on every backend take minutes (136 s for the
@@ -345,11 +364,6 @@ def _reference(cache, example):
                 if (e, b) in EXPECTED_DISAGREEMENT
                 else []
             )
-            + (
-                [pytest.mark.xfail(strict=False, reason=STATE_DEPENDENT[e, b])]
-                if (e, b) in STATE_DEPENDENT
-                else []
-            )
             + ([pytest.mark.slow] if e in SLOW_EXAMPLES else []),
         )
         for e in EXAMPLES
@@ -366,3 +380,35 @@ def test_each_backend_plans_the_examples_like_clarabel(example, solver, referenc
     dev = np.max(np.linalg.norm(r.positions() - ref.positions(), axis=1))
     assert dev <= 1e-3
     assert abs(r.objective - ref.objective) <= 1e-5
+
+
+def _same_plan(a, b) -> bool:
+    """Two plans are the same bit for bit: status, step counts, every state's sites."""
+    return (
+        a.status == b.status
+        and a.iterations == b.iterations
+        and a.rejected_steps == b.rejected_steps
+        and len(a.history) == len(b.history)
+        and all(np.array_equal(x.sites, y.sites) for x, y in zip(a.history, b.history))
+        and np.array_equal(a.positions(), b.positions())
+        and (a.q is None) == (b.q is None)
+        and (a.q is None or np.array_equal(a.q, b.q))
+    )
+
+
+@pytest.mark.parametrize(
+    "example,solver", [("utah_mit_sphere", "proxqp"), ("fig3_2_two_sites", "cvxpy-scs")]
+)
+def test_a_plan_does_not_depend_on_what_ran_before(example, solver):
+    """The same task planned twice in one process, with another backend's plan between,
+    gives the same plan bit for bit (before: proxqp's dense solver answered by where the
+    heap put its workspace, and the cvxpy routes warm-started a cached problem from the
+    last plan's answer: the sphere's proxqp plans ended 0.07 or 9.3 mm from clarabel's)."""
+    if solver not in ALL or "clarabel" not in BACKENDS:
+        pytest.skip(f"needs {solver} and clarabel")
+    task = load_task(TASKS / f"{example}.toml")
+    first = plan(task.with_solver(solver), analyse=False)
+    other = plan(task.with_solver("clarabel"), analyse=False)
+    again = plan(task.with_solver(solver), analyse=False)
+    assert _same_plan(first, again)
+    assert _same_plan(other, plan(task.with_solver("clarabel"), analyse=False))

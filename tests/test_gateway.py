@@ -20,7 +20,7 @@ from dexqp.hand.ik import solve_ik
 from dexqp.hand.model import utah_mit_hand
 from dexqp.solvers import TOLERANCES, QPResult, cvxpy_routes, recording, solve_qp
 from dexqp.solvers.gateway import _checked
-from dexqp.solvers.registry import matrices, matrix_format, split_cvxpy
+from dexqp.solvers.registry import SPARSE_ALWAYS, matrices, matrix_format, split_cvxpy
 from dexqp.solvers.tolerances import ACCEPTANCE, Tolerance, backend_options
 
 ALL = list(BACKENDS) + cvxpy_routes()
@@ -112,7 +112,8 @@ def test_matrices_follow_qpsolvers_lists(solver):
     fmt = matrices(solver)
     assert (fmt in ("sparse", "both")) == (solver in qpsolvers.sparse_solvers)
     assert (fmt in ("dense", "both")) == (solver in qpsolvers.dense_solvers)
-    assert matrix_format(solver, 3) == ("dense" if fmt == "both" else fmt)
+    small = "sparse" if solver in SPARSE_ALWAYS else "dense"
+    assert matrix_format(solver, 3) == (small if fmt == "both" else fmt)
     assert matrix_format(solver, 10_000) == ("sparse" if fmt == "both" else fmt)
 
 

@@ -108,12 +108,17 @@ class CvxpyStepSolver:
 
     def solve(self, tol: float | Tolerance, initvals=None):
         """Solve with the current values; returns (x or None, status, iterations,
-        backend time [s])."""
-        if initvals is not None:
-            self.x.value = initvals
+        backend time [s]).
+
+        ``initvals`` is not used: cvxpy's ``warm_start`` starts the backend from the
+        previous solve of this compiled problem (SCS and OSQP from its primal and dual
+        answers, Clarabel by updating the previous solver's data), so a cached problem
+        would carry one plan's last step into the next plan's answers (measured: the same
+        QP 2 to 9 different answers after other solves). Each solve is a fresh backend
+        run on the compiled problem (its compilation is what the cache keeps)."""
+        del initvals
         opts = backend_options(self.backend, tol, route="cvxpy")
-        # warm_start=True also lets cvxpy update the backend's workspace in place (osqp)
-        self.problem.solve(solver=CVXPY_SOLVERS[self.backend], warm_start=True, **opts)
+        self.problem.solve(solver=CVXPY_SOLVERS[self.backend], warm_start=False, **opts)
         self.solves += 1
         stats = self.problem.solver_stats
         iters = stats.num_iters if stats is not None else None

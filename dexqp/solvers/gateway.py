@@ -396,8 +396,8 @@ def _solve_cvxpy(
         as_format(P, "dense"), q, Gr if has_rows else None, hr if has_rows else None, Ad, b, lb, ub
     )
     sol = qpsolvers.Solution(problem, found=True, x=x, y=y, z=z, z_box=z_box)
-    warm = initvals is not None and backend in ("osqp", "scs")
-    return _accepted(name, sol, feasibility_tol, status, iters, (t0, t1, t2), backend_t, warm)
+    # no warm start: CvxpyStepSolver.solve (a cached problem would carry the last answer)
+    return _accepted(name, sol, feasibility_tol, status, iters, (t0, t1, t2), backend_t, False)
 
 
 # -- entry points ----------------------------------------------------------------------

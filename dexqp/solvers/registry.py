@@ -126,6 +126,7 @@ BACKEND_INFO = {
         "augmented Lagrangian",
         "primal-dual proximal augmented Lagrangian (ProxSuite)",
         True,
+        "gets sparse matrices at every size: its dense solver is not reproducible (SPARSE_ALWAYS)",
     ),
     "qpalm": BackendInfo("qpalm", "augmented Lagrangian", "proximal augmented Lagrangian", True),
     "osqp": BackendInfo(
@@ -150,6 +151,15 @@ BACKEND_INFO = {
 #: many variables (the step QPs are 14 to ~200 variables: dense factorisations are faster
 #: there), sparse ones above
 DENSE_LIMIT = 300
+#: backends that get sparse matrices at every size although qpsolvers takes both, and why.
+#: ProxSuite's dense solver (0.8) is not reproducible: the same QP, bit for bit, gets
+#: answers 1e-15 apart depending on where the process's heap puts its workspace (the
+#: previous solve's size decides it; the inputs' own alignment does not), and a plan
+#: amplifies that into another grasp (the sphere hand example: 0.07 or 9.3 mm from
+#: clarabel's by what ran before). Its sparse solver answers the same bits every time.
+SPARSE_ALWAYS = {
+    "proxqp": "ProxSuite's dense solver depends on its workspace's address (not reproducible)",
+}
 
 #: cvxpy's solver name per cvxpy route
 CVXPY_SOLVERS = {"clarabel": "CLARABEL", "osqp": "OSQP", "scs": "SCS"}
@@ -247,8 +257,11 @@ def _matrices_cached(solver: str) -> str:
 
 def matrix_format(solver: str, n: int) -> str:
     """ "sparse" or "dense": the form in which ``solver`` gets the matrices for n variables
-    (a backend that takes both gets dense ones up to :data:`DENSE_LIMIT` variables)."""
+    (a backend that takes both gets dense ones up to :data:`DENSE_LIMIT` variables, but
+    those of :data:`SPARSE_ALWAYS` sparse ones at every size)."""
     fmt = _matrices_cached(solver)
+    if fmt == "both" and solver in SPARSE_ALWAYS:
+        return "sparse"
     if fmt == "both":
         return "dense" if n <= DENSE_LIMIT else "sparse"
     return fmt

@@ -75,8 +75,9 @@ TOLERANCES: dict[str, Tolerance | None] = {
 #: every step, IK and min-norm QP of the example tasks (tests/reference, both formulations,
 #: sphere and cylinder cases) per backend, the largest relative values are:
 #:   dual residual: ecos 2.5e-6, daqp 9.1e-7, the others <= 4e-9;
-#:   duality gap:   proxqp 8.6e-5 (it stops on its primal/dual residuals only, not the
-#:                  gap), ecos 2.5e-6, daqp 9.1e-7, the others <= 1e-9.
+#:   duality gap:   proxqp 8.6e-5 (it stopped on its primal/dual residuals only, not the
+#:                  gap; now it checks the gap too), ecos 2.5e-6, daqp 9.1e-7, the
+#:                  others <= 1e-9.
 #: dual = 1e-4 keeps a 40x margin over the worst; gap = 1e-3 a 10x margin over proxqp.
 #: An answer beyond them is not a solution of the QP (the relative gap of a feasible
 #: non-optimal point is O(1)), so no answer the package accepted before is now rejected
@@ -96,7 +97,16 @@ _QPSOLVERS_OPTIONS: dict[str, Callable[[Tolerance], dict]] = {
         "max_iter": t.max_iter,
         "raise_error": False,
     },
-    "proxqp": lambda t: {"eps_abs": t.feasibility, "eps_rel": 0.0},
+    # the gap checked as well: ProxSuite's sparse solver (the one dexqp calls, registry.
+    # SPARSE_ALWAYS) stops on its residuals 2.4e-5 from the optimum of a 3-variable QP
+    # (tests/test_backends.py halfplane) without it, 1e-10 with it
+    "proxqp": lambda t: {
+        "eps_abs": t.feasibility,
+        "eps_rel": 0.0,
+        "check_duality_gap": True,
+        "eps_duality_gap_abs": t.gap,
+        "eps_duality_gap_rel": 0.0,
+    },
     "piqp": lambda t: {
         "eps_abs": t.feasibility,
         "eps_rel": t.feasibility,
