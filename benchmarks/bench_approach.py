@@ -124,7 +124,7 @@ def main():
         "--workspace",
         default="fallback",
         help="seat starts of the automatic approach to compare, comma-separated "
-        "(fallback, first, off)",
+        "(fallback, first, off, last)",
     )
     args = ap.parse_args()
     base = load_task(TASKS / "utah_mit_sphere.toml")

@@ -401,3 +401,31 @@ def test_pincer_hand_seated_from_its_workspace_converges_on_a_sphere(pincer):
     assert result.metrics.force_closure
     tips = result.problem.hand.fingertips(result.q)
     assert np.allclose(tips, result.positions(), atol=1e-3)
+
+
+def test_workspace_last_seats_every_preshape_first(pincer, monkeypatch):
+    """ApproachSettings.workspace = "last": the poses whose preshape seat fails are seated
+    from the workspace only after every checked pose's preshape seat, and are planned
+    after the preshape-seated poses. The best pose's preshape seat is made to fail."""
+    setup = HandSetup(
+        load_hand(pincer), None, preshape=PINCER_PRESHAPE, approach="auto", ik_solver="daqp"
+    )
+    problem = hand_problem(setup, Sphere(0.03, center=(0.01, -0.02, 0.005)))
+    seat = HandSetup.seat
+    calls = []
+
+    def failing_first(self, q, points, surface, free=None, max_iterations=300):
+        out = seat(self, q, points, surface, free, max_iterations)
+        calls.append(self.preshape == setup.preshape)
+        if len(calls) == 1:  # the best-scored pose, from its preshape
+            return replace(out, converged=False)
+        return out
+
+    monkeypatch.setattr(HandSetup, "seat", failing_first)
+    search = approach_search(problem, count=2, settings=ApproachSettings(workspace="last"))
+    starts = [c.start for c in search.chosen]
+    assert starts == ["preshape", "preshape", "workspace"]
+    assert search.workspace_seats == 1
+    # every preshape seat ran before the workspace start's seat
+    assert calls[:3] == [True, True, True] and calls[-1] is False
+    assert np.array_equal(search.chosen[2].ray, search.candidates[0].ray)

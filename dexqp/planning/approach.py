@@ -44,7 +44,10 @@ are the initial sites. With ``[hand] approach = "auto"`` that pose is searched f
    tried.
 5. **Workspace start.** With the clearance on, a pose whose seat from the preshape fails
    is seated again from the fingers' workspace (``workspace = "fallback"``, the
-   default; ``"first"`` tries that start before the preshape, ``"off"`` never):
+   default; ``"first"`` tries that start before the preshape, ``"off"`` never;
+   ``"last"`` seats every checked pose from its preshape first, then the poses that
+   failed, in score order, from the workspace, up to ``count`` more, planned after the
+   preshape-seated ones):
    per finger, joint samples whose pad nearly touches the object within the cone with
    its links outside, one per finger chosen by the score above (Phi at their sites and
    the gaps the seat must close), digits apart and in force closure preferred
@@ -93,6 +96,7 @@ WORKSPACE_MODES = {
     "fallback": ("preshape", "workspace"),
     "first": ("workspace", "preshape"),
     "off": ("preshape",),
+    "last": ("preshape",),  # then a second pass from the workspace (approach_search)
 }
 
 __all__ = [
@@ -119,7 +123,10 @@ class ApproachSettings:
         reach_weight: beta of the reach term ``beta Phi_0 (mean_f r_f / l)^2`` (>= 0).
         workspace: where the seat of a pose starts (step 5 of the module docstring):
             "fallback" (the preshape, then the fingers' workspace where that fails),
-            "first" (the workspace, then the preshape) or "off" (the preshape only).
+            "first" (the workspace, then the preshape), "off" (the preshape only) or
+            "last" (every checked pose from its preshape first; then the poses that
+            failed, in score order, from the workspace, for up to ``count`` more
+            places planned after the preshape-seated ones).
         workspace_samples: joint vectors the workspace start samples per pose (>= 1).
         workspace_reach: [m] the largest gap to touching a workspace candidate's pad
             may leave (> 0).
@@ -150,7 +157,9 @@ class ApproachSettings:
         if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1):
             raise InputError("approach.ik_checks", "an integer >= 1", n)
         if self.workspace not in WORKSPACE_MODES:
-            raise InputError("approach.workspace", '"fallback", "first" or "off"', self.workspace)
+            raise InputError(
+                "approach.workspace", '"fallback", "first", "off" or "last"', self.workspace
+            )
         n = self.workspace_samples
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise InputError("approach.workspace_samples", "an integer >= 1", n)
@@ -398,6 +407,7 @@ def approach_search(
     checked = 0
     starts = WORKSPACE_MODES[settings.workspace] if setup.clearance is not None else ("preshape",)
     spent = [0, 0.0]  # workspace starts, their CPU time [s]
+    failed = []  # (place among those checked, ray index, candidate) of the failed seats
     for ray_index, cand in candidates:
         if len(chosen) >= count or checked >= limit:
             break
@@ -430,6 +440,12 @@ def approach_search(
         if seat.converged:
             chosen.append(cand)
             rays_used.add(ray_index)
+        else:
+            failed.append((checked, ray_index, cand))
+    if settings.workspace == "last" and setup.clearance is not None:
+        chosen += _workspace_pass(
+            problem, ctx, failed, rays_used, count, seed, settings, phi0, ell, spent
+        )
     if not chosen:  # nothing reached: the best poses, so that planning names the site
         chosen = [t[1] for t in candidates[:count]]
     t_ik = time.perf_counter()
@@ -447,6 +463,35 @@ def approach_search(
         workspace_seats=spent[0],
         workspace_s=spent[1],
     )
+
+
+def _workspace_pass(problem, ctx, failed, rays_used, count, seed, settings, phi0, ell, spent):
+    """``workspace = "last"``: the poses whose preshape seat failed, in score order, seated
+    from the fingers' workspace (the seed of each its place k among the checked poses, as
+    with "fallback"), at most one per ray, until ``count`` of them are seated."""
+    out = []
+    for k, ray_index, cand in failed:
+        if len(out) >= count:
+            break
+        if ray_index >= 0 and ray_index in rays_used:
+            continue
+        try:
+            trial, placed = _workspace_candidate(
+                problem, ctx, cand, (seed, k), settings, phi0, ell, spent
+            )
+        except NumericalError:
+            continue
+        seat = placed.seat(
+            placed.approach_configuration(),
+            [problem.surface.locate(x) for x in trial.sites],
+            problem.surface,
+            ctx.free,
+            max_iterations=100,
+        )
+        if seat.converged:
+            out.append(replace(trial, reached=True, ik_residual=float(np.max(seat.residuals))))
+            rays_used.add(ray_index)
+    return out
 
 
 def _workspace_candidate(problem, ctx, cand, seed, settings, phi0, ell, spent):
