@@ -13,8 +13,8 @@ palm pose. Reported per object: status, poses planned, the search's share and th
 plan's wall time. The meshes are planned as a task file with a hand plans them: on their
 offset by the pads' radius (``--fingertip-radius pad``, the default), or as they are
 (``0``). ``--workspace`` lists the seat starts of the automatic approach to compare
-(``ApproachSettings.workspace``: "fallback", the default, "first", "off" the preshape
-only as before the workspace start); each object is planned with each in turn, so that
+(``ApproachSettings.workspace``: "last", the default, "fallback", "first", "off" the
+preshape only as before the workspace start); each object is planned with each in turn, so that
 they alternate. Prints markdown, with the wall and CPU time of each plan.
 
 ``--hand`` replaces the Utah/MIT hand description by another of the same joint names
@@ -122,9 +122,9 @@ def main():
     ap.add_argument("--hand", type=Path, default=None, help="another Utah/MIT description")
     ap.add_argument(
         "--workspace",
-        default="fallback",
+        default="last",
         help="seat starts of the automatic approach to compare, comma-separated "
-        "(fallback, first, off, last)",
+        "(last, fallback, first, off)",
     )
     args = ap.parse_args()
     base = load_task(TASKS / "utah_mit_sphere.toml")

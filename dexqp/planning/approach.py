@@ -43,11 +43,14 @@ are the initial sites. With ``[hand] approach = "auto"`` that pose is searched f
    to fail together), until ``count`` poses are reached or ``ik_checks`` poses have been
    tried.
 5. **Workspace start.** With the clearance on, a pose whose seat from the preshape fails
-   is seated again from the fingers' workspace (``workspace = "fallback"``, the
-   default; ``"first"`` tries that start before the preshape, ``"off"`` never;
-   ``"last"`` seats every checked pose from its preshape first, then the poses that
-   failed, in score order, from the workspace, up to ``count`` more, planned after the
-   preshape-seated ones):
+   is seated again from the fingers' workspace. ``workspace = "last"``, the default,
+   seats every checked pose from its preshape first, then the poses that failed, in
+   score order, from the workspace, up to ``count`` more, planned after the
+   preshape-seated ones (8 of 8 benchmark objects converge, against 7 of 8 with
+   ``"fallback"``, at the same total CPU; benchmarks/RESULTS.md, "The automatic approach
+   on the merged main"); ``"fallback"`` seats a pose from the workspace as soon as its
+   preshape seat fails, ``"first"`` tries that start before the preshape, ``"off"``
+   never:
    per finger, joint samples whose pad nearly touches the object within the cone with
    its links outside, one per finger chosen by the score above (Phi at their sites and
    the gaps the seat must close), digits apart and in force closure preferred
@@ -122,11 +125,12 @@ class ApproachSettings:
             ``max(4 count, 16)``.
         reach_weight: beta of the reach term ``beta Phi_0 (mean_f r_f / l)^2`` (>= 0).
         workspace: where the seat of a pose starts (step 5 of the module docstring):
-            "fallback" (the preshape, then the fingers' workspace where that fails),
-            "first" (the workspace, then the preshape), "off" (the preshape only) or
-            "last" (every checked pose from its preshape first; then the poses that
-            failed, in score order, from the workspace, for up to ``count`` more
-            places planned after the preshape-seated ones).
+            "last" (the default: every checked pose from its preshape, then those that
+            failed from the workspace, planned after), "fallback" (the preshape, then
+            the fingers' workspace where that fails, at once),
+            "first" (the workspace, then the preshape) or "off" (the preshape only).
+            "last" seats the failed poses in score order, for up to ``count`` more
+            places.
         workspace_samples: joint vectors the workspace start samples per pose (>= 1).
         workspace_reach: [m] the largest gap to touching a workspace candidate's pad
             may leave (> 0).
@@ -137,7 +141,7 @@ class ApproachSettings:
     standoffs: tuple[float, ...] = (0.0, 0.5)
     ik_checks: int | None = None
     reach_weight: float = 1.0
-    workspace: str = "fallback"
+    workspace: str = "last"
     workspace_samples: int = WORKSPACE_SAMPLES
     workspace_reach: float = WORKSPACE_REACH
 
