@@ -139,17 +139,25 @@ def validate_modes(option) -> tuple[str, ...]:
     return ("fingertips", "hand") if option == "both" else (option,)
 
 
+def _offset(x) -> str:
+    """`` (rest offset X mm)``: the largest site's distance from its simulated contacts at
+    rest (:class:`dexqp.manipulation.simulation.StateCheck`), or "" when not measured."""
+    return "" if x is None else f" (rest offset {x * 1e3:.2f} mm)"
+
+
 def validation_report(checks, modes) -> str:
     """``--validate``: one line per gait state (its role, the fingers in contact, the
-    smallest link clearance beyond its allowance [mm], per mode the directions held of 6
-    and the verdict: held when all six held and the grip settled, docs/validation.md),
+    smallest link clearance beyond its allowance [mm], per mode the directions held of 6,
+    the verdict and the largest rest offset of a site [mm]: held when all six held and the grip settled, docs/validation.md),
     then per mode and role how many were held; the reasons of the states not held."""
     from dexqp.manipulation.simulation import ROLES
 
     lines = ["  gait states (link clearance >= 0: the links out of the object by their margin):"]
     for c in checks:
         held = ", ".join(
-            f"{m} {c.directions[m]}/6 {'held' if c.held[m] else 'not held'}" for m in modes
+            f"{m} {c.directions[m]}/6 {'held' if c.held[m] else 'not held'}"
+            f"{_offset(c.rest_offset.get(m))}"
+            for m in modes
         )
         lines.append(
             f"    state {c.state:4d} {c.role:<6} gait {c.gait:2d} {'+'.join(c.sites):<28}"

@@ -24,7 +24,7 @@ checked), and ``violation = max(0, -links, -pads)``.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -108,6 +108,10 @@ class StateCheck:
         held: ``{mode: whether it held in all six directions}``.
         directions: ``{mode: directions held (of 6)}``.
         reasons: ``{mode: the validation's reason}`` (one line).
+        rest_offset: ``{mode: [m]}`` the largest distance of a site from the centre of
+            its simulated contacts at rest (the validation's ``rest`` block,
+            :mod:`dexqp.validation.realised`; None when not measured): above 1 mm the
+            simulation does not squeeze the planned grip.
     """
 
     state: int
@@ -118,6 +122,7 @@ class StateCheck:
     held: dict
     directions: dict
     reasons: dict
+    rest_offset: dict = field(default_factory=dict)
 
 
 def check_gait_states(
@@ -137,13 +142,14 @@ def check_gait_states(
     out = []
     for role, gait, i in gait_states(result):
         st = result.states[i]
-        held, count, why = {}, {}, {}
+        held, count, why, offset = {}, {}, {}, {}
         for mode in modes:
             try:
                 v = validate(state_result(problem, st, hand=mode == "hand"), mode=mode)
                 held[mode], count[mode], why[mode] = bool(v.held), v.held_count, v.reason
+                offset[mode] = None if v.rest is None else v.rest.max_offset_m
             except DexqpError as exc:  # a shape or site it cannot simulate, a failed solve
-                held[mode], count[mode], why[mode] = False, 0, str(exc)
+                held[mode], count[mode], why[mode], offset[mode] = False, 0, str(exc), None
         out.append(
             StateCheck(
                 i,
@@ -154,6 +160,7 @@ def check_gait_states(
                 held,
                 count,
                 why,
+                offset,
             )
         )
     return out
