@@ -264,6 +264,43 @@ def test_hold_refuses_a_subset_without_force_closure(run):
         assert not h.ok or h.closure
 
 
+def test_hold_asks_the_tasks_passive_hold(run):
+    """With ``task.hold = L`` a finger may be lifted only if the contacts left meet the
+    passive hold m(L) >= 0 (computed here from the sites alone,
+    :func:`dexqp.grasp.internal_forces.passive_hold_margin`), as the placed grips meet
+    it: at a load no squeeze of these contacts carries (L = 2 N per N, the margin < 0
+    for every subset) each is refused although in force closure, with the requirement
+    named; at the load the lifted states of the run carry, the verdict is the margin's."""
+    from dataclasses import replace
+
+    from dexqp.grasp.internal_forces import passive_hold_margin
+    from dexqp.manipulation import rules
+
+    problem, result, _ = run
+    hand = problem.hand.hand
+    lifts = [result.states[e.state] for e in result.events if e.kind == "lift"]
+    assert lifts
+    verdicts = []
+    for L in (2.0, 0.25):
+        held = replace(problem, task=replace(problem.task, hold=L))
+        for st in lifts:
+            palm = hand.configuration(st.palm_position, st.palm_quaternion_xyzw)
+            ctx = rules.Context(held, result.motion, result.weights, palm)
+            sites = {c.site: problem.surface.locate(c.position) for c in st.contacts}
+            theta = np.array([st.q[n] for n in hand.joint_names])
+            grip = rules.Grip(st.progress, sites, theta, {})
+            h = rules.hold(ctx, grip, list(sites))
+            P = np.array([c.position for c in st.contacts])
+            N = np.array([c.normal for c in st.contacts])
+            m = passive_hold_margin(P, N, problem.contact.friction, L, problem.center)
+            assert h.closure and h.ok == (m >= 0) and h.passive == (m >= 0), (L, st.index, m)
+            assert ctx.meets_task(list(sites.values())) is False or m >= 0
+            if L == 2.0:
+                assert m < 0 and "task.hold" in h.reason
+            verdicts.append(h.ok)
+    assert not any(verdicts[: len(lifts)]) and any(verdicts[len(lifts) :])
+
+
 def test_without_a_grasp_rule_1_migrates_every_site(planned, monkeypatch):
     """No contact system yet: the planner's grasp (here the fixture's, as plan returns it)
     is the first state, recorded as a rule-1 "migrate" event."""

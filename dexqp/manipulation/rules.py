@@ -32,7 +32,8 @@ hover are checked against the same rows.
 Rule 1 (:func:`relocations`, :func:`hold`): a finger may be lifted only if the contacts left
 *alone* meet the hold requirement (:func:`hold`: force closure by the exact LP of
 :func:`dexqp.grasp.metrics.force_closure`, a signed L1 epsilon of at least
-``motion.min_hold_epsilon`` and, with a load or a commanded wrench, contact
+``motion.min_hold_epsilon``, the passive-hold margin ``m(L) >= 0`` when the task asks
+one (``task.hold = L``) and, with a load or a commanded wrench, contact
 forces in the friction cones that resist it with joint torques within the efforts). Its
 site is relocated by both prerogatives: the planner (:func:`dexqp.planning.planner.plan`)
 with every other site fixed (``SiteSpec(fixed=True)``), the palm fixed at its pose in the
@@ -338,16 +339,26 @@ class Context:
         contacts = Contacts.from_points(points, derivatives=False)
         return wrench_points(contacts, self.mu, self.k, self.center, self.rho, self.gamma)
 
+    def hold_margin(self, points) -> float | None:
+        """[N per N] the passive-hold margin ``m(L)`` of the contacts ``points`` at the
+        task's load ``L = task.hold`` (docs/definitions.md, "Passive hold"), or None when
+        the task asks none."""
+        return self.plan_context.hold_margin(points)
+
     def meets_task(self, points) -> bool:
         """Every deficiency of the task within tolerance, in force closure (and the task's
-        epsilon, if it asks one)."""
+        epsilon and passive hold ``m(L) >= 0``, if it asks them: the planner's
+        "converged")."""
         ctx = self.plan_context
         delta = np.maximum(0.0, ctx.thresholds - ctx.supports(points))
         if np.any(delta > self.tolerance):
             return False
         if ctx.min_epsilon > 0 and ctx.epsilon_term(points)[1] > self.tolerance:
             return False
-        return bool(force_closure(self.wrench_points(points), distance=False).force_closure)
+        if not force_closure(self.wrench_points(points), distance=False).force_closure:
+            return False
+        margin = self.hold_margin(points)
+        return margin is None or margin >= 0
 
 
 @dataclass(frozen=True)
@@ -355,19 +366,28 @@ class Hold:
     """Whether a subset of the contacts holds the object alone (:func:`hold`).
 
     Attributes:
-        ok: force closure and, with a wrench to resist, feasible forces within the efforts.
+        ok: force closure, the hold epsilon, the task's passive hold and, with a wrench to
+            resist, feasible forces within the efforts.
         closure: the exact LP's verdict; forces: the force problem's verdict (None: none asked).
         reason: one line when not ok.
+        passive: whether the passive-hold margin ``m(L) >= 0`` at the task's load L
+            (``task.hold``; None: the task asks none, or not reached).
     """
 
     ok: bool
     closure: bool
     forces: bool | None
     reason: str = ""
+    passive: bool | None = None
 
 
 def hold(ctx: Context, grip: Grip, fingers) -> Hold:
-    """The hold requirement of the contacts of ``fingers`` alone at the grip's pose."""
+    """The hold requirement of the contacts of ``fingers`` alone at the grip's pose: force
+    closure, a signed L1 epsilon >= ``motion.min_hold_epsilon``, when the task asks a
+    passive hold (``task.hold = L > 0``) its margin ``m(L) >= 0`` (the criterion a planned
+    grip is accepted with, :meth:`dexqp.planning.state.PlanContext.hold_margin`; the
+    contacts do not move on the object, so a lifted state's margin is its subset's), and
+    the load and commanded wrench resisted within the efforts."""
     names = [f for f in ctx.fingers if f in fingers]
     if not names:
         return Hold(False, False, None, "no contact left")
@@ -384,9 +404,20 @@ def hold(ctx: Context, grip: Grip, fingers) -> Hold:
             e = 0.0
         if e < least:
             return Hold(False, True, None, f"{'+'.join(names)}: epsilon {e:.3g} < {least:g}")
+    margin = ctx.hold_margin(points)
+    passive = None if margin is None else bool(margin >= 0)
+    if passive is False:
+        return Hold(
+            False,
+            True,
+            None,
+            f"{'+'.join(names)}: passive-hold margin {margin:.3g} < 0 at "
+            f"{ctx.plan_context.hold:g} N per N (task.hold)",
+            passive,
+        )
     w = ctx.wrench(grip.s)
     if w is None:
-        return Hold(True, True, None)
+        return Hold(True, True, None, passive=passive)
     from dexqp.grasp.forces import joint_torques, optimize_forces
 
     try:
@@ -413,8 +444,9 @@ def hold(ctx: Context, grip: Grip, fingers) -> Hold:
             True,
             False,
             f"{'+'.join(names)}: joint torques {tau.max_ratio:.2f} x the efforts",
+            passive,
         )
-    return Hold(True, True, True)
+    return Hold(True, True, True, passive=passive)
 
 
 @dataclass(frozen=True)

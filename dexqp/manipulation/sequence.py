@@ -402,7 +402,9 @@ def _relax(ctx: rules.Context, grip: rules.Grip, trial: rules.Move, why, placed=
         h = rules.hold(ctx, grip, [g for g in in_contact if g != b])
         if not h.ok:
             key = "contact.friction"
-            if h.closure:
+            if h.passive is False:
+                key = "task.hold"
+            elif h.closure:
                 key = "motion.wrench" if h.forces is False else "motion.min_hold_epsilon"
             return key, f"{note}; {b} cannot be lifted ({h.reason})"
     # liftable, but no relocation of it converged or let the step pass
