@@ -148,8 +148,9 @@ def _offset(x) -> str:
 def validation_report(checks, modes) -> str:
     """``--validate``: one line per gait state (its role, the fingers in contact, the
     smallest link clearance beyond its allowance [mm], per mode the directions held of 6,
-    the verdict and the largest rest offset of a site [mm]: held when all six held and the grip settled, docs/validation.md),
-    then per mode and role how many were held; the reasons of the states not held."""
+    the verdict (held when all six held and the grip settled, docs/validation.md) and the
+    largest rest offset of a site [mm]), then per mode and role how many were held; the
+    reasons of the states not held."""
     from dexqp.manipulation.simulation import ROLES
 
     lines = ["  gait states (link clearance >= 0: the links out of the object by their margin):"]
