@@ -508,8 +508,8 @@ def test_manipulate_checks_its_outputs_before_anything(fake_engine, tmp_path):
 
 def test_manipulate_validate_reports_every_gait_state(fake_engine):
     """--validate: one line per gait state (before, lifted, after each gait; the first and
-    last states when no gait's) with its link clearance and the directions held, then the
-    counts per role; a mode that is not one exits 2 before anything runs."""
+    last states when no gait's) with its link clearance, the directions held and the rest
+    offset, then the counts per role; a mode that is not one exits 2 before anything runs."""
     pytest.importorskip("mujoco")
     from dexqp.manipulation.simulation import gait_states
 
@@ -523,7 +523,11 @@ def test_manipulate_validate_reports_every_gait_state(fake_engine):
     ]
     expected = gait_states(result)
     assert [(int(r[1]), r[2]) for r in rows] == [(i, role) for role, _, i in expected]
-    assert all(re.fullmatch(r"[0-6]/6", r[-3 if r[-2] == "not" else -2]) for r in rows)
+    # the directions held after the mode's name, then the verdict and the rest offset
+    assert all(re.fullmatch(r"[0-6]/6", r[r.index("fingertips") + 1]) for r in rows)
+    assert all(re.search(r"\(rest offset \d+\.\d\d mm\)$", line) for line in (
+        x for x in stdout.splitlines() if x.startswith("    state ") and " gait " in x
+    ))  # fmt: skip
     assert "  held (fingertips): " in stdout
     calls = len(fake_engine.calls)
     status, _, err = cli("manipulate", ROTATE, "--validate", "squeeze")
