@@ -593,6 +593,37 @@ def test_the_push_states_in_mujoco(push_run):
         check_gait_states(problem, result, ("both",))
 
 
+def test_rolled_cone_is_the_largest_angle_a_pad_has_rolled_to(push_run, run):
+    """rules.rolled_cone, the pad cone a relocation accepts for the fingers kept on their
+    sites: the largest angle between a pad normal and the inward normal at its site,
+    computed here from the pad's centre and apex in the base frame (forward kinematics,
+    a_f = (x_f - c_f) / rho_f), plus the slack; 0 with point contacts (no pad rolls)."""
+    from dexqp.manipulation import rules
+
+    for (problem, result), point_contacts in ((push_run, False), (run[:2], True)):
+        hand = problem.hand.hand
+        for st in (result.states[0], result.states[-1]):
+            palm = hand.configuration(st.palm_position, st.palm_quaternion_xyzw)
+            ctx = rules.Context(problem, result.motion, result.weights, palm)
+            sites = {c.site: problem.surface.locate(c.position) for c in st.contacts}
+            theta = np.array([st.q[n] for n in hand.joint_names])
+            grip = rules.Grip(st.progress, sites, theta, {})
+            got = rules.rolled_cone(ctx, grip, list(sites))
+            if point_contacts:
+                assert got == 0.0
+                continue
+            q = hand.configuration(st.palm_position, st.palm_quaternion_xyzw, theta)
+            X, C = hand.fingertip_positions(q), hand.pad_centres(q)
+            R = st.object.matrix()
+            angles = []
+            for c in st.contacts:
+                i = hand.finger_names.index(c.site)
+                a = (X[i] - C[i]) / hand.pad_radii[i]
+                angles.append(np.degrees(np.arccos(np.clip(-a @ (R @ c.normal), -1, 1))))
+            assert got == pytest.approx(max(angles) + rules.ROLLED_CONE_SLACK, abs=1e-6)
+            assert rules.rolled_cone(ctx, grip, []) == 0.0
+
+
 def test_motion_clearance_must_be_a_boolean():
     with pytest.raises(InputError, match="motion.clearance"):
         Motion(rotation_angle_deg=10.0, clearance="yes")

@@ -528,6 +528,28 @@ class Relocation:
     note: str
 
 
+#: [deg] the relocation's pad cone exceeds the largest angle a fixed pad has rolled to by this
+ROLLED_CONE_SLACK = 1.0
+
+
+def rolled_cone(ctx: Context, grip: Grip, fingers) -> float:
+    """[deg] the largest angle between a pad normal ``a_f`` and the inward normal ``-n_f`` at
+    its site over the fingers of ``fingers`` in contact, plus :data:`ROLLED_CONE_SLACK`
+    (0 without any, or with point contacts): rule 2 lets the pads roll beyond the
+    planner's pad cone, so a relocation that keeps those fingers on their sites must
+    accept their pads where they are."""
+    rolled = [f for f in fingers if f in grip.sites and ctx.pad_radius[f] > 0]
+    if not rolled:
+        return 0.0
+    _, axes = ctx.hand.pad_frames(ctx.q(grip.s, grip.theta))
+    worst = 0.0
+    for f in rolled:
+        a = axes[ctx.hand.finger_names.index(f)]
+        cos = float(np.clip(-a @ np.asarray(grip.sites[f].normal, float), -1.0, 1.0))
+        worst = max(worst, float(np.degrees(np.arccos(cos))))
+    return min(180.0, worst + ROLLED_CONE_SLACK)
+
+
 def relocate(
     ctx: Context, grip: Grip, finger: str, start, fingers=None, task=None, joint_margin=None
 ) -> Relocation:
@@ -556,6 +578,9 @@ def relocate(
     )
     if joint_margin is not None:
         setup = replace(setup, joint_margin=float(joint_margin))
+    cone = rolled_cone(ctx, grip, [f for f in names if f != finger])
+    if setup.clearance is not None and cone > setup.clearance.pad_cone:
+        setup = replace(setup, clearance=replace(setup.clearance, pad_cone=cone))
     sites = tuple(
         SiteSpec(
             f,
