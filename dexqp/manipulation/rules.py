@@ -26,8 +26,9 @@ site: *rolling of the pad on the object is modelled; sliding is not*. With
 :mod:`dexqp.hand.clearance` (every link outside the object by its margin, the pad links of
 the fingers in contact by their allowance, the digits apart; not the pad cone, which the
 rolling pads leave) and a step that leaves a violation above ``hand.reach_tolerance`` is
-refused; the relocations are planned with the hand's clearance and the placed grip and the
-hover are checked against the same rows.
+refused; the relocations are planned with the hand's clearance (its pad cone widened to
+the largest angle a pad kept on its site has rolled to, :func:`rolled_cone`) and the placed
+grip and the hover are checked against the same rows.
 
 Rule 1 (:func:`relocations`, :func:`hold`): a finger may be lifted only if the contacts left
 *alone* meet the hold requirement (:func:`hold`: force closure by the exact LP of
@@ -557,9 +558,10 @@ def relocate(
     other contacts of ``fingers`` (default: the grip's contacts and the finger) fixed, the
     palm fixed at its pose in the current object frame and the hand starting from the grip's
     joints; ``task``: the Task to meet (default the problem's); ``joint_margin``: the
-    planner's ``hand.joint_margin`` [rad] for this relocation (default the task's). The
-    placed grip must meet the problem's task with every contact of the grip and the
-    finger."""
+    planner's ``hand.joint_margin`` [rad] for this relocation (default the task's). With
+    the clearance the planner's pad cone is at least :func:`rolled_cone` of the fixed
+    fingers (the cone is one, so it applies to the relocated finger too). The placed grip
+    must meet the problem's task with every contact of the grip and the finger."""
     from dexqp.planning.planner import plan
     from dexqp.planning.problem import SiteSpec
 
