@@ -264,6 +264,43 @@ def test_hold_refuses_a_subset_without_force_closure(run):
         assert not h.ok or h.closure
 
 
+def test_hold_asks_the_tasks_passive_hold(run):
+    """With ``task.hold = L`` a finger may be lifted only if the contacts left meet the
+    passive hold m(L) >= 0 (computed here from the sites alone,
+    :func:`dexqp.grasp.internal_forces.passive_hold_margin`), as the placed grips meet
+    it: at a load no squeeze of these contacts carries (L = 2 N per N, the margin < 0
+    for every subset) each is refused although in force closure, with the requirement
+    named; at the load the lifted states of the run carry, the verdict is the margin's."""
+    from dataclasses import replace
+
+    from dexqp.grasp.internal_forces import passive_hold_margin
+    from dexqp.manipulation import rules
+
+    problem, result, _ = run
+    hand = problem.hand.hand
+    lifts = [result.states[e.state] for e in result.events if e.kind == "lift"]
+    assert lifts
+    verdicts = []
+    for L in (2.0, 0.25):
+        held = replace(problem, task=replace(problem.task, hold=L))
+        for st in lifts:
+            palm = hand.configuration(st.palm_position, st.palm_quaternion_xyzw)
+            ctx = rules.Context(held, result.motion, result.weights, palm)
+            sites = {c.site: problem.surface.locate(c.position) for c in st.contacts}
+            theta = np.array([st.q[n] for n in hand.joint_names])
+            grip = rules.Grip(st.progress, sites, theta, {})
+            h = rules.hold(ctx, grip, list(sites))
+            P = np.array([c.position for c in st.contacts])
+            N = np.array([c.normal for c in st.contacts])
+            m = passive_hold_margin(P, N, problem.contact.friction, L, problem.center)
+            assert h.closure and h.ok == (m >= 0) and h.passive == (m >= 0), (L, st.index, m)
+            assert ctx.meets_task(list(sites.values())) is False or m >= 0
+            if L == 2.0:
+                assert m < 0 and "task.hold" in h.reason
+            verdicts.append(h.ok)
+    assert not any(verdicts[: len(lifts)]) and any(verdicts[len(lifts) :])
+
+
 def test_without_a_grasp_rule_1_migrates_every_site(planned, monkeypatch):
     """No contact system yet: the planner's grasp (here the fixture's, as plan returns it)
     is the first state, recorded as a rule-1 "migrate" event."""
@@ -554,6 +591,37 @@ def test_the_push_states_in_mujoco(push_run):
         assert not c.held["fingertips"] or c.directions["fingertips"] == 6
     with pytest.raises(InputError, match="validate"):
         check_gait_states(problem, result, ("both",))
+
+
+def test_rolled_cone_is_the_largest_angle_a_pad_has_rolled_to(push_run, run):
+    """rules.rolled_cone, the pad cone a relocation accepts for the fingers kept on their
+    sites: the largest angle between a pad normal and the inward normal at its site,
+    computed here from the pad's centre and apex in the base frame (forward kinematics,
+    a_f = (x_f - c_f) / rho_f), plus the slack; 0 with point contacts (no pad rolls)."""
+    from dexqp.manipulation import rules
+
+    for (problem, result), point_contacts in ((push_run, False), (run[:2], True)):
+        hand = problem.hand.hand
+        for st in (result.states[0], result.states[-1]):
+            palm = hand.configuration(st.palm_position, st.palm_quaternion_xyzw)
+            ctx = rules.Context(problem, result.motion, result.weights, palm)
+            sites = {c.site: problem.surface.locate(c.position) for c in st.contacts}
+            theta = np.array([st.q[n] for n in hand.joint_names])
+            grip = rules.Grip(st.progress, sites, theta, {})
+            got = rules.rolled_cone(ctx, grip, list(sites))
+            if point_contacts:
+                assert got == 0.0
+                continue
+            q = hand.configuration(st.palm_position, st.palm_quaternion_xyzw, theta)
+            X, C = hand.fingertip_positions(q), hand.pad_centres(q)
+            R = st.object.matrix()
+            angles = []
+            for c in st.contacts:
+                i = hand.finger_names.index(c.site)
+                a = (X[i] - C[i]) / hand.pad_radii[i]
+                angles.append(np.degrees(np.arccos(np.clip(-a @ (R @ c.normal), -1, 1))))
+            assert got == pytest.approx(max(angles) + rules.ROLLED_CONE_SLACK, abs=1e-6)
+            assert rules.rolled_cone(ctx, grip, []) == 0.0
 
 
 def test_motion_clearance_must_be_a_boolean():

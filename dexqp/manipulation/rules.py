@@ -26,13 +26,15 @@ site: *rolling of the pad on the object is modelled; sliding is not*. With
 :mod:`dexqp.hand.clearance` (every link outside the object by its margin, the pad links of
 the fingers in contact by their allowance, the digits apart; not the pad cone, which the
 rolling pads leave) and a step that leaves a violation above ``hand.reach_tolerance`` is
-refused; the relocations are planned with the hand's clearance and the placed grip and the
-hover are checked against the same rows.
+refused; the relocations are planned with the hand's clearance (its pad cone widened to
+the largest angle a pad kept on its site has rolled to, :func:`rolled_cone`) and the placed
+grip and the hover are checked against the same rows.
 
 Rule 1 (:func:`relocations`, :func:`hold`): a finger may be lifted only if the contacts left
 *alone* meet the hold requirement (:func:`hold`: force closure by the exact LP of
 :func:`dexqp.grasp.metrics.force_closure`, a signed L1 epsilon of at least
-``motion.min_hold_epsilon`` and, with a load or a commanded wrench, contact
+``motion.min_hold_epsilon``, the passive-hold margin ``m(L) >= 0`` when the task asks
+one (``task.hold = L``) and, with a load or a commanded wrench, contact
 forces in the friction cones that resist it with joint torques within the efforts). Its
 site is relocated by both prerogatives: the planner (:func:`dexqp.planning.planner.plan`)
 with every other site fixed (``SiteSpec(fixed=True)``), the palm fixed at its pose in the
@@ -338,16 +340,26 @@ class Context:
         contacts = Contacts.from_points(points, derivatives=False)
         return wrench_points(contacts, self.mu, self.k, self.center, self.rho, self.gamma)
 
+    def hold_margin(self, points) -> float | None:
+        """[N per N] the passive-hold margin ``m(L)`` of the contacts ``points`` at the
+        task's load ``L = task.hold`` (docs/definitions.md, "Passive hold"), or None when
+        the task asks none."""
+        return self.plan_context.hold_margin(points)
+
     def meets_task(self, points) -> bool:
         """Every deficiency of the task within tolerance, in force closure (and the task's
-        epsilon, if it asks one)."""
+        epsilon and passive hold ``m(L) >= 0``, if it asks them: the planner's
+        "converged")."""
         ctx = self.plan_context
         delta = np.maximum(0.0, ctx.thresholds - ctx.supports(points))
         if np.any(delta > self.tolerance):
             return False
         if ctx.min_epsilon > 0 and ctx.epsilon_term(points)[1] > self.tolerance:
             return False
-        return bool(force_closure(self.wrench_points(points), distance=False).force_closure)
+        if not force_closure(self.wrench_points(points), distance=False).force_closure:
+            return False
+        margin = self.hold_margin(points)
+        return margin is None or margin >= 0
 
 
 @dataclass(frozen=True)
@@ -355,19 +367,28 @@ class Hold:
     """Whether a subset of the contacts holds the object alone (:func:`hold`).
 
     Attributes:
-        ok: force closure and, with a wrench to resist, feasible forces within the efforts.
+        ok: force closure, the hold epsilon, the task's passive hold and, with a wrench to
+            resist, feasible forces within the efforts.
         closure: the exact LP's verdict; forces: the force problem's verdict (None: none asked).
         reason: one line when not ok.
+        passive: whether the passive-hold margin ``m(L) >= 0`` at the task's load L
+            (``task.hold``; None: the task asks none, or not reached).
     """
 
     ok: bool
     closure: bool
     forces: bool | None
     reason: str = ""
+    passive: bool | None = None
 
 
 def hold(ctx: Context, grip: Grip, fingers) -> Hold:
-    """The hold requirement of the contacts of ``fingers`` alone at the grip's pose."""
+    """The hold requirement of the contacts of ``fingers`` alone at the grip's pose: force
+    closure, a signed L1 epsilon >= ``motion.min_hold_epsilon``, when the task asks a
+    passive hold (``task.hold = L > 0``) its margin ``m(L) >= 0`` (the criterion a planned
+    grip is accepted with, :meth:`dexqp.planning.state.PlanContext.hold_margin`; the
+    contacts do not move on the object, so a lifted state's margin is its subset's), and
+    the load and commanded wrench resisted within the efforts."""
     names = [f for f in ctx.fingers if f in fingers]
     if not names:
         return Hold(False, False, None, "no contact left")
@@ -384,9 +405,20 @@ def hold(ctx: Context, grip: Grip, fingers) -> Hold:
             e = 0.0
         if e < least:
             return Hold(False, True, None, f"{'+'.join(names)}: epsilon {e:.3g} < {least:g}")
+    margin = ctx.hold_margin(points)
+    passive = None if margin is None else bool(margin >= 0)
+    if passive is False:
+        return Hold(
+            False,
+            True,
+            None,
+            f"{'+'.join(names)}: passive-hold margin {margin:.3g} < 0 at "
+            f"{ctx.plan_context.hold:g} N per N (task.hold)",
+            passive,
+        )
     w = ctx.wrench(grip.s)
     if w is None:
-        return Hold(True, True, None)
+        return Hold(True, True, None, passive=passive)
     from dexqp.grasp.forces import joint_torques, optimize_forces
 
     try:
@@ -413,8 +445,9 @@ def hold(ctx: Context, grip: Grip, fingers) -> Hold:
             True,
             False,
             f"{'+'.join(names)}: joint torques {tau.max_ratio:.2f} x the efforts",
+            passive,
         )
-    return Hold(True, True, True)
+    return Hold(True, True, True, passive=passive)
 
 
 @dataclass(frozen=True)
@@ -496,6 +529,28 @@ class Relocation:
     note: str
 
 
+#: [deg] the relocation's pad cone exceeds the largest angle a fixed pad has rolled to by this
+ROLLED_CONE_SLACK = 1.0
+
+
+def rolled_cone(ctx: Context, grip: Grip, fingers) -> float:
+    """[deg] the largest angle between a pad normal ``a_f`` and the inward normal ``-n_f`` at
+    its site over the fingers of ``fingers`` in contact, plus :data:`ROLLED_CONE_SLACK`
+    (0 without any, or with point contacts): rule 2 lets the pads roll beyond the
+    planner's pad cone, so a relocation that keeps those fingers on their sites must
+    accept their pads where they are."""
+    rolled = [f for f in fingers if f in grip.sites and ctx.pad_radius[f] > 0]
+    if not rolled:
+        return 0.0
+    _, axes = ctx.hand.pad_frames(ctx.q(grip.s, grip.theta))
+    worst = 0.0
+    for f in rolled:
+        a = axes[ctx.hand.finger_names.index(f)]
+        cos = float(np.clip(-a @ np.asarray(grip.sites[f].normal, float), -1.0, 1.0))
+        worst = max(worst, float(np.degrees(np.arccos(cos))))
+    return min(180.0, worst + ROLLED_CONE_SLACK)
+
+
 def relocate(
     ctx: Context, grip: Grip, finger: str, start, fingers=None, task=None, joint_margin=None
 ) -> Relocation:
@@ -503,9 +558,10 @@ def relocate(
     other contacts of ``fingers`` (default: the grip's contacts and the finger) fixed, the
     palm fixed at its pose in the current object frame and the hand starting from the grip's
     joints; ``task``: the Task to meet (default the problem's); ``joint_margin``: the
-    planner's ``hand.joint_margin`` [rad] for this relocation (default the task's). The
-    placed grip must meet the problem's task with every contact of the grip and the
-    finger."""
+    planner's ``hand.joint_margin`` [rad] for this relocation (default the task's). With
+    the clearance the planner's pad cone is at least :func:`rolled_cone` of the fixed
+    fingers (the cone is one, so it applies to the relocated finger too). The placed grip
+    must meet the problem's task with every contact of the grip and the finger."""
     from dexqp.planning.planner import plan
     from dexqp.planning.problem import SiteSpec
 
@@ -524,6 +580,9 @@ def relocate(
     )
     if joint_margin is not None:
         setup = replace(setup, joint_margin=float(joint_margin))
+    cone = rolled_cone(ctx, grip, [f for f in names if f != finger])
+    if setup.clearance is not None and cone > setup.clearance.pad_cone:
+        setup = replace(setup, clearance=replace(setup.clearance, pad_cone=cone))
     sites = tuple(
         SiteSpec(
             f,
