@@ -428,13 +428,7 @@ def approach_search(
                     )
                 except NumericalError:  # a site the surface cannot give: no such start
                     continue
-            seat = placed.seat(
-                placed.approach_configuration(),
-                [problem.surface.locate(x) for x in trial.sites],
-                problem.surface,
-                ctx.free,
-                max_iterations=100,
-            )
+            seat = _seat(problem, ctx, placed, trial)
             trial = replace(
                 trial, reached=bool(seat.converged), ik_residual=float(np.max(seat.residuals))
             )
@@ -469,6 +463,18 @@ def approach_search(
     )
 
 
+def _seat(problem, ctx, placed, trial):
+    """The seat of the hand ``placed`` (at ``trial``'s pose) from its approach
+    configuration onto ``trial``'s sites, the free sites sliding (at most 100 iterations)."""
+    return placed.seat(
+        placed.approach_configuration(),
+        [problem.surface.locate(x) for x in trial.sites],
+        problem.surface,
+        ctx.free,
+        max_iterations=100,
+    )
+
+
 def _workspace_pass(problem, ctx, failed, rays_used, count, seed, settings, phi0, ell, spent):
     """``workspace = "last"``: the poses whose preshape seat failed, in score order, seated
     from the fingers' workspace (the seed of each its place k among the checked poses, as
@@ -485,13 +491,7 @@ def _workspace_pass(problem, ctx, failed, rays_used, count, seed, settings, phi0
             )
         except NumericalError:
             continue
-        seat = placed.seat(
-            placed.approach_configuration(),
-            [problem.surface.locate(x) for x in trial.sites],
-            problem.surface,
-            ctx.free,
-            max_iterations=100,
-        )
+        seat = _seat(problem, ctx, placed, trial)
         if seat.converged:
             out.append(replace(trial, reached=True, ik_residual=float(np.max(seat.residuals))))
             rays_used.add(ray_index)
