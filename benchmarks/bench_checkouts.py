@@ -17,14 +17,10 @@ and each checkout's ratio to the first. Prints markdown.
 
 from __future__ import annotations
 
-import json
-import os
 import statistics
-import subprocess
-import sys
 from pathlib import Path
 
-from common import TASKS, machine, parser
+from common import TASKS, machine, parser, run_in_checkout
 
 CHILD = r"""
 import json, sys, time, statistics
@@ -46,16 +42,7 @@ print(json.dumps(out))
 
 
 def run_checkout(folder: Path, repeat: int, solvers: str, tasks: list[Path]) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(folder))
-    proc = subprocess.run(
-        [sys.executable, "-c", CHILD, str(repeat), solvers, *map(str, tasks)],
-        cwd=folder,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    return run_in_checkout(folder, CHILD, [str(repeat), solvers, *map(str, tasks)])
 
 
 def main():

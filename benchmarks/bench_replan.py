@@ -24,15 +24,11 @@ within 1 um, or different (the largest site distance). Prints markdown.
 
 from __future__ import annotations
 
-import json
-import os
 import statistics
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
-from common import machine, parser
+from common import machine, parser, run_in_checkout
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
 
@@ -62,27 +58,8 @@ print(json.dumps(out))
 
 
 def run_checkout(folder: Path, args, mesh: str) -> list:
-    env = dict(os.environ, PYTHONPATH=str(folder))
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            CHILD,
-            str(folder),
-            str(args.objects),
-            str(args.starts),
-            args.sites,
-            args.robustness,
-            str(args.seed),
-            mesh,
-        ],
-        cwd=folder,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    argv = [str(folder), str(args.objects), str(args.starts), args.sites, args.robustness]
+    return run_in_checkout(folder, CHILD, [*argv, str(args.seed), mesh])
 
 
 def summary(plans: list) -> dict:

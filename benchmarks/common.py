@@ -11,9 +11,12 @@ that need them are skipped when neither is given.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -80,3 +83,18 @@ def object_file(objects: Path | None, name: str) -> Path | None:
         return None
     path = Path(objects) / name
     return path if path.is_file() else None
+
+
+def run_in_checkout(folder: Path, child: str, argv: list[str]) -> object:
+    """Run the Python source ``child`` with ``argv`` in a checkout ``folder`` (its dexqp on
+    ``PYTHONPATH``, the folder as working directory) and return the JSON of its last
+    printed line."""
+    proc = subprocess.run(
+        [sys.executable, "-c", child, *argv],
+        cwd=folder,
+        env=dict(os.environ, PYTHONPATH=str(folder)),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(proc.stdout.strip().splitlines()[-1])
