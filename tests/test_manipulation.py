@@ -264,13 +264,14 @@ def test_hold_refuses_a_subset_without_force_closure(run):
         assert not h.ok or h.closure
 
 
-def test_hold_asks_the_tasks_passive_hold(run):
-    """With ``task.hold = L`` a finger may be lifted only if the contacts left meet the
-    passive hold m(L) >= 0 (computed here from the sites alone,
-    :func:`dexqp.grasp.internal_forces.passive_hold_margin`), as the placed grips meet
-    it: at a load no squeeze of these contacts carries (L = 2 N per N, the margin < 0
-    for every subset) each is refused although in force closure, with the requirement
-    named; at the load the lifted states of the run carry, the verdict is the margin's."""
+def test_a_lifted_subset_is_judged_by_the_lift_hold_not_the_tasks(run):
+    """A finger may be lifted only if the contacts left meet the lift's passive hold
+    ``m(motion.lift_hold) >= 0`` (computed here from the sites alone,
+    :func:`dexqp.grasp.internal_forces.passive_hold_margin`), whatever ``task.hold`` asks
+    of the full grips: with a task hold no squeeze of these contacts carries (2 N per N)
+    and no lift hold, every lifted subset of the run is still liftable; with that load as
+    the lift hold, every one is refused (in force closure, the key named); at the load
+    the lifted states carry, the verdict is the margin's."""
     from dataclasses import replace
 
     from dexqp.grasp.internal_forces import passive_hold_margin
@@ -280,25 +281,68 @@ def test_hold_asks_the_tasks_passive_hold(run):
     hand = problem.hand.hand
     lifts = [result.states[e.state] for e in result.events if e.kind == "lift"]
     assert lifts
-    verdicts = []
-    for L in (2.0, 0.25):
-        held = replace(problem, task=replace(problem.task, hold=L))
+    verdicts = {}
+    for task_hold, lift in ((2.0, 0.0), (0.0, 2.0), (2.0, 0.25)):
+        held = replace(problem, task=replace(problem.task, hold=task_hold))
+        motion = replace(result.motion, lift_hold=lift)
         for st in lifts:
             palm = hand.configuration(st.palm_position, st.palm_quaternion_xyzw)
-            ctx = rules.Context(held, result.motion, result.weights, palm)
+            ctx = rules.Context(held, motion, result.weights, palm)
             sites = {c.site: problem.surface.locate(c.position) for c in st.contacts}
             theta = np.array([st.q[n] for n in hand.joint_names])
-            grip = rules.Grip(st.progress, sites, theta, {})
-            h = rules.hold(ctx, grip, list(sites))
+            h = rules.hold(ctx, rules.Grip(st.progress, sites, theta, {}), list(sites))
+            assert h.closure, st.index
+            if lift == 0:
+                assert h.ok and h.passive is None, (st.index, h.reason)
+                continue
             P = np.array([c.position for c in st.contacts])
             N = np.array([c.normal for c in st.contacts])
-            m = passive_hold_margin(P, N, problem.contact.friction, L, problem.center)
-            assert h.closure and h.ok == (m >= 0) and h.passive == (m >= 0), (L, st.index, m)
-            assert ctx.meets_task(list(sites.values())) is False or m >= 0
-            if L == 2.0:
-                assert m < 0 and "task.hold" in h.reason
-            verdicts.append(h.ok)
-    assert not any(verdicts[: len(lifts)]) and any(verdicts[len(lifts) :])
+            m = passive_hold_margin(P, N, problem.contact.friction, lift, problem.center)
+            assert h.ok == (m >= 0) and h.passive == (m >= 0), (lift, st.index, m)
+            assert h.ok or "motion.lift_hold" in h.reason
+            verdicts.setdefault(lift, []).append(h.ok)
+    assert not any(verdicts[2.0]) and any(verdicts[0.25])
+
+
+def test_a_step_that_loses_the_tasks_hold_is_refused_and_rule_1_fires(planned, monkeypatch):
+    """Rule 2's envelope keeps the task's passive hold of the full grip: with ``task.hold
+    = L`` a step whose moved grip has ``m(L) < 0`` (the margin computed here from the sites
+    alone) is refused with kind "hold" and rule 1 is asked for a gait; one with ``m(L) >=
+    0`` is taken. The grasp was planned without the hold, so at L = 2 N per N its first
+    step loses it; with no gait (rule 1 stubbed) the stop names ``task.hold``."""
+    from dataclasses import replace
+
+    from dexqp import manipulate
+    from dexqp.grasp.internal_forces import passive_hold_margin
+    from dexqp.manipulation import rules, sequence
+
+    problem, grasp = planned
+    P = np.array([sp.position for sp in grasp.sites])
+    N = np.array([sp.normal for sp in grasp.sites])
+    motion = rotate_sphere_motion()
+    verdicts = {}
+    for L in (2.0, 0.05):
+        m = passive_hold_margin(P, N, problem.contact.friction, L, problem.center)
+        held = replace(problem, task=replace(problem.task, hold=L))
+        ctx = rules.Context(held, motion, MSpaceWeights(), grasp.q)
+        theta = ctx.hand.joints(grasp.q)
+        sites = dict(zip(ctx.fingers, grasp.sites))
+        trial = rules.move(ctx, rules.Grip(0.0, sites, theta, {}), 1.0 / motion.steps())
+        assert trial.grip is not None
+        why = sequence._envelope(ctx, trial)
+        verdicts[L] = m >= 0
+        if m >= 0:
+            assert why is None, (L, m, why)
+        else:
+            assert why[0] == "hold" and "task.hold" in why[1], (L, m, why)
+    assert verdicts == {2.0: False, 0.05: True}
+    asked = []
+    monkeypatch.setattr(sequence, "_rule1", lambda ctx, g, ds, t, why, p=None: asked.append(why))
+    held = replace(problem, task=replace(problem.task, hold=2.0))
+    result = manipulate(held, motion, grasp=grasp)
+    assert asked and all(w[0] == "hold" for w in asked)
+    assert result.status == "relax_task" and result.relax == "task.hold", result.message
+    assert not [e for e in result.events if e.kind == "move"]
 
 
 def test_without_a_grasp_rule_1_migrates_every_site(planned, monkeypatch):

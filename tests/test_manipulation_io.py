@@ -93,6 +93,11 @@ BAD_MOTIONS = [
     ("rotation_angle_deg = 90\nwrench = [0, 0, 1, 0, 0, true]", "motion.wrench[5]"),
     ("rotation_angle_deg = 90\nmin_manipulability = 1.5", "motion.min_manipulability"),
     ("rotation_angle_deg = 90\nmin_joint_margin = -0.1", "motion.min_joint_margin"),
+    ("rotation_angle_deg = 90\nlift_hold = -0.1", "motion.lift_hold"),
+    ('rotation_angle_deg = 90\nlift_hold = "auto"', "motion.lift_hold"),
+    ("rotation_angle_deg = 90\nlift_hold = true", "motion.lift_hold"),
+    ("rotation_angle_deg = 90\nlift_hold = inf", "motion.lift_hold"),
+    ("rotation_angle_deg = 90\nlift_hold = 2e6", "motion.lift_hold"),
     ("rotation_angle_deg = 90\nmax_events = 0", "motion.max_events"),
     ("rotation_angle_deg = 90\nmax_events = 2.5", "motion.max_events"),
     ("rotation_angle_deg = 90\nmax_events = 100000000000000000000000", "motion.max_events"),
@@ -327,6 +332,21 @@ def test_a_file_without_the_clearance_setting_reads_as_kept(made):
     assert result_from_dict(data).motion.clearance is True
     data["settings"]["clearance"] = "no"
     with pytest.raises(InputError, match="motion.clearance"):
+        result_from_dict(data)
+
+
+def test_a_file_without_the_lift_hold_reads_with_the_default(made):
+    """motion.lift_hold came after dexqp.manipulation/1's first files: a file without it
+    reads with the Motion default; one with it keeps its value."""
+    data = _document(made)
+    assert data["settings"]["lift_hold"] == made[1].motion.lift_hold
+    data["settings"]["lift_hold"] = 0.3
+    assert result_from_dict(data).motion.lift_hold == 0.3
+    del data["settings"]["lift_hold"]
+    default = manipulation.Motion.__dataclass_fields__["lift_hold"].default
+    assert result_from_dict(data).motion.lift_hold == default
+    data["settings"]["lift_hold"] = -1
+    with pytest.raises(InputError, match="motion.lift_hold"):
         result_from_dict(data)
 
 

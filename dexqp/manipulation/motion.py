@@ -65,6 +65,10 @@ class Motion:
             left when a finger is lifted must have a signed L1 epsilon of at least this
             [N per N of normal force] (:func:`dexqp.grasp.metrics.epsilon_l1`; 0: force
             closure alone).
+        lift_hold: the passive-hold load L_lift [N per N] the contacts left when a finger
+            is lifted must carry (their margin ``m(L_lift) >= 0``, docs/definitions.md,
+            "Passive hold"; 0: not asked). The full-contact states keep the task's
+            ``task.hold`` instead (rule 2's envelope and the placed grips).
         max_events: the most events (moves, lifts, migrations, places) before giving up
             (checked between rules: a gait's lift, relocate and place are not split).
         tolerance_deg, tolerance_m: the goal is reached when the remaining rotation and
@@ -85,6 +89,7 @@ class Motion:
     min_manipulability: float = 0.1
     min_joint_margin: float = 0.02
     min_hold_epsilon: float = 0.0
+    lift_hold: float = 0.0
     max_events: int = 200
     tolerance_deg: float = 0.5
     tolerance_m: float = 5e-4
@@ -121,6 +126,7 @@ class Motion:
             "min_hold_epsilon",
             L.THRESHOLD.check("motion.min_hold_epsilon", self.min_hold_epsilon),
         )
+        _set(self, "lift_hold", L.THRESHOLD.check("motion.lift_hold", self.lift_hold))
         _set(self, "max_events", L.MAX_EVENTS.check("motion.max_events", self.max_events))
         _set(self, "tolerance_deg", L.STEP_DEG.check("motion.tolerance_deg", self.tolerance_deg))
         _set(self, "tolerance_m", L.STEP_M.check("motion.tolerance_m", self.tolerance_m))

@@ -33,16 +33,23 @@ grip and the hover are checked against the same rows.
 Rule 1 (:func:`relocations`, :func:`hold`): a finger may be lifted only if the contacts left
 *alone* meet the hold requirement (:func:`hold`: force closure by the exact LP of
 :func:`dexqp.grasp.metrics.force_closure`, a signed L1 epsilon of at least
-``motion.min_hold_epsilon``, the passive-hold margin ``m(L) >= 0`` when the task asks
-one (``task.hold = L``) and, with a load or a commanded wrench, contact
-forces in the friction cones that resist it with joint torques within the efforts). Its
+``motion.min_hold_epsilon``, the passive-hold margin ``m(L_lift) >= 0`` at the lift's
+load when the motion asks one (``motion.lift_hold = L_lift``) and, with a load or a
+commanded wrench, contact forces in the friction cones that resist it with joint torques
+within the efforts). Its
 site is relocated by both prerogatives: the planner (:func:`dexqp.planning.planner.plan`)
 with every other site fixed (``SiteSpec(fixed=True)``), the palm fixed at its pose in the
 current object frame, the hand starting from the current joints, and the finger's site
 starting at the *reset point*: the point of the object now at the base-frame position where
 the finger was last placed (so that a finger gait winds the finger back by the motion it
 followed). The relocated grip must meet the task (the planner's "converged": every
-deficiency met in force closure).
+deficiency met in force closure, and the task's passive hold ``m(L) >= 0`` at ``L =
+task.hold`` when it asks one, :meth:`Context.meets_task`).
+
+Two stability requirements: the full-contact states (after every rule-2 step, every
+placed grip) keep the task's passive hold ``m(task.hold) >= 0`` (rule 2's envelope,
+:func:`dexqp.manipulation.sequence._envelope`, refuses a step that loses it, so rule 1
+fires first); a lifted subset keeps its own, ``m(motion.lift_hold) >= 0``.
 """
 
 from __future__ import annotations
@@ -67,6 +74,9 @@ REACH = 1e-4
 TIP_TOLERANCE = 1e-5
 #: Gauss-Newton iterations of rule 2's IK (a 5 degree step takes a handful)
 MOVE_ITERATIONS = 50
+#: how many passive-hold margins at the lift load ``motion.lift_hold`` a Context keeps
+#: (:meth:`Context.hold_margin`: rule 1 asks them of the same subsets again)
+LIFT_MARGIN_MEMO = 256
 #: [m] the lifted pad hovers this far out along the new site's normal (relocate state): its
 #: centre at ``p + (rho + HOVER) n``
 HOVER = 0.005
@@ -184,6 +194,7 @@ class Context:
         self.gamma = problem.contact.torsional_friction or None
         self.plan_context = PlanContext.from_problem(problem)
         self.tolerance = max(problem.settings.tolerance, 1e-6)
+        self._lift_margins: dict = {}
 
     # -- frames ---------------------------------------------------------------------------
     def pose(self, s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -340,16 +351,32 @@ class Context:
         contacts = Contacts.from_points(points, derivatives=False)
         return wrench_points(contacts, self.mu, self.k, self.center, self.rho, self.gamma)
 
-    def hold_margin(self, points) -> float | None:
-        """[N per N] the passive-hold margin ``m(L)`` of the contacts ``points`` at the
-        task's load ``L = task.hold`` (docs/definitions.md, "Passive hold"), or None when
-        the task asks none."""
-        return self.plan_context.hold_margin(points)
+    def hold_margin(self, points, load: float | None = None) -> float | None:
+        """[N per N] the passive-hold margin ``m(L)`` of the contacts ``points``
+        (docs/definitions.md, "Passive hold") at the load ``L = load`` [N per N], by
+        default the task's ``L = task.hold``; None when that load is 0 (not asked). The
+        last :data:`LIFT_MARGIN_MEMO` margins at another load are kept by the load and the
+        points' positions and normals (all the margin depends on)."""
+        if load is None:
+            return self.plan_context.hold_margin(points)
+        if load <= 0:
+            return None
+        from dexqp.grasp.internal_forces import passive_hold_margin
+
+        P = np.stack([np.asarray(sp.position, float) for sp in points])
+        N = np.stack([np.asarray(sp.normal, float) for sp in points])
+        key = (float(load), P.tobytes(), N.tobytes())
+        memo = self._lift_margins
+        if key not in memo:
+            memo[key] = passive_hold_margin(P, N, self.mu, float(load), self.center)
+            while len(memo) > LIFT_MARGIN_MEMO:
+                memo.pop(next(iter(memo)))
+        return memo[key]
 
     def meets_task(self, points) -> bool:
         """Every deficiency of the task within tolerance, in force closure (and the task's
-        epsilon and passive hold ``m(L) >= 0``, if it asks them: the planner's
-        "converged")."""
+        epsilon and passive hold ``m(L) >= 0`` at ``L = task.hold``, if it asks them: the
+        planner's "converged"). What a placed grip must meet (:func:`relocate`)."""
         ctx = self.plan_context
         delta = np.maximum(0.0, ctx.thresholds - ctx.supports(points))
         if np.any(delta > self.tolerance):
@@ -367,12 +394,12 @@ class Hold:
     """Whether a subset of the contacts holds the object alone (:func:`hold`).
 
     Attributes:
-        ok: force closure, the hold epsilon, the task's passive hold and, with a wrench to
+        ok: force closure, the hold epsilon, the lift's passive hold and, with a wrench to
             resist, feasible forces within the efforts.
         closure: the exact LP's verdict; forces: the force problem's verdict (None: none asked).
         reason: one line when not ok.
-        passive: whether the passive-hold margin ``m(L) >= 0`` at the task's load L
-            (``task.hold``; None: the task asks none, or not reached).
+        passive: whether the passive-hold margin ``m(L_lift) >= 0`` at the lift's load
+            (``motion.lift_hold``; None: not asked, or not reached).
     """
 
     ok: bool
@@ -383,12 +410,15 @@ class Hold:
 
 
 def hold(ctx: Context, grip: Grip, fingers) -> Hold:
-    """The hold requirement of the contacts of ``fingers`` alone at the grip's pose: force
-    closure, a signed L1 epsilon >= ``motion.min_hold_epsilon``, when the task asks a
-    passive hold (``task.hold = L > 0``) its margin ``m(L) >= 0`` (the criterion a planned
-    grip is accepted with, :meth:`dexqp.planning.state.PlanContext.hold_margin`; the
-    contacts do not move on the object, so a lifted state's margin is its subset's), and
-    the load and commanded wrench resisted within the efforts."""
+    """The hold requirement of the contacts of ``fingers`` alone at the grip's pose (the
+    state while a finger is lifted): force closure, a signed L1 epsilon >=
+    ``motion.min_hold_epsilon``, when the motion asks a lift hold (``motion.lift_hold =
+    L_lift > 0``) the passive-hold margin ``m(L_lift) >= 0`` (:meth:`Context.hold_margin`;
+    the contacts do not move on the object, so the lifted state's margin is its
+    subset's), and the load and commanded wrench resisted within the friction cones and
+    the efforts. Not the task's ``task.hold``: the full-contact states keep that (rule 2's
+    envelope, the placed grips); during the short lift the subset carries the load, not
+    the validation's pushes."""
     names = [f for f in ctx.fingers if f in fingers]
     if not names:
         return Hold(False, False, None, "no contact left")
@@ -405,7 +435,8 @@ def hold(ctx: Context, grip: Grip, fingers) -> Hold:
             e = 0.0
         if e < least:
             return Hold(False, True, None, f"{'+'.join(names)}: epsilon {e:.3g} < {least:g}")
-    margin = ctx.hold_margin(points)
+    lift = ctx.motion.lift_hold
+    margin = ctx.hold_margin(points, lift)
     passive = None if margin is None else bool(margin >= 0)
     if passive is False:
         return Hold(
@@ -413,7 +444,7 @@ def hold(ctx: Context, grip: Grip, fingers) -> Hold:
             True,
             None,
             f"{'+'.join(names)}: passive-hold margin {margin:.3g} < 0 at "
-            f"{ctx.plan_context.hold:g} N per N (task.hold)",
+            f"{lift:g} N per N (motion.lift_hold)",
             passive,
         )
     w = ctx.wrench(grip.s)

@@ -256,7 +256,9 @@ def _summary(rec: _Recorder, head: str) -> str:
 
 def _envelope(ctx: rules.Context, trial: rules.Move):
     """None when the trial step stays in the envelope, else ``(kind, note)`` with kind
-    "ik", "manipulability" or "joint_margin"."""
+    "ik", "manipulability", "joint_margin" or "hold" (the moved grip's passive-hold
+    margin ``m(L) < 0`` at the task's ``L = task.hold``, when it asks one: the
+    full-contact states keep the task's hold, so rule 1 fires before it is lost)."""
     if trial.grip is None:
         if _clearance_refused(ctx, trial):
             return "ik", (
@@ -277,6 +279,11 @@ def _envelope(ctx: rules.Context, trial: rules.Move):
         low = min(tight, key=lambda f: f.margin)
         return "joint_margin", (
             f"{low.finger}: joint margin {low.margin:.3g} rad < {m.min_joint_margin:g}"
+        )
+    margin = ctx.hold_margin(list(trial.grip.sites.values()))
+    if margin is not None and not margin >= 0:
+        return "hold", (
+            f"passive-hold margin {margin:.3g} < 0 at {ctx.plan_context.hold:g} N per N (task.hold)"
         )
     return None
 
@@ -396,17 +403,20 @@ def _relax(ctx: rules.Context, grip: rules.Grip, trial: rules.Move, why, placed=
         return "motion.min_manipulability", note
     if kind == "joint_margin":
         return "motion.min_joint_margin", note
-    blocking = _blocking(ctx, grip, trial, why)
     in_contact = [f for f in ctx.fingers if f in grip.sites]
+    if kind == "hold":  # the step would lose the task's hold, and no gait restores it
+        verdicts = {f: rules.hold(ctx, grip, [g for g in in_contact if g != f]) for f in in_contact}
+        liftable = [f for f, h in verdicts.items() if h.ok]
+        if liftable:
+            return "task.hold", f"{note}; no relocation of {', '.join(liftable)} restores it"
+        refused = list(verdicts.values())
+        h = next((h for h in refused if h.passive is False), refused[0] if refused else None)
+        return _lift_key(h), f"{note}; no finger can be lifted ({h.reason if h else 'none'})"
+    blocking = _blocking(ctx, grip, trial, why)
     for b in blocking:
         h = rules.hold(ctx, grip, [g for g in in_contact if g != b])
         if not h.ok:
-            key = "contact.friction"
-            if h.passive is False:
-                key = "task.hold"
-            elif h.closure:
-                key = "motion.wrench" if h.forces is False else "motion.min_hold_epsilon"
-            return key, f"{note}; {b} cannot be lifted ({h.reason})"
+            return _lift_key(h), f"{note}; {b} cannot be lifted ({h.reason})"
     # liftable, but no relocation of it converged or let the step pass
     theta = grip.theta
     lo, hi = ctx.hand.lower, ctx.hand.upper
@@ -420,6 +430,16 @@ def _relax(ctx: rules.Context, grip: rules.Grip, trial: rules.Move, why, placed=
                 f"{note}; {head} lets the step pass ({near} {gap[near]:.3g} rad from its limit)"
             )
     return "task.robustness", f"{note}; no relocation of {', '.join(blocking)} meets the task"
+
+
+def _lift_key(h) -> str:
+    """The requirement to relax when the contacts left by a lift do not hold (``h``:
+    :class:`dexqp.manipulation.rules.Hold`, not ok)."""
+    if h is None or not h.closure:
+        return "contact.friction"
+    if h.passive is False:
+        return "motion.lift_hold"
+    return "motion.wrench" if h.forces is False else "motion.min_hold_epsilon"
 
 
 __all__ = ["manipulate"]
