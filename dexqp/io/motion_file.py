@@ -11,6 +11,8 @@
     step_m = 0.005                 # the most translation one rule-2 event takes [m]
     min_manipulability = 0.1       # the envelope: rule 1 fires when pi falls below it
     min_joint_margin = 0.02        # ... or a joint comes closer than this to a limit [rad]
+    min_hold_epsilon = 0.0         # the contacts left by a lift: this L1 epsilon at least
+    lift_hold = 0.0                # ... and this passive-hold load [N per N] (0: not asked)
     max_events = 200               # the most events before giving up
     tolerance_deg = 0.5            # the goal is reached within these [deg]
     tolerance_m = 0.0005           # ... and [m]
@@ -121,8 +123,9 @@ def describe_motion(motion: Motion, weights: MSpaceWeights) -> str:
         parts.append(f"translate [{t}] m")
     if motion.wrench is not None:
         parts.append("under a commanded wrench")
+    lift = f"; lift hold {motion.lift_hold:g} N per N" if motion.lift_hold else ""
     return (
         f"{' and '.join(parts)} in at least {motion.steps()} steps; envelope pi >= "
-        f"{motion.min_manipulability:g}, joint margin >= {motion.min_joint_margin:g} rad; "
-        f"T = {weights.A:g} xi + {weights.B:g} pi + {weights.C:g} zeta"
+        f"{motion.min_manipulability:g}, joint margin >= {motion.min_joint_margin:g} rad"
+        f"{lift}; T = {weights.A:g} xi + {weights.B:g} pi + {weights.C:g} zeta"
     )

@@ -9,8 +9,11 @@ At each state (:func:`manipulate`):
    (:func:`dexqp.manipulation.rules.move`). It is taken when the fingers follow it (IK
    within the joint limits and, with ``motion.clearance``, the links out of the object)
    and the state after it stays in the envelope: ``pi >=
-   motion.min_manipulability`` and every finger's directional joint margin ``>=
-   motion.min_joint_margin`` [rad] (:mod:`dexqp.manipulation.m_space`).
+   motion.min_manipulability``, every finger's directional joint margin ``>=
+   motion.min_joint_margin`` [rad] (:mod:`dexqp.manipulation.m_space`) and, when the task
+   asks a passive hold, the moved grip's margin ``m(task.hold) >= 0`` (the full-contact
+   states keep the task's hold; a lifted subset keeps ``motion.lift_hold``,
+   :func:`dexqp.manipulation.rules.hold`).
 3. *Rule 1* otherwise: among the fingers in contact whose removal leaves contacts that
    alone meet the hold requirement (:func:`dexqp.manipulation.rules.hold`), each is
    relocated (:func:`dexqp.manipulation.rules.relocate`) from its reset point and from its
