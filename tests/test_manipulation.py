@@ -304,29 +304,45 @@ def test_a_lifted_subset_is_judged_by_the_lift_hold_not_the_tasks(run):
     assert not any(verdicts[2.0]) and any(verdicts[0.25])
 
 
-def test_a_step_that_loses_the_tasks_hold_is_refused_and_rule_1_fires(planned, monkeypatch):
+def test_a_step_that_loses_the_tasks_hold_is_refused_and_rule_1_fires(run, planned, monkeypatch):
     """Rule 2's envelope keeps the task's passive hold of the full grip: with ``task.hold
     = L`` a step whose moved grip has ``m(L) < 0`` (the margin computed here from the sites
     alone) is refused with kind "hold" and rule 1 is asked for a gait; one with ``m(L) >=
-    0`` is taken. The grasp was planned without the hold, so at L = 2 N per N its first
-    step loses it; with no gait (rule 1 stubbed) the stop names ``task.hold``."""
+    0`` is taken. From the state the run's first rule-2 step left (as a grasp of its own)
+    at L = 2 N per N, which no squeeze of these contacts carries, the first step loses the
+    hold; with no gait (rule 1 stubbed) the stop names ``task.hold``."""
     from dataclasses import replace
+
+    from scipy.spatial.transform import Rotation
 
     from dexqp import manipulate
     from dexqp.grasp.internal_forces import passive_hold_margin
     from dexqp.manipulation import rules, sequence
 
-    problem, grasp = planned
-    P = np.array([sp.position for sp in grasp.sites])
-    N = np.array([sp.normal for sp in grasp.sites])
+    problem, result, _ = run
+    _, grasp = planned
+    hand = problem.hand.hand
+    st = result.states[next(e.state for e in result.events if e.kind == "move") - 1]
     motion = rotate_sphere_motion()
+    R, p = motion.pose(st.progress, problem.center)
+    Rp = Rotation.from_quat(st.palm_quaternion_xyzw).as_matrix()
+    x, Ro = palm_in_object(R, p, st.palm_position, Rp)
+    theta = np.array([st.q[n] for n in hand.joint_names])
+    located = {c.site: problem.surface.locate(c.position) for c in st.contacts}
+    sites = {f: located[f] for f in problem.hand.fingers}
+    # the state as a grasp at s = 0: its object frame is the base frame
+    start = replace(
+        grasp,
+        sites=tuple(sites.values()),
+        q=hand.configuration(x, joints=theta, palm_rotation=Ro),
+    )
+    P = np.array([sp.position for sp in sites.values()])
+    N = np.array([sp.normal for sp in sites.values()])
     verdicts = {}
     for L in (2.0, 0.05):
         m = passive_hold_margin(P, N, problem.contact.friction, L, problem.center)
         held = replace(problem, task=replace(problem.task, hold=L))
-        ctx = rules.Context(held, motion, MSpaceWeights(), grasp.q)
-        theta = ctx.hand.joints(grasp.q)
-        sites = dict(zip(ctx.fingers, grasp.sites))
+        ctx = rules.Context(held, motion, MSpaceWeights(), start.q)
         trial = rules.move(ctx, rules.Grip(0.0, sites, theta, {}), 1.0 / motion.steps())
         assert trial.grip is not None
         why = sequence._envelope(ctx, trial)
@@ -339,10 +355,10 @@ def test_a_step_that_loses_the_tasks_hold_is_refused_and_rule_1_fires(planned, m
     asked = []
     monkeypatch.setattr(sequence, "_rule1", lambda ctx, g, ds, t, why, p=None: asked.append(why))
     held = replace(problem, task=replace(problem.task, hold=2.0))
-    result = manipulate(held, motion, grasp=grasp)
+    stopped = manipulate(held, motion, grasp=start)
     assert asked and all(w[0] == "hold" for w in asked)
-    assert result.status == "relax_task" and result.relax == "task.hold", result.message
-    assert not [e for e in result.events if e.kind == "move"]
+    assert stopped.status == "relax_task" and stopped.relax == "task.hold", stopped.message
+    assert not [e for e in stopped.events if e.kind == "move"]
 
 
 def test_without_a_grasp_rule_1_migrates_every_site(planned, monkeypatch):

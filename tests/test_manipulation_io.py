@@ -62,11 +62,14 @@ def test_the_example_reads_as_a_quarter_turn_about_z():
     assert motion.rotation_axis == (0.0, 0.0, 1.0) and motion.rotation_angle_deg == 90.0
     assert motion.steps() == 18  # 90 / 5
     assert (weights.A, weights.B, weights.C) == (1.0, 1.0, 1.0)
-    # the grasp problem is the grasp example's: the [motion] adds nothing to it
+    # the grasp problem is the grasp example's but for the passive hold of the full grips
+    # (task.hold); the lifted ones keep motion.lift_hold; the [motion] adds nothing to it
     from dexqp.io.taskfile import load_task
 
     grasp = load_task(TASKS / "utah_mit_sphere.toml")
-    assert problem.task == grasp.task and problem.contact == grasp.contact
+    assert problem.task.hold == 0.8 and motion.lift_hold == 0.4
+    assert replace(problem.task, hold=grasp.task.hold) == grasp.task
+    assert problem.contact == grasp.contact
     assert [s.name for s in problem.sites] == [s.name for s in grasp.sites]
 
 
