@@ -219,6 +219,10 @@ FRACTION = Limit("a fraction", 0.0, 1.0)
 JOINT_MARGIN = Limit("a joint margin", 0.0, 1.0, "rad")
 #: how many events a manipulation may take
 MAX_EVENTS = IntLimit("events", 1, 10_000)
+#: palm poses the initial grasp of a manipulation plans and looks ahead from (0: off)
+GRASP_CANDIDATES = IntLimit("palm poses", 0, 64)
+#: rule-2 steps the initial grasp is looked ahead over (0: every step of the motion)
+GRASP_LOOKAHEAD = IntLimit("look-ahead steps", 0, 10_000)
 
 # -- files and messages -----------------------------------------------------------------------
 

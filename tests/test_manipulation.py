@@ -316,7 +316,10 @@ def test_without_a_grasp_rule_1_migrates_every_site(planned, monkeypatch):
     monkeypatch.setattr(planner, "plan", first_plan)
     # a lift by 1 cm (along +x the grasp's ring finger, at its abduction limit, cannot
     # follow: rule 1 then finds no relocation that lets the step pass)
-    motion = Motion(translation=(0.0, 0.0, 0.01), step_m=0.005, clearance=False)
+    # (grasp_candidates = 0: the planner's own choice of palm pose, plan(problem) once;
+    # tests/test_manipulation_initial_grasp.py has the choice for the motion)
+    motion = Motion(translation=(0.0, 0.0, 0.01), step_m=0.005, clearance=False,
+                    grasp_candidates=0)  # fmt: skip
     result = manipulate(problem, motion)
     assert calls == [problem]
     assert (result.events[0].rule, result.events[0].kind) == (1, "migrate")
@@ -396,7 +399,7 @@ def test_a_failed_initial_plan_is_reported(planned, monkeypatch):
     from dexqp.errors import UnreachableSite
 
     problem, grasp = planned
-    motion = rotate_sphere_motion()
+    motion = rotate_sphere_motion(grasp_candidates=0)  # plan(problem) once
 
     def unreachable(p):
         raise UnreachableSite("site thumb (finger thumb) is unreachable")

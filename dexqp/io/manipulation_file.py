@@ -42,7 +42,7 @@ FINGER_KINDS = ("lift", "relocate", "place")
 #: the Motion's fields under ``settings`` (steps, envelope, tolerances)
 SETTINGS = tuple(f.name for f in fields(Motion) if f.name not in GOAL_FIELDS)
 #: settings a file written before them may lack (their Motion default then)
-OPTIONAL_SETTINGS = ("clearance",)
+OPTIONAL_SETTINGS = ("clearance", "grasp_candidates", "grasp_lookahead", "grasp_velocities")
 
 
 def _table(data, key: str) -> dict:

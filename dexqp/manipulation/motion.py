@@ -31,6 +31,9 @@ import numpy as np
 from dexqp import limits as L
 from dexqp.errors import InputError
 
+#: the values of ``Motion.grasp_velocities`` (:mod:`dexqp.manipulation.initial_grasp`)
+GRASP_VELOCITIES = ("auto", "motion", "task")
+
 
 def _set(obj, name, value):
     object.__setattr__(obj, name, value)
@@ -74,6 +77,15 @@ class Motion:
             ``hand`` clearance settings, :mod:`dexqp.hand.clearance`; nothing when the
             task turns them off). False: the fingers follow their sites whatever their
             links do (the states are then not a physically valid hand).
+        grasp_candidates: N, the palm poses of the automatic approach the initial grasp
+            is planned at and looked ahead from, the one rule 2 carries farthest taken
+            (0: the planner's first converged pose;
+            :mod:`dexqp.manipulation.initial_grasp`).
+        grasp_lookahead: K, the rule-2 steps each initial grasp is looked ahead over
+            (0: every step of the motion).
+        grasp_velocities: the initial grasp's task velocities: "auto" (from the motion
+            when the hand gives none), "motion" (always from the motion) or "task"
+            (the hand's).
     """
 
     rotation_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
@@ -89,6 +101,9 @@ class Motion:
     tolerance_deg: float = 0.5
     tolerance_m: float = 5e-4
     clearance: bool = True
+    grasp_candidates: int = 8
+    grasp_lookahead: int = 0
+    grasp_velocities: str = "auto"
 
     def __post_init__(self):
         axis = L.DIRECTION.vector("motion.rotation_axis", self.rotation_axis, 3)
@@ -127,6 +142,21 @@ class Motion:
         if not isinstance(self.clearance, (bool, np.bool_)):
             raise InputError("motion.clearance", "true or false", self.clearance)
         _set(self, "clearance", bool(self.clearance))
+        _set(
+            self,
+            "grasp_candidates",
+            L.GRASP_CANDIDATES.check("motion.grasp_candidates", self.grasp_candidates),
+        )
+        _set(
+            self,
+            "grasp_lookahead",
+            L.GRASP_LOOKAHEAD.check("motion.grasp_lookahead", self.grasp_lookahead),
+        )
+        _set(
+            self,
+            "grasp_velocities",
+            L.choice("motion.grasp_velocities", self.grasp_velocities, GRASP_VELOCITIES),
+        )
         if self.rotation_angle_deg == 0.0 and not np.any(np.asarray(self.translation)):
             raise InputError("motion", "a nonzero rotation_angle_deg or translation", "no motion")
 

@@ -28,8 +28,10 @@ At each state (:func:`manipulate`):
 4. When neither rule helps, the step is halved (at most twice) and tried again; then the
    manipulation stops with status ``"relax_task"`` and ``relax`` naming what to relax.
 
-Without an initial grasp, rule 1's "no contact system yet" case plans one with
-:func:`dexqp.planning.planner.plan` (every site migrates): a ``"migrate"`` event.
+Without an initial grasp, rule 1's "no contact system yet" case plans one for the motion
+(:func:`dexqp.manipulation.initial_grasp.initial_grasp`: every site migrates, the palm
+pose the one of the approach's from which rule 2 alone carries the motion farthest): a
+``"migrate"`` event.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ import numpy as np
 
 from dexqp.errors import DexqpError, InputError
 from dexqp.manipulation import rules
+from dexqp.manipulation.initial_grasp import initial_grasp, start_grip
 from dexqp.manipulation.motion import Motion, MSpaceWeights
 from dexqp.manipulation.result import (
     ContactState,
@@ -141,16 +144,15 @@ def manipulate(
     Returns:
         :class:`dexqp.manipulation.result.ManipulationResult`.
     """
-    from dexqp.planning.planner import plan
-
     _check(problem, motion, weights)
     weights = MSpaceWeights() if weights is None else weights
     t0 = time.perf_counter()
     migrated = grasp is None
-    failure = None
+    failure = chosen = None
     if migrated:
         try:
-            grasp = plan(problem)
+            chosen = initial_grasp(problem, motion, weights, _lookahead)
+            grasp = chosen.grasp
         except InputError:
             raise
         except DexqpError as exc:  # a numerical failure of the planner: reported
@@ -172,10 +174,7 @@ def manipulate(
     if grasp.q is None or len(grasp.sites) != len(problem.hand.fingers):
         raise InputError("grasp", "a plan result of the problem's hand", grasp.status)
     ctx = rules.Context(problem, motion, weights, grasp.q)
-    theta = ctx.hand.joints(grasp.q)
-    sites = {f: sp for f, sp in zip(ctx.fingers, grasp.sites)}
-    grip = rules.Grip(0.0, sites, theta, {f: sp.position.copy() for f, sp in sites.items()})
-    grip = replace(grip, tips=ctx.tips(0.0, theta, sites))
+    grip = start_grip(ctx, grasp)
     rec = _Recorder(ctx, progress)
 
     def finish(status, message, relax=None):
@@ -194,7 +193,7 @@ def manipulate(
         )
 
     if migrated:
-        rec.event(1, "migrate", None, grip, f"no contact system yet: planned, {grasp.status}")
+        rec.event(1, "migrate", None, grip, chosen.note())
     else:
         rec.state(grip)
     if not grasp.converged:
