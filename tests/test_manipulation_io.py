@@ -103,7 +103,7 @@ BAD_MOTIONS = [
     ("rotation_angle_deg = 90\ngrasp_candidates = 65", "motion.grasp_candidates"),
     ("rotation_angle_deg = 90\ngrasp_candidates = 2.5", "motion.grasp_candidates"),
     ("rotation_angle_deg = 90\ngrasp_lookahead = -3", "motion.grasp_lookahead"),
-    ("rotation_angle_deg = 90\ngrasp_velocities = \"fast\"", "motion.grasp_velocities"),
+    ('rotation_angle_deg = 90\ngrasp_velocities = "fast"', "motion.grasp_velocities"),
     ("rotation_angle_deg = 90\ngrasp_velocities = [1]", "motion.grasp_velocities"),
     ("rotation_angle_deg = 90\nweights = 3", "motion.weights"),
     ("rotation_angle_deg = 90\n[motion.weights]\nA = -1", "motion.weights.A"),
