@@ -125,6 +125,14 @@ def test_each_pose_is_planned_with_the_velocities_of_its_start_sites(
     bare = replace(problem, hand=replace(problem.hand, task_velocities={}))
     out = initial_grasp(bare, turn(grasp_candidates=1), MSpaceWeights(), lambda *a: 0)
     assert out.velocities is True
+    # a given palm pose: its one plan, with the velocities at its start sites
+    given = replace(bare, hand=replace(bare.hand, approach="given"))
+    seen.clear()
+    out = initial_grasp(given, turn(grasp_velocities=mode), MSpaceWeights(), lambda *a: 0)
+    assert len(seen) == 1 and out.candidates == () and out.velocities is (mode != "task")
+    starts = [s.start for s in given.sites]
+    expected = motion_task_velocities(given, turn(), starts) if mode != "task" else {}
+    assert set(seen[0].hand.task_velocities) == set(expected)
 
 
 def test_the_palm_pose_is_the_one_rule_2_carries_farthest(problem, memo_plans):
