@@ -648,7 +648,7 @@ def test_rule_1_ranks_relocations_by_the_steps_they_let_pass(planned, monkeypatc
     reset = sites["index"].position + np.array([0.0, 0.0, 0.01])
     calls = []
 
-    def relocate(ctx, lifted, finger, start, fingers=None, task=None, joint_margin=None):
+    def relocate(ctx, lifted, finger, start, fingers=None, task=None, joint_margin=None, **kw):
         near = np.allclose(start, reset)
         tag = "margin" if joint_margin is not None else ("reset" if near else "current")
         calls.append((finger, tag, joint_margin))
@@ -679,3 +679,146 @@ def test_rule_1_ranks_relocations_by_the_steps_they_let_pass(planned, monkeypatc
     else:
         assert margins == [("index", "margin", sequence.RELOCATION_JOINT_MARGIN)]
     assert sequence._lookahead(ctx, gait[-1][2], ds) == min(passes[best], sequence.LOOKAHEAD)
+
+
+def _stub_grip(planned, clearance=False):
+    """The planned sphere grasp as rule 1's grip at s = 0, with its context."""
+    from dexqp.manipulation import rules
+
+    problem, grasp = planned
+    sites = dict(zip(problem.hand.fingers, grasp.sites))
+    theta = problem.hand.hand.joints(grasp.q)
+    grip = rules.Grip(0.0, sites, theta, {f: sp.position for f, sp in sites.items()})
+    motion = rotate_sphere_motion(clearance=clearance)
+    return rules.Context(problem, motion, MSpaceWeights(), grasp.q), grip
+
+
+def _limit_move(limit):
+    """A rule-2 stub: a step passes when it ends at most ``limit(grip)`` beyond the s at
+    which the grip was placed (``grip.placed["s0"]``, 0 when absent)."""
+    from dataclasses import replace
+
+    from dexqp.manipulation import rules
+
+    def move(ctx, g, ds):
+        if g.s + ds - g.placed.get("s0", 0.0) > limit(g) + 1e-12:
+            return rules.Move(None, ("middle", "ring"), {"middle": 2e-3, "ring": 1e-3})
+        return rules.Move(replace(g, s=g.s + ds), (), {})
+
+    return move
+
+
+def test_lookahead_counts_the_halved_steps(planned, monkeypatch):
+    """A grip that can follow the motion 1.3 steps far: one whole step passes, the next
+    whole and half steps do not, a quarter step does (the sequence's halvings), and then
+    none: the look-ahead is 1.25 steps (a whole-step count would say 1)."""
+    from dexqp.manipulation import rules, sequence
+
+    ctx, grip = _stub_grip(planned)
+    ds = 1.0 / 18
+    monkeypatch.setattr(rules, "move", _limit_move(lambda g: 1.3 * ds))
+    monkeypatch.setattr(sequence, "_envelope", lambda ctx, t: None if t.grip else ("ik", ""))
+    assert sequence.HALVINGS == 2
+    assert sequence._lookahead(ctx, grip, ds) == pytest.approx(1.25)
+    assert sequence._lookahead(ctx, grip, ds, steps=1) == pytest.approx(1.0)
+
+
+def _rule1_with(planned, monkeypatch, candidates, clearance=False):
+    """Rule 1 on the planned grip with stub relocations: ``candidates[finger] = (shift
+    [m] of its site, T of the placed grip, steps [of ds] the placed grip can follow)`` (a
+    finger not listed has no relocation); the middle and ring block the step; every
+    finger is liftable. Returns the gait and the relocate calls."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from dexqp.manipulation import rules, sequence
+
+    ctx, grip = _stub_grip(planned, clearance)
+    ds = 1.0 / 18
+    calls = []
+
+    def relocate(ctx, lifted, finger, start, fingers=None, task=None, **kw):
+        calls.append((finger, kw.get("joint_margin"), kw.get("clearance_margin")))
+        if finger not in candidates:
+            return rules.Relocation(None, None, "no")
+        shift, T, steps = candidates[finger]
+        sites = dict(grip.sites)
+        sp = sites[finger]
+        sites[finger] = replace(sp, position=sp.position + shift * np.asarray(sp.t1))
+        placed = {**lifted.placed, "T": T, "steps": steps, "s0": lifted.s}
+        return rules.Relocation(replace(lifted, sites=sites, placed=placed), None, "")
+
+    point = lambda g: SimpleNamespace(T=g.placed.get("T", 0.5), pi=1.0)  # noqa: E731
+    monkeypatch.setattr(ctx, "evaluate", lambda g: (point(g), []))
+    monkeypatch.setattr(rules, "relocate", relocate)
+    monkeypatch.setattr(rules, "move", _limit_move(lambda g: g.placed.get("steps", 0) * ds))
+    monkeypatch.setattr(rules, "hold", lambda ctx, g, fingers: rules.Hold(True, True, None))
+    trial = rules.move(ctx, grip, ds)
+    why = ("ik", "middle, ring cannot follow")
+    return sequence._rule1(ctx, grip, ds, trial, why), calls
+
+
+def test_rule_1_takes_the_gait_that_gets_the_motion_farthest(planned, monkeypatch):
+    """Two fingers block the step, so no single gait lets a whole step pass: the ring's
+    relocation lets half a step pass, the middle's none (at a higher T). The ring's gait
+    is taken (ranked by T alone, the middle's was)."""
+    candidates = {"middle": (5e-3, 2.0, 0.0), "ring": (5e-3, 1.0, 0.5)}
+    gait, _ = _rule1_with(planned, monkeypatch, candidates)
+    assert gait is not None and gait[0][1] == "ring"
+    assert gait[-1][2].placed["steps"] == 0.5
+
+
+def test_rule_1_takes_no_gait_that_leaves_the_site_where_it_is(planned, monkeypatch):
+    """The blocking middle's only relocation raises T but moves its site by less than
+    MIN_RELOCATION and lets no step pass: no gait (it would be taken again and again);
+    moved by 5 mm it is taken, as before."""
+    from dexqp.manipulation import sequence
+
+    still = 0.2 * sequence.MIN_RELOCATION
+    gait, _ = _rule1_with(planned, monkeypatch, {"middle": (still, 2.0, 0.0)})
+    assert gait is None
+    gait, _ = _rule1_with(planned, monkeypatch, {"middle": (5e-3, 2.0, 0.0)})
+    assert gait is not None and gait[0][1] == "middle"
+
+
+def test_rule_1_relocates_a_blocking_finger_with_a_clearance_margin(planned, monkeypatch):
+    """With the link clearance kept and no relocation letting the next LOOKAHEAD steps
+    pass, a blocking finger is relocated last with the clearance margin
+    RELOCATION_CLEARANCE_MARGIN (a finger that does not block, and the turn without the
+    clearance, never)."""
+    from dexqp.manipulation import sequence
+
+    margin = sequence.RELOCATION_CLEARANCE_MARGIN
+    candidates = {f: (5e-3, 1.0, 0.0) for f in ("index", "middle", "ring")}
+    _, calls = _rule1_with(planned, monkeypatch, candidates, clearance=True)
+    with_margin = sorted({f for f, _, c in calls if c is not None})
+    assert with_margin == ["middle", "ring"]
+    assert all(c == pytest.approx(margin) for _, _, c in calls if c is not None)
+    _, calls = _rule1_with(planned, monkeypatch, candidates, clearance=False)
+    assert all(c is None for _, _, c in calls)
+
+
+def test_relocate_plans_with_the_clearance_margin(planned, monkeypatch):
+    """rules.relocate hands its clearance margin to the planner (the larger of it and the
+    hand's), and leaves the hand's margin without one."""
+    from dataclasses import replace
+
+    import dexqp.planning.planner as planner
+    from dexqp.errors import DexqpError
+    from dexqp.manipulation import rules
+
+    ctx, grip = _stub_grip(planned, clearance=True)
+    seen = []
+
+    def plan(problem, **kw):
+        seen.append(problem.hand.clearance.margin)
+        raise DexqpError("stub")
+
+    monkeypatch.setattr(planner, "plan", plan)
+    lifted = replace(grip, sites={f: sp for f, sp in grip.sites.items() if f != "index"})
+    start = grip.sites["index"].position
+    own = ctx.clearance.margin
+    for margin in (None, 3e-3, 0.5 * own):
+        rel = rules.relocate(ctx, lifted, "index", start, clearance_margin=margin)
+        assert rel.grip is None and "stub" in rel.note
+    assert seen == pytest.approx([own, max(own, 3e-3), own])

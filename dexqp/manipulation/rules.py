@@ -552,13 +552,23 @@ def rolled_cone(ctx: Context, grip: Grip, fingers) -> float:
 
 
 def relocate(
-    ctx: Context, grip: Grip, finger: str, start, fingers=None, task=None, joint_margin=None
+    ctx: Context,
+    grip: Grip,
+    finger: str,
+    start,
+    fingers=None,
+    task=None,
+    joint_margin=None,
+    clearance_margin=None,
 ) -> Relocation:
     """The planner's migration of ``finger``'s site from ``start`` (object frame) with the
     other contacts of ``fingers`` (default: the grip's contacts and the finger) fixed, the
     palm fixed at its pose in the current object frame and the hand starting from the grip's
     joints; ``task``: the Task to meet (default the problem's); ``joint_margin``: the
-    planner's ``hand.joint_margin`` [rad] for this relocation (default the task's). With
+    planner's ``hand.joint_margin`` [rad] for this relocation (default the task's);
+    ``clearance_margin``: [m] the planner's link clearance margin for it (the links off the
+    object and the digits apart by at least this; default the hand's; the placed grip is
+    still checked against the hand's own rows, :meth:`Context.constraints`). With
     the clearance the planner's pad cone is at least :func:`rolled_cone` of the fixed
     fingers (the cone is one, so it applies to the relocated finger too). The placed grip
     must meet the problem's task with every contact of the grip and the finger."""
@@ -580,6 +590,9 @@ def relocate(
     )
     if joint_margin is not None:
         setup = replace(setup, joint_margin=float(joint_margin))
+    if clearance_margin is not None and setup.clearance is not None:
+        margin = max(setup.clearance.margin, float(clearance_margin))
+        setup = replace(setup, clearance=replace(setup.clearance, margin=margin))
     cone = rolled_cone(ctx, grip, [f for f in names if f != finger])
     if setup.clearance is not None and cone > setup.clearance.pad_cone:
         setup = replace(setup, clearance=replace(setup.clearance, pad_cone=cone))

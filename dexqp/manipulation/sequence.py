@@ -55,10 +55,18 @@ from dexqp.manipulation.result import (
 HALVINGS = 2
 #: rule 1 ranks the relocations by how many of the next LOOKAHEAD steps they let pass
 LOOKAHEAD = 3
-#: [rad] hand.joint_margin of rule 1's last relocation of a finger, tried when the others
+#: [rad] hand.joint_margin of rule 1's later relocations of a finger, tried when the others
 #: do not let the next LOOKAHEAD steps pass (the planner then keeps its joints this far off
 #: their limits where it can)
 RELOCATION_JOINT_MARGIN = 0.1
+#: [m] the link clearance margin (the links off the object and the digits apart) of rule
+#: 1's last relocation of a finger, tried when none of the others lets the next LOOKAHEAD
+#: steps pass: a finger placed with the hand's 1 mm margin is often placed where the turn
+#: carries its links into a neighbouring digit's within a step
+RELOCATION_CLEARANCE_MARGIN = 3e-3
+#: [m] a relocation that moves the site by less than this is no gait unless it lets the
+#: motion get farther (a gait that only raises T there repeats itself)
+MIN_RELOCATION = 1e-3
 
 
 class _Recorder:
@@ -312,18 +320,29 @@ def _gait_events(ctx, grip, finger, rel: rules.Relocation, note: str):
     return out
 
 
-def _lookahead(ctx: rules.Context, grip: rules.Grip, ds: float, steps: int | None = None) -> int:
-    """How many of the next ``steps`` (default LOOKAHEAD) rule-2 steps of ``ds`` pass the
-    envelope one after the other from ``grip`` (all of them when the goal comes first)."""
+def _lookahead(ctx: rules.Context, grip: rules.Grip, ds: float, steps: int | None = None) -> float:
+    """How far, in rule-2 steps of ``ds``, the grip follows the motion from ``grip`` within
+    the envelope, at most ``steps`` (default LOOKAHEAD; all of them when the goal comes
+    first): steps of ``ds`` one after the other, a step that fails tried again at ``ds /
+    2^h`` (h <= HALVINGS, as the sequence does), so a grip that follows a quarter step
+    more counts ``0.25`` more: rule 1 ranks gaits by it, and a gait that takes the motion
+    farther without letting a whole step pass (a second blocking finger still blocks) is
+    told from one that does not."""
     steps = LOOKAHEAD if steps is None else steps
-    for k in range(steps):
+    done = 0.0
+    while done < steps - 1e-9:
         if _reached(ctx.motion, grip.s):
-            return steps
-        trial = rules.move(ctx, grip, min(ds, 1.0 - grip.s))
-        if _envelope(ctx, trial) is not None:
-            return k
+            return float(steps)
+        for h in range(HALVINGS + 1):
+            d = min(ds / 2**h, (steps - done) * ds)
+            trial = rules.move(ctx, grip, min(d, 1.0 - grip.s))
+            if _envelope(ctx, trial) is None:
+                break
+        else:
+            return done
         grip = trial.grip
-    return steps
+        done += d / ds
+    return float(steps)
 
 
 def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, why, placed=None):
@@ -338,6 +357,7 @@ def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, w
         f for f in in_contact if rules.hold(ctx, grip, [g for g in in_contact if g != f]).ok
     ]
     order = [f for f in blocking if f in liftable] + [f for f in liftable if f not in blocking]
+    here = _lookahead(ctx, grip, ds)  # how far the motion gets without a gait
     best = None
     for f in order:
         lifted = replace(grip, sites={g: sp for g, sp in grip.sites.items() if g != f})
@@ -345,24 +365,36 @@ def _rule1(ctx: rules.Context, grip: rules.Grip, ds: float, trial: rules.Move, w
         starts = [reset]
         if np.linalg.norm(reset - grip.sites[f].position) > 1e-3:
             starts.append(grip.sites[f].position)  # from where it is
-        tries = [(start, None) for start in starts]
-        margin = max(ctx.setup.joint_margin, RELOCATION_JOINT_MARGIN)
-        steps = 0
+        tries = [(start, None, None) for start in starts]
+        # then, while none lets the next LOOKAHEAD steps pass: the joints kept off their
+        # limits, the links kept farther off the object and the other digits
+        later = [(reset, max(ctx.setup.joint_margin, RELOCATION_JOINT_MARGIN), None)]
+        if ctx.clearance is not None and f in blocking:
+            later.append((reset, None, max(ctx.clearance.margin, RELOCATION_CLEARANCE_MARGIN)))
+        steps = 0.0
         while tries:
-            start, g = tries.pop(0)
-            rel = rules.relocate(ctx, lifted, f, start, joint_margin=g)
+            start, g, c = tries.pop(0)
+            rel = rules.relocate(ctx, lifted, f, start, joint_margin=g, clearance_margin=c)
             if rel.grip is not None:
                 placed.add(f)
+                moved = np.linalg.norm(rel.grip.sites[f].position - grip.sites[f].position)
                 key = (_lookahead(ctx, rel.grip, ds), ctx.evaluate(rel.grip)[0].T)
                 steps = max(steps, key[0])
-                if best is None or key > best[0]:
+                # a gait must take the motion farther, or move the site (a gait that only
+                # raises T where the finger is would be taken again and again)
+                if (key[0] > here + 1e-9 or moved >= MIN_RELOCATION) and (
+                    best is None or key > best[0]
+                ):
                     best = (key, f, rel)
-            if not tries and g is None and steps < LOOKAHEAD:
-                tries.append((reset, margin))  # keep the joints off their limits
+            if not tries and later and steps < LOOKAHEAD:
+                tries.append(later.pop(0))
         if best is not None and best[1] == f and best[0][0] >= LOOKAHEAD and f in blocking:
             break  # the blocking finger's own gait lets the next steps pass: taken
-    # taken when it lets the step pass, or when it is the blocking finger's and raises T
-    if best is not None and (best[0][0] > 0 or (best[1] in blocking and best[0][1] > T0 + 1e-9)):
+    # taken when it takes the motion farther than it gets without it, or when it is the
+    # blocking finger's and raises T
+    if best is not None and (
+        best[0][0] > here + 1e-9 or (best[1] in blocking and best[0][1] > T0 + 1e-9)
+    ):
         _, f, rel = best
         note = f"{why[1]}; the others hold alone"
         return _gait_events(ctx, grip, f, rel, note)
