@@ -15,11 +15,14 @@ At each state (:func:`manipulate`):
    alone meet the hold requirement (:func:`dexqp.manipulation.rules.hold`), each is
    relocated (:func:`dexqp.manipulation.rules.relocate`) from its reset point and from its
    current site, and, when neither lets the next LOOKAHEAD steps pass, from its reset
-   point with a joint margin (RELOCATION_JOINT_MARGIN); the relocations are ranked by how
-   many of the next LOOKAHEAD steps they let pass one after the other, then by the ``T``
-   of the placed state.
-   It is taken when it lets the step pass, or when it relocates a blocking finger and
-   raises ``T``; recorded as three events and
+   point with a joint margin (RELOCATION_JOINT_MARGIN) and, with ``motion.clearance``, a
+   blocking finger from its reset point with a link clearance margin
+   (RELOCATION_CLEARANCE_MARGIN); the relocations are ranked by how far the motion gets
+   from the placed grip (:func:`_lookahead`: at most LOOKAHEAD steps, halved steps
+   counted), then by the ``T`` of the placed state.
+   It is taken when the motion gets farther from it than from the current grip, or when
+   it relocates a blocking finger, raises ``T`` and moves its site by at least
+   MIN_RELOCATION [m]; recorded as three events and
    states: ``lift`` (the finger off), ``relocate`` (the finger above its new site),
    ``place`` (on it). When the finger that blocks the step cannot be lifted (the others do
    not hold the object alone), a *preparatory* gait relocates another finger with the task
