@@ -88,12 +88,22 @@ class _Quadric(Surface):
         n, K = self._normals_and_curvatures(positions)
         return SurfaceSample.from_geometry(positions, n, K, self.length_scale, area, seed)
 
-    def _normals_and_curvatures(self, positions: np.ndarray):
-        """:meth:`_geometry`'s n (N, 3) and K (N, 3, 3) [1/m] at surface points (N, 3)."""
+    def _unit_gradients(self, positions: np.ndarray):
+        """``(H, n, |g|)`` at surface points (N, 3): the Hessian ``H = 2 M`` of the quadric,
+        the unit gradients ``n = g / |g|`` (N, 3) with ``g = H (p - center)``, and ``|g|``
+        (N,) [1/m]."""
         H = 2.0 * self.M
         g = (positions - self.center) @ H  # H symmetric
         gn = np.linalg.norm(g, axis=1)
-        n = g / gn[:, None]
+        return H, g / gn[:, None], gn
+
+    def _normals(self, positions: np.ndarray) -> np.ndarray:
+        """:meth:`_normals_and_curvatures`' n (N, 3) alone (the same numbers)."""
+        return self._unit_gradients(positions)[1]
+
+    def _normals_and_curvatures(self, positions: np.ndarray):
+        """:meth:`_geometry`'s n (N, 3) and K (N, 3, 3) [1/m] at surface points (N, 3)."""
+        H, n, gn = self._unit_gradients(positions)
         P = np.eye(3) - n[:, :, None] * n[:, None, :]
         return n, P @ H @ P / gn[:, None, None]
 

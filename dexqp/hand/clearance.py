@@ -160,6 +160,32 @@ class HandSpheres:
     def count(self) -> int:
         return int(self.radius.size)
 
+    @property
+    def groups(self) -> tuple[tuple[int, np.ndarray, np.ndarray], ...]:
+        """``(joint, rows, centres)`` per joint that carries spheres, joints ascending:
+        the spheres' indices (ascending) and their centres (k, 3) in the joint's frame
+        (``centre[rows]``), computed once per cover."""
+        hit = self.__dict__.get("_groups")
+        if hit is None:
+            hit = tuple(
+                (int(j), rows, self.centre[rows])
+                for j in np.unique(self.joint)
+                for rows in [np.flatnonzero(self.joint == j)]
+            )
+            object.__setattr__(self, "_groups", hit)
+        return hit
+
+    @property
+    def joint_index(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(joints, where)``: the joints that carry spheres (ascending) and each
+        sphere's place among them (``np.unique(joint, return_inverse=True)``), computed
+        once per cover."""
+        hit = self.__dict__.get("_joint_index")
+        if hit is None:
+            hit = np.unique(self.joint.astype(np.int64), return_inverse=True)
+            object.__setattr__(self, "_joint_index", hit)
+        return hit
+
 
 def _axis_offsets(half: float, radius: float, max_dip: float) -> np.ndarray:
     """Offsets along an axis in [-half, half] spaced so that spheres of ``radius`` dip at
@@ -305,14 +331,13 @@ def sphere_kinematics(hand: Hand, cover: HandSpheres, q: np.ndarray, jacobians: 
     data = hand.data
     C = np.empty((cover.count, 3))
     J = np.empty((cover.count, 3, hand.nv)) if jacobians else None
-    for j in np.unique(cover.joint):
-        rows = np.flatnonzero(cover.joint == j)
-        M = data.oMi[int(j)]
+    for j, rows, local in cover.groups:
+        M = data.oMi[j]
         o = np.array(M.translation)
-        c = cover.centre[rows] @ np.array(M.rotation).T + o
+        c = local @ np.array(M.rotation).T + o
         C[rows] = c
         if jacobians:
-            J6 = np.array(pin.getJointJacobian(hand.model, data, int(j), pin.LOCAL_WORLD_ALIGNED))
+            J6 = np.array(pin.getJointJacobian(hand.model, data, j, pin.LOCAL_WORLD_ALIGNED))
             r = c - o  # (k, 3)
             Jw = J6[3:]
             # J_c = J_v - [r]x J_w = J_v + [J_w columns] x r, per row
@@ -343,6 +368,9 @@ def signed_distance(surface, points, beyond=None) -> tuple[np.ndarray, np.ndarra
     if hasattr(surface, "closest") and hasattr(surface, "vertex_normals"):
         p, face, bary = surface.closest(x)
         n = np.einsum("nk,nkx->nx", bary, surface.vertex_normals[surface.faces[face]])
+    elif hasattr(surface, "_normals"):
+        p = surface.project(x)
+        n = surface._normals(p)
     elif hasattr(surface, "_normals_and_curvatures"):
         p = surface.project(x)
         n = surface._normals_and_curvatures(p)[0]
@@ -464,11 +492,16 @@ def _smallest(values: np.ndarray, count: int) -> np.ndarray:
     return near[np.argsort(values[near], kind="stable")][:count]
 
 
-def _points_jacobians(hand: Hand, joint: np.ndarray, points: np.ndarray, memo) -> np.ndarray:
+def _points_jacobians(
+    hand: Hand, joint: np.ndarray, points: np.ndarray, memo, index=None
+) -> np.ndarray:
     """(k, 3, nv) Jacobians of world points (k, 3), point i moving with ``joint[i]``:
     :func:`_point_jacobians`' arithmetic, entry by entry, for points of several joints at
-    once (``memo`` as there)."""
-    joints, where = np.unique(np.asarray(joint, dtype=np.int64), return_inverse=True)
+    once (``memo`` as there; ``index``: ``np.unique(joint, return_inverse=True)`` if
+    known)."""
+    if index is None:
+        index = np.unique(np.asarray(joint, dtype=np.int64), return_inverse=True)
+    joints, where = index
     for j in joints:
         if int(j) not in memo:
             _point_jacobians(hand, int(j), np.zeros((0, 3)), memo)
@@ -495,6 +528,108 @@ class _Part:
     jac: object
     groups: np.ndarray | None = None
     ids: np.ndarray | None = None
+
+
+class _Shared:
+    """What :class:`HandClearance` derives from (hand, surface, fingers, settings) alone,
+    whatever the sites' normals: the sphere cover and boxes, the object sample, the
+    spheres' margins and pairs (read-only arrays), and a memo of the boxes' deepest object
+    samples per box pose (:meth:`box_samples`)."""
+
+    def __init__(self, hand: Hand, surface, fingers: tuple[str, ...], st: ClearanceSettings):
+        self.cover = spheres(hand, st.max_dip)
+        self.boxes = boxes(hand)
+        self.samples = object_sample(surface) if self.boxes else np.zeros((0, 3))
+        cover = self.cover
+        _, self.link_id = np.unique(np.array(cover.link), return_inverse=True)
+        self.cos_cone = math.cos(math.radians(st.pad_cone))
+        self.sphere_margin = np.full(cover.count, st.margin)
+        for f in fingers:
+            frame = hand.model.frames[hand.finger(f).frame_id]
+            on_pad = np.flatnonzero(cover.joint == int(frame.parentJoint))
+            if not on_pad.size:
+                continue
+            allowance = st.pad_allowance
+            if allowance is None and hand.pad_radii[hand.finger_names.index(f)] > 0:
+                allowance = st.max_dip  # the pad rolls to the site: tangent there
+            elif allowance is None:
+                tip = np.array(frame.placement.translation)  # in the joint's frame
+                near = on_pad[np.argmin(np.linalg.norm(cover.centre[on_pad] - tip, axis=1))]
+                allowance = float(cover.radius[near]) * (1.0 - self.cos_cone)
+            self.sphere_margin[on_pad] = -allowance
+        #: [m] per sphere: the distance of its centre beyond which g_k > activation
+        self.beyond = cover.radius + self.sphere_margin + st.activation
+        empty = (np.zeros(0, int), np.zeros(0, int))
+        self.pairs = empty
+        self.box_pairs = [np.zeros(0, int) for _ in self.boxes]
+        if st.self_collision:
+            a, b = np.triu_indices(cover.count, k=1)
+            keep = HandClearance._apart(
+                cover.digit[a], cover.depth[a], cover.digit[b], cover.depth[b]
+            )
+            self.pairs = (a[keep], b[keep])
+            self.box_pairs = [
+                np.flatnonzero(HandClearance._apart(bx.digit, bx.depth, cover.digit, cover.depth))
+                for bx in self.boxes
+            ]
+        a, b = self.pairs
+        #: per pair: the radii of its two spheres and its group (the pair of links)
+        self.pair_radii = (cover.radius[a], cover.radius[b])
+        self.pair_groups = self.link_id[a] * (self.link_id.max(initial=0) + 1) + self.link_id[b]
+        self.box_pair_radii = [cover.radius[o] for o in self.box_pairs]
+        self.box_pair_groups = [self.link_id[o] for o in self.box_pairs]
+        arrays = [self.samples, self.link_id, self.sphere_margin, self.beyond, *self.pairs]
+        arrays += [*self.box_pairs, *self.pair_radii, self.pair_groups]
+        arrays += [*self.box_pair_radii, *self.box_pair_groups]
+        for arr in arrays:
+            arr.setflags(write=False)
+        self._box_memo: dict = {}
+
+    def box_samples(self, index: int, R: np.ndarray, t: np.ndarray):
+        """For box ``index`` at pose (R, t) (its frame in the object frame): its signed
+        distances to the :data:`BOX_ROWS` deepest object samples (smallest first), their
+        indices, the sample points and the distance gradients there (object frame);
+        memoised on the pose's exact numbers for the last :data:`BOX_MEMO_SIZE` poses
+        (with the palm fixed, every configuration of an inverse kinematics shares them)."""
+        key = (index, R.tobytes(), t.tobytes())
+        hit = self._box_memo.get(key)
+        if hit is not None:
+            return hit
+        box = self.boxes[index]
+        local = (self.samples - t) @ R
+        db, _ = box_signed_distance(box.half, local, gradient=False)
+        deep = _smallest(db, BOX_ROWS)
+        hit = (
+            db[deep],
+            deep,
+            self.samples[deep],
+            box_signed_distance(box.half, local[deep])[1] @ R.T,
+        )
+        if len(self._box_memo) >= BOX_MEMO_SIZE:
+            self._box_memo.pop(next(iter(self._box_memo)))
+        self._box_memo[key] = hit
+        return hit
+
+
+#: box poses whose deepest object samples :meth:`_Shared.box_samples` keeps
+BOX_MEMO_SIZE = 16
+
+_SHARED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _shared(hand: Hand, surface, fingers: tuple[str, ...], settings: ClearanceSettings) -> _Shared:
+    """The :class:`_Shared` of (hand, surface, fingers, settings), memoised per hand and
+    surface (a new one for an unhashable surface)."""
+    per_hand = _SHARED.setdefault(hand, weakref.WeakKeyDictionary())
+    try:
+        per_surface = per_hand.setdefault(surface, {})
+    except TypeError:  # an unhashable surface: no memo
+        return _Shared(hand, surface, fingers, settings)
+    key = (fingers, settings)
+    hit = per_surface.get(key)
+    if hit is None:
+        hit = per_surface[key] = _Shared(hand, surface, fingers, settings)
+    return hit
 
 
 class HandClearance:
@@ -532,40 +667,12 @@ class HandClearance:
         self.normals = None if normals is None else np.asarray(normals, float).reshape(-1, 3)
         if self.normals is not None and self.normals.shape[0] != len(self.fingers):
             raise InputError("normals", f"({len(self.fingers)}, 3) normals", self.normals.shape)
-        st = self.settings
-        self.cover = spheres(hand, st.max_dip)
-        self.boxes = boxes(hand)
-        self.samples = object_sample(self.surface) if self.boxes else np.zeros((0, 3))
-        cover = self.cover
-        _, self.link_id = np.unique(np.array(cover.link), return_inverse=True)
-        self.cos_cone = math.cos(math.radians(st.pad_cone))
-        self.sphere_margin = np.full(cover.count, st.margin)
-        for f in fingers:
-            frame = hand.model.frames[hand.finger(f).frame_id]
-            on_pad = np.flatnonzero(cover.joint == int(frame.parentJoint))
-            if not on_pad.size:
-                continue
-            allowance = st.pad_allowance
-            if allowance is None and hand.pad_radii[hand.finger_names.index(f)] > 0:
-                allowance = st.max_dip  # the pad rolls to the site: tangent there
-            elif allowance is None:
-                tip = np.array(frame.placement.translation)  # in the joint's frame
-                near = on_pad[np.argmin(np.linalg.norm(cover.centre[on_pad] - tip, axis=1))]
-                allowance = float(cover.radius[near]) * (1.0 - self.cos_cone)
-            self.sphere_margin[on_pad] = -allowance
-        #: [m] per sphere: the distance of its centre beyond which g_k > activation
-        self.beyond = cover.radius + self.sphere_margin + st.activation
-        empty = (np.zeros(0, int), np.zeros(0, int))
-        self.pairs = empty
-        self.box_pairs = [np.zeros(0, int) for _ in self.boxes]
-        if st.self_collision:
-            a, b = np.triu_indices(cover.count, k=1)
-            keep = self._apart(cover.digit[a], cover.depth[a], cover.digit[b], cover.depth[b])
-            self.pairs = (a[keep], b[keep])
-            self.box_pairs = [
-                np.flatnonzero(self._apart(bx.digit, bx.depth, cover.digit, cover.depth))
-                for bx in self.boxes
-            ]
+        shared = _shared(hand, self.surface, self.fingers, self.settings)
+        self._shared = shared
+        self.cover, self.boxes, self.samples = shared.cover, shared.boxes, shared.samples
+        self.link_id, self.cos_cone = shared.link_id, shared.cos_cone
+        self.sphere_margin, self.beyond = shared.sphere_margin, shared.beyond
+        self.pairs, self.box_pairs = shared.pairs, shared.box_pairs
         self._memo: list = []  # (q, parts) of the last MEMO_SIZE configurations
 
     @staticmethod
@@ -622,17 +729,14 @@ class HandClearance:
         d, grad = signed_distance(self.surface, C, self.beyond)
         clear = d - cover.radius
         joints = {}  # joint -> (J_v, J_w, origin) at q (filled on first use)
-        jac_c = np.empty((cover.count, 3, hand.nv))  # the centres' Jacobians, on first use
-        known = np.zeros(cover.count, dtype=bool)
+        jac_c = []  # the centres' Jacobians (N, 3, nv), on first use
 
         def centre_jac(k):
-            k = np.asarray(k, dtype=np.int64)
-            miss = np.unique(k[~known[k]])
-            if miss.size:
-                jac_c[miss] = _points_jacobians(hand, cover.joint[miss], C[miss], joints)
-                known[miss] = True
-            return jac_c[k]
+            if not jac_c:
+                jac_c.append(_points_jacobians(hand, cover.joint, C, joints, cover.joint_index))
+            return jac_c[0][np.asarray(k, dtype=np.int64)]
 
+        shared = self._shared
         parts = [
             _Part(
                 "object",
@@ -656,26 +760,24 @@ class HandClearance:
             v = C[a] - C[b]
             dist = np.linalg.norm(v, axis=1)
             u = v / np.maximum(dist, 1e-12)[:, None]
+            ra, rb = shared.pair_radii
             parts.append(
                 _Part(
                     "self",
-                    dist - cover.radius[a] - cover.radius[b] - st.margin,
+                    dist - ra - rb - st.margin,
                     lambda k: np.einsum("kx,kxv->kv", u[k], centre_jac(a[k]) - centre_jac(b[k])),
-                    self.link_id[a] * (self.link_id.max() + 1) + self.link_id[b],
+                    shared.pair_groups,
                 )
             )
-        for box, others in zip(self.boxes, self.box_pairs):
+        for n_box, (box, others) in enumerate(zip(self.boxes, self.box_pairs, strict=True)):
             R, t = self._box_frame(box)
-            local = (self.samples - t) @ R
-            db, _ = box_signed_distance(box.half, local, gradient=False)
-            deep = _smallest(db, BOX_ROWS)
-            pts, gw = self.samples[deep], box_signed_distance(box.half, local[deep])[1] @ R.T
+            d_deep, deep, pts, gw = shared.box_samples(n_box, R, t)
 
             def box_jac(k, box=box, pts=pts, gw=gw):
                 J = _point_jacobians(hand, box.joint, pts[k], joints)
                 return -np.einsum("kx,kxv->kv", gw[k], J)
 
-            parts.append(_Part("object", db[deep] - st.margin, box_jac, ids=deep))
+            parts.append(_Part("object", d_deep - st.margin, box_jac, ids=deep))
             if others.size:
                 ds, gs = box_signed_distance(box.half, (C[others] - t) @ R)
                 gsw = gs @ R.T
@@ -687,9 +789,9 @@ class HandClearance:
                 parts.append(
                     _Part(
                         "self",
-                        ds - cover.radius[others] - st.margin,
+                        ds - shared.box_pair_radii[n_box] - st.margin,
                         pair_jac,
-                        self.link_id[others],
+                        shared.box_pair_groups[n_box],
                     )
                 )
         hand._forward(q, jacobians=True)
@@ -718,7 +820,8 @@ class HandClearance:
             on = np.flatnonzero(p.values < act)
             if on.size and p.groups is not None:
                 order = on[np.lexsort((p.values[on], p.groups[on]))]
-                first = np.r_[True, p.groups[order][1:] != p.groups[order][:-1]]
+                g = p.groups[order]
+                first = np.concatenate(([True], g[1:] != g[:-1]))
                 on = np.sort(order[first])
             if not on.size:
                 continue
