@@ -492,31 +492,6 @@ def _smallest(values: np.ndarray, count: int) -> np.ndarray:
     return near[np.argsort(values[near], kind="stable")][:count]
 
 
-def _points_jacobians(
-    hand: Hand, joint: np.ndarray, points: np.ndarray, memo, index=None
-) -> np.ndarray:
-    """(k, 3, nv) Jacobians of world points (k, 3), point i moving with ``joint[i]``:
-    :func:`_point_jacobians`' arithmetic, entry by entry, for points of several joints at
-    once (``memo`` as there; ``index``: ``np.unique(joint, return_inverse=True)`` if
-    known)."""
-    if index is None:
-        index = np.unique(np.asarray(joint, dtype=np.int64), return_inverse=True)
-    joints, where = index
-    for j in joints:
-        if int(j) not in memo:
-            _point_jacobians(hand, int(j), np.zeros((0, 3)), memo)
-    Jv = np.array([memo[int(j)][0] for j in joints])[where]  # (k, 3, nv)
-    Jw = np.array([memo[int(j)][1] for j in joints])[where]
-    o = np.array([memo[int(j)][2] for j in joints])[where]  # (k, 3)
-    r = np.asarray(points, dtype=float).reshape(-1, 3) - o
-    r0, r1, r2 = r[:, 0:1], r[:, 1:2], r[:, 2:3]
-    out = np.empty_like(Jv)
-    out[:, 0] = Jv[:, 0] - (r1 * Jw[:, 2] - r2 * Jw[:, 1])
-    out[:, 1] = Jv[:, 1] - (r2 * Jw[:, 0] - r0 * Jw[:, 2])
-    out[:, 2] = Jv[:, 2] - (r0 * Jw[:, 1] - r1 * Jw[:, 0])
-    return out
-
-
 @dataclass(frozen=True)
 class _Part:
     """Values g (r,) [m] of one kind of constraint, ``jac(rows) -> (k, nv)`` and a group
@@ -729,12 +704,20 @@ class HandClearance:
         d, grad = signed_distance(self.surface, C, self.beyond)
         clear = d - cover.radius
         joints = {}  # joint -> (J_v, J_w, origin) at q (filled on first use)
-        jac_c = []  # the centres' Jacobians (N, 3, nv), on first use
+        jac_c = np.empty((cover.count, 3, hand.nv))  # the centres' Jacobians, on first use
+        _, group_of = cover.joint_index  # each sphere's joint group
+        known = np.zeros(len(cover.groups), dtype=bool)  # the groups filled in jac_c
 
         def centre_jac(k):
-            if not jac_c:
-                jac_c.append(_points_jacobians(hand, cover.joint, C, joints, cover.joint_index))
-            return jac_c[0][np.asarray(k, dtype=np.int64)]
+            k = np.asarray(k, dtype=np.int64)
+            miss = np.zeros(known.size, dtype=bool)
+            miss[group_of[k]] = True
+            miss &= ~known
+            for g in np.flatnonzero(miss):
+                j, rows, _ = cover.groups[g]
+                jac_c[rows] = _point_jacobians(hand, j, C[rows], joints)
+            known[miss] = True
+            return jac_c[k]
 
         shared = self._shared
         parts = [
