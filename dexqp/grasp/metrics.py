@@ -60,6 +60,7 @@ Task coverage. The deficiency of docs/definitions.md: ``delta+_j = max(0, t+_j -
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -234,8 +235,17 @@ def _rank(points: np.ndarray, rtol: float) -> int:
     return int(np.count_nonzero(s > rtol * s[0]))
 
 
+#: wrench sets whose closure margin :func:`closure_margin` keeps (the manipulation asks
+#: for the same grasp's closure several times: its stability, its epsilon, its hold test)
+CLOSURE_MEMO = 64
+_CLOSURE_MEMO: OrderedDict = OrderedDict()
+
+
 def closure_margin(points, tol: MetricTolerances = TOL) -> float:
     """Closure margin ``N t*`` of the LP ``max t: V^T lam = 0, 1^T lam = 1, lam >= t >= 0``.
+
+    Memoised on the wrenches' exact numbers and ``tol`` for the last
+    :data:`CLOSURE_MEMO` sets (the LP is deterministic: the same numbers, the same margin).
 
     Args:
         points: (N, 6) wrenches (rows).
@@ -244,6 +254,20 @@ def closure_margin(points, tol: MetricTolerances = TOL) -> float:
         margin in [0, 1]; 0 when the origin is not in the relative interior of the hull.
     """
     V = np.asarray(points, dtype=float).reshape(-1, 6)
+    key = (V.shape, V.tobytes(), tol)
+    hit = _CLOSURE_MEMO.get(key)
+    if hit is not None:
+        _CLOSURE_MEMO.move_to_end(key)
+        return hit
+    margin = _closure_margin(V, tol)
+    _CLOSURE_MEMO[key] = margin
+    if len(_CLOSURE_MEMO) > CLOSURE_MEMO:
+        _CLOSURE_MEMO.popitem(last=False)
+    return margin
+
+
+def _closure_margin(V: np.ndarray, tol: MetricTolerances) -> float:
+    """:func:`closure_margin` of the (N, 6) wrenches V, computed."""
     N = V.shape[0]
     _, sv, Vt = np.linalg.svd(V, full_matrices=False)
     r = int(np.count_nonzero(sv > tol.rank_rtol * sv[0])) if sv.size and sv[0] > 0 else 0
