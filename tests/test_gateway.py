@@ -190,6 +190,31 @@ def test_clarabel_route_dense_matrices_give_the_same_answer():
         np.testing.assert_array_equal(via.x, ref.x)
 
 
+def test_clarabel_route_stacked_rows_are_the_dense_stacks_csc():
+    """The CSC arrays of ``[top; -I; I]`` built from top's entries and the identity rows'
+    (clarabel_route._stacked_csc) are scipy's of the dense stack, entry for entry, with
+    either identity block or none, zeros and -0.0 in top, and an empty top."""
+    import scipy.sparse as sp
+
+    from dexqp.solvers import clarabel_route
+
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        n, r = int(rng.integers(1, 12)), int(rng.integers(0, 9))
+        top = rng.normal(size=(r, n)) * (rng.random((r, n)) > 0.5)
+        top[top == 0] = -0.0 if trial % 2 else 0.0
+        lower, upper = bool(trial % 3), bool(trial % 4)
+        dense = np.vstack([top] + [-np.eye(n)] * lower + [np.eye(n)] * upper)
+        ref = sp.csc_matrix(dense)
+        got = clarabel_route._stacked_csc(top, lower, upper)
+        assert got.shape == ref.shape
+        for key in ("indptr", "indices", "data"):
+            a, b = getattr(got, key), getattr(ref, key)
+            assert a.dtype == b.dtype, key
+            np.testing.assert_array_equal(a, b, err_msg=key)
+        np.testing.assert_array_equal(got.to_scipy().toarray(), dense)
+
+
 def test_backend_warnings_reach_the_caller():
     """Clarabel's wrapper warns on an infeasible QP; the gateway does not filter it."""
     if "clarabel" not in BACKENDS:

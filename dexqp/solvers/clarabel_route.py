@@ -11,7 +11,8 @@ rows back into ``z`` (the rows of G) and ``z_box = z_ub - z_lb``. Its conversion
 sparse matrices three times per call (``scipy.sparse.vstack``), which cost more than the
 solve on the planner's small QPs (about 5 ms against 1 ms on the hand's inverse
 kinematics). :func:`solve_problem` builds the same stacked matrix (the same CSC arrays:
-sorted indices, the explicit zeros of G dropped) from one dense stack, and returns the
+sorted indices, the explicit zeros of G dropped) from the dense ``[A; G]`` and the
+identity rows' entries (:func:`_stacked_csc`), and returns the
 same :class:`qpsolvers.Solution` (x, y, z, z_box, obj, extras ``s``, ``status``,
 ``solve_time``), so the answers are those of ``qpsolvers.solve_problem(problem,
 "clarabel")`` bit for bit.
@@ -19,7 +20,10 @@ same :class:`qpsolvers.Solution` (x, y, z, z_box, obj, extras ``s``, ``status``,
 The problem's P and G may be dense arrays (the gateway hands Clarabel's the small QPs of
 the planner and the inverse kinematics so): their CSC form is then built straight from
 the array (:func:`_csc`: the same arrays ``scipy.sparse.csc_matrix`` makes of it, without
-its COO detour), which halves the preparation of an inverse-kinematics QP.
+its COO detour), which halves the preparation of an inverse-kinematics QP. Clarabel is
+handed these arrays as they are (:class:`CscArrays`: what it reads of a scipy matrix,
+without scipy's format checks, about 30 us a matrix); a Clarabel that asks for more gets
+the scipy matrices of the same arrays.
 """
 
 from __future__ import annotations
@@ -38,17 +42,62 @@ def _dense(M) -> np.ndarray:
     return M.toarray() if sp.issparse(M) else np.asarray(M, dtype=float)
 
 
-def _csc(M: np.ndarray):
-    """The CSC matrix of a dense (r, c) array: its nonzero entries column by column, rows
+class CscArrays:
+    """A matrix in compressed sparse column form, as Clarabel reads it: ``data`` (nnz,),
+    ``indices`` (nnz,) int32 the rows of the entries, column by column with rows
+    ascending, ``indptr`` (c + 1,) int32 where each column starts, ``shape`` (r, c); no
+    duplicates (``has_canonical_format``). The arrays ``scipy.sparse.csc_matrix`` holds,
+    without its checks (:meth:`to_scipy` makes that matrix of them)."""
+
+    __slots__ = ("data", "indices", "indptr", "shape")
+    has_canonical_format = True
+
+    def __init__(self, data, indices, indptr, shape):
+        self.data, self.indices, self.indptr, self.shape = data, indices, indptr, shape
+
+    def to_scipy(self):
+        import scipy.sparse as sp
+
+        return sp.csc_matrix((self.data, self.indices, self.indptr), shape=self.shape)
+
+
+def _csc(M: np.ndarray) -> CscArrays:
+    """The CSC arrays of a dense (r, c) array: its nonzero entries column by column, rows
     ascending within a column (what ``scipy.sparse.csc_matrix(M)`` holds; zeros, -0.0
     included, are not stored)."""
-    import scipy.sparse as sp
+    return _stacked_csc(np.asarray(M, dtype=float), False, False)
 
-    Mt = np.asarray(M, dtype=float).T
-    cols, rows = np.nonzero(Mt)
-    indptr = np.zeros(Mt.shape[0] + 1, dtype=np.int32)
-    np.cumsum(np.bincount(cols, minlength=Mt.shape[0]), out=indptr[1:])
-    return sp.csc_matrix((Mt[cols, rows], rows.astype(np.int32), indptr), shape=M.shape)
+
+def _stacked_csc(top: np.ndarray, lower: bool, upper: bool) -> CscArrays:
+    """The CSC arrays of ``[top; -I; I]`` (the ``-I`` rows with ``lower``, the ``I`` rows
+    with ``upper``) for a dense ``top`` (r, n): :func:`_csc` of the stacked dense matrix,
+    built without it. Column j holds top's nonzero entries (rows ascending), then -1 at
+    row ``r + j`` and +1 at row ``r + n_lower + j``: entry e of top's nonzeros (column
+    ``c_e``) is entry ``e + extra c_e`` of the stack (``extra`` identity rows per column
+    before it)."""
+    r, n = top.shape
+    cols, rows = np.nonzero(top.T)
+    extra = int(lower) + int(upper)
+    counts = np.bincount(cols, minlength=n) + extra
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(counts, out=indptr[1:])
+    if not extra:
+        return CscArrays(top.T[cols, rows], rows.astype(np.int32), indptr, (r, n))
+    nnz = int(indptr[-1])
+    data = np.empty(nnz)
+    indices = np.empty(nnz, dtype=np.int32)
+    at = np.arange(cols.size) + extra * cols
+    data[at] = top.T[cols, rows]
+    indices[at] = rows
+    j = np.arange(n, dtype=np.int32)
+    end = indptr[1:]
+    if lower:
+        data[end - extra] = -1.0
+        indices[end - extra] = r + j
+    if upper:
+        data[end - 1] = 1.0
+        indices[end - 1] = r + (n if lower else 0) + j
+    return CscArrays(data, indices, indptr, (r + extra * n, n))
 
 
 def solve_problem(problem, **settings):
@@ -71,30 +120,33 @@ def solve_problem(problem, **settings):
         blocks.append(_dense(A))
         rhs.append(b)
         cones.append(clarabel.ZeroConeT(b.shape[0]))
-    rows, values = [], []
+    values = []
     if G is not None and h is not None:
-        rows.append(_dense(G))
+        blocks.append(_dense(G))
         values.append(h)
     if lb is not None:
-        rows.append(-np.eye(n))
         values.append(-lb)
     if ub is not None:
-        rows.append(np.eye(n))
         values.append(ub)
-    if rows:
-        blocks += rows
+    if values:
         stacked = np.concatenate(values)
         rhs.append(stacked)
         cones.append(clarabel.NonnegativeConeT(stacked.shape[0]))
-    if not blocks:
+    if not rhs:
         return qpsolvers.solve_problem(problem, solver="clarabel", **settings)
     options = clarabel.DefaultSettings()
     options.verbose = False
     for key, value in settings.items():
         setattr(options, key, value)
-    M = _csc(np.vstack(blocks))
+    top = blocks[0] if len(blocks) == 1 else np.vstack(blocks) if blocks else np.zeros((0, n))
+    M = _stacked_csc(top, lb is not None, ub is not None)
+    b_all = np.concatenate(rhs)
     try:
-        solver = clarabel.DefaultSolver(P, q, M, np.concatenate(rhs), cones, options)
+        try:
+            solver = clarabel.DefaultSolver(P, q, M, b_all, cones, options)
+        except (AttributeError, TypeError):  # a Clarabel that reads more of a CSC matrix
+            P = P.to_scipy() if isinstance(P, CscArrays) else P
+            solver = clarabel.DefaultSolver(P, q, M.to_scipy(), b_all, cones, options)
     except BaseException as exc:  # pyo3's PanicException derives from BaseException
         raise qpsolvers.ProblemError("Solver failed to build problem") from exc
     t0 = time.perf_counter()
