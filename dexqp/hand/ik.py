@@ -225,15 +225,21 @@ def _moving_columns(hand: Hand, fingers: Sequence[str], palm: str) -> np.ndarray
     into ``min lambda dq^2`` over bounds that contain 0: its optimum is ``dq = 0``
     exactly. Leaving it out gives that exactly with any backend (an interior-point
     backend stops at ``dq ~ sqrt(gap / lambda)``, 0.03 rad at lambda 1e-6) and a smaller
-    QP.
+    QP. Memoised per hand on (fingers, palm): the model's structure does not change.
     """
+    memo = hand.__dict__.setdefault("_moving_columns_memo", {})
+    key = (tuple(fingers), palm)
+    hit = memo.get(key)
+    if hit is not None:
+        return hit.copy()
     model = hand.model
     joints = set()
     for name in fingers:
         frame = model.frames[hand.finger(name).frame_id]
         joints.update(int(model.idx_vs[j]) for j in model.supports[frame.parentJoint] if j >= 2)
     palm_cols = list(range(6)) if palm == "free" else []
-    return np.array(palm_cols + sorted(joints), dtype=np.int64)
+    hit = memo[key] = np.array(palm_cols + sorted(joints), dtype=np.int64)
+    return hit.copy()
 
 
 def solve_ik(
@@ -329,7 +335,10 @@ def solve_ik(
         cr = None if constraints is None else constraints.rows(q)
         if cr is not None and cr.values.size:
             r, k = cr.values.size, cols.size
-            P = np.block([[P, np.zeros((k, r))], [np.zeros((r, k)), CONSTRAINT_WEIGHT * np.eye(r)]])
+            P_full = np.zeros((k + r, k + r))  # [[P, 0], [0, w_c I]]
+            P_full[:k, :k] = P
+            P_full[range(k, k + r), range(k, k + r)] = CONSTRAINT_WEIGHT
+            P = P_full
             c = np.concatenate([c, np.zeros(r)])
             G = np.hstack([-cr.jacobian[:, cols], -np.eye(r)])
             h = cr.values
