@@ -375,3 +375,76 @@ def test_smallest_is_the_stable_argsort_head():
             v = np.round(v, 1)  # many ties
         count = int(rng.integers(1, 7))
         np.testing.assert_array_equal(_smallest(v, count), np.argsort(v, kind="stable")[:count])
+
+
+def test_shared_setup_and_box_memo_give_the_fresh_answers(hand):
+    """The setup shared by the HandClearances of one (hand, surface, fingers, settings)
+    and its memo of the palm box's deepest object samples per box pose: rows, values,
+    penalty and violation of two constraint sets (other normals) asked at configurations
+    with three palm poses, interleaved, equal those of a new HandClearance built after the
+    memos are cleared, bit for bit; the box rows are the deepest samples of the whole
+    sample's box distances."""
+    from dexqp.hand import clearance
+
+    surface = Sphere(RADIUS, CENTRE)
+    settings = ClearanceSettings(activation=1.0)
+    normals = {
+        "up": np.tile([0.0, 0.0, 1.0], (4, 1)),
+        "side": np.tile([0.0, -1.0, 0.0], (4, 1)),
+    }
+    qs = [
+        hand.configuration(palm, (0.0, 0.0, 0.0, 1.0), FLEX)
+        for palm in ((0.0, 0.0, 0.0), (0.004, -0.002, 0.001), (-0.003, 0.0, 0.006))
+    ]
+    qs.append(_q(hand, {**FLEX, "index_flex2": 1.1}))
+
+    def answers(cons, q):
+        rows = cons.rows(q)
+        return (
+            rows.values,
+            rows.jacobian,
+            np.array(rows.kinds),
+            rows.index,
+            rows.part,
+            [v for _, v in cons.values(q)],
+            cons.penalty(q),
+            cons.violation(q),
+        )
+
+    def fresh(name, q):
+        clearance._SHARED.clear()
+        return answers(HandClearance(hand, surface, hand.finger_names, normals[name], settings), q)
+
+    kept = {
+        n: HandClearance(hand, surface, hand.finger_names, v, settings) for n, v in normals.items()
+    }
+    assert kept["up"]._shared is kept["side"]._shared  # one setup for both
+    order = [(0, "up"), (1, "side"), (0, "side"), (2, "up"), (1, "up"), (3, "side"), (0, "up")]
+    for i, name in order:
+        got, ref = answers(kept[name], qs[i]), fresh(name, qs[i])
+        for a, b in zip(got, ref, strict=True):
+            if isinstance(a, list):
+                for x, y in zip(a, b, strict=True):
+                    np.testing.assert_array_equal(x, y)
+            else:
+                np.testing.assert_array_equal(a, b)
+        # the box part: the BOX_ROWS smallest of the box's distances over the whole sample
+        cons = kept[name]
+        parts, _, _ = cons._parts(qs[i])
+        box_values = cons.values(qs[i])[3][1]
+        np.testing.assert_array_equal(parts[3].values, np.sort(box_values)[: clearance.BOX_ROWS])
+
+
+def test_quadric_normals_alone_are_those_with_the_curvatures():
+    """signed_distance takes a quadric's normals from ``_normals`` (without the curvature
+    tensors): the numbers of ``_normals_and_curvatures``, bit for bit, and the sphere's
+    normals are the radial unit vectors."""
+    from dexqp.geometry.analytic import Ellipsoid
+
+    rng = np.random.default_rng(4)
+    for surface in (Sphere(RADIUS, CENTRE), Ellipsoid((0.03, 0.05, 0.02), CENTRE)):
+        p = surface.project(CENTRE + rng.normal(size=(50, 3)))
+        np.testing.assert_array_equal(surface._normals(p), surface._normals_and_curvatures(p)[0])
+    s = Sphere(RADIUS, CENTRE)
+    p = s.project(CENTRE + rng.normal(size=(20, 3)))
+    np.testing.assert_allclose(s._normals(p), (p - CENTRE) / RADIUS, atol=1e-12)

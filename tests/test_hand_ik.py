@@ -186,3 +186,31 @@ def test_unreachable_targets_stop_early_at_the_same_distance(hand, monkeypatch):
         # free palm apart lies along a flat valley, so each residual to 1 um only
         assert np.sum(a.residuals**2) == pytest.approx(np.sum(b.residuals**2), rel=1e-6)
         np.testing.assert_allclose(a.residuals, b.residuals, atol=1e-6)
+
+
+def test_moving_columns_memo_gives_the_fresh_answers(hand):
+    """The IK's moving columns memoised per hand on (fingers, palm): solves of other
+    finger sets and palm modes, interleaved, give the answers of solves with the memo
+    cleared (the same q, bit for bit), and a caller changing the columns it was handed
+    does not change the next solve's."""
+    from dexqp.hand import ik
+
+    rng = np.random.default_rng(12)
+    X, q0 = reachable_case(hand, rng)
+    cases = [
+        ({"thumb": X[3], "index": X[0]}, "fixed"),
+        ({f: X[i] for i, f in enumerate(hand.finger_names)}, "free"),
+        ({"middle": X[1]}, "fixed"),
+    ]
+
+    def fresh(targets, palm):
+        hand.__dict__.pop("_moving_columns_memo", None)
+        return solve_ik(hand, q0, targets, palm=palm).q
+
+    ref = [fresh(*c) for c in cases]
+    for i in [0, 1, 2, 0, 2, 1]:
+        np.testing.assert_array_equal(solve_ik(hand, q0, cases[i][0], palm=cases[i][1]).q, ref[i])
+    cols = ik._moving_columns(hand, ("index", "thumb"), "fixed")
+    expected = cols.copy()
+    cols[:] = 0
+    np.testing.assert_array_equal(ik._moving_columns(hand, ("index", "thumb"), "fixed"), expected)

@@ -477,3 +477,28 @@ def test_a_positive_epsilon_proves_closure_as_the_lp_does():
             alpha = e / (e + np.linalg.norm(W.reshape(-1, 6).mean(axis=0)))
             assert alpha <= fc.margin + 1e-9
     assert 5 <= proved <= 55  # both cases occur
+
+
+def test_closure_margin_memo_gives_the_fresh_answers():
+    """closure_margin memoised on the wrenches' numbers: repeated and interleaved calls
+    (random sets, some in closure, some not, and a tolerance of its own) equal the LP
+    solved fresh (memo cleared), and a set changed in place after a call is solved anew."""
+    rng = np.random.default_rng(3)
+    sets = [rng.normal(size=(int(rng.integers(7, 16)), 6)) for _ in range(6)]
+    sets.append(np.abs(rng.normal(size=(8, 6))))  # all in one orthant: margin 0
+    loose = M.MetricTolerances(lp_feasibility=1e-7)
+
+    def fresh(V, tol=M.TOL):
+        M._CLOSURE_MEMO.clear()
+        return M.closure_margin(V.copy(), tol)
+
+    ref = [fresh(V) for V in sets]
+    assert any(r > 0 for r in ref) and ref[-1] == 0.0
+    for i in [0, 1, 0, 2, 6, 1, 3, 4, 5, 0, 6, 2]:
+        assert M.closure_margin(sets[i]) == ref[i]
+        assert M.closure_margin(sets[i], loose) == fresh(sets[i], loose)
+        assert M.force_closure(sets[i]).margin == ref[i]
+    V = sets[0].copy()
+    M.closure_margin(V)
+    V[0] = -V[1:].sum(axis=0)  # changed in place: another set
+    assert M.closure_margin(V) == fresh(V)
