@@ -448,3 +448,25 @@ def test_quadric_normals_alone_are_those_with_the_curvatures():
     s = Sphere(RADIUS, CENTRE)
     p = s.project(CENTRE + rng.normal(size=(20, 3)))
     np.testing.assert_allclose(s._normals(p), (p - CENTRE) / RADIUS, atol=1e-12)
+
+
+def test_shared_setups_are_bounded_per_surface(hand):
+    """One shared setup per (fingers, settings), at most SHARED_MEMO per hand and surface
+    (the relocations' pad cones vary): the oldest goes, a kept one is handed out again,
+    and an evicted one rebuilt gives the same values."""
+    from dexqp.hand import clearance
+
+    surface = Sphere(RADIUS, CENTRE)
+    q = _q(hand)
+    first = HandClearance(hand, surface, hand.finger_names, None, ClearanceSettings(pad_cone=20.0))
+    before = [v.copy() for _, v in first.values(q)]
+    for i in range(clearance.SHARED_MEMO + 3):
+        HandClearance(hand, surface, hand.finger_names, None, ClearanceSettings(pad_cone=21.0 + i))
+    assert len(clearance._SHARED[hand][surface]) == clearance.SHARED_MEMO
+    again = HandClearance(hand, surface, hand.finger_names, None, ClearanceSettings(pad_cone=20.0))
+    assert again._shared is not first._shared  # evicted, rebuilt
+    last = ClearanceSettings(pad_cone=21.0 + clearance.SHARED_MEMO + 2)
+    kept = HandClearance(hand, surface, hand.finger_names, None, last)
+    assert kept._shared is HandClearance(hand, surface, hand.finger_names, None, last)._shared
+    for a, (_, b) in zip(before, again.values(q), strict=True):
+        np.testing.assert_array_equal(a, b)

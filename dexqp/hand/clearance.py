@@ -589,21 +589,28 @@ class _Shared:
 #: box poses whose deepest object samples :meth:`_Shared.box_samples` keeps
 BOX_MEMO_SIZE = 16
 
+#: (fingers, settings) whose :class:`_Shared` is kept per hand and surface (the
+#: manipulation's relocations each ask for their own finger subset and pad cone)
+SHARED_MEMO = 16
 _SHARED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _shared(hand: Hand, surface, fingers: tuple[str, ...], settings: ClearanceSettings) -> _Shared:
     """The :class:`_Shared` of (hand, surface, fingers, settings), memoised per hand and
-    surface (a new one for an unhashable surface)."""
+    surface for the last :data:`SHARED_MEMO` (fingers, settings) (a new one for an
+    unhashable surface)."""
     per_hand = _SHARED.setdefault(hand, weakref.WeakKeyDictionary())
     try:
         per_surface = per_hand.setdefault(surface, {})
     except TypeError:  # an unhashable surface: no memo
         return _Shared(hand, surface, fingers, settings)
     key = (fingers, settings)
-    hit = per_surface.get(key)
+    hit = per_surface.pop(key, None)  # popped and put back: the most recent last
     if hit is None:
-        hit = per_surface[key] = _Shared(hand, surface, fingers, settings)
+        hit = _Shared(hand, surface, fingers, settings)
+        if len(per_surface) >= SHARED_MEMO:
+            per_surface.pop(next(iter(per_surface)))
+    per_surface[key] = hit
     return hit
 
 
