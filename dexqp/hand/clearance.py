@@ -747,8 +747,8 @@ class HandClearance:
             )
         a, b = self.pairs
         if a.size:
-            v = C[a] - C[b]
-            dist = np.linalg.norm(v, axis=1)
+            v = np.take(C, a, axis=0) - np.take(C, b, axis=0)  # C[a] - C[b]
+            dist = np.sqrt(np.add.reduce(v * v, axis=1))  # np.linalg.norm(v, axis=1)'s sum
             u = v / np.maximum(dist, 1e-12)[:, None]
             ra, rb = shared.pair_radii
             parts.append(
