@@ -1,13 +1,15 @@
 """A manipulation example over approach seeds: per seed what was reached, why it stopped,
 the time of the sequence (the initial grasp planned first, not counted), and, with
 --validate, the states around every gait (the first and last when there is none) with their
-link clearance, squeezed and pushed in MuJoCo. With --initial motion the initial grasp is
-planned by manipulate() for the motion (dexqp.manipulation.initial_grasp; its CPU printed
-apart), with --initial plan (the default) by plan(problem) alone.
+link clearance, squeezed (with each --grip) and pushed in MuJoCo. With --initial motion
+(the default, what manipulate() does) the initial grasp is planned for the motion
+(dexqp.manipulation.initial_grasp; its CPU printed apart), with --initial plan by
+plan(problem) alone.
 
     python benchmarks/bench_manipulation.py [--task examples/tasks/utah_mit_rotate_sphere.toml]
         [--seeds 0,1,2,3,4] [--clearance on|off|file] [--validate fingertips|hand|both]
-        [--initial plan|motion] [--grasp-candidates N] [--grasp-velocities auto|motion|task]
+        [--initial motion|plan] [--grasp-candidates N] [--grasp-velocities auto|motion|task]
+        [--grip 3,4]
 """
 
 from __future__ import annotations
@@ -37,7 +39,8 @@ def main() -> None:
         help="motion.clearance (default: the file's)",
     )
     ap.add_argument("--validate", choices=("fingertips", "hand", "both"), default=None)
-    ap.add_argument("--initial", choices=("plan", "motion"), default="plan")
+    ap.add_argument("--initial", choices=("plan", "motion"), default="motion")
+    ap.add_argument("--grip", default="3", help="with --validate: squeeze forces [N], e.g. 3,4")
     ap.add_argument("--grasp-candidates", type=int, default=None, help="motion.grasp_candidates")
     ap.add_argument("--grasp-velocities", choices=("auto", "motion", "task"), default=None)
     args = ap.parse_args()
@@ -79,7 +82,9 @@ def main() -> None:
         from dexqp.manipulation.simulation import check_gait_states
 
         modes = validate_modes(args.validate)
-        print(validation_report(check_gait_states(problem, result, modes), modes))
+        for grip in (float(g) for g in args.grip.split(",")):
+            checks = check_gait_states(problem, result, modes, grip=grip)
+            print(validation_report(checks, modes, grip))
 
 
 if __name__ == "__main__":

@@ -563,6 +563,34 @@ def test_manipulate_validate_reports_every_gait_state(fake_engine):
     assert status == 2 and "--validate" in err and len(fake_engine.calls) == calls
 
 
+def test_manipulate_validate_squeezes_with_the_grip(fake_engine, monkeypatch):
+    """--grip N reaches every gait state's validation (dexqp validate's largest squeeze
+    force) and is printed; a grip that is not a finite force > 0 exits 2 before anything
+    is planned."""
+    pytest.importorskip("mujoco")
+    import dexqp.validation as validation
+    from dexqp.manipulation.simulation import gait_states
+
+    seen = []
+    real = validation.validate
+
+    def recording(result, mode=None, grip=validation.DEFAULT_GRIP, **kw):
+        seen.append(grip)
+        return real(result, mode=mode, grip=grip, **kw)
+
+    monkeypatch.setattr(validation, "validate", recording)
+    result = fake_engine("reached")
+    status, stdout, err = cli("manipulate", ROTATE, "--validate", "fingertips", "--grip", "4.5")
+    assert status == 0, err
+    assert seen == [4.5] * len(gait_states(result))
+    assert "squeezed with 4.5 N" in stdout
+    calls = len(fake_engine.calls)
+    for bad in ("0", "-1", "nan", "inf"):
+        status, out, err = cli("manipulate", ROTATE, "--validate", "hand", "--grip", bad)
+        assert status == 2 and out == "" and "--grip" in err and err.count("\n") == 1, err
+    assert len(fake_engine.calls) == calls
+
+
 def test_manipulate_end_to_end(tmp_path):
     """The real engine on the rotate-sphere task cut to a 10-degree turn (two rule-2
     steps, without the clearance as the example): exit 0 exactly when reached, the JSON

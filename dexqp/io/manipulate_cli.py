@@ -44,6 +44,13 @@ def add_parser(sub) -> None:
         help="squeeze and push the states before and after each gait in MuJoCo (dexqp validate's"
         " modes) and report their link clearance",
     )
+    p.add_argument(
+        "--grip",
+        type=float,
+        default=3.0,
+        metavar="N",
+        help="with --validate: the largest squeeze force [N] (3), as in dexqp validate",
+    )
 
 
 def rotation_about(quaternion_xyzw, axis) -> float:
@@ -145,7 +152,7 @@ def _offset(x) -> str:
     return "" if x is None else f" (rest offset {x * 1e3:.2f} mm)"
 
 
-def validation_report(checks, modes) -> str:
+def validation_report(checks, modes, grip: float | None = None) -> str:
     """``--validate``: one line per gait state (its role, the fingers in contact, the
     smallest link clearance beyond its allowance [mm], per mode the directions held of 6,
     the verdict (held when all six held and the grip settled, docs/validation.md) and the
@@ -153,7 +160,11 @@ def validation_report(checks, modes) -> str:
     reasons of the states not held."""
     from dexqp.manipulation.simulation import ROLES
 
-    lines = ["  gait states (link clearance >= 0: the links out of the object by their margin):"]
+    squeeze = "" if grip is None else f", squeezed with {grip:g} N"
+    lines = [
+        f"  gait states (link clearance >= 0: the links out of the object by their margin"
+        f"{squeeze}):"
+    ]
     for c in checks:
         held = ", ".join(
             f"{m} {c.directions[m]}/6 {'held' if c.held[m] else 'not held'}"
@@ -210,6 +221,11 @@ def run_cli(args, check_outputs) -> int:
         problem = problem.with_solver(check_solver(args.solver))
     prepare(problem)  # backends and start points: one line naming the file, first
     modes = validate_modes(args.validate)
+    grip = getattr(args, "grip", 3.0)
+    if not (np.isfinite(grip) and grip > 0):
+        from dexqp.errors import InputError
+
+        raise InputError("--grip", "a finite force > 0 [N]", grip)
     if modes:
         from dexqp.validation import require_mujoco
 
@@ -246,6 +262,7 @@ def run_cli(args, check_outputs) -> int:
     if modes:
         from dexqp.manipulation.simulation import check_gait_states
 
-        print(validation_report(check_gait_states(problem, result, modes), modes))
+        checks = check_gait_states(problem, result, modes, grip=grip)
+        print(validation_report(checks, modes, grip))
     sys.stdout.flush()
     return 0 if result.reached else 1

@@ -126,13 +126,19 @@ class StateCheck:
 
 
 def check_gait_states(
-    problem, result: ManipulationResult, modes: Sequence[str] = ("fingertips", "hand")
+    problem,
+    result: ManipulationResult,
+    modes: Sequence[str] = ("fingertips", "hand"),
+    grip: float | None = None,
 ) -> list[StateCheck]:
     """Every gait state of ``result`` (:func:`gait_states`) with its clearance and, for each
     of ``modes`` ("fingertips", "hand"; none: the clearance only), its MuJoCo validation.
     A state whose validation cannot be carried out (a :class:`dexqp.errors.DexqpError`,
-    e.g. a site off the simulated shape) is reported as not held with that reason."""
-    from dexqp.validation import MODES, validate
+    e.g. a site off the simulated shape) is reported as not held with that reason. ``grip``:
+    the largest squeeze force [N] (:func:`dexqp.validation.validate`'s, default its own)."""
+    from dexqp.validation import DEFAULT_GRIP, MODES, validate
+
+    grip = DEFAULT_GRIP if grip is None else grip
 
     for mode in modes:
         if mode not in MODES:
@@ -145,7 +151,7 @@ def check_gait_states(
         held, count, why, offset = {}, {}, {}, {}
         for mode in modes:
             try:
-                v = validate(state_result(problem, st, hand=mode == "hand"), mode=mode)
+                v = validate(state_result(problem, st, hand=mode == "hand"), mode=mode, grip=grip)
                 held[mode], count[mode], why[mode] = bool(v.held), v.held_count, v.reason
                 offset[mode] = None if v.rest is None else v.rest.max_offset_m
             except DexqpError as exc:  # a shape or site it cannot simulate, a failed solve
