@@ -5,6 +5,8 @@ joint limits, the task at the end), plus small analytic checks of M and rule 2's
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import EXAMPLES
@@ -14,7 +16,7 @@ from dexqp.manipulation import m_space
 from dexqp.manipulation.motion import Motion, MSpaceWeights, rotation_matrix
 from dexqp.manipulation.rules import palm_in_object, site_velocity, to_base
 
-ROTATE_TASK = EXAMPLES / "tasks" / "utah_mit_rotate_sphere.toml"
+ROTATE_TASK = EXAMPLES / "tasks" / "utah_mit_rotate_sphere_point_contact.toml"
 
 
 def sphere_problem():
@@ -813,6 +815,7 @@ def _rule1_with(planned, monkeypatch, candidates, clearance=False):
 
     point = lambda g: SimpleNamespace(T=g.placed.get("T", 0.5), pi=1.0)  # noqa: E731
     monkeypatch.setattr(ctx, "evaluate", lambda g: (point(g), []))
+    monkeypatch.setattr(ctx, "hold_margin", lambda points, load=None: None)  # stub rule 2
     monkeypatch.setattr(rules, "relocate", relocate)
     monkeypatch.setattr(rules, "move", _limit_move(lambda g: g.placed.get("steps", 0) * ds))
     monkeypatch.setattr(rules, "hold", lambda ctx, g, fingers: rules.Hold(True, True, None))
@@ -885,3 +888,63 @@ def test_relocate_plans_with_the_clearance_margin(planned, monkeypatch):
         rel = rules.relocate(ctx, lifted, "index", start, clearance_margin=margin)
         assert rel.grip is None and "stub" in rel.note
     assert seen == pytest.approx([own, max(own, 3e-3), own])
+
+
+# -- the turn with the rolling pads and the link clearance kept --------------------------------
+
+PAD_TURN_TASK = EXAMPLES / "tasks" / "utah_mit_rotate_sphere.toml"
+
+
+@pytest.fixture(scope="module")
+def pad_turn():
+    """examples/tasks/utah_mit_rotate_sphere.toml as a user runs it: the initial grasp
+    planned for the motion, then the rules."""
+    from dexqp import manipulate
+    from dexqp.io.motion_file import load_manipulation
+
+    problem, motion, weights = load_manipulation(PAD_TURN_TASK)
+    return problem, manipulate(problem, motion, weights)
+
+
+def test_the_pads_turn_the_sphere_90_degrees_with_the_links_out(pad_turn):
+    """The issue's turn on a physical hand: the shipped rolling pads (0.01 m), the link
+    clearance kept; 90 degrees (within 3) about z with at least one lift-relocate-place
+    gait, and every state checked here: joints within limits, the pads' contact points
+    (forward kinematics) on their sites on the surface, the contacts in force closure
+    (the lifted subsets too), every link outside the object by its margin (a lifted
+    finger, whose joints have not moved yet, still as a finger in contact; likewise at a
+    relocate state for which no hover was found, which keeps the lifted joints) and the
+    final grip meeting the task."""
+    problem, result = pad_turn
+    hand = problem.hand.hand
+    assert min(hand.pad_radii) == pytest.approx(0.01) and result.motion.clearance
+    assert result.status == "reached", result.message
+    R = result.states[-1].object.matrix()
+    assert np.degrees(np.arctan2(R[1, 0], R[0, 0])) == pytest.approx(90.0, abs=3.0)
+    assert R[:, 2] == pytest.approx([0, 0, 1], abs=1e-9)
+    kinds = [e.kind for e in result.events]
+    assert kinds.count("lift") >= 1
+    for i, k in enumerate(kinds):
+        if k == "lift":
+            assert kinds[i : i + 3] == ["lift", "relocate", "place"]
+    lifted = {e.state: (e.finger, e.state) for e in result.events if e.kind == "lift"}
+    for e in result.events:  # a relocate state without a hover keeps the lifted joints
+        if e.kind == "relocate" and result.states[e.state].q == result.states[e.state - 1].q:
+            lifted[e.state] = (e.finger, e.state - 1)
+    tol = problem.hand.reach_tolerance
+    for st in result.states:
+        theta = np.array([st.q[n] for n in hand.joint_names])
+        assert np.all(theta >= hand.lower - 1e-9) and np.all(theta <= hand.upper + 1e-9)
+        q = hand.configuration(st.palm_position, st.palm_quaternion_xyzw, theta)
+        Ro, p = st.object.matrix(), st.object.position
+        for c in st.contacts:
+            x_obj = Ro.T @ (pad_contact(hand, q, c.site, Ro @ c.normal) - p)
+            assert np.linalg.norm(x_obj - c.position) < 1e-4, (st.index, c.site)
+            assert problem.surface.distance(c.position[None])[0] < 1e-6
+        assert closure_of(problem, st), st.index
+        if st.index in lifted:  # the finger just lifted: its pad still on its site
+            f, i = lifted[st.index]
+            site = next(c for c in result.states[i - 1].contacts if c.site == f)
+            st = dataclasses.replace(st, contacts=(*st.contacts, site))
+        assert link_clearance(problem, st) >= -tol, st.index
+    assert_final_state_meets_the_task(problem, result)

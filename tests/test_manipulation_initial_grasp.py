@@ -22,16 +22,20 @@ from dexqp.manipulation.initial_grasp import (
 )
 from dexqp.manipulation.motion import Motion, MSpaceWeights
 
-ROTATE_TASK = EXAMPLES / "tasks" / "utah_mit_rotate_sphere.toml"
+ROTATE_TASK = EXAMPLES / "tasks" / "utah_mit_rotate_sphere_point_contact.toml"
 
 
 @pytest.fixture(scope="module")
 def problem():
-    """The rotate-sphere example's problem (point contacts, approach "auto", task
-    velocities +z at 5 cm/s for every finger)."""
+    """The point-contact rotate-sphere example's problem (approach "auto", task velocities
+    +z at 5 cm/s for every finger) with the approach seed 6 and without its passive hold,
+    so that the approach's first two poses both converge (the tests below rely on it)."""
+    from dataclasses import replace
+
     from dexqp.io.motion_file import load_manipulation
 
-    return load_manipulation(ROTATE_TASK)[0]
+    problem = load_manipulation(ROTATE_TASK)[0]
+    return replace(problem, task=replace(problem.task, hold=0.0)).with_settings(seed=6)
 
 
 @pytest.fixture(scope="module")

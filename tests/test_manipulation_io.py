@@ -3,7 +3,7 @@
 ``dexqp.manipulation/1`` read back and checked, the M-space figure and the animation.
 
 The engine (:func:`dexqp.manipulation.manipulate`) is replaced here by a hand-made
-sequence: the Utah/MIT hand of examples/tasks/utah_mit_rotate_sphere.toml at its given
+sequence: the Utah/MIT hand of examples/tasks/utah_mit_rotate_sphere_point_contact.toml at its given
 palm pose, its fingertips projected onto the sphere, the sphere turned about z by
 ``Motion.pose`` in four moves, with one finger gait (lift, relocate, place) between.
 """
@@ -34,7 +34,7 @@ from dexqp.manipulation.result import (
     ObjectPose,
 )
 
-ROTATE = TASKS / "utah_mit_rotate_sphere.toml"
+ROTATE = TASKS / "utah_mit_rotate_sphere_point_contact.toml"
 #: the rotate-sphere task without its [motion] (a test appends its own)
 #: the rotate-sphere task without its [motion]; its hand description's path made absolute
 #: (the copies lie in tmp_path)
@@ -58,7 +58,7 @@ def motion_task(tmp_path, motion: str, name="task.toml"):
 
 def test_the_example_reads_as_a_quarter_turn_about_z():
     problem, motion, weights = load_manipulation(ROTATE)
-    assert problem.hand is not None and problem.name == "utah_mit_rotate_sphere"
+    assert problem.hand is not None and problem.name == "utah_mit_rotate_sphere_point_contact"
     assert motion.rotation_axis == (0.0, 0.0, 1.0) and motion.rotation_angle_deg == 90.0
     assert motion.steps() == 18  # 90 / 5
     assert (weights.A, weights.B, weights.C) == (1.0, 1.0, 1.0)
@@ -493,7 +493,7 @@ def test_manipulate_reached_exits_0_and_writes_its_files(fake_engine, tmp_path):
     assert motion.rotation_angle_deg == 90.0 and problem.hand is not None
     lines = stdout.splitlines()
     assert sum(line.startswith("  event ") for line in lines) == 7  # --progress
-    assert "utah_mit_rotate_sphere: reached after 7 events (1.5 s)" in stdout
+    assert "utah_mit_rotate_sphere_point_contact: reached after 7 events (1.5 s)" in stdout
     assert "rotation 90.00 of 90 deg about [0, 0, 1]" in stdout
     assert "events: rule 2 move 4, rule 1 lift 1, rule 1 relocate 1, rule 1 place 1" in stdout
     assert "gaits: 1 (fingers index)" in stdout and "relax" not in stdout
@@ -517,7 +517,9 @@ def test_manipulate_not_reached_exits_1(fake_engine, tmp_path, status):
     assert "rotation 72.00 of 90 deg" in stdout  # s = 0.8 of the turn
     assert strict_json(out.read_text())["status"] == status
     code, stdout, _ = cli("manipulate", ROTATE, "--quiet")
-    assert code == 1 and stdout == f"utah_mit_rotate_sphere: {status} after 7 events\n"
+    assert (
+        code == 1 and stdout == f"utah_mit_rotate_sphere_point_contact: {status} after 7 events\n"
+    )
 
 
 def test_manipulate_checks_its_outputs_before_anything(fake_engine, tmp_path):
