@@ -5,8 +5,9 @@
 
 The cases (``--case``, default both):
 
-* ``example``: ``examples/tasks/utah_mit_rotate_sphere.toml`` as shipped (point contacts,
-  seed 6, ``motion.clearance = false``);
+* ``example``: ``examples/tasks/utah_mit_rotate_sphere_point_contact.toml`` as shipped
+  (point contacts, ``motion.clearance = false``; before 2026-12-21's fifth session this
+  was utah_mit_rotate_sphere.toml with seed 6 and no passive hold);
 * ``pads``: the same file with the shipped hand's rolling pads (``description =
   "utah_mit"``), ``planner.seed = 3`` and ``motion.clearance = true`` (written to a
   temporary folder: the three lines replaced, nothing else);
@@ -37,7 +38,7 @@ from pathlib import Path
 
 from common import ROOT, machine, parser, run_in_checkout
 
-EXAMPLE = ROOT / "examples" / "tasks" / "utah_mit_rotate_sphere.toml"
+EXAMPLE = ROOT / "examples" / "tasks" / "utah_mit_rotate_sphere_point_contact.toml"
 #: the ``pads`` case: lines of the example replaced (start of the line -> new line)
 PADS = {
     "description = ": 'description = "utah_mit"',

@@ -25,7 +25,8 @@ ROOT = Path(__file__).resolve().parents[2]
 def _grasp_task(path: Path) -> bool:
     """A grasp task file; a manipulation task (one with a ``[motion]``, for ``dexqp
     manipulate``) is not among the references: its grasp is a grasp task's with a motion
-    added (utah_mit_rotate_sphere.toml is utah_mit_sphere.toml's with planner.seed = 3)."""
+    added (utah_mit_rotate_sphere_point_contact.toml is utah_mit_sphere.toml's with another
+    planner.seed and a passive hold)."""
     from dexqp.documents import read_document
 
     return "motion" not in read_document(path)
