@@ -189,20 +189,25 @@ def test_every_lift_leaves_a_subset_that_holds(run):
             assert closure_of(problem, st)
 
 
+def assert_joints_in_limits_and_pads_on_sites(problem, st):
+    """The state's joints within their limits, and each contact's pad point (its centre
+    by forward kinematics less rho n, base frame) in the object frame on its site, the
+    site on the surface (the fingertip itself when rho = 0)."""
+    hand = problem.hand.hand
+    theta = np.array([st.q[n] for n in hand.joint_names])
+    assert np.all(theta >= hand.lower - 1e-9) and np.all(theta <= hand.upper + 1e-9)
+    q = hand.configuration(st.palm_position, st.palm_quaternion_xyzw, theta)
+    R, p = st.object.matrix(), st.object.position
+    for c in st.contacts:
+        x_obj = R.T @ (pad_contact(hand, q, c.site, R @ c.normal) - p)
+        assert np.linalg.norm(x_obj - c.position) < 1e-4, (st.index, c.site)
+        assert problem.surface.distance(c.position[None])[0] < 1e-6
+
+
 def test_fingertips_on_the_surface_and_joints_within_limits(run):
     problem, result, _ = run
-    hand = problem.hand.hand
     for st in result.states:
-        theta = np.array([st.q[n] for n in hand.joint_names])
-        assert np.all(theta >= hand.lower - 1e-9) and np.all(theta <= hand.upper + 1e-9)
-        q = hand.configuration(st.palm_position, st.palm_quaternion_xyzw, theta)
-        R, p = st.object.matrix(), st.object.position
-        for c in st.contacts:
-            # the pad's contact point: its centre by forward kinematics less rho n (base
-            # frame), in the object frame on the site (the fingertip itself when rho = 0)
-            x_obj = R.T @ (pad_contact(hand, q, c.site, R @ c.normal) - p)
-            assert np.linalg.norm(x_obj - c.position) < 1e-4, (st.index, c.site)
-            assert problem.surface.distance(c.position[None])[0] < 1e-6
+        assert_joints_in_limits_and_pads_on_sites(problem, st)
     palms = {tuple(np.round(s.palm_position, 12)) for s in result.states}
     assert len(palms) == 1  # the palm is held fixed in the base frame
 
@@ -933,14 +938,7 @@ def test_the_pads_turn_the_sphere_90_degrees_with_the_links_out(pad_turn):
             lifted[e.state] = (e.finger, e.state - 1)
     tol = problem.hand.reach_tolerance
     for st in result.states:
-        theta = np.array([st.q[n] for n in hand.joint_names])
-        assert np.all(theta >= hand.lower - 1e-9) and np.all(theta <= hand.upper + 1e-9)
-        q = hand.configuration(st.palm_position, st.palm_quaternion_xyzw, theta)
-        Ro, p = st.object.matrix(), st.object.position
-        for c in st.contacts:
-            x_obj = Ro.T @ (pad_contact(hand, q, c.site, Ro @ c.normal) - p)
-            assert np.linalg.norm(x_obj - c.position) < 1e-4, (st.index, c.site)
-            assert problem.surface.distance(c.position[None])[0] < 1e-6
+        assert_joints_in_limits_and_pads_on_sites(problem, st)
         assert closure_of(problem, st), st.index
         if st.index in lifted:  # the finger just lifted: its pad still on its site
             f, i = lifted[st.index]
