@@ -946,3 +946,31 @@ def test_the_pads_turn_the_sphere_90_degrees_with_the_links_out(pad_turn):
             st = dataclasses.replace(st, contacts=(*st.contacts, site))
         assert link_clearance(problem, st) >= -tol, st.index
     assert_final_state_meets_the_task(problem, result)
+
+
+def test_every_relocate_state_has_the_finger_off_the_object(pad_turn):
+    """At each relocate state the lifted finger hovers: its joints are not the lifted
+    state's, its pad centre (forward kinematics, in the object frame) is at least
+    rho + HOVER_CLEAR outside the sphere (analytic: |c - centre| - radius) and within
+    HOVER of its target above the new site, ``p + (rho + HOVER) n``. (Gait 3's middle
+    cannot reach the full HOVER along the normal: a joint limit.)"""
+    from dexqp.manipulation import rules
+
+    problem, result = pad_turn
+    hand = problem.hand.hand
+    radius = 0.035
+    for e in result.events:
+        if e.kind != "relocate":
+            continue
+        st, lifted = result.states[e.state], result.states[e.state - 1]
+        assert st.q != lifted.q, e.index
+        placed = next(c for c in result.states[e.state + 1].contacts if c.site == e.finger)
+        theta = np.array([st.q[n] for n in hand.joint_names])
+        q = hand.configuration(st.palm_position, st.palm_quaternion_xyzw, theta)
+        R, p = st.object.matrix(), st.object.position
+        c = R.T @ (hand.pad_centres(q)[hand.finger_names.index(e.finger)] - p)
+        rho = hand.pad_radii[hand.finger_names.index(e.finger)]
+        centre = np.asarray(problem.center, float)
+        assert np.linalg.norm(c - centre) - radius >= rho + rules.HOVER_CLEAR - 1e-9, e.index
+        target = placed.position + (rho + rules.HOVER) * placed.normal
+        assert np.linalg.norm(c - target) <= rules.HOVER + 1e-9, e.index

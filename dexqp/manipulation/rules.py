@@ -680,10 +680,19 @@ def relocate(
     )
 
 
+#: [m] a hover whose target is out of reach is accepted where the IK ends when its pad is
+#: at least this far out of the object and within HOVER of the target
+HOVER_CLEAR = 0.5 * HOVER
+
+
 def _hover(ctx: Context, s: float, theta, finger: str, site, others) -> np.ndarray | None:
     """Joints with ``finger``'s pad HOVER out along the site's normal (its centre at
     ``p + (rho + HOVER) n``, the others unchanged), its links and the others' (on their
-    sites ``others``) within the clearance, or None when the finger cannot get there."""
+    sites ``others``) within the clearance. Where that target is out of the finger's
+    reach (a joint limit), the configuration the IK ends at is taken when the pad is off
+    the object all the same: its centre within HOVER of the target and at least
+    ``rho + HOVER_CLEAR`` outside the object (signed distance). None when the finger
+    cannot get there."""
     target = ctx.pad_target(finger, site, HOVER)
     q0 = ctx.q(s, theta)
     try:
@@ -698,6 +707,13 @@ def _hover(ctx: Context, s: float, theta, finger: str, site, others) -> np.ndarr
         )
     except (DexqpError, NumericalError, ValueError, np.linalg.LinAlgError):
         return None
-    if ik.residual(finger) > REACH or ik.violation > ctx.clearance_tolerance:
+    if ik.violation > ctx.clearance_tolerance or ik.residual(finger) > HOVER:
         return None
+    if ik.residual(finger) > REACH:
+        from dexqp.hand.clearance import signed_distance
+
+        centre = ctx.hand.pad_centres(ik.q)[ctx.hand.finger_names.index(finger)]
+        d = float(signed_distance(ctx.problem.surface, centre[None, :])[0][0])
+        if not d >= ctx.pad_radius[finger] + HOVER_CLEAR:
+            return None
     return ctx.hand.joints(ik.q)
