@@ -160,6 +160,18 @@ def _pads_and_normals(pin_hand, q):
     return np.array([M.translation for M in frames]), np.array(axes)
 
 
+def _pressing_forces(normals, seed: int) -> np.ndarray:
+    """(n, 3) [N] per pad normal n: 2 N along n (into the sphere it touches) and 0.6 N
+    along a random unit tangent (seeded), inside a friction cone of mu = 1."""
+    rng = np.random.default_rng(seed)
+    forces = []
+    for n in normals:
+        t = rng.normal(size=3)
+        t -= (t @ n) * n
+        forces.append(2.0 * n + 0.6 * t / np.linalg.norm(t))
+    return np.array(forces)
+
+
 def test_squeeze_through_the_fingers_realises_the_forces():
     """With the object held still, the joint targets q + Kp^-1 J^T f make each
     fingertip press with f (normal and friction parts), up to the contact's give."""
@@ -182,14 +194,7 @@ def test_squeeze_through_the_fingers_realises_the_forces():
     radius = 0.012
     # a sphere per fingertip, touching the pad at its normal (the pad only)
     spheres = [(p + radius * n, radius) for p, n in zip(pads, normals, strict=True)]
-    rng = np.random.default_rng(0)
-    forces = []
-    for n in normals:
-        t = rng.normal(size=3)
-        t -= (t @ n) * n
-        t /= np.linalg.norm(t)
-        forces.append(2.0 * n + 0.6 * t)  # 2 N into the sphere, 0.6 N along it (mu = 1)
-    forces = np.array(forces)
+    forces = _pressing_forces(normals, seed=0)
     block = pin_hand.state_dict(q)
     effector = Hand(block, list(block["fingertips"]), forces)
     model, data = _scene(effector, spheres)
@@ -318,13 +323,7 @@ def test_rebased_joint_targets_take_the_give_out_of_the_squeeze():
         pytest.skip("the hand's pads have no radius")
     radius = 0.012
     spheres = [(p + radius * n, radius) for p, n in zip(tips, normals, strict=True)]
-    rng = np.random.default_rng(1)
-    forces = []
-    for n in normals:
-        t = rng.normal(size=3)
-        t -= (t @ n) * n
-        forces.append(2.0 * n + 0.6 * t / np.linalg.norm(t))
-    forces = np.array(forces)
+    forces = _pressing_forces(normals, seed=1)
     errors = []
     for rebase in ((), (400, 500)):
         hand = Hand(block, sites, forces, contact_points=tips)
