@@ -70,7 +70,8 @@ class GraspCandidate:
     Attributes:
         index: its place among the approach's chosen poses (0 for a given pose).
         status: the plan's status ("unreachable" when the hand could not be seated).
-        steps: rule-2 steps that passed the envelope one after the other (0 when the
+        steps: how far rule 2 alone carried the motion from its grasp, in steps (halved
+            steps counted, :func:`dexqp.manipulation.sequence._lookahead`; 0 when the
             plan did not converge).
         pi: the manipulability pi of the initial state (nan when not converged).
         cpu_s: [s] CPU time of its plan and look-ahead.
@@ -78,7 +79,7 @@ class GraspCandidate:
 
     index: int
     status: str
-    steps: int
+    steps: float
     pi: float
     cpu_s: float
 
@@ -169,16 +170,16 @@ def initial_grasp(
     problem,
     motion: Motion,
     weights: MSpaceWeights,
-    carried: Callable[[rules.Context, rules.Grip, float, int], int],
+    carried: Callable[[rules.Context, rules.Grip, float, int], float],
 ) -> InitialGrasp:
     """Plan the initial grasp of ``problem`` for ``motion`` (module docstring).
 
-    ``carried(ctx, grip, ds, K)``: how many of K rule-2 steps of ``ds`` pass the envelope
-    from ``grip`` one after the other. Raises what :func:`dexqp.planning.planner.plan`
-    raises (InputError for bad input, DexqpError for a numerical failure) when no pose
-    could be planned at all.
+    ``carried(ctx, grip, ds, K)``: how far, in rule-2 steps of ``ds`` (at most K), the
+    grip follows the motion within the envelope from ``grip``. Raises what
+    :func:`dexqp.planning.planner.plan` raises (InputError for bad input, DexqpError for
+    a numerical failure) when no pose could be planned at all.
     """
-    from dexqp.planning.planner import analysed, approached, plan
+    from dexqp.planning.planner import analysed, approached, best_run, plan
 
     c0 = time.process_time()
     velocities = _uses_motion(problem, motion)
@@ -232,7 +233,7 @@ def initial_grasp(
         tried = [r for r in plans if r is not None]
         if not tried:
             raise first_error
-        grasp = min(tried, key=lambda r: (r.minimised, r.iterations))
+        grasp = tried[best_run(tried)]
         return InitialGrasp(grasp, tuple(cands), None, K, velocities, time.process_time() - c0)
     chosen = best[1]
     grasp = analysed(plans[chosen])

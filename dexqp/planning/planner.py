@@ -700,6 +700,15 @@ def infeasible_result(problem: GraspProblem, bounds) -> PlanResult:
     )
 
 
+def best_run(runs) -> int:
+    """The index of the best of ``runs`` (plan results): converged first, then the lowest
+    objective (``minimised``), then the fewest steps."""
+    return min(
+        range(len(runs)),
+        key=lambda r: (not runs[r].converged, runs[r].minimised, runs[r].iterations),
+    )
+
+
 def approached(problem: GraspProblem) -> bool:
     """Whether ``problem``'s palm pose is searched for: a hand with ``approach = "auto"``."""
     return problem.hand is not None and problem.hand.approach == "auto"
@@ -733,10 +742,7 @@ def approach_plan(problem: GraspProblem) -> PlanResult:
             break
     if not runs:
         raise unreachable
-    best = min(
-        range(len(runs)),
-        key=lambda r: (not runs[r].converged, runs[r].minimised, runs[r].iterations),
-    )
+    best = best_run(runs)
     records = []
     for i, (run, cand) in enumerate(zip(runs, chosen, strict=True)):
         rec = run.start_record(i, i == best)
@@ -763,10 +769,7 @@ def local_plan(problem: GraspProblem, starts=None) -> PlanResult:
         runs.append(planner.run(project_starts(problem, starts)))
     if len(runs) == 1:
         return runs[0]
-    best = min(
-        range(len(runs)),
-        key=lambda r: (not runs[r].converged, runs[r].minimised, runs[r].iterations),
-    )
+    best = best_run(runs)
     records = [r.start_record(i, i == best) for i, r in enumerate(runs)]
     timing = Timing.combined(time.perf_counter() - t0, (r.timing for r in runs))
     return runs[best].with_starts(records, timing)
