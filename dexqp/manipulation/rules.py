@@ -74,9 +74,6 @@ REACH = 1e-4
 TIP_TOLERANCE = 1e-5
 #: Gauss-Newton iterations of rule 2's IK (a 5 degree step takes a handful)
 MOVE_ITERATIONS = 50
-#: how many passive-hold margins at the lift load ``motion.lift_hold`` a Context keeps
-#: (:meth:`Context.hold_margin`: rule 1 asks them of the same subsets again)
-LIFT_MARGIN_MEMO = 256
 #: [m] the lifted pad hovers this far out along the new site's normal (relocate state): its
 #: centre at ``p + (rho + HOVER) n``
 HOVER = 0.005
@@ -194,7 +191,6 @@ class Context:
         self.gamma = problem.contact.torsional_friction or None
         self.plan_context = PlanContext.from_problem(problem)
         self.tolerance = max(problem.settings.tolerance, 1e-6)
-        self._lift_margins: dict = {}
 
     # -- frames ---------------------------------------------------------------------------
     def pose(self, s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -354,24 +350,9 @@ class Context:
     def hold_margin(self, points, load: float | None = None) -> float | None:
         """[N per N] the passive-hold margin ``m(L)`` of the contacts ``points``
         (docs/definitions.md, "Passive hold") at the load ``L = load`` [N per N], by
-        default the task's ``L = task.hold``; None when that load is 0 (not asked). The
-        last :data:`LIFT_MARGIN_MEMO` margins at another load are kept by the load and the
-        points' positions and normals (all the margin depends on)."""
-        if load is None:
-            return self.plan_context.hold_margin(points)
-        if load <= 0:
-            return None
-        from dexqp.grasp.internal_forces import passive_hold_margin
-
-        P = np.stack([np.asarray(sp.position, float) for sp in points])
-        N = np.stack([np.asarray(sp.normal, float) for sp in points])
-        key = (float(load), P.tobytes(), N.tobytes())
-        memo = self._lift_margins
-        if key not in memo:
-            memo[key] = passive_hold_margin(P, N, self.mu, float(load), self.center)
-            while len(memo) > LIFT_MARGIN_MEMO:
-                memo.pop(next(iter(memo)))
-        return memo[key]
+        default the task's ``L = task.hold``; None when that load is 0 (not asked)
+        (:meth:`dexqp.planning.state.PlanContext.hold_margin`, memoised there)."""
+        return self.plan_context.hold_margin(points, load=load)
 
     def meets_task(self, points) -> bool:
         """Every deficiency of the task within tolerance, in force closure (and the task's

@@ -49,9 +49,10 @@ from dexqp.planning.result import HistoryEntry
 #: what produced a state
 ORIGINS = ("start", "qp", "search")
 #: how many hold gradients and hold margins a plan's context keeps
-#: (:meth:`PlanContext.hold_gradient`, :meth:`PlanContext.hold_margin`)
+#: (:meth:`PlanContext.hold_gradient`, :meth:`PlanContext.hold_margin`; the manipulation
+#: asks margins at two loads, the task's and the lift's, of a few subsets at each state)
 HOLD_GRADIENT_MEMO = 4
-HOLD_MARGIN_MEMO = 8
+HOLD_MARGIN_MEMO = 32
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,27 +156,29 @@ class PlanContext:
         e = signed_epsilon(W)
         return e, max(0.0, self.min_epsilon - e)
 
-    def hold_margin(self, sites, closed: bool = False) -> float | None:
+    def hold_margin(self, sites, closed: bool = False, load: float | None = None):
         """The passive-hold margin [N per N] at the sites
-        (:func:`dexqp.grasp.internal_forces.passive_hold_margin` at the task's load
-        ``hold``), or None when the task asks none. The last :data:`HOLD_MARGIN_MEMO` are
-        kept by the sites' positions and normals (all the margin depends on).
+        (:func:`dexqp.grasp.internal_forces.passive_hold_margin` at the load ``load`` [N
+        per N], by default the task's ``hold``), or None when that load is 0 (not
+        asked). The last :data:`HOLD_MARGIN_MEMO` are kept by the load and the sites'
+        positions and normals (all the margin depends on).
         ``closed``: the sites' primitive wrenches are known to be in force closure (its
         support LP is then known, with hard contacts; soft ones' closure may rest on
         their torsional moments, which a squeeze does not use)."""
-        if self.hold <= 0:
+        load = self.hold if load is None else float(load)
+        if load <= 0:
             return None
         from dexqp.grasp.internal_forces import passive_hold_margin
 
-        p = np.stack([s.position for s in sites])
-        n = np.stack([s.normal for s in sites])
-        key = p.tobytes() + n.tobytes()
+        p = np.stack([np.asarray(s.position, float) for s in sites])
+        n = np.stack([np.asarray(s.normal, float) for s in sites])
+        key = (load, p.tobytes(), n.tobytes())
         memo = self._hold_margins
         if key in memo:
             return memo[key]
         hard = not self.problem.contact.torsional_friction
         m = memo[key] = passive_hold_margin(
-            p, n, self.mu, self.hold, self.center, closed=closed and hard
+            p, n, self.mu, load, self.center, closed=closed and hard
         )
         while len(memo) > HOLD_MARGIN_MEMO:
             memo.pop(next(iter(memo)))
